@@ -1,0 +1,436 @@
+//! A lower Cholesky factor `L` (with `L L^T = A`) stored as immutable row blocks.
+//!
+//! Appending samples adds rows at the bottom of `L` and never changes the rows above, so a new
+//! factor shares every old block with its predecessor (`Arc`) and only computes the new rows:
+//! `O(N^2 k)` for `k` new samples. A full factorisation is the same operation applied block by
+//! block to an empty factor, so the incremental and the batch paths are one code path.
+//!
+//! Block `b` covers rows `start..start + rows` and is stored row-major with `start + rows`
+//! columns (the strictly upper part of its diagonal square is zero). The heavy work of both
+//! appending and solving for many right-hand sides is a dense matrix product done by
+//! `matrixmultiply`.
+
+use crate::error::{CoreError, Result};
+use std::sync::Arc;
+
+/// Rows per block when a batch is factorised from scratch.
+pub const BLOCK_ROWS: usize = 96;
+
+/// The largest diagonal jitter, relative to the mean diagonal, tried before giving up.
+const MAX_RELATIVE_JITTER: f64 = 1e-4;
+
+#[derive(Debug)]
+struct Block {
+    start: usize,
+    rows: usize,
+    /// row-major `rows x (start + rows)`
+    data: Vec<f64>,
+}
+
+impl Block {
+    fn width(&self) -> usize {
+        self.start + self.rows
+    }
+}
+
+/// An immutable block-row lower Cholesky factor.
+#[derive(Debug, Clone, Default)]
+pub struct CholeskyFactor {
+    blocks: Vec<Arc<Block>>,
+    n: usize,
+}
+
+/// `c (m x n) = beta c + alpha a (m x k) b (k x n)` on row-major slices with explicit strides.
+#[allow(clippy::too_many_arguments)]
+fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    (rsa, csa): (isize, isize),
+    b: &[f64],
+    (rsb, csb): (isize, isize),
+    beta: f64,
+    c: &mut [f64],
+    rsc: isize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    // SAFETY: callers pass slices that cover every element addressed by the given dimensions
+    // and strides (checked with debug assertions at the call sites' construction); `c` does not
+    // alias `a` or `b` because it is a distinct `&mut`.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            rsc,
+            1,
+        );
+    }
+}
+
+impl CholeskyFactor {
+    /// The factor of an empty matrix.
+    pub fn empty() -> Self {
+        Self::default()
+    }
+
+    /// Factorises the symmetric positive definite `a` (row-major `n x n`) block by block.
+    pub fn factorize(a: &[f64], n: usize) -> Result<Self> {
+        let mut f = Self::empty();
+        let mut start = 0;
+        while start < n {
+            let k = BLOCK_ROWS.min(n - start);
+            // rows start..start+k, all columns 0..start+k
+            let mut cross = Vec::with_capacity(k * start);
+            let mut diag = Vec::with_capacity(k * k);
+            for r in start..start + k {
+                cross.extend_from_slice(&a[r * n..r * n + start]);
+                diag.extend_from_slice(&a[r * n + start..r * n + start + k]);
+            }
+            f = f.append(&cross, &diag, k)?;
+            start += k;
+        }
+        Ok(f)
+    }
+
+    /// Order of the factored matrix.
+    pub fn len(&self) -> usize {
+        self.n
+    }
+
+    /// Whether the factored matrix is empty.
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// The factor of `[[A, C^T], [C, D]]`, given `cross = C` (row-major `k x n`) and the new
+    /// diagonal block `diag = D` (row-major `k x k`, symmetric).
+    ///
+    /// The new rows are `[C L^-T, chol(D - C L^-T (C L^-T)^T)]`. If the Schur complement is
+    /// not positive definite, growing jitter (up to `1e-4` of its mean diagonal) is added to
+    /// its diagonal; past that, [`CoreError::NotPositiveDefinite`] is returned.
+    pub fn append(&self, cross: &[f64], diag: &[f64], k: usize) -> Result<Self> {
+        let n = self.n;
+        assert_eq!(cross.len(), k * n, "cross block must be k x n");
+        assert_eq!(diag.len(), k * k, "diagonal block must be k x k");
+        let mut blocks = self.blocks.clone();
+        if k == 0 {
+            return Ok(self.clone());
+        }
+        let w = n + k;
+        let mut data = vec![0.0; k * w];
+        for r in 0..k {
+            data[r * w..r * w + n].copy_from_slice(&cross[r * n..(r + 1) * n]);
+        }
+        // rows <- rows L^-T on the first n columns
+        self.solve_rows_strided(&mut data, k, w);
+        // Schur complement S = D - R R^T
+        let mut schur = diag.to_vec();
+        gemm(
+            k,
+            n,
+            k,
+            -1.0,
+            &data,
+            (w as isize, 1),
+            &data,
+            (1, w as isize),
+            1.0,
+            &mut schur,
+            k as isize,
+        );
+        let chol = dense_cholesky(&schur, k)?;
+        for r in 0..k {
+            data[r * w + n..r * w + n + k].copy_from_slice(&chol[r * k..(r + 1) * k]);
+        }
+        blocks.push(Arc::new(Block {
+            start: n,
+            rows: k,
+            data,
+        }));
+        Ok(Self { blocks, n: w })
+    }
+
+    /// In place, every row `x` of the row-major `rows x n` matrix becomes `x L^-T` (that is,
+    /// the solution `v` of `L v = x^T`).
+    pub fn solve_rows(&self, x: &mut [f64], rows: usize) {
+        self.solve_rows_strided(x, rows, self.n);
+    }
+
+    /// As [`Self::solve_rows`] on the first `n` columns of a row-major matrix of row stride `ld`.
+    fn solve_rows_strided(&self, x: &mut [f64], rows: usize, ld: usize) {
+        if rows == 0 {
+            return;
+        }
+        for block in &self.blocks {
+            let (s, b, bw) = (block.start, block.rows, block.width());
+            // x[:, s..s+b] -= x[:, 0..s] * L[s..s+b, 0..s]^T
+            if s > 0 {
+                // the left panel x[:, 0..s] is read while x[:, s..s+b] is written: copy it
+                let mut panel = vec![0.0; rows * s];
+                for r in 0..rows {
+                    panel[r * s..(r + 1) * s].copy_from_slice(&x[r * ld..r * ld + s]);
+                }
+                gemm(
+                    rows,
+                    s,
+                    b,
+                    -1.0,
+                    &panel,
+                    (s as isize, 1),
+                    &block.data,
+                    (1, bw as isize),
+                    1.0,
+                    &mut x[s..],
+                    ld as isize,
+                );
+            }
+            // triangular solve with the diagonal square, row by row of x
+            for r in 0..rows {
+                let row = &mut x[r * ld + s..r * ld + s + b];
+                for i in 0..b {
+                    let li = &block.data[i * bw + s..i * bw + s + i + 1];
+                    let mut v = row[i];
+                    for j in 0..i {
+                        v -= li[j] * row[j];
+                    }
+                    row[i] = v / li[i];
+                }
+            }
+        }
+    }
+
+    /// Solves `L v = b` for one vector, in place.
+    pub fn forward(&self, b: &mut [f64]) {
+        self.solve_rows(b, 1);
+    }
+
+    /// Solves `L v = b` for one vector in place, where `b[..from]` already holds the solution
+    /// and `from` is the start of a block (as after an append).
+    pub fn forward_from(&self, b: &mut [f64], from: usize) {
+        for block in self.blocks.iter().filter(|bl| bl.start >= from) {
+            let (s, rows, bw) = (block.start, block.rows, block.width());
+            for i in 0..rows {
+                let li = &block.data[i * bw..i * bw + s + i + 1];
+                let mut v = b[s + i];
+                for (l, x) in li[..s + i].iter().zip(&b[..s + i]) {
+                    v -= l * x;
+                }
+                b[s + i] = v / li[s + i];
+            }
+        }
+    }
+
+    /// Solves `L^T y = v` for one vector, in place.
+    pub fn backward(&self, v: &mut [f64]) {
+        for block in self.blocks.iter().rev() {
+            let (s, b, bw) = (block.start, block.rows, block.width());
+            for i in (0..b).rev() {
+                let yi = v[s + i] / block.data[i * bw + s + i];
+                v[s + i] = yi;
+                let row = &block.data[i * bw..i * bw + s + i];
+                for (vj, l) in v[..s + i].iter_mut().zip(row) {
+                    *vj -= l * yi;
+                }
+            }
+        }
+    }
+
+    /// Solves `A x = b` in place.
+    pub fn solve(&self, b: &mut [f64]) {
+        self.forward(b);
+        self.backward(b);
+    }
+
+    /// `log det A = 2 sum log L_ii`.
+    pub fn log_determinant(&self) -> f64 {
+        self.blocks
+            .iter()
+            .map(|bl| {
+                (0..bl.rows)
+                    .map(|i| bl.data[i * bl.width() + bl.start + i].ln())
+                    .sum::<f64>()
+            })
+            .sum::<f64>()
+            * 2.0
+    }
+
+    /// The full inverse `A^-1` (row-major `n x n`), for leave-one-out quantities and the
+    /// marginal likelihood's trace terms. `O(n^3)`.
+    pub fn inverse(&self) -> Vec<f64> {
+        let n = self.n;
+        // Row i of X = I L^-T is (L^-1 e_i)^T, column i of L^-1; so
+        // A^-1 = L^-T L^-1 has entries A^-1[i][j] = X_i . X_j, that is X X^T.
+        let mut x = vec![0.0; n * n];
+        for i in 0..n {
+            x[i * n + i] = 1.0;
+        }
+        self.solve_rows(&mut x, n);
+        let mut inv = vec![0.0; n * n];
+        gemm(
+            n,
+            n,
+            n,
+            1.0,
+            &x,
+            (n as isize, 1),
+            &x,
+            (1, n as isize),
+            0.0,
+            &mut inv,
+            n as isize,
+        );
+        inv
+    }
+
+    /// The factor `L` as a dense row-major `n x n` matrix (for tests and diagnostics).
+    pub fn to_dense(&self) -> Vec<f64> {
+        let n = self.n;
+        let mut l = vec![0.0; n * n];
+        for bl in &self.blocks {
+            for r in 0..bl.rows {
+                let w = bl.width();
+                l[(bl.start + r) * n..(bl.start + r) * n + w]
+                    .copy_from_slice(&bl.data[r * w..(r + 1) * w]);
+            }
+        }
+        l
+    }
+}
+
+/// Dense Cholesky of a small symmetric matrix with bounded jitter.
+fn dense_cholesky(a: &[f64], n: usize) -> Result<Vec<f64>> {
+    let mean_diag = (0..n).map(|i| a[i * n + i].abs()).sum::<f64>() / n.max(1) as f64;
+    let scale = if mean_diag > 0.0 { mean_diag } else { 1.0 };
+    let mut jitter = 0.0;
+    loop {
+        if let Some(l) = try_cholesky(a, n, jitter) {
+            return Ok(l);
+        }
+        jitter = if jitter == 0.0 {
+            1e-12 * scale
+        } else {
+            jitter * 10.0
+        };
+        if jitter > MAX_RELATIVE_JITTER * scale {
+            return Err(CoreError::NotPositiveDefinite {
+                jitter: jitter / 10.0,
+            });
+        }
+    }
+}
+
+fn try_cholesky(a: &[f64], n: usize, jitter: f64) -> Option<Vec<f64>> {
+    let mut l = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..=i {
+            let mut s = a[i * n + j];
+            if i == j {
+                s += jitter;
+            }
+            for k in 0..j {
+                s -= l[i * n + k] * l[j * n + k];
+            }
+            if i == j {
+                if !(s > 0.0) || !s.is_finite() {
+                    return None;
+                }
+                l[i * n + i] = s.sqrt();
+            } else {
+                l[i * n + j] = s / l[j * n + j];
+            }
+        }
+    }
+    Some(l)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use proptest::prelude::*;
+
+    fn spd(n: usize, seed: u64) -> Vec<f64> {
+        // B B^T + n I from a deterministic B
+        let b: Vec<f64> = (0..n * n)
+            .map(|i| (((i as u64 + 1) * (seed + 3)) as f64 * 0.618).sin())
+            .collect();
+        let mut a = vec![0.0; n * n];
+        for i in 0..n {
+            for j in 0..n {
+                a[i * n + j] = (0..n).map(|k| b[i * n + k] * b[j * n + k]).sum::<f64>();
+            }
+            a[i * n + i] += n as f64;
+        }
+        a
+    }
+
+    #[test]
+    fn factor_reproduces_the_matrix_and_solves() {
+        let n = 250;
+        let a = spd(n, 1);
+        let f = CholeskyFactor::factorize(&a, n).unwrap();
+        let l = f.to_dense();
+        for i in (0..n).step_by(17) {
+            for j in (0..n).step_by(13) {
+                let v: f64 = (0..n).map(|k| l[i * n + k] * l[j * n + k]).sum();
+                assert_relative_eq!(v, a[i * n + j], epsilon = 1e-9, max_relative = 1e-10);
+            }
+        }
+        let b: Vec<f64> = (0..n).map(|i| (i as f64).cos()).collect();
+        let mut x = b.clone();
+        f.solve(&mut x);
+        for i in 0..n {
+            let ax: f64 = (0..n).map(|k| a[i * n + k] * x[k]).sum();
+            assert_relative_eq!(ax, b[i], epsilon = 1e-9);
+        }
+        let inv = f.inverse();
+        let e: f64 = (0..n).map(|k| a[3 * n + k] * inv[k * n + 3]).sum();
+        assert_relative_eq!(e, 1.0, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn non_positive_definite_is_an_error_not_a_panic() {
+        let a = vec![1.0, 2.0, 2.0, 1.0];
+        assert!(matches!(
+            CholeskyFactor::factorize(&a, 2),
+            Err(CoreError::NotPositiveDefinite { .. })
+        ));
+        let nan = vec![f64::NAN, 0.0, 0.0, 1.0];
+        assert!(CholeskyFactor::factorize(&nan, 2).is_err());
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        #[test]
+        fn appending_agrees_with_a_full_factorisation(n in 1usize..220, split in 0usize..220, seed in 0u64..50) {
+            let split = split.min(n);
+            let a = spd(n, seed);
+            let full = CholeskyFactor::factorize(&a, n).unwrap();
+            let sub: Vec<f64> = (0..split).flat_map(|i| a[i * n..i * n + split].to_vec()).collect();
+            let head = CholeskyFactor::factorize(&sub, split).unwrap();
+            let k = n - split;
+            let cross: Vec<f64> = (split..n).flat_map(|i| a[i * n..i * n + split].to_vec()).collect();
+            let diag: Vec<f64> = (split..n).flat_map(|i| a[i * n + split..i * n + n].to_vec()).collect();
+            let grown = head.append(&cross, &diag, k).unwrap();
+            let (lf, lg) = (full.to_dense(), grown.to_dense());
+            for (x, y) in lf.iter().zip(&lg) {
+                prop_assert!((x - y).abs() <= 1e-9 * x.abs().max(1.0), "{x} vs {y}");
+            }
+            prop_assert!((full.log_determinant() - grown.log_determinant()).abs() < 1e-9 * full.log_determinant().abs().max(1.0));
+        }
+    }
+}

@@ -1,0 +1,550 @@
+//! The exact Gaussian process over configurations: fit, batched prediction of the mean and of
+//! the calibrated standard deviation, analytic gradients, incremental appends and the
+//! hyperparameter search by the log marginal likelihood.
+//!
+//! A [`GpModel`] is an immutable value. [`GpModel::append`] returns a new model that shares the
+//! old Cholesky rows with its predecessor, so a service can keep answering from the old version
+//! while the new one is built, then swap it in.
+
+mod factor;
+mod hyper;
+
+pub use factor::CholeskyFactor;
+pub use hyper::{fit_hyperparameters, log_marginal_likelihood, FitOptions};
+
+use crate::calibration::Calibration;
+use crate::error::{CoreError, Result};
+use crate::kernel::{pull_back, FeatureMatrix, Kernel, KernelKind};
+use crate::robot::Arm;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// Queries per parallel chunk of a batched prediction.
+const CHUNK: usize = 64;
+/// At most this many (most recent) samples are used to compute the calibration.
+const CALIBRATION_SAMPLES: usize = 1500;
+
+/// The four numbers that define a GP(kernel): `amplitude * k_gamma(q, q')`, constant prior
+/// `mean`, and Gaussian observation noise of standard deviation `noise_std`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Hyperparameters {
+    /// Inverse squared length scale of the kernel.
+    pub gamma: f64,
+    /// Signal variance factor.
+    pub amplitude: f64,
+    /// Standard deviation of the observation noise.
+    pub noise_std: f64,
+    /// Constant prior mean of the distance.
+    pub mean: f64,
+}
+
+impl Hyperparameters {
+    /// Checks that gamma, amplitude and noise are finite and positive and the mean is finite.
+    pub fn validate(&self) -> Result<()> {
+        let pos = |x: f64| x.is_finite() && x > 0.0;
+        if !pos(self.gamma) || !pos(self.amplitude) || !pos(self.noise_std) {
+            return Err(CoreError::InvalidHyperparameters(format!(
+                "gamma, amplitude and noise_std must be finite and > 0 (got {}, {}, {})",
+                self.gamma, self.amplitude, self.noise_std
+            )));
+        }
+        if !self.mean.is_finite() {
+            return Err(CoreError::InvalidHyperparameters(
+                "mean must be finite".into(),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Hyperparameters for a model without data: unit amplitude, a length scale of about one
+    /// link (or one radian), zero mean and the given noise.
+    pub fn default_for(kind: KernelKind, arm: &Arm, noise_std: f64) -> Self {
+        let link = arm.reach() / arm.dof() as f64;
+        let gamma = match kind {
+            KernelKind::Fk | KernelKind::FkStacked => 1.0 / (link * link),
+            KernelKind::Gaussian => 0.5,
+        };
+        Self {
+            gamma,
+            amplitude: 1.0,
+            noise_std: if noise_std > 0.0 { noise_std } else { 0.1 },
+            mean: 0.0,
+        }
+    }
+}
+
+/// Batched predictions, one entry per configuration.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Prediction {
+    /// Posterior mean of the distance.
+    pub mean: Vec<f64>,
+    /// Calibrated predictive standard deviation of the true distance.
+    pub std: Vec<f64>,
+    /// The latent posterior standard deviation (the paper's sigma), uncalibrated.
+    pub latent_std: Vec<f64>,
+}
+
+/// One configuration's prediction with gradients with respect to the joint angles.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PointPrediction {
+    /// Posterior mean.
+    pub mean: f64,
+    /// Calibrated predictive standard deviation.
+    pub std: f64,
+    /// Gradient of the mean.
+    pub mean_gradient: Vec<f64>,
+    /// Gradient of the standard deviation.
+    pub std_gradient: Vec<f64>,
+}
+
+impl PointPrediction {
+    /// `mean - z * std`.
+    pub fn lower_bound(&self, z: f64) -> f64 {
+        self.mean - z * self.std
+    }
+
+    /// Gradient of `mean - z * std`.
+    pub fn lower_bound_gradient(&self, z: f64) -> Vec<f64> {
+        self.mean_gradient
+            .iter()
+            .zip(&self.std_gradient)
+            .map(|(m, s)| m - z * s)
+            .collect()
+    }
+}
+
+/// An exact GP regression model of the distance to collision.
+#[derive(Debug, Clone)]
+pub struct GpModel {
+    arm: Arc<Arm>,
+    kernel: Kernel,
+    hyper: Hyperparameters,
+    configurations: Vec<Vec<f64>>,
+    distances: Vec<f64>,
+    features: FeatureMatrix,
+    factor: CholeskyFactor,
+    /// `L^-1 (y - mean)`: unchanged for old rows when samples are appended.
+    whitened: Vec<f64>,
+    /// `A^-1 (y - mean)`.
+    alpha: Vec<f64>,
+    calibration: Calibration,
+}
+
+impl GpModel {
+    /// The prior: no samples, the given hyperparameters, no calibration.
+    pub fn prior(arm: Arc<Arm>, kind: KernelKind, hyper: Hyperparameters) -> Result<Self> {
+        hyper.validate()?;
+        let features = FeatureMatrix::new(kind, &arm, &[]);
+        Ok(Self {
+            kernel: Kernel {
+                kind,
+                gamma: hyper.gamma,
+                amplitude: hyper.amplitude,
+            },
+            arm,
+            hyper,
+            configurations: vec![],
+            distances: vec![],
+            features,
+            factor: CholeskyFactor::empty(),
+            whitened: vec![],
+            alpha: vec![],
+            calibration: Calibration::identity(),
+        })
+    }
+
+    /// Fits the posterior with the given hyperparameters and calibrates its standard deviation
+    /// by leave-one-out residuals (see [`crate::calibration`]).
+    pub fn fit(
+        arm: Arc<Arm>,
+        kind: KernelKind,
+        hyper: Hyperparameters,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+    ) -> Result<Self> {
+        let model = Self::prior(arm, kind, hyper)?.append(configurations, distances, None)?;
+        let calibration = model.leave_one_out_calibration()?;
+        Ok(model.with_calibration(calibration))
+    }
+
+    /// Fits the hyperparameters by the log marginal likelihood, then the posterior.
+    pub fn fit_auto(
+        arm: Arc<Arm>,
+        kind: KernelKind,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        options: &FitOptions,
+    ) -> Result<Self> {
+        let hyper = fit_hyperparameters(&arm, kind, &configurations, &distances, options)?;
+        Self::fit(arm, kind, hyper, configurations, distances)
+    }
+
+    /// The same posterior with another calibration (used when a stored model is rebuilt).
+    pub fn with_calibration(mut self, calibration: Calibration) -> Self {
+        self.calibration = calibration;
+        self
+    }
+
+    /// A new model with `configurations` and `distances` appended, the hyperparameters and
+    /// calibration unchanged. The Cholesky factor grows in `O(N^2 k)`; when `max_samples` is
+    /// exceeded the oldest samples are dropped and the factor is rebuilt from the rest.
+    pub fn append(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        max_samples: Option<usize>,
+    ) -> Result<Self> {
+        self.check_samples(&configurations, &distances)?;
+        let total = self.len() + configurations.len();
+        if let Some(max) = max_samples.filter(|&m| total > m) {
+            let mut qs = self.configurations.clone();
+            let mut ys = self.distances.clone();
+            qs.extend(configurations);
+            ys.extend(distances);
+            let drop = total - max;
+            let base = Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?;
+            let fresh = base.append(qs.split_off(drop), ys.split_off(drop), None)?;
+            return Ok(fresh.with_calibration(self.calibration.clone()));
+        }
+        let (n, k) = (self.len(), configurations.len());
+        let new_features = FeatureMatrix::new(self.kernel.kind, &self.arm, &configurations);
+        let mut cross = vec![0.0; k * n];
+        let mut diag = vec![0.0; k * k];
+        let noise = self.hyper.noise_std * self.hyper.noise_std;
+        let kernel = self.kernel;
+        diag.par_chunks_mut(k.max(1))
+            .enumerate()
+            .for_each(|(r, drow)| {
+                kernel.row(&new_features, &new_features.row(r), drow);
+                drow[r] += noise;
+            });
+        if n > 0 {
+            cross.par_chunks_mut(n).enumerate().for_each(|(r, crow)| {
+                kernel.row(&self.features, &new_features.row(r), crow);
+            });
+        }
+        let factor = if k == 0 {
+            self.factor.clone()
+        } else if n == 0 {
+            CholeskyFactor::factorize(&diag, k)?
+        } else {
+            // new rows in blocks so that large uploads stay cache friendly
+            let mut f = self.factor.clone();
+            let mut start = 0;
+            while start < k {
+                let b = factor::BLOCK_ROWS.min(k - start);
+                let width = f.len();
+                let mut c = Vec::with_capacity(b * width);
+                for r in start..start + b {
+                    c.extend_from_slice(&cross[r * n..(r + 1) * n]);
+                    c.extend_from_slice(&diag[r * k..r * k + start]);
+                }
+                let d: Vec<f64> = (start..start + b)
+                    .flat_map(|r| diag[r * k + start..r * k + start + b].to_vec())
+                    .collect();
+                f = f.append(&c, &d, b)?;
+                start += b;
+            }
+            f
+        };
+        let mut features = self.features.clone();
+        features.extend(self.kernel.kind, &self.arm, &configurations);
+        let mut qs = self.configurations.clone();
+        qs.extend(configurations);
+        let mut ys = self.distances.clone();
+        ys.extend(&distances);
+        // whitened targets: old entries unchanged, new ones by forward substitution
+        let mut whitened = self.whitened.clone();
+        whitened.extend(distances.iter().map(|y| y - self.hyper.mean));
+        solve_tail(&factor, &mut whitened, n);
+        let mut alpha = whitened.clone();
+        factor.backward(&mut alpha);
+        Ok(Self {
+            arm: self.arm.clone(),
+            kernel: self.kernel,
+            hyper: self.hyper,
+            configurations: qs,
+            distances: ys,
+            features,
+            factor,
+            whitened,
+            alpha,
+            calibration: self.calibration.clone(),
+        })
+    }
+
+    fn check_samples(&self, configurations: &[Vec<f64>], distances: &[f64]) -> Result<()> {
+        if configurations.len() != distances.len() {
+            return Err(CoreError::InvalidTrainingData(format!(
+                "{} configurations but {} distances",
+                configurations.len(),
+                distances.len()
+            )));
+        }
+        for (i, q) in configurations.iter().enumerate() {
+            self.arm
+                .check_configuration(q)
+                .map_err(|e| CoreError::InvalidTrainingData(format!("configuration {i}: {e}")))?;
+        }
+        if let Some(i) = distances.iter().position(|d| !d.is_finite()) {
+            return Err(CoreError::InvalidTrainingData(format!(
+                "distance {i} is not a finite number"
+            )));
+        }
+        Ok(())
+    }
+
+    /// The calibration from closed-form leave-one-out residuals on the most recent samples.
+    fn leave_one_out_calibration(&self) -> Result<Calibration> {
+        let n = self.len();
+        if n < 10 {
+            return Ok(Calibration::identity());
+        }
+        let sub = if n > CALIBRATION_SAMPLES {
+            let skip = n - CALIBRATION_SAMPLES;
+            Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?.append(
+                self.configurations[skip..].to_vec(),
+                self.distances[skip..].to_vec(),
+                None,
+            )?
+        } else {
+            self.clone()
+        };
+        let m = sub.len();
+        let inv = sub.factor.inverse();
+        let mut loo_means = Vec::with_capacity(m);
+        let mut standardized = Vec::with_capacity(m);
+        for i in 0..m {
+            let p = inv[i * m + i];
+            let residual = sub.alpha[i] / p;
+            loo_means.push(sub.distances[i] - residual);
+            standardized.push(residual * p.sqrt());
+        }
+        Ok(Calibration::from_leave_one_out(&loo_means, &standardized))
+    }
+
+    /// The arm the model is defined over.
+    pub fn arm(&self) -> &Arc<Arm> {
+        &self.arm
+    }
+
+    /// The kernel kind.
+    pub fn kernel_kind(&self) -> KernelKind {
+        self.kernel.kind
+    }
+
+    /// The hyperparameters in use.
+    pub fn hyperparameters(&self) -> Hyperparameters {
+        self.hyper
+    }
+
+    /// The calibration of the standard deviation.
+    pub fn calibration(&self) -> &Calibration {
+        &self.calibration
+    }
+
+    /// Training-set size.
+    pub fn len(&self) -> usize {
+        self.distances.len()
+    }
+
+    /// Whether the model has no samples.
+    pub fn is_empty(&self) -> bool {
+        self.distances.is_empty()
+    }
+
+    /// The training configurations, oldest first.
+    pub fn configurations(&self) -> &[Vec<f64>] {
+        &self.configurations
+    }
+
+    /// The training distances, oldest first.
+    pub fn distances(&self) -> &[f64] {
+        &self.distances
+    }
+
+    /// The log marginal likelihood of the training data under the hyperparameters.
+    pub fn log_marginal_likelihood(&self) -> f64 {
+        let n = self.len() as f64;
+        -0.5 * self.whitened.iter().map(|w| w * w).sum::<f64>()
+            - 0.5 * self.factor.log_determinant()
+            - 0.5 * n * (2.0 * std::f64::consts::PI).ln()
+    }
+
+    /// Checks every configuration of a batch.
+    pub fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
+        for (i, q) in configurations.iter().enumerate() {
+            self.arm
+                .check_configuration(q)
+                .map_err(|e| CoreError::InvalidConfiguration(format!("configuration {i}: {e}")))?;
+        }
+        Ok(())
+    }
+
+    /// Posterior means of a batch (parallel over chunks).
+    pub fn predict_mean(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
+        let mut out = vec![0.0; configurations.len()];
+        out.par_chunks_mut(CHUNK)
+            .zip(configurations.par_chunks(CHUNK))
+            .for_each(|(o, qs)| self.mean_chunk(qs, o));
+        out
+    }
+
+    /// Posterior means of a batch on the calling thread only.
+    pub fn predict_mean_serial(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
+        let mut out = vec![0.0; configurations.len()];
+        for (o, qs) in out.chunks_mut(CHUNK).zip(configurations.chunks(CHUNK)) {
+            self.mean_chunk(qs, o);
+        }
+        out
+    }
+
+    fn mean_chunk(&self, qs: &[Vec<f64>], out: &mut [f64]) {
+        let n = self.len();
+        let mut row = vec![0.0; n];
+        let mut f = vec![0.0; self.features.dim()];
+        for (o, q) in out.iter_mut().zip(qs) {
+            self.kernel.kind.features_into(&self.arm, q, &mut f);
+            self.kernel.row(&self.features, &f, &mut row);
+            *o = self.hyper.mean + dot(&row, &self.alpha);
+        }
+    }
+
+    /// Means and calibrated standard deviations of a batch (parallel over chunks).
+    pub fn predict(&self, configurations: &[Vec<f64>]) -> Prediction {
+        let b = configurations.len();
+        let mut mean = vec![0.0; b];
+        let mut std = vec![0.0; b];
+        let mut latent = vec![0.0; b];
+        mean.par_chunks_mut(CHUNK)
+            .zip(std.par_chunks_mut(CHUNK))
+            .zip(latent.par_chunks_mut(CHUNK))
+            .zip(configurations.par_chunks(CHUNK))
+            .for_each(|(((m, s), l), qs)| self.predict_chunk(qs, m, s, l));
+        Prediction {
+            mean,
+            std,
+            latent_std: latent,
+        }
+    }
+
+    /// As [`Self::predict`], on the calling thread only.
+    pub fn predict_serial(&self, configurations: &[Vec<f64>]) -> Prediction {
+        let b = configurations.len();
+        let (mut mean, mut std, mut latent) = (vec![0.0; b], vec![0.0; b], vec![0.0; b]);
+        for (((m, s), l), qs) in mean
+            .chunks_mut(CHUNK)
+            .zip(std.chunks_mut(CHUNK))
+            .zip(latent.chunks_mut(CHUNK))
+            .zip(configurations.chunks(CHUNK))
+        {
+            self.predict_chunk(qs, m, s, l);
+        }
+        Prediction {
+            mean,
+            std,
+            latent_std: latent,
+        }
+    }
+
+    fn predict_chunk(
+        &self,
+        qs: &[Vec<f64>],
+        mean: &mut [f64],
+        std: &mut [f64],
+        latent: &mut [f64],
+    ) {
+        let n = self.len();
+        let dim = self.features.dim();
+        let mut rows = vec![0.0; qs.len() * n];
+        let mut f = vec![0.0; dim];
+        for (r, q) in qs.iter().enumerate() {
+            self.kernel.kind.features_into(&self.arm, q, &mut f);
+            let row = &mut rows[r * n..(r + 1) * n];
+            self.kernel.row(&self.features, &f, row);
+            mean[r] = self.hyper.mean + dot(row, &self.alpha);
+        }
+        self.factor.solve_rows(&mut rows, qs.len());
+        let prior = self.kernel.diagonal(dim);
+        let noise = self.hyper.noise_std * self.hyper.noise_std;
+        for r in 0..qs.len() {
+            let v = &rows[r * n..(r + 1) * n];
+            let var = (prior - dot(v, v)).max(0.0);
+            latent[r] = var.sqrt();
+            std[r] = self.calibration.scale(mean[r]).0 * (var + noise).sqrt();
+        }
+    }
+
+    /// Mean, calibrated standard deviation and their gradients at one configuration.
+    pub fn predict_point(&self, q: &[f64]) -> PointPrediction {
+        let n = self.len();
+        let kind = self.kernel.kind;
+        let dim = self.features.dim();
+        let dof = self.arm.dof();
+        let f = kind.features(&self.arm, q);
+        let jac = kind.feature_jacobian(&self.arm, q);
+        let mut row = vec![0.0; n];
+        self.kernel.row(&self.features, &f, &mut row);
+        let mean = self.hyper.mean + dot(&row, &self.alpha);
+        let mut fg = vec![0.0; dim];
+        self.kernel
+            .weighted_feature_gradient(&self.features, &f, &self.alpha, &mut fg);
+        let mean_gradient = pull_back(&fg, &jac, dof);
+        // variance: k** - k*^T A^-1 k*, gradient -2 sum_i u_i dk_i/dq with u = A^-1 k*
+        let mut v = row.clone();
+        self.factor.forward(&mut v);
+        let latent_var = (self.kernel.diagonal(dim) - dot(&v, &v)).max(0.0);
+        let mut u = v;
+        self.factor.backward(&mut u);
+        self.kernel
+            .weighted_feature_gradient(&self.features, &f, &u, &mut fg);
+        let var_gradient: Vec<f64> = pull_back(&fg, &jac, dof).iter().map(|g| -2.0 * g).collect();
+        let noise = self.hyper.noise_std * self.hyper.noise_std;
+        let base = (latent_var + noise).sqrt();
+        let (c, dc) = self.calibration.scale(mean);
+        let std_gradient = mean_gradient
+            .iter()
+            .zip(&var_gradient)
+            .map(|(gm, gv)| dc * gm * base + c * gv / (2.0 * base))
+            .collect();
+        PointPrediction {
+            mean,
+            std: c * base,
+            mean_gradient,
+            std_gradient,
+        }
+    }
+
+    /// Gradients of the mean for a batch (parallel).
+    pub fn mean_gradients(&self, configurations: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        configurations
+            .par_iter()
+            .map(|q| {
+                let f = self.kernel.kind.features(&self.arm, q);
+                let mut fg = vec![0.0; f.len()];
+                self.kernel
+                    .weighted_feature_gradient(&self.features, &f, &self.alpha, &mut fg);
+                pull_back(
+                    &fg,
+                    &self.kernel.kind.feature_jacobian(&self.arm, q),
+                    self.arm.dof(),
+                )
+            })
+            .collect()
+    }
+}
+
+/// Forward substitution for entries `from..` of `x = L^-1 b`; entries `..from` already hold
+/// the solution, which appending rows below them does not change.
+fn solve_tail(factor: &CholeskyFactor, x: &mut [f64], from: usize) {
+    factor.forward_from(x, from);
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,424 @@
+//! Covariance kernels between configurations: the paper's forward-kinematics kernel `fk`, the
+//! stacked variant `fk_stacked`, and the `gaussian` kernel on joint angles.
+//!
+//! A kernel works on *features*: for the FK kernels the stacked control points
+//! `[x_0, y_0, ..., x_{M-1}, y_{M-1}]` of a configuration, for the Gaussian kernel the joint
+//! angles themselves. Training features are kept column-wise ([`FeatureMatrix`]) so that the
+//! kernel row of one query against all samples is a vectorisable loop.
+//!
+//! With `s_m = |FK_m(q) - FK_m(q')|^2` and `S = sum_m s_m`:
+//! - `fk`:         `a * sum_m (1 + gamma/2 s_m)^-2`
+//! - `fk_stacked`: `a * (1 + gamma/2 S)^-2`
+//! - `gaussian`:   `a * exp(-gamma |q - q'|^2)`
+
+use crate::robot::Arm;
+use serde::{Deserialize, Serialize};
+
+/// Which kernel a model uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum KernelKind {
+    /// The paper's kernel: a sum over control points of rational-quadratic terms.
+    #[default]
+    Fk,
+    /// One rational-quadratic kernel over the whole stacked control-point vector.
+    FkStacked,
+    /// A Gaussian (squared-exponential) kernel on the joint angles.
+    Gaussian,
+}
+
+impl KernelKind {
+    /// The name used in the API and the store.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            KernelKind::Fk => "fk",
+            KernelKind::FkStacked => "fk_stacked",
+            KernelKind::Gaussian => "gaussian",
+        }
+    }
+
+    /// Length of the feature vector of one configuration of `arm`.
+    pub fn feature_dim(self, arm: &Arm) -> usize {
+        match self {
+            KernelKind::Fk | KernelKind::FkStacked => 2 * arm.dof(),
+            KernelKind::Gaussian => arm.dof(),
+        }
+    }
+
+    /// Writes the features of `q` into `out` (length [`Self::feature_dim`]).
+    pub fn features_into(self, arm: &Arm, q: &[f64], out: &mut [f64]) {
+        match self {
+            KernelKind::Fk | KernelKind::FkStacked => arm.control_points_into(q, out),
+            KernelKind::Gaussian => out.copy_from_slice(q),
+        }
+    }
+
+    /// The features of `q`.
+    pub fn features(self, arm: &Arm, q: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.feature_dim(arm)];
+        self.features_into(arm, q, &mut out);
+        out
+    }
+
+    /// Jacobian of the features with respect to `q`, row-major `feature_dim x dof`.
+    pub fn feature_jacobian(self, arm: &Arm, q: &[f64]) -> Vec<f64> {
+        match self {
+            KernelKind::Fk | KernelKind::FkStacked => arm.control_point_jacobian(q),
+            KernelKind::Gaussian => {
+                let n = arm.dof();
+                let mut eye = vec![0.0; n * n];
+                for i in 0..n {
+                    eye[i * n + i] = 1.0;
+                }
+                eye
+            }
+        }
+    }
+}
+
+/// Features of many configurations, stored column-wise: `column(d)[i]` is feature `d` of
+/// sample `i`.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct FeatureMatrix {
+    dim: usize,
+    len: usize,
+    columns: Vec<Vec<f64>>,
+}
+
+impl FeatureMatrix {
+    /// The features of `configurations` under `kind`.
+    pub fn new(kind: KernelKind, arm: &Arm, configurations: &[Vec<f64>]) -> Self {
+        let dim = kind.feature_dim(arm);
+        let mut m = Self {
+            dim,
+            len: 0,
+            columns: vec![Vec::with_capacity(configurations.len()); dim],
+        };
+        m.extend(kind, arm, configurations);
+        m
+    }
+
+    /// Appends the features of more configurations.
+    pub fn extend(&mut self, kind: KernelKind, arm: &Arm, configurations: &[Vec<f64>]) {
+        let mut f = vec![0.0; self.dim];
+        for q in configurations {
+            kind.features_into(arm, q, &mut f);
+            for (col, x) in self.columns.iter_mut().zip(&f) {
+                col.push(*x);
+            }
+        }
+        self.len += configurations.len();
+    }
+
+    /// A copy without the first `k` samples.
+    pub fn drop_front(&self, k: usize) -> Self {
+        let k = k.min(self.len);
+        Self {
+            dim: self.dim,
+            len: self.len - k,
+            columns: self.columns.iter().map(|c| c[k..].to_vec()).collect(),
+        }
+    }
+
+    /// Number of samples.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    /// Whether there are no samples.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Feature dimension.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Feature `d` of every sample.
+    pub fn column(&self, d: usize) -> &[f64] {
+        &self.columns[d]
+    }
+
+    /// The features of sample `i`.
+    pub fn row(&self, i: usize) -> Vec<f64> {
+        self.columns.iter().map(|c| c[i]).collect()
+    }
+}
+
+/// A kernel with its shape parameter `gamma` and amplitude `a`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kernel {
+    /// Which kernel.
+    pub kind: KernelKind,
+    /// Inverse squared length scale.
+    pub gamma: f64,
+    /// Signal variance factor.
+    pub amplitude: f64,
+}
+
+impl Kernel {
+    /// Number of features that form one FK term (a control point: 2), or the whole vector.
+    fn group(&self, dim: usize) -> usize {
+        match self.kind {
+            KernelKind::Fk => 2,
+            KernelKind::FkStacked | KernelKind::Gaussian => dim,
+        }
+    }
+
+    /// `k(q, q)`, the same for every configuration (all three kernels are stationary in their
+    /// features).
+    pub fn diagonal(&self, dim: usize) -> f64 {
+        match self.kind {
+            KernelKind::Fk => self.amplitude * (dim / 2) as f64,
+            KernelKind::FkStacked | KernelKind::Gaussian => self.amplitude,
+        }
+    }
+
+    /// The kernel between two feature vectors.
+    pub fn value(&self, a: &[f64], b: &[f64]) -> f64 {
+        let g = self.group(a.len());
+        let c = self.gamma / 2.0;
+        let sum: f64 = a
+            .chunks(g)
+            .zip(b.chunks(g))
+            .map(|(x, y)| {
+                let s: f64 = x.iter().zip(y).map(|(u, v)| (u - v) * (u - v)).sum();
+                match self.kind {
+                    KernelKind::Gaussian => (-self.gamma * s).exp(),
+                    _ => {
+                        let r = 1.0 / (1.0 + c * s);
+                        r * r
+                    }
+                }
+            })
+            .sum();
+        self.amplitude * sum
+    }
+
+    /// `out[i] = k(f, sample i)` for every sample of `train`.
+    pub fn row(&self, train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
+        let n = train.len();
+        let out = &mut out[..n];
+        let c = self.gamma / 2.0;
+        match self.kind {
+            KernelKind::Fk => {
+                out.fill(0.0);
+                for m in 0..f.len() / 2 {
+                    let (xs, ys) = (train.column(2 * m), train.column(2 * m + 1));
+                    let (qx, qy) = (f[2 * m], f[2 * m + 1]);
+                    for ((o, x), y) in out.iter_mut().zip(xs).zip(ys) {
+                        let (dx, dy) = (x - qx, y - qy);
+                        let r = 1.0 / (1.0 + c * (dx * dx + dy * dy));
+                        *o += r * r;
+                    }
+                }
+                out.iter_mut().for_each(|o| *o *= self.amplitude);
+            }
+            KernelKind::FkStacked | KernelKind::Gaussian => {
+                squared_distances(train, f, out);
+                let a = self.amplitude;
+                if self.kind == KernelKind::Gaussian {
+                    out.iter_mut()
+                        .for_each(|s| *s = a * (-self.gamma * *s).exp());
+                } else {
+                    out.iter_mut().for_each(|s| {
+                        let r = 1.0 / (1.0 + c * *s);
+                        *s = a * r * r
+                    });
+                }
+            }
+        }
+    }
+
+    /// `sum_i w_i * d k(f, sample i) / d f`, written into `out` (length `f.len()`).
+    pub fn weighted_feature_gradient(
+        &self,
+        train: &FeatureMatrix,
+        f: &[f64],
+        weights: &[f64],
+        out: &mut [f64],
+    ) {
+        let n = train.len();
+        let c = self.gamma / 2.0;
+        out.fill(0.0);
+        match self.kind {
+            KernelKind::Fk => {
+                // d/dq_m (1 + c s_m)^-2 = -4 c (q_m - x_m) (1 + c s_m)^-3
+                for m in 0..f.len() / 2 {
+                    let (xs, ys) = (train.column(2 * m), train.column(2 * m + 1));
+                    let (qx, qy) = (f[2 * m], f[2 * m + 1]);
+                    let (mut gx, mut gy) = (0.0, 0.0);
+                    for i in 0..n {
+                        let (dx, dy) = (qx - xs[i], qy - ys[i]);
+                        let r = 1.0 / (1.0 + c * (dx * dx + dy * dy));
+                        let w = weights[i] * r * r * r;
+                        gx += w * dx;
+                        gy += w * dy;
+                    }
+                    out[2 * m] = -4.0 * c * self.amplitude * gx;
+                    out[2 * m + 1] = -4.0 * c * self.amplitude * gy;
+                }
+            }
+            KernelKind::FkStacked | KernelKind::Gaussian => {
+                let mut s = vec![0.0; n];
+                squared_distances(train, f, &mut s);
+                // per-sample factor: dk/ds
+                let factor: Vec<f64> = s
+                    .iter()
+                    .zip(weights)
+                    .map(|(&s, &w)| match self.kind {
+                        KernelKind::Gaussian => -self.gamma * (-self.gamma * s).exp() * w,
+                        _ => {
+                            let r = 1.0 / (1.0 + c * s);
+                            -2.0 * c * r * r * r * w
+                        }
+                    })
+                    .collect();
+                for (d, o) in out.iter_mut().enumerate() {
+                    let col = train.column(d);
+                    let q = f[d];
+                    let g: f64 = factor.iter().zip(col).map(|(w, x)| w * (q - x)).sum();
+                    *o = 2.0 * self.amplitude * g;
+                }
+            }
+        }
+    }
+
+    /// `d k(a, b) / d gamma` for two feature vectors (used by the marginal likelihood).
+    pub fn gamma_derivative(&self, a: &[f64], b: &[f64]) -> f64 {
+        let g = self.group(a.len());
+        let c = self.gamma / 2.0;
+        let sum: f64 = a
+            .chunks(g)
+            .zip(b.chunks(g))
+            .map(|(x, y)| {
+                let s: f64 = x.iter().zip(y).map(|(u, v)| (u - v) * (u - v)).sum();
+                match self.kind {
+                    KernelKind::Gaussian => -s * (-self.gamma * s).exp(),
+                    _ => {
+                        let r = 1.0 / (1.0 + c * s);
+                        -s * r * r * r
+                    }
+                }
+            })
+            .sum();
+        self.amplitude * sum
+    }
+}
+
+/// `out[i] = |f - sample i|^2` over all features.
+fn squared_distances(train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
+    out.fill(0.0);
+    for (d, &q) in f.iter().enumerate() {
+        for (o, x) in out.iter_mut().zip(train.column(d)) {
+            let t = x - q;
+            *o += t * t;
+        }
+    }
+}
+
+/// Chain rule: the gradient with respect to `q` from the gradient with respect to the features
+/// and the feature Jacobian (row-major `feature_dim x dof`).
+pub fn pull_back(feature_gradient: &[f64], jacobian: &[f64], dof: usize) -> Vec<f64> {
+    let mut g = vec![0.0; dof];
+    for (r, fg) in feature_gradient.iter().enumerate() {
+        for (j, gj) in g.iter_mut().enumerate() {
+            *gj += fg * jacobian[r * dof + j];
+        }
+    }
+    g
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    fn arm() -> Arm {
+        Arm::uniform(4, 1.0, 0.2).unwrap()
+    }
+
+    const KINDS: [KernelKind; 3] = [KernelKind::Fk, KernelKind::FkStacked, KernelKind::Gaussian];
+
+    #[test]
+    fn fk_kernel_matches_the_papers_formula() {
+        let arm = arm();
+        let (q, p) = ([0.1, 0.2, -0.3, 0.4], [0.5, -0.2, 0.1, 0.0]);
+        let (fq, fp) = (arm.control_points(&q), arm.control_points(&p));
+        let k = Kernel {
+            kind: KernelKind::Fk,
+            gamma: 0.7,
+            amplitude: 1.3,
+        };
+        let mut expected = 0.0;
+        for m in 0..4 {
+            let s = (fq[2 * m] - fp[2 * m]).powi(2) + (fq[2 * m + 1] - fp[2 * m + 1]).powi(2);
+            expected += (1.0 + 0.35 * s).powi(-2);
+        }
+        assert_relative_eq!(k.value(&fq, &fp), 1.3 * expected, epsilon = 1e-12);
+        assert_relative_eq!(k.value(&fq, &fq), k.diagonal(8), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn row_agrees_with_value_and_gradients_with_differences() {
+        let arm = arm();
+        let train: Vec<Vec<f64>> = (0..9)
+            .map(|i| {
+                (0..4)
+                    .map(|j| ((i * 7 + j * 3) as f64).sin() * 2.0)
+                    .collect()
+            })
+            .collect();
+        let q = [0.3, -0.7, 1.1, 0.2];
+        let weights: Vec<f64> = (0..9).map(|i| (i as f64 * 0.37).cos()).collect();
+        for kind in KINDS {
+            let k = Kernel {
+                kind,
+                gamma: 0.45,
+                amplitude: 0.8,
+            };
+            let fm = FeatureMatrix::new(kind, &arm, &train);
+            let f = kind.features(&arm, &q);
+            let mut row = vec![0.0; 9];
+            k.row(&fm, &f, &mut row);
+            for (i, t) in train.iter().enumerate() {
+                assert_relative_eq!(
+                    row[i],
+                    k.value(&f, &kind.features(&arm, t)),
+                    epsilon = 1e-12
+                );
+            }
+            let mut fg = vec![0.0; f.len()];
+            k.weighted_feature_gradient(&fm, &f, &weights, &mut fg);
+            let g = pull_back(&fg, &kind.feature_jacobian(&arm, &q), 4);
+            let weighted = |q: &[f64]| {
+                let mut r = vec![0.0; 9];
+                k.row(&fm, &kind.features(&arm, q), &mut r);
+                r.iter().zip(&weights).map(|(a, b)| a * b).sum::<f64>()
+            };
+            let h = 1e-6;
+            for j in 0..4 {
+                let (mut qp, mut qm) = (q, q);
+                qp[j] += h;
+                qm[j] -= h;
+                let fd = (weighted(&qp) - weighted(&qm)) / (2.0 * h);
+                assert_relative_eq!(g[j], fd, epsilon = 1e-6, max_relative = 1e-5);
+            }
+            let (a, b) = (
+                kind.features(&arm, &train[0]),
+                kind.features(&arm, &train[1]),
+            );
+            let kp = Kernel {
+                gamma: 0.45 + h,
+                ..k
+            };
+            let km = Kernel {
+                gamma: 0.45 - h,
+                ..k
+            };
+            let fd = (kp.value(&a, &b) - km.value(&a, &b)) / (2.0 * h);
+            assert_relative_eq!(k.gamma_derivative(&a, &b), fd, epsilon = 1e-7);
+        }
+    }
+}

@@ -1,0 +1,42 @@
+//! The `clearance` command: `serve` runs the service, `plan` plans a path through a running
+//! service, `bench` runs the paper's experiments.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "clearance",
+    version,
+    about = "Distance to collision with calibrated confidence"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the HTTP service.
+    Serve(clearance::server::ServeArgs),
+    /// Plan a path with a running service as the distance model.
+    Plan(clearance::planning::cli::PlanArgs),
+    /// Run the paper's experiments and the benchmarks.
+    Bench(clearance::bench::BenchArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Serve(args) => clearance::server::run(args),
+        Command::Plan(args) => clearance::planning::cli::run(args),
+        Command::Bench(args) => clearance::bench::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("clearance: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
