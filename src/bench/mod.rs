@@ -1,10 +1,41 @@
-//! The paper's experiments as commands (placeholder until the benchmarks land).
+//! The paper's experiments and the project's measurements as commands (`clearance bench ...`).
+
+pub mod accuracy;
+pub mod cspace;
+pub mod planning;
+pub mod protocol;
+pub mod scaling;
+
+/// A boxed error for the command-line entry points.
+pub type BenchError = Box<dyn std::error::Error + Send + Sync>;
 
 /// Flags of `clearance bench`.
 #[derive(Debug, Clone, clap::Args)]
-pub struct BenchArgs {}
+pub struct BenchArgs {
+    /// Which experiment.
+    #[command(subcommand)]
+    pub command: BenchCommand,
+}
+
+/// The experiments.
+#[derive(Debug, Clone, clap::Subcommand)]
+pub enum BenchCommand {
+    /// The paper's accuracy and timing table (Table I, Fig. 4) and the coverage of the bounds.
+    Accuracy(accuracy::AccuracyArgs),
+    /// How query and training cost grow with obstacles and with samples.
+    Scaling(scaling::ScalingArgs),
+    /// The C-space pictures of a 2-DOF arm (Figs. 1b and 3).
+    Cspace(cspace::CspaceArgs),
+    /// Path optimisation (Tables II and III) and the narrow passage (Fig. 5).
+    Planning(planning::PlanningArgs),
+}
 
 /// Runs an experiment.
-pub fn run(_args: BenchArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    Err("not implemented yet".into())
+pub fn run(args: BenchArgs) -> Result<(), BenchError> {
+    match args.command {
+        BenchCommand::Accuracy(a) => accuracy::run(a),
+        BenchCommand::Scaling(a) => scaling::run(a),
+        BenchCommand::Cspace(a) => cspace::run(a),
+        BenchCommand::Planning(a) => planning::run(a),
+    }
 }

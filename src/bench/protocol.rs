@@ -1,0 +1,1 @@
+//! The paper's accuracy protocol on one environment (being built).
