@@ -175,6 +175,13 @@ impl CholeskyFactor {
         if rows == 0 {
             return;
         }
+        if rows < SMALL_BATCH {
+            // a product with a handful of rows is not worth packing L: substitute directly
+            for r in 0..rows {
+                self.forward_from(&mut x[r * ld..r * ld + self.n], 0);
+            }
+            return;
+        }
         for block in &self.blocks {
             let (s, b, bw) = (block.start, block.rows, block.width());
             // x[:, s..s+b] -= x[:, 0..s] * L[s..s+b, 0..s]^T
@@ -198,24 +205,13 @@ impl CholeskyFactor {
                     ld as isize,
                 );
             }
-            // triangular solve with the diagonal square, row by row of x
-            for r in 0..rows {
-                let row = &mut x[r * ld + s..r * ld + s + b];
-                for i in 0..b {
-                    let li = &block.data[i * bw + s..i * bw + s + i + 1];
-                    let mut v = row[i];
-                    for j in 0..i {
-                        v -= li[j] * row[j];
-                    }
-                    row[i] = v / li[i];
-                }
-            }
+            solve_diagonal_block(block, x, rows, ld);
         }
     }
 
     /// Solves `L v = b` for one vector, in place.
     pub fn forward(&self, b: &mut [f64]) {
-        self.solve_rows(b, 1);
+        self.forward_from(b, 0);
     }
 
     /// Solves `L v = b` for one vector in place, where `b[..from]` already holds the solution
@@ -225,10 +221,7 @@ impl CholeskyFactor {
             let (s, rows, bw) = (block.start, block.rows, block.width());
             for i in 0..rows {
                 let li = &block.data[i * bw..i * bw + s + i + 1];
-                let mut v = b[s + i];
-                for (l, x) in li[..s + i].iter().zip(&b[..s + i]) {
-                    v -= l * x;
-                }
+                let v = b[s + i] - dot(&li[..s + i], &b[..s + i]);
                 b[s + i] = v / li[s + i];
             }
         }
@@ -309,6 +302,58 @@ impl CholeskyFactor {
         }
         l
     }
+}
+
+/// Below this many right-hand sides, [`CholeskyFactor::solve_rows`] substitutes row by row
+/// instead of calling the matrix product.
+const SMALL_BATCH: usize = 4;
+
+/// Rows of `x` (row stride `ld`) times the inverse transpose of `block`'s diagonal square, on
+/// the block's columns. The rows are transposed into a column-major scratch so that the inner
+/// loop is a vectorisable update across all rows at once.
+fn solve_diagonal_block(block: &Block, x: &mut [f64], rows: usize, ld: usize) {
+    let (s, b, bw) = (block.start, block.rows, block.width());
+    let mut cols = vec![0.0; b * rows];
+    for r in 0..rows {
+        for i in 0..b {
+            cols[i * rows + r] = x[r * ld + s + i];
+        }
+    }
+    for i in 0..b {
+        let li = &block.data[i * bw + s..i * bw + s + i + 1];
+        let (done, rest) = cols.split_at_mut(i * rows);
+        let target = &mut rest[..rows];
+        for (j, &l) in li[..i].iter().enumerate() {
+            let src = &done[j * rows..(j + 1) * rows];
+            for (t, v) in target.iter_mut().zip(src) {
+                *t -= l * v;
+            }
+        }
+        let inv = 1.0 / li[i];
+        target.iter_mut().for_each(|t| *t *= inv);
+    }
+    for r in 0..rows {
+        for i in 0..b {
+            x[r * ld + s + i] = cols[i * rows + r];
+        }
+    }
+}
+
+/// A dot product with independent partial sums, so that it vectorises.
+pub fn dot(a: &[f64], b: &[f64]) -> f64 {
+    const LANES: usize = 8;
+    let n = a.len().min(b.len());
+    let (a, b) = (&a[..n], &b[..n]);
+    let mut acc = [0.0; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..LANES {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f64>() + tail
 }
 
 /// Dense Cholesky of a small symmetric matrix with bounded jitter.

@@ -298,10 +298,22 @@ impl GpModel {
 
     /// The calibration from closed-form leave-one-out residuals on the most recent samples.
     fn leave_one_out_calibration(&self) -> Result<Calibration> {
-        let n = self.len();
-        if n < 10 {
+        if self.len() < 10 {
             return Ok(Calibration::identity());
         }
+        let (loo_means, standardized) = self.leave_one_out()?;
+        let labels = &self.distances[self.len() - loo_means.len()..];
+        Ok(Calibration::from_leave_one_out(
+            &loo_means,
+            &standardized,
+            labels,
+        ))
+    }
+
+    /// Closed-form leave-one-out predictions and standardised residuals
+    /// `(y_i - m_i) / sqrt(v_i)` over the most recent (at most 1500) samples.
+    pub fn leave_one_out(&self) -> Result<(Vec<f64>, Vec<f64>)> {
+        let n = self.len();
         let sub = if n > CALIBRATION_SAMPLES {
             let skip = n - CALIBRATION_SAMPLES;
             Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?.append(
@@ -322,7 +334,7 @@ impl GpModel {
             loo_means.push(sub.distances[i] - residual);
             standardized.push(residual * p.sqrt());
         }
-        Ok(Calibration::from_leave_one_out(&loo_means, &standardized))
+        Ok((loo_means, standardized))
     }
 
     /// The arm the model is defined over.
@@ -542,9 +554,7 @@ fn solve_tail(factor: &CholeskyFactor, x: &mut [f64], from: usize) {
     factor.forward_from(x, from);
 }
 
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
-}
+use factor::dot;
 
 #[cfg(test)]
 mod tests;
