@@ -204,14 +204,48 @@ impl Kernel {
         match self.kind {
             KernelKind::Fk => {
                 out.fill(0.0);
-                for m in 0..f.len() / 2 {
-                    let (xs, ys) = (train.column(2 * m), train.column(2 * m + 1));
-                    let (qx, qy) = (f[2 * m], f[2 * m + 1]);
-                    for ((o, x), y) in out.iter_mut().zip(xs).zip(ys) {
-                        let (dx, dy) = (x - qx, y - qy);
-                        let r = 1.0 / (1.0 + c * (dx * dx + dy * dy));
-                        *o += r * r;
+                // Terms are summed three control points at a time over a common denominator,
+                // 1/a + 1/b + 1/c = (bc + ac + ab) / abc with a = t_1^2 etc., so that one
+                // division serves three terms (divisions dominate this loop).
+                let points = f.len() / 2;
+                let t = |m: usize, i: usize| {
+                    let dx = train.column(2 * m)[i] - f[2 * m];
+                    let dy = train.column(2 * m + 1)[i] - f[2 * m + 1];
+                    let t = 1.0 + c * (dx * dx + dy * dy);
+                    t * t
+                };
+                let mut m = 0;
+                while m + 3 <= points {
+                    let (x0, y0) = (train.column(2 * m), train.column(2 * m + 1));
+                    let (x1, y1) = (train.column(2 * m + 2), train.column(2 * m + 3));
+                    let (x2, y2) = (train.column(2 * m + 4), train.column(2 * m + 5));
+                    let q = &f[2 * m..2 * m + 6];
+                    for i in 0..n {
+                        let sq = |x: f64, y: f64, qx: f64, qy: f64| {
+                            let (dx, dy) = (x - qx, y - qy);
+                            let t = 1.0 + c * (dx * dx + dy * dy);
+                            t * t
+                        };
+                        let a = sq(x0[i], y0[i], q[0], q[1]);
+                        let b = sq(x1[i], y1[i], q[2], q[3]);
+                        let d = sq(x2[i], y2[i], q[4], q[5]);
+                        out[i] += (b * d + a * d + a * b) / (a * b * d);
                     }
+                    m += 3;
+                }
+                match points - m {
+                    2 => {
+                        for (i, o) in out.iter_mut().enumerate() {
+                            let (a, b) = (t(m, i), t(m + 1, i));
+                            *o += (a + b) / (a * b);
+                        }
+                    }
+                    1 => {
+                        for (i, o) in out.iter_mut().enumerate() {
+                            *o += 1.0 / t(m, i);
+                        }
+                    }
+                    _ => {}
                 }
                 out.iter_mut().for_each(|o| *o *= self.amplitude);
             }
@@ -358,6 +392,33 @@ mod tests {
         }
         assert_relative_eq!(k.value(&fq, &fp), 1.3 * expected, epsilon = 1e-12);
         assert_relative_eq!(k.value(&fq, &fq), k.diagonal(8), epsilon = 1e-12);
+    }
+
+    #[test]
+    fn fk_row_groups_terms_correctly_for_every_arm_length() {
+        for dof in 1..=8 {
+            let arm = Arm::uniform(dof, 0.8, 0.2).unwrap();
+            let train: Vec<Vec<f64>> = (0..13)
+                .map(|i| {
+                    (0..dof)
+                        .map(|j| ((i * 5 + j * 11) as f64).cos() * 2.5)
+                        .collect()
+                })
+                .collect();
+            let k = Kernel {
+                kind: KernelKind::Fk,
+                gamma: 0.3,
+                amplitude: 1.7,
+            };
+            let fm = FeatureMatrix::new(KernelKind::Fk, &arm, &train);
+            let f = arm.control_points(&vec![0.4; dof]);
+            let mut row = vec![0.0; 13];
+            k.row(&fm, &f, &mut row);
+            for (i, t) in train.iter().enumerate() {
+                let expected = k.value(&f, &arm.control_points(t));
+                assert_relative_eq!(row[i], expected, max_relative = 1e-13);
+            }
+        }
     }
 
     #[test]
