@@ -101,7 +101,8 @@ impl Problem<'_> {
             .map(|(a, b)| a * b)
             .sum::<f64>()
             .max(1e-300);
-        let amp = quad / n as f64;
+        // a floor keeps constant data (zero residual) from driving the amplitude to 0
+        let amp = (quad / n as f64).max(1e-10);
         let value = -0.5 * n as f64 * amp.ln()
             - 0.5 * factor.log_determinant()
             - 0.5 * n as f64 * (1.0 + (2.0 * std::f64::consts::PI).ln());

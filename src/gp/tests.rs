@@ -188,3 +188,22 @@ fn fitted_hyperparameters_raise_the_likelihood() {
         fit_hyperparameters(&arm, KernelKind::Fk, &qs, &ys, &FitOptions::default()).unwrap();
     assert_eq!(fitted, again);
 }
+
+#[test]
+fn constant_data_still_gives_a_usable_model() {
+    let (arm, qs, _) = data(30, 8);
+    let ys = vec![0.7; 30];
+    let m = GpModel::fit_auto(arm, KernelKind::Fk, qs, ys, &FitOptions::default()).unwrap();
+    let p = m.predict(&[vec![0.2; 7]]);
+    assert!((p.mean[0] - 0.7).abs() < 1e-6, "{}", p.mean[0]);
+    assert!(p.std[0].is_finite());
+}
+
+#[test]
+fn duplicated_configurations_are_fine_with_noise() {
+    let (arm, mut qs, mut ys) = data(20, 9);
+    qs.extend(qs.clone());
+    ys.extend(ys.clone());
+    let m = GpModel::fit_auto(arm, KernelKind::Fk, qs, ys, &FitOptions::default()).unwrap();
+    assert!(m.predict(&[vec![0.0; 7]]).mean[0].is_finite());
+}
