@@ -1,3 +1,147 @@
-//! Path planning over a distance model (placeholder until planning lands).
+//! Path planning over a distance model: an RRT seed in configuration space and a TrajOpt-style
+//! sequential convex optimiser (the paper's Tables II and III).
+//!
+//! Everything plans against a [`DistanceModel`], a batched source of distances and their
+//! gradients with respect to the joint angles. The in-process models ([`model`]) wrap the
+//! geometry, a noisy sensor, kernel regression, a GP (mean or calibrated lower bound) and the
+//! hybrid; [`HttpDistanceModel`] asks a running `clearance serve`, one request per batch. The
+//! planner ([`rrt`], [`sco`]) never knows which one it has.
 
 pub mod cli;
+pub mod http;
+pub mod model;
+pub mod rrt;
+pub mod sco;
+
+pub use http::{HttpDistanceModel, QueryMode};
+pub use model::{
+    DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
+    OracleModel,
+};
+pub use rrt::{resample, rrt, shortcut, RrtOptions};
+pub use sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
+
+use crate::geometry::Scene;
+use crate::robot::Arm;
+use thiserror::Error;
+
+/// Everything that can go wrong while planning.
+#[derive(Debug, Error)]
+pub enum PlanningError {
+    /// The caller's input is unusable (wrong lengths, outside the joint limits, bad options).
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    /// The distance model failed (a sensor outage, a model error).
+    #[error("distance model failed: {0}")]
+    Model(String),
+    /// The distance service could not be reached or answered with an error.
+    #[error("{0}")]
+    Service(String),
+    /// No collision-free path was found (RRT budget spent, start or goal in collision).
+    #[error("no path: {0}")]
+    NoPath(String),
+    /// The convex subproblem solver failed.
+    #[error("QP solver failed: {0}")]
+    Solver(String),
+}
+
+impl From<crate::CoreError> for PlanningError {
+    fn from(e: crate::CoreError) -> Self {
+        match e {
+            crate::CoreError::InvalidConfiguration(m) | crate::CoreError::InvalidArgument(m) => {
+                PlanningError::InvalidArgument(m)
+            }
+            e => PlanningError::Model(e.to_string()),
+        }
+    }
+}
+
+impl From<crate::OracleError> for PlanningError {
+    fn from(e: crate::OracleError) -> Self {
+        PlanningError::Model(e.to_string())
+    }
+}
+
+/// The end-effector path length `L = sum_t |FK_EE(q_{t+1}) - FK_EE(q_t)|` of a waypoint path.
+pub fn end_effector_length(arm: &Arm, path: &[Vec<f64>]) -> f64 {
+    let points: Vec<[f64; 2]> = path.iter().map(|q| arm.end_effector(q)).collect();
+    points
+        .windows(2)
+        .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+        .sum()
+}
+
+/// The largest joint step `max_t |q_{t+1} - q_t|_inf` of a path.
+pub fn max_step(path: &[Vec<f64>]) -> f64 {
+    path.windows(2)
+        .map(|w| inf_distance(&w[0], &w[1]))
+        .fold(0.0, f64::max)
+}
+
+/// `|a - b|_inf`.
+pub fn inf_distance(a: &[f64], b: &[f64]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// `a + s (b - a)`.
+pub fn lerp(a: &[f64], b: &[f64], s: f64) -> Vec<f64> {
+    a.iter().zip(b).map(|(x, y)| x + s * (y - x)).collect()
+}
+
+/// The configurations on the straight segment from `a` to `b`, `b` included and `a` excluded,
+/// spaced at most `resolution` apart in every joint.
+pub fn edge_points(a: &[f64], b: &[f64], resolution: f64) -> Vec<Vec<f64>> {
+    let n = (inf_distance(a, b) / resolution).ceil().max(1.0) as usize;
+    (1..=n).map(|i| lerp(a, b, i as f64 / n as f64)).collect()
+}
+
+/// The true (geometric) minimum signed distance along a path, checked at the waypoints and
+/// between them at `resolution` radians per joint, and the position of the minimum as a
+/// fractional waypoint index.
+pub fn dense_min_distance(scene: &Scene, path: &[Vec<f64>], resolution: f64) -> (f64, f64) {
+    use rayon::prelude::*;
+    let first = path
+        .first()
+        .map_or(f64::INFINITY, |q| scene.signed_distance(q));
+    path.par_windows(2)
+        .enumerate()
+        .map(|(t, w)| {
+            let points = edge_points(&w[0], &w[1], resolution);
+            let n = points.len() as f64;
+            points
+                .iter()
+                .enumerate()
+                .map(|(i, q)| (scene.signed_distance(q), t as f64 + (i + 1) as f64 / n))
+                .fold((f64::INFINITY, 0.0), |a, b| if b.0 < a.0 { b } else { a })
+        })
+        .reduce(|| (first, 0.0), |a, b| if b.0 < a.0 { b } else { a })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Obstacle;
+
+    #[test]
+    fn length_step_and_dense_check() {
+        let arm = Arm::uniform(2, 1.0, 0.2).unwrap();
+        let path = vec![vec![0.0, 0.0], vec![std::f64::consts::FRAC_PI_2, 0.0]];
+        // the tip moves along a quarter circle of radius 2; the chord is 2 sqrt 2
+        assert!((end_effector_length(&arm, &path) - 8f64.sqrt()).abs() < 1e-12);
+        assert!((max_step(&path) - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        let pts = edge_points(&[0.0, 0.0], &[1.0, 0.5], 0.1);
+        assert_eq!(pts.len(), 10);
+        assert_eq!(pts[9], vec![1.0, 0.5]);
+        // an obstacle at 45 degrees is hit between the two waypoints, not at them
+        let c = [2.0 * 0.70710678, 2.0 * 0.70710678];
+        let obstacle = Obstacle::rectangle(0, c, [0.1, 0.1]).unwrap();
+        let scene = Scene::new(arm.clone(), vec![obstacle]);
+        assert!(scene.signed_distance(&path[0]) > 0.5 && scene.signed_distance(&path[1]) > 0.5);
+        let (d, at) = dense_min_distance(&scene, &path, 0.01);
+        assert!(d < 0.0, "dense check missed the collision: {d}");
+        assert!((at - 0.5).abs() < 0.1, "minimum at {at}");
+    }
+}

@@ -1,0 +1,414 @@
+//! The distance models a planner can use, all behind one batched trait.
+//!
+//! | model | distance | gradient |
+//! |---|---|---|
+//! | [`ExactModel`] | GJK/EPA signed distance | contact normal through the link Jacobian |
+//! | [`OracleModel`] | mean of `repeats` sensor readings | central differences of readings |
+//! | [`KernelRegressionModel`] | Nadaraya-Watson estimate | its analytic gradient |
+//! | [`GpDistanceModel`] | posterior mean, or `mean - z std` | analytic, of the same quantity |
+//! | [`HybridDistanceModel`] | GP where `mean - z std >= threshold`, else sensor mean | GP mean |
+//!
+//! A sensor gives no gradient. [`OracleModel`] differentiates its own readings (a step of
+//! `step` radians, so that the noise of a difference, `sqrt(2) eta / (2 step)`, stays moderate)
+//! instead of borrowing the exact geometry: the noisy row of the tables then shows what a
+//! planner that only has a sensor gets. The hybrid uses the GP mean's gradient for every
+//! answer, the model's and the sensor's, for the same reason.
+
+use super::PlanningError;
+use crate::geometry::Scene;
+use crate::gp::GpModel;
+use crate::hybrid::{self, Answers, HybridPolicy, Source};
+use crate::oracle::Oracle;
+use crate::regression::KernelRegression;
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+/// A batched source of distances to collision and their gradients in joint space.
+///
+/// One call is one batch: the HTTP implementation makes one request per call, so a planner
+/// asks for everything it needs in an iteration at once.
+pub trait DistanceModel: Send + Sync {
+    /// The estimated distance at every configuration.
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError>;
+
+    /// The estimated distance and its gradient with respect to the joint angles.
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError>;
+}
+
+fn check_lengths(dof: usize, configurations: &[Vec<f64>]) -> Result<(), PlanningError> {
+    for (i, q) in configurations.iter().enumerate() {
+        if q.len() != dof {
+            return Err(PlanningError::InvalidArgument(format!(
+                "configuration {i} has {} joint angles, the arm has {dof}",
+                q.len()
+            )));
+        }
+        if q.iter().any(|x| !x.is_finite()) {
+            return Err(PlanningError::InvalidArgument(format!(
+                "configuration {i} has a non-finite joint angle"
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// The geometric ground truth (GJK/EPA through parry2d-f64) with its exact gradient.
+#[derive(Debug, Clone)]
+pub struct ExactModel {
+    scene: Arc<Scene>,
+}
+
+impl ExactModel {
+    /// The exact distance in `scene`.
+    pub fn new(scene: Arc<Scene>) -> Self {
+        Self { scene }
+    }
+}
+
+impl DistanceModel for ExactModel {
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+        check_lengths(self.scene.arm().dof(), configurations)?;
+        Ok(configurations
+            .par_iter()
+            .with_min_len(16)
+            .map(|q| self.scene.signed_distance(q))
+            .collect())
+    }
+
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+        check_lengths(self.scene.arm().dof(), configurations)?;
+        Ok(configurations
+            .par_iter()
+            .with_min_len(16)
+            .map(|q| self.scene.signed_distance_gradient(q))
+            .collect())
+    }
+}
+
+/// A sensor as the distance model: every answer is the mean of `repeats` readings, the
+/// gradient the central difference of readings `step` radians apart (all in one sensor call).
+pub struct OracleModel {
+    oracle: Arc<dyn Oracle>,
+    dof: usize,
+    repeats: usize,
+    step: f64,
+}
+
+impl OracleModel {
+    /// A model over `oracle` for a `dof`-joint arm; `repeats >= 1`, `step > 0`.
+    pub fn new(
+        oracle: Arc<dyn Oracle>,
+        dof: usize,
+        repeats: usize,
+        step: f64,
+    ) -> Result<Self, PlanningError> {
+        if repeats == 0 || !(step.is_finite() && step > 0.0) {
+            return Err(PlanningError::InvalidArgument(format!(
+                "an oracle model needs repeats >= 1 and a positive step (got {repeats}, {step})"
+            )));
+        }
+        Ok(Self {
+            oracle,
+            dof,
+            repeats,
+            step,
+        })
+    }
+}
+
+impl DistanceModel for OracleModel {
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+        check_lengths(self.dof, configurations)?;
+        Ok(self.oracle.read(configurations, self.repeats)?)
+    }
+
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+        check_lengths(self.dof, configurations)?;
+        let stride = 1 + 2 * self.dof;
+        let mut batch = Vec::with_capacity(configurations.len() * stride);
+        for q in configurations {
+            batch.push(q.clone());
+            for j in 0..self.dof {
+                for sign in [1.0, -1.0] {
+                    let mut p = q.clone();
+                    p[j] += sign * self.step;
+                    batch.push(p);
+                }
+            }
+        }
+        let readings = self.oracle.read(&batch, self.repeats)?;
+        Ok(readings
+            .chunks(stride)
+            .map(|r| {
+                let grad = (0..self.dof)
+                    .map(|j| (r[1 + 2 * j] - r[2 + 2 * j]) / (2.0 * self.step))
+                    .collect();
+                (r[0], grad)
+            })
+            .collect())
+    }
+}
+
+/// Kernel regression (Nadaraya-Watson) with its analytic gradient.
+#[derive(Debug, Clone)]
+pub struct KernelRegressionModel {
+    regression: Arc<KernelRegression>,
+    dof: usize,
+}
+
+impl KernelRegressionModel {
+    /// Wraps a fitted regression for a `dof`-joint arm.
+    pub fn new(regression: Arc<KernelRegression>, dof: usize) -> Self {
+        Self { regression, dof }
+    }
+}
+
+impl DistanceModel for KernelRegressionModel {
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+        check_lengths(self.dof, configurations)?;
+        Ok(self.regression.predict(configurations))
+    }
+
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+        check_lengths(self.dof, configurations)?;
+        Ok(configurations
+            .par_iter()
+            .map(|q| self.regression.predict_point(q))
+            .collect())
+    }
+}
+
+/// A GP as the distance model: the posterior mean (`z = 0`) or the calibrated lower bound
+/// `mean - z std`, each with its analytic gradient.
+#[derive(Debug, Clone)]
+pub struct GpDistanceModel {
+    gp: Arc<GpModel>,
+    z: f64,
+}
+
+impl GpDistanceModel {
+    /// The posterior mean of `gp`.
+    pub fn mean(gp: Arc<GpModel>) -> Self {
+        Self { gp, z: 0.0 }
+    }
+
+    /// The lower bound `mean - z std` of `gp` (`z = Phi^-1(P)`; `z >= 0`).
+    pub fn lower_bound(gp: Arc<GpModel>, z: f64) -> Result<Self, PlanningError> {
+        if !(z.is_finite() && z >= 0.0) {
+            return Err(PlanningError::InvalidArgument(format!(
+                "z must be finite and >= 0, got {z}"
+            )));
+        }
+        Ok(Self { gp, z })
+    }
+}
+
+impl DistanceModel for GpDistanceModel {
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+        self.gp.check_configurations(configurations)?;
+        if self.z == 0.0 {
+            return Ok(self.gp.predict_mean(configurations));
+        }
+        let p = self.gp.predict(configurations);
+        Ok(p.mean
+            .iter()
+            .zip(&p.std)
+            .map(|(m, s)| m - self.z * s)
+            .collect())
+    }
+
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+        self.gp.check_configurations(configurations)?;
+        if self.z == 0.0 {
+            let mean = self.gp.predict_mean(configurations);
+            let grads = self.gp.mean_gradients(configurations);
+            return Ok(mean.into_iter().zip(grads).collect());
+        }
+        Ok(configurations
+            .par_iter()
+            .map(|q| {
+                let p = self.gp.predict_point(q);
+                (p.lower_bound(self.z), p.lower_bound_gradient(self.z))
+            })
+            .collect())
+    }
+}
+
+/// The hybrid: the GP mean where its lower bound is at least the policy's threshold, the mean of
+/// `oracle_samples` sensor readings elsewhere; gradients from the GP mean. Counts who answered.
+pub struct HybridDistanceModel {
+    gp: Arc<GpModel>,
+    oracle: Arc<dyn Oracle>,
+    policy: HybridPolicy,
+    model_answers: AtomicUsize,
+    oracle_answers: AtomicUsize,
+}
+
+impl HybridDistanceModel {
+    /// The hybrid of `gp` and `oracle` under `policy` (validated here).
+    pub fn new(
+        gp: Arc<GpModel>,
+        oracle: Arc<dyn Oracle>,
+        policy: HybridPolicy,
+    ) -> Result<Self, PlanningError> {
+        policy.validate()?;
+        Ok(Self {
+            gp,
+            oracle,
+            policy,
+            model_answers: AtomicUsize::new(0),
+            oracle_answers: AtomicUsize::new(0),
+        })
+    }
+
+    /// The full hybrid answers (distance, std, lower bound and source) for a batch.
+    pub fn answer(&self, configurations: &[Vec<f64>]) -> Result<Answers, PlanningError> {
+        let answers = hybrid::answer(&self.gp, &*self.oracle, configurations, &self.policy)?;
+        let oracle = answers
+            .source
+            .iter()
+            .filter(|s| **s == Source::Oracle)
+            .count();
+        self.oracle_answers.fetch_add(oracle, Ordering::Relaxed);
+        self.model_answers
+            .fetch_add(answers.source.len() - oracle, Ordering::Relaxed);
+        Ok(answers)
+    }
+
+    /// How many configurations the model and the oracle have answered so far.
+    pub fn counts(&self) -> (usize, usize) {
+        (
+            self.model_answers.load(Ordering::Relaxed),
+            self.oracle_answers.load(Ordering::Relaxed),
+        )
+    }
+}
+
+impl DistanceModel for HybridDistanceModel {
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+        Ok(self.answer(configurations)?.distance)
+    }
+
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+        let answers = self.answer(configurations)?;
+        let grads = self.gp.mean_gradients(configurations);
+        Ok(answers.distance.into_iter().zip(grads).collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Obstacle;
+    use crate::gp::Hyperparameters;
+    use crate::kernel::KernelKind;
+    use crate::oracle::SimulatedOracle;
+    use crate::robot::Arm;
+    use std::time::Duration;
+
+    fn scene() -> Arc<Scene> {
+        let arm = Arm::uniform(3, 1.0, 0.2).unwrap();
+        let obstacle = Obstacle::rectangle(0, [2.0, 1.5], [0.4, 0.3]).unwrap();
+        Arc::new(Scene::new(arm, vec![obstacle]))
+    }
+
+    fn central_difference(model: &dyn DistanceModel, q: &[f64], h: f64) -> Vec<f64> {
+        (0..q.len())
+            .map(|j| {
+                let (mut a, mut b) = (q.to_vec(), q.to_vec());
+                a[j] += h;
+                b[j] -= h;
+                let d = model.distances(&[a, b]).unwrap();
+                (d[0] - d[1]) / (2.0 * h)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn gradients_match_central_differences() {
+        let scene = scene();
+        let qs = crate::scenario::uniform_configurations(scene.arm(), 80, 3);
+        let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
+        let arm = Arc::new(scene.arm().clone());
+        let hyper = Hyperparameters {
+            gamma: 1.0,
+            amplitude: 1.0,
+            noise_std: 0.05,
+            mean: 1.0,
+        };
+        let gp =
+            Arc::new(GpModel::fit(arm, KernelKind::Fk, hyper, qs.clone(), ys.clone()).unwrap());
+        let kr = Arc::new(KernelRegression::new(1.0, qs, ys).unwrap());
+        let models: Vec<(&str, Box<dyn DistanceModel>)> = vec![
+            ("exact", Box::new(ExactModel::new(scene.clone()))),
+            ("kr", Box::new(KernelRegressionModel::new(kr, 3))),
+            ("gp mean", Box::new(GpDistanceModel::mean(gp.clone()))),
+            (
+                "gp bound",
+                Box::new(GpDistanceModel::lower_bound(gp, 1.645).unwrap()),
+            ),
+        ];
+        let q = vec![0.4, 0.3, -0.2];
+        for (name, model) in &models {
+            let (d, g) = model
+                .distances_with_gradients(&[q.clone()])
+                .unwrap()
+                .remove(0);
+            assert!((d - model.distances(&[q.clone()]).unwrap()[0]).abs() < 1e-9);
+            let fd = central_difference(model.as_ref(), &q, 1e-5);
+            for j in 0..3 {
+                assert!(
+                    (g[j] - fd[j]).abs() < 1e-4,
+                    "{name}: joint {j}: {} vs {}",
+                    g[j],
+                    fd[j]
+                );
+            }
+        }
+        assert!(models[0].1.distances(&[vec![0.0; 2]]).is_err());
+    }
+
+    #[test]
+    fn oracle_model_differentiates_its_readings() {
+        let scene = scene();
+        let exact = ExactModel::new(scene.clone());
+        let silent = SimulatedOracle::new(scene.clone(), 0.0, 1, Duration::ZERO).unwrap();
+        let model = OracleModel::new(Arc::new(silent), 3, 1, 1e-4).unwrap();
+        let q = vec![0.4, 0.3, -0.2];
+        let (d, g) = model
+            .distances_with_gradients(&[q.clone()])
+            .unwrap()
+            .remove(0);
+        let (de, ge) = exact.distances_with_gradients(&[q]).unwrap().remove(0);
+        assert!((d - de).abs() < 1e-12);
+        for j in 0..3 {
+            assert!(
+                (g[j] - ge[j]).abs() < 1e-3,
+                "joint {j}: {} vs {}",
+                g[j],
+                ge[j]
+            );
+        }
+        let noisy = SimulatedOracle::new(scene, 0.05, 1, Duration::ZERO).unwrap();
+        assert!(OracleModel::new(Arc::new(noisy), 3, 0, 0.1).is_err());
+    }
+}
