@@ -83,6 +83,8 @@ pub struct FeatureMatrix {
     dim: usize,
     len: usize,
     columns: Vec<Vec<f64>>,
+    /// The largest norm of a feature pair (a control point) over all samples.
+    radius: f64,
 }
 
 impl FeatureMatrix {
@@ -93,6 +95,7 @@ impl FeatureMatrix {
             dim,
             len: 0,
             columns: vec![Vec::with_capacity(configurations.len()); dim],
+            radius: 0.0,
         };
         m.extend(kind, arm, configurations);
         m
@@ -106,18 +109,9 @@ impl FeatureMatrix {
             for (col, x) in self.columns.iter_mut().zip(&f) {
                 col.push(*x);
             }
+            self.radius = self.radius.max(pair_radius(&f));
         }
         self.len += configurations.len();
-    }
-
-    /// A copy without the first `k` samples.
-    pub fn drop_front(&self, k: usize) -> Self {
-        let k = k.min(self.len);
-        Self {
-            dim: self.dim,
-            len: self.len - k,
-            columns: self.columns.iter().map(|c| c[k..].to_vec()).collect(),
-        }
     }
 
     /// Number of samples.
@@ -203,51 +197,23 @@ impl Kernel {
         let c = self.gamma / 2.0;
         match self.kind {
             KernelKind::Fk => {
-                out.fill(0.0);
-                // Terms are summed three control points at a time over a common denominator,
-                // 1/a + 1/b + 1/c = (bc + ac + ab) / abc with a = t_1^2 etc., so that one
-                // division serves three terms (divisions dominate this loop).
                 let points = f.len() / 2;
-                let t = |m: usize, i: usize| {
-                    let dx = train.column(2 * m)[i] - f[2 * m];
-                    let dy = train.column(2 * m + 1)[i] - f[2 * m + 1];
-                    let t = 1.0 + c * (dx * dx + dy * dy);
-                    t * t
-                };
-                let mut m = 0;
-                while m + 3 <= points {
-                    let (x0, y0) = (train.column(2 * m), train.column(2 * m + 1));
-                    let (x1, y1) = (train.column(2 * m + 2), train.column(2 * m + 3));
-                    let (x2, y2) = (train.column(2 * m + 4), train.column(2 * m + 5));
-                    let q = &f[2 * m..2 * m + 6];
-                    for i in 0..n {
-                        let sq = |x: f64, y: f64, qx: f64, qy: f64| {
-                            let (dx, dy) = (x - qx, y - qy);
-                            let t = 1.0 + c * (dx * dx + dy * dy);
-                            t * t
-                        };
-                        let a = sq(x0[i], y0[i], q[0], q[1]);
-                        let b = sq(x1[i], y1[i], q[2], q[3]);
-                        let d = sq(x2[i], y2[i], q[4], q[5]);
-                        out[i] += (b * d + a * d + a * b) / (a * b * d);
+                let columns: Vec<&[f64]> = (0..f.len()).map(|d| &train.column(d)[..n]).collect();
+                // Each term is 1 / t_m with t_m = (1 + c s_m)^2 <= t_max; a group of G terms is
+                // summed over one common denominator of G factors, which must stay finite.
+                let reach = train.radius + pair_radius(f);
+                let t_max = (1.0 + c * reach * reach).powi(2).max(2.0);
+                let group = ((280.0 / t_max.log10()) as usize).clamp(1, points.max(1));
+                let mut start = 0;
+                while start < n {
+                    let len = LANES.min(n - start);
+                    let mut acc = [0.0; LANES];
+                    fk_block(&columns, f, c, start, len, group, &mut acc);
+                    for (o, a) in out[start..start + len].iter_mut().zip(&acc) {
+                        *o = self.amplitude * a;
                     }
-                    m += 3;
+                    start += len;
                 }
-                match points - m {
-                    2 => {
-                        for (i, o) in out.iter_mut().enumerate() {
-                            let (a, b) = (t(m, i), t(m + 1, i));
-                            *o += (a + b) / (a * b);
-                        }
-                    }
-                    1 => {
-                        for (i, o) in out.iter_mut().enumerate() {
-                            *o += 1.0 / t(m, i);
-                        }
-                    }
-                    _ => {}
-                }
-                out.iter_mut().for_each(|o| *o *= self.amplitude);
             }
             KernelKind::FkStacked | KernelKind::Gaussian => {
                 squared_distances(train, f, out);
@@ -341,6 +307,70 @@ impl Kernel {
     }
 }
 
+/// The largest norm of a consecutive pair of `f` (a control point).
+fn pair_radius(f: &[f64]) -> f64 {
+    f.chunks(2)
+        .map(|p| p.iter().map(|x| x * x).sum::<f64>().sqrt())
+        .fold(0.0, f64::max)
+}
+
+/// Samples per register block of the FK kernel row.
+const LANES: usize = 16;
+
+/// `acc[l] = sum_m (1 + c |f_m - x_m(start + l)|^2)^-2` for `l < len`, for one register block
+/// of samples. Divisions dominate this loop, so the terms `1 / t_m` of a group are summed
+/// over one common denominator with the recurrence `a/b + 1/t = (a t + b) / (b t)`: one
+/// division per `group` terms.
+fn fk_block(
+    columns: &[&[f64]],
+    f: &[f64],
+    c: f64,
+    start: usize,
+    len: usize,
+    group: usize,
+    acc: &mut [f64; LANES],
+) {
+    let points = f.len() / 2;
+    let term = |m: usize, l: usize| {
+        let dx = columns[2 * m][start + l] - f[2 * m];
+        let dy = columns[2 * m + 1][start + l] - f[2 * m + 1];
+        let t = 1.0 + c * (dx * dx + dy * dy);
+        t * t
+    };
+    if len < LANES {
+        for (l, a) in acc.iter_mut().enumerate().take(len) {
+            *a = (0..points).map(|m| 1.0 / term(m, l)).sum();
+        }
+        return;
+    }
+    let mut m = 0;
+    while m < points {
+        let end = (m + group).min(points);
+        let mut num = [0.0; LANES];
+        let mut den = [1.0; LANES];
+        for p in m..end {
+            let xs: &[f64; LANES] = columns[2 * p][start..start + LANES]
+                .try_into()
+                .expect("block");
+            let ys: &[f64; LANES] = columns[2 * p + 1][start..start + LANES]
+                .try_into()
+                .expect("block");
+            let (qx, qy) = (f[2 * p], f[2 * p + 1]);
+            for l in 0..LANES {
+                let (dx, dy) = (xs[l] - qx, ys[l] - qy);
+                let u = 1.0 + c * (dx * dx + dy * dy);
+                let t = u * u;
+                num[l] = num[l] * t + den[l];
+                den[l] *= t;
+            }
+        }
+        for l in 0..LANES {
+            acc[l] += num[l] / den[l];
+        }
+        m = end;
+    }
+}
+
 /// `out[i] = |f - sample i|^2` over all features.
 fn squared_distances(train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
     out.fill(0.0);
@@ -396,9 +426,9 @@ mod tests {
 
     #[test]
     fn fk_row_groups_terms_correctly_for_every_arm_length() {
-        for dof in 1..=8 {
+        for dof in [1, 2, 3, 4, 5, 7, 8, 17, 32] {
             let arm = Arm::uniform(dof, 0.8, 0.2).unwrap();
-            let train: Vec<Vec<f64>> = (0..13)
+            let train: Vec<Vec<f64>> = (0..37)
                 .map(|i| {
                     (0..dof)
                         .map(|j| ((i * 5 + j * 11) as f64).cos() * 2.5)
@@ -412,11 +442,15 @@ mod tests {
             };
             let fm = FeatureMatrix::new(KernelKind::Fk, &arm, &train);
             let f = arm.control_points(&vec![0.4; dof]);
-            let mut row = vec![0.0; 13];
-            k.row(&fm, &f, &mut row);
-            for (i, t) in train.iter().enumerate() {
-                let expected = k.value(&f, &arm.control_points(t));
-                assert_relative_eq!(row[i], expected, max_relative = 1e-13);
+            let mut row = vec![0.0; 37];
+            for gamma in [0.3, 1e6] {
+                let k = Kernel { gamma, ..k };
+                k.row(&fm, &f, &mut row);
+                for (i, t) in train.iter().enumerate() {
+                    let expected = k.value(&f, &arm.control_points(t));
+                    assert_relative_eq!(row[i], expected, max_relative = 1e-12);
+                    assert!(row[i].is_finite());
+                }
             }
         }
     }

@@ -165,8 +165,9 @@ impl Arm {
         let (mut x, mut y, mut theta) = (0.0, 0.0, 0.0);
         for (m, (link, angle)) in self.links.iter().zip(q).enumerate() {
             theta += angle;
-            x += link.length * theta.cos();
-            y += link.length * theta.sin();
+            let (sin, cos) = theta.sin_cos();
+            x += link.length * cos;
+            y += link.length * sin;
             out[2 * m] = x;
             out[2 * m + 1] = y;
         }

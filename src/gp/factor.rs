@@ -14,7 +14,7 @@ use crate::error::{CoreError, Result};
 use std::sync::Arc;
 
 /// Rows per block when a batch is factorised from scratch.
-pub const BLOCK_ROWS: usize = 96;
+pub const BLOCK_ROWS: usize = 64;
 
 /// The largest diagonal jitter, relative to the mean diagonal, tried before giving up.
 const MAX_RELATIVE_JITTER: f64 = 1e-4;
@@ -308,52 +308,78 @@ impl CholeskyFactor {
 /// instead of calling the matrix product.
 const SMALL_BATCH: usize = 4;
 
+/// Right-hand sides solved together by [`solve_diagonal_block`]: enough independent
+/// accumulators to hide the latency of the multiply-adds.
+const GROUP: usize = 32;
+
 /// Rows of `x` (row stride `ld`) times the inverse transpose of `block`'s diagonal square, on
-/// the block's columns. The rows are transposed into a column-major scratch so that the inner
-/// loop is a vectorisable update across all rows at once.
+/// the block's columns. Rows are taken [`GROUP`] at a time and transposed into a small
+/// column-major scratch, so that each step of the substitution is a vector update across the
+/// group held in registers.
 fn solve_diagonal_block(block: &Block, x: &mut [f64], rows: usize, ld: usize) {
     let (s, b, bw) = (block.start, block.rows, block.width());
-    let mut cols = vec![0.0; b * rows];
-    for r in 0..rows {
-        for i in 0..b {
-            cols[i * rows + r] = x[r * ld + s + i];
-        }
-    }
-    for i in 0..b {
-        let li = &block.data[i * bw + s..i * bw + s + i + 1];
-        let (done, rest) = cols.split_at_mut(i * rows);
-        let target = &mut rest[..rows];
-        for (j, &l) in li[..i].iter().enumerate() {
-            let src = &done[j * rows..(j + 1) * rows];
-            for (t, v) in target.iter_mut().zip(src) {
-                *t -= l * v;
+    let mut cols = vec![0.0; b * GROUP];
+    for g in (0..rows).step_by(GROUP) {
+        let width = GROUP.min(rows - g);
+        cols.fill(0.0);
+        for r in 0..width {
+            let row = &x[(g + r) * ld + s..(g + r) * ld + s + b];
+            for (i, v) in row.iter().enumerate() {
+                cols[i * GROUP + r] = *v;
             }
         }
-        let inv = 1.0 / li[i];
-        target.iter_mut().for_each(|t| *t *= inv);
-    }
-    for r in 0..rows {
         for i in 0..b {
-            x[r * ld + s + i] = cols[i * rows + r];
+            let li = &block.data[i * bw + s..i * bw + s + i + 1];
+            let (done, rest) = cols.split_at_mut(i * GROUP);
+            let target: &mut [f64; GROUP] = (&mut rest[..GROUP]).try_into().expect("group");
+            let mut acc = *target;
+            for (j, &l) in li[..i].iter().enumerate() {
+                let src: &[f64; GROUP] =
+                    done[j * GROUP..(j + 1) * GROUP].try_into().expect("group");
+                for r in 0..GROUP {
+                    acc[r] -= l * src[r];
+                }
+            }
+            let inv = 1.0 / li[i];
+            for r in 0..GROUP {
+                target[r] = acc[r] * inv;
+            }
+        }
+        for r in 0..width {
+            let row = &mut x[(g + r) * ld + s..(g + r) * ld + s + b];
+            for (i, v) in row.iter_mut().enumerate() {
+                *v = cols[i * GROUP + r];
+            }
         }
     }
 }
 
-/// A dot product with independent partial sums, so that it vectorises.
+/// A dot product with independent partial sums, so that it vectorises and the multiply-add
+/// latency is hidden: four 8-wide accumulators over 32-element chunks, then 8-element chunks,
+/// then a short scalar tail.
 pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    const LANES: usize = 8;
     let n = a.len().min(b.len());
     let (a, b) = (&a[..n], &b[..n]);
-    let mut acc = [0.0; LANES];
-    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let mut wide = [0.0; 32];
+    let (ca, cb) = (a.chunks_exact(32), b.chunks_exact(32));
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
-        for k in 0..LANES {
-            acc[k] += x[k] * y[k];
+        for k in 0..32 {
+            wide[k] += x[k] * y[k];
         }
     }
-    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
-    acc.iter().sum::<f64>() + tail
+    let mut narrow = [0.0; 8];
+    let (ca, cb) = (ra.chunks_exact(8), rb.chunks_exact(8));
+    let (ta, tb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            narrow[k] += x[k] * y[k];
+        }
+    }
+    for k in 0..8 {
+        narrow[k] += wide[k] + wide[k + 8] + wide[k + 16] + wide[k + 24];
+    }
+    narrow.iter().sum::<f64>() + ta.iter().zip(tb).map(|(x, y)| x * y).sum::<f64>()
 }
 
 /// Dense Cholesky of a small symmetric matrix with bounded jitter.
