@@ -26,3 +26,5 @@ pub use error::{CoreError, OracleError};
 pub mod bench;
 pub mod planning;
 pub mod server;
+pub mod registry;
+pub mod store;

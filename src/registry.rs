@@ -1,0 +1,650 @@
+//! Environments by name, each with its current model version, and the operations on them.
+//!
+//! An [`Environment`] is one immutable model version of a named environment: its validated
+//! spec ([`spec::Runtime`]: arm, scene, oracle), the [`GpModel`] and its version number. The
+//! registry keeps one [`ArcSwap`] per name; a query loads it once and answers everything from
+//! that one version, while a write builds the next version off the async threads, commits it
+//! to the [`Store`] and only then swaps it in. Writes to one name are serialised by a
+//! per-name async mutex held until the swap; writes to different names run in parallel and
+//! queries never wait for a write.
+//!
+//! Nothing here knows about HTTP: the server decodes requests into [`QueryRequest`],
+//! [`SamplesRequest`] and spec JSON, calls the `async` operations and maps
+//! [`RegistryError`] to a status.
+
+pub mod query;
+pub mod spec;
+
+pub use query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
+pub use spec::{EnvironmentSpec, OracleKind, Runtime};
+
+use crate::error::{CoreError, OracleError};
+use crate::gp::{FitOptions, GpModel};
+use crate::scenario::uniform_configurations;
+use crate::store::{self, EnvironmentRecord, ModelUpdate, Store, StoreError};
+use arc_swap::ArcSwap;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::sync::{Arc, Mutex, RwLock};
+use std::time::Instant;
+use thiserror::Error;
+
+/// Longest environment name.
+pub const MAX_NAME_LEN: usize = 64;
+
+/// Everything an operation on the registry can fail with. Variants up to `BatchTooLarge` are
+/// the client's mistakes; `Oracle` is the sensor's failure; `Store` and `Internal` are ours.
+#[derive(Debug, Error)]
+pub enum RegistryError {
+    /// No environment of that name.
+    #[error("environment {0:?} does not exist")]
+    NotFound(String),
+    /// The name breaks the naming rule.
+    #[error("invalid environment name {0:?}: use 1 to 64 of A-Z a-z 0-9 _ . -")]
+    InvalidName(String),
+    /// The spec is unusable (robot, oracle, model or training section).
+    #[error("invalid spec: {0}")]
+    InvalidSpec(String),
+    /// An obstacle polygon is unusable; the message names it.
+    #[error("invalid spec: {0}")]
+    InvalidObstacle(String),
+    /// A query configuration has the wrong length or a non-finite angle.
+    #[error("{0}")]
+    InvalidConfiguration(String),
+    /// Uploaded samples are unusable.
+    #[error("invalid samples: {0}")]
+    InvalidSamples(String),
+    /// A query option is outside its domain.
+    #[error("{0}")]
+    InvalidArgument(String),
+    /// The request asks something the environment's oracle cannot do.
+    #[error("{0}")]
+    Unsupported(String),
+    /// The data given make the kernel matrix numerically singular.
+    #[error("the model cannot be fitted to these data: {0}")]
+    Numerical(String),
+    /// More configurations than the configured maximum.
+    #[error("{got} configurations in one request; the maximum is {max}")]
+    BatchTooLarge {
+        /// How many were sent.
+        got: usize,
+        /// The maximum.
+        max: usize,
+    },
+    /// The distance sensor failed.
+    #[error(transparent)]
+    Oracle(OracleError),
+    /// The store failed.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// A bug or a crashed worker.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+/// Shorthand for registry results.
+pub type Result<T, E = RegistryError> = std::result::Result<T, E>;
+
+impl From<OracleError> for RegistryError {
+    fn from(e: OracleError) -> Self {
+        match e {
+            OracleError::Unsupported(m) => RegistryError::Unsupported(m),
+            e => RegistryError::Oracle(e),
+        }
+    }
+}
+
+/// Maps a core error raised while training on data that came from the client or its sensor.
+fn training_error(e: CoreError) -> RegistryError {
+    match e {
+        CoreError::NotPositiveDefinite { .. } => RegistryError::Numerical(e.to_string()),
+        CoreError::Oracle(o) => o.into(),
+        CoreError::InvalidTrainingData(m) => RegistryError::InvalidSamples(m),
+        CoreError::InvalidHyperparameters(_) | CoreError::InvalidRobot(_) => {
+            RegistryError::InvalidSpec(e.to_string())
+        }
+        e => RegistryError::InvalidSamples(e.to_string()),
+    }
+}
+
+/// Checks the naming rule: 1 to 64 of `[A-Za-z0-9_.-]`.
+pub fn validate_name(name: &str) -> Result<()> {
+    let ok = !name.is_empty()
+        && name.len() <= MAX_NAME_LEN
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'.' | b'-'));
+    if ok {
+        Ok(())
+    } else {
+        Err(RegistryError::InvalidName(name.to_string()))
+    }
+}
+
+/// One model version of a named environment. Immutable.
+#[derive(Debug)]
+pub struct Environment {
+    /// The name.
+    pub name: String,
+    /// Validated spec: arm, scene, oracle.
+    pub runtime: Arc<Runtime>,
+    /// The model of this version.
+    pub model: Arc<GpModel>,
+    /// Starts at 1, +1 with every change of the model.
+    pub model_version: u64,
+    /// Creation time, unix ms.
+    pub created_at_ms: i64,
+    /// Time of this version, unix ms.
+    pub updated_at_ms: i64,
+}
+
+/// The state of an environment as the API shows it.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct EnvironmentState {
+    /// The name.
+    pub name: String,
+    /// Number of joints.
+    pub dof: usize,
+    /// Current model version.
+    pub model_version: u64,
+    /// Training-set size.
+    pub samples: usize,
+    /// Kernel name.
+    pub kernel: crate::kernel::KernelKind,
+    /// The four hyperparameters in use.
+    pub hyperparameters: crate::gp::Hyperparameters,
+    /// `simulated` or `http`.
+    pub oracle: String,
+    /// Training-set cap.
+    pub max_samples: usize,
+    /// Whether the model's standard deviation is calibrated (>= 10 samples).
+    pub calibrated: bool,
+    /// Creation time (RFC 3339, UTC).
+    pub created_at: String,
+    /// Time of the current model version (RFC 3339, UTC).
+    pub updated_at: String,
+    /// The spec as given.
+    pub spec: serde_json::Value,
+}
+
+impl Environment {
+    /// The state shown by the API.
+    pub fn state(&self) -> EnvironmentState {
+        EnvironmentState {
+            name: self.name.clone(),
+            dof: self.runtime.arm.dof(),
+            model_version: self.model_version,
+            samples: self.model.len(),
+            kernel: self.model.kernel_kind(),
+            hyperparameters: self.model.hyperparameters(),
+            oracle: self.runtime.oracle_kind.as_str().to_string(),
+            max_samples: self.runtime.max_samples,
+            calibrated: !self.model.calibration().is_identity(),
+            created_at: rfc3339(self.created_at_ms),
+            updated_at: rfc3339(self.updated_at_ms),
+            spec: (*self.runtime.spec_json).clone(),
+        }
+    }
+
+    fn record_gauges(&self) {
+        let labels = [("environment", self.name.clone())];
+        metrics::gauge!("clearance_model_version", &labels).set(self.model_version as f64);
+        metrics::gauge!("clearance_training_samples", &labels).set(self.model.len() as f64);
+    }
+}
+
+/// Unix milliseconds as RFC 3339 in UTC with millisecond precision.
+pub fn rfc3339(ms: i64) -> String {
+    let (secs, milli) = (ms.div_euclid(1000), ms.rem_euclid(1000));
+    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
+    // civil date from days since 1970-01-01 (H. Hinnant's algorithm)
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{milli:03}Z",
+        rem / 3600,
+        rem / 60 % 60,
+        rem % 60
+    )
+}
+
+/// `POST .../samples`: measured samples to append.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplesRequest {
+    /// Configurations, one per distance.
+    pub configurations: Vec<Vec<f64>>,
+    /// Measured distances.
+    pub distances: Vec<f64>,
+    /// Fit the hyperparameters again on all kept samples.
+    #[serde(default)]
+    pub refit: bool,
+}
+
+/// Tunables of the registry.
+#[derive(Debug, Clone)]
+pub struct RegistryOptions {
+    /// Most configurations (queries or samples) in one request.
+    pub max_batch: usize,
+    /// Options of every hyperparameter search.
+    pub fit_options: FitOptions,
+}
+
+impl Default for RegistryOptions {
+    fn default() -> Self {
+        Self {
+            max_batch: 10_000,
+            fit_options: FitOptions::default(),
+        }
+    }
+}
+
+type Slot = Arc<ArcSwap<Environment>>;
+
+/// Environments by name.
+pub struct Registry {
+    store: Arc<Store>,
+    options: RegistryOptions,
+    slots: RwLock<HashMap<String, Slot>>,
+    write_locks: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
+}
+
+impl std::fmt::Debug for Registry {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Registry")
+            .field("store", &self.store.path())
+            .field("options", &self.options)
+            .finish()
+    }
+}
+
+/// Outcome of the start-up rebuild.
+#[derive(Debug, Default, Clone, PartialEq)]
+pub struct RebuildReport {
+    /// Environments now served.
+    pub loaded: usize,
+    /// `(name, reason)` of stored environments that could not be rebuilt (not served).
+    pub failed: Vec<(String, String)>,
+}
+
+/// Runs blocking work on tokio's blocking pool, turning a crashed worker into an error.
+async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| RegistryError::Internal(format!("worker failed: {e}")))?
+}
+
+impl Registry {
+    /// An empty registry over `store`; call [`Registry::rebuild`] to load what it holds.
+    pub fn new(store: Arc<Store>, options: RegistryOptions) -> Self {
+        Self {
+            store,
+            options,
+            slots: RwLock::new(HashMap::new()),
+            write_locks: Mutex::new(HashMap::new()),
+        }
+    }
+
+    /// The tunables.
+    pub fn options(&self) -> &RegistryOptions {
+        &self.options
+    }
+
+    /// The current version of `name`.
+    pub fn get(&self, name: &str) -> Option<Arc<Environment>> {
+        let slots = self.slots.read().unwrap_or_else(|p| p.into_inner());
+        slots.get(name).map(|s| s.load_full())
+    }
+
+    /// The current version of every environment, by name.
+    pub fn list(&self) -> Vec<Arc<Environment>> {
+        let slots = self.slots.read().unwrap_or_else(|p| p.into_inner());
+        let mut all: Vec<_> = slots.values().map(|s| s.load_full()).collect();
+        all.sort_by(|a, b| a.name.cmp(&b.name));
+        all
+    }
+
+    fn install(&self, environment: Arc<Environment>) {
+        environment.record_gauges();
+        let mut slots = self.slots.write().unwrap_or_else(|p| p.into_inner());
+        match slots.get(&environment.name) {
+            Some(slot) => slot.store(environment),
+            None => {
+                slots.insert(
+                    environment.name.clone(),
+                    Arc::new(ArcSwap::new(environment)),
+                );
+            }
+        }
+    }
+
+    async fn lock(&self, name: &str) -> tokio::sync::OwnedMutexGuard<()> {
+        let lock = {
+            let mut locks = self.write_locks.lock().unwrap_or_else(|p| p.into_inner());
+            locks.entry(name.to_string()).or_default().clone()
+        };
+        lock.lock_owned().await
+    }
+
+    /// Loads every stored environment: the stored samples with the stored hyperparameters and
+    /// calibration, no search, so answers and versions are those served before. Blocking;
+    /// environments are rebuilt in parallel.
+    pub fn rebuild(&self) -> Result<RebuildReport> {
+        let stored = self.store.load_all()?;
+        let results: Vec<(String, Result<Environment>)> = stored
+            .into_par_iter()
+            .map(|s| (s.record.name.clone(), rebuild_one(s)))
+            .collect();
+        let mut report = RebuildReport::default();
+        for (name, result) in results {
+            match result {
+                Ok(environment) => {
+                    self.install(Arc::new(environment));
+                    report.loaded += 1;
+                }
+                Err(e) => report.failed.push((name, e.to_string())),
+            }
+        }
+        Ok(report)
+    }
+
+    /// Creates (`true`) or replaces (`false`) `name` from its spec: draws and labels the
+    /// training set, fits the first model, commits, then serves it.
+    pub async fn put(
+        self: &Arc<Self>,
+        name: String,
+        spec: serde_json::Value,
+    ) -> Result<(Arc<Environment>, bool)> {
+        validate_name(&name)?;
+        let parsed = EnvironmentSpec::parse(&spec)?;
+        let runtime = parsed.build(Arc::new(spec))?;
+        let guard = self.lock(&name).await;
+        let this = self.clone();
+        blocking(move || {
+            let _guard = guard;
+            this.put_blocking(name, runtime)
+        })
+        .await
+    }
+
+    fn put_blocking(&self, name: String, runtime: Runtime) -> Result<(Arc<Environment>, bool)> {
+        let training = runtime.training;
+        let configurations = uniform_configurations(&runtime.arm, training.samples, training.seed);
+        let distances = if configurations.is_empty() {
+            vec![]
+        } else {
+            query::read_oracle(&runtime, &configurations, 1)?
+        };
+        let model = train_initial(&runtime, configurations, distances, &self.options)?;
+        let previous = self.get(&name);
+        let now = store::now_ms();
+        let environment = Environment {
+            name,
+            model_version: previous.as_ref().map_or(1, |p| p.model_version + 1),
+            created_at_ms: previous.as_ref().map_or(now, |p| p.created_at_ms),
+            updated_at_ms: now,
+            runtime: Arc::new(runtime),
+            model: Arc::new(model),
+        };
+        self.store.put_environment(
+            &record(&environment),
+            environment.model.configurations(),
+            environment.model.distances(),
+        )?;
+        let environment = Arc::new(environment);
+        self.install(environment.clone());
+        Ok((environment, previous.is_none()))
+    }
+
+    /// Appends measured samples (dropping the oldest beyond `max_samples`), refitting the
+    /// hyperparameters when asked; commits, then serves the new version.
+    pub async fn append(
+        self: &Arc<Self>,
+        name: String,
+        request: SamplesRequest,
+    ) -> Result<Arc<Environment>> {
+        validate_name(&name)?;
+        let batch = request.configurations.len();
+        if batch > self.options.max_batch {
+            return Err(RegistryError::BatchTooLarge {
+                got: batch,
+                max: self.options.max_batch,
+            });
+        }
+        if self.get(&name).is_none() {
+            return Err(RegistryError::NotFound(name));
+        }
+        let guard = self.lock(&name).await;
+        let this = self.clone();
+        blocking(move || {
+            let _guard = guard;
+            this.append_blocking(name, request)
+        })
+        .await
+    }
+
+    fn append_blocking(&self, name: String, request: SamplesRequest) -> Result<Arc<Environment>> {
+        let current = self
+            .get(&name)
+            .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
+        check_samples(&current, &request)?;
+        let runtime = &current.runtime;
+        let max = runtime.max_samples;
+        let started = Instant::now();
+        let (model, how) = if request.refit {
+            let mut qs = current.model.configurations().to_vec();
+            let mut ys = current.model.distances().to_vec();
+            qs.extend(request.configurations.iter().cloned());
+            ys.extend(&request.distances);
+            let drop = qs.len().saturating_sub(max);
+            let (qs, ys) = (qs.split_off(drop), ys.split_off(drop));
+            (fit(runtime, qs, ys, &self.options, None), "refit")
+        } else {
+            let model = current.model.append(
+                request.configurations.clone(),
+                request.distances.clone(),
+                Some(max),
+            );
+            (model, "append")
+        };
+        let model = model.map_err(training_error)?;
+        metrics::histogram!("clearance_fit_duration_seconds", "kind" => how)
+            .record(started.elapsed().as_secs_f64());
+        let environment = Environment {
+            name: name.clone(),
+            runtime: current.runtime.clone(),
+            model_version: current.model_version + 1,
+            created_at_ms: current.created_at_ms,
+            updated_at_ms: store::now_ms(),
+            model: Arc::new(model),
+        };
+        self.store.append_samples(
+            &name,
+            &request.configurations,
+            &request.distances,
+            max,
+            &ModelUpdate {
+                model_version: environment.model_version,
+                hyperparameters: environment.model.hyperparameters(),
+                calibration: environment.model.calibration().clone(),
+                updated_at_ms: environment.updated_at_ms,
+            },
+        )?;
+        let environment = Arc::new(environment);
+        self.install(environment.clone());
+        Ok(environment)
+    }
+
+    /// Removes `name` and everything of it; `NotFound` when it does not exist.
+    pub async fn delete(self: &Arc<Self>, name: String) -> Result<()> {
+        validate_name(&name)?;
+        let guard = self.lock(&name).await;
+        let this = self.clone();
+        blocking(move || {
+            let _guard = guard;
+            let existed = this.store.delete_environment(&name)?;
+            let removed = this
+                .slots
+                .write()
+                .unwrap_or_else(|p| p.into_inner())
+                .remove(&name);
+            if !existed && removed.is_none() {
+                return Err(RegistryError::NotFound(name));
+            }
+            let labels = [("environment", name)];
+            metrics::gauge!("clearance_model_version", &labels).set(0.0);
+            metrics::gauge!("clearance_training_samples", &labels).set(0.0);
+            Ok(())
+        })
+        .await
+    }
+
+    /// Answers a query from one model version of `name` (reported in the answer).
+    pub async fn query(&self, name: &str, request: QueryRequest) -> Result<QueryAnswer> {
+        validate_name(name)?;
+        let environment = self
+            .get(name)
+            .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
+        let max_batch = self.options.max_batch;
+        blocking(move || query::answer(&environment, &request, max_batch)).await
+    }
+}
+
+fn record(e: &Environment) -> EnvironmentRecord {
+    EnvironmentRecord {
+        name: e.name.clone(),
+        spec: e.runtime.spec_json.to_string(),
+        kernel: e.model.kernel_kind(),
+        hyperparameters: e.model.hyperparameters(),
+        calibration: e.model.calibration().clone(),
+        model_version: e.model_version,
+        max_samples: e.runtime.max_samples,
+        created_at_ms: e.created_at_ms,
+        updated_at_ms: e.updated_at_ms,
+    }
+}
+
+fn check_samples(current: &Environment, request: &SamplesRequest) -> Result<()> {
+    let (n, m) = (request.configurations.len(), request.distances.len());
+    if n == 0 {
+        return Err(RegistryError::InvalidSamples(
+            "at least one sample is needed".into(),
+        ));
+    }
+    if n != m {
+        return Err(RegistryError::InvalidSamples(format!(
+            "{n} configurations but {m} distances"
+        )));
+    }
+    for (i, q) in request.configurations.iter().enumerate() {
+        current
+            .runtime
+            .arm
+            .check_configuration(q)
+            .map_err(|e| RegistryError::InvalidSamples(format!("configuration {i}: {e}")))?;
+    }
+    if let Some(i) = request.distances.iter().position(|d| !d.is_finite()) {
+        return Err(RegistryError::InvalidSamples(format!(
+            "distance {i} is not a finite number"
+        )));
+    }
+    Ok(())
+}
+
+/// The first model: a search when the spec has no hyperparameters and there are at least 3
+/// samples, otherwise the given or default hyperparameters; the prior without samples.
+fn train_initial(
+    runtime: &Runtime,
+    configurations: Vec<Vec<f64>>,
+    distances: Vec<f64>,
+    options: &RegistryOptions,
+) -> Result<GpModel> {
+    let started = Instant::now();
+    let (model, how) = if configurations.is_empty() {
+        let hyper = runtime.default_hyperparameters();
+        let model = GpModel::prior(runtime.arm.clone(), runtime.kernel, hyper);
+        (model, "prior")
+    } else {
+        let how = if runtime.hyperparameters.is_some() {
+            "fit"
+        } else {
+            "fit_auto"
+        };
+        let model = fit(
+            runtime,
+            configurations,
+            distances,
+            options,
+            runtime.hyperparameters,
+        );
+        (model, how)
+    };
+    let model = model.map_err(training_error)?;
+    metrics::histogram!("clearance_fit_duration_seconds", "kind" => how)
+        .record(started.elapsed().as_secs_f64());
+    Ok(model)
+}
+
+/// `fit` with `hyper`, else `fit_auto` when there are enough samples for a search, else `fit`
+/// with the defaults.
+fn fit(
+    runtime: &Runtime,
+    configurations: Vec<Vec<f64>>,
+    distances: Vec<f64>,
+    options: &RegistryOptions,
+    hyper: Option<crate::gp::Hyperparameters>,
+) -> crate::error::Result<GpModel> {
+    let (arm, kind) = (runtime.arm.clone(), runtime.kernel);
+    match hyper {
+        Some(h) => GpModel::fit(arm, kind, h, configurations, distances),
+        None if configurations.len() >= 3 => {
+            GpModel::fit_auto(arm, kind, configurations, distances, &options.fit_options)
+        }
+        None => GpModel::fit(
+            arm,
+            kind,
+            runtime.default_hyperparameters(),
+            configurations,
+            distances,
+        ),
+    }
+}
+
+fn rebuild_one(stored: store::StoredEnvironment) -> Result<Environment> {
+    let started = Instant::now();
+    let record = stored.record;
+    let spec_json: serde_json::Value = serde_json::from_str(&record.spec)
+        .map_err(|e| RegistryError::Internal(format!("stored spec is not JSON: {e}")))?;
+    let runtime = EnvironmentSpec::parse(&spec_json)?.build(Arc::new(spec_json))?;
+    let prior = GpModel::prior(runtime.arm.clone(), record.kernel, record.hyperparameters)
+        .map_err(training_error)?;
+    let model = if stored.configurations.is_empty() {
+        prior
+    } else {
+        prior
+            .append(stored.configurations, stored.distances, None)
+            .map_err(training_error)?
+    }
+    .with_calibration(record.calibration);
+    metrics::histogram!("clearance_fit_duration_seconds", "kind" => "rebuild")
+        .record(started.elapsed().as_secs_f64());
+    Ok(Environment {
+        name: record.name,
+        runtime: Arc::new(runtime),
+        model: Arc::new(model),
+        model_version: record.model_version,
+        created_at_ms: record.created_at_ms,
+        updated_at_ms: record.updated_at_ms,
+    })
+}
+
+#[cfg(test)]
+mod tests;

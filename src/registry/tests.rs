@@ -1,0 +1,254 @@
+use super::*;
+use crate::hybrid::Source;
+use serde_json::json;
+
+fn spec(samples: usize) -> serde_json::Value {
+    json!({
+        "robot": {"links": [{"length": 1.0, "width": 0.2}, {"length": 1.0, "width": 0.2}]},
+        "obstacles": [{"polygon": [[2.5, -0.5], [3.5, -0.5], [3.5, 0.5], [2.5, 0.5]]}],
+        "oracle": {"kind": "simulated", "noise_std": 0.02, "seed": 1},
+        "model": {"kernel": "fk", "hyperparameters": null, "max_samples": 60},
+        "training": {"samples": samples, "seed": 7}
+    })
+}
+
+fn open(dir: &std::path::Path) -> Arc<Registry> {
+    let store = Arc::new(Store::open(dir).unwrap());
+    let registry = Arc::new(Registry::new(store, RegistryOptions::default()));
+    registry.rebuild().unwrap();
+    registry
+}
+
+fn grid() -> Vec<Vec<f64>> {
+    (0..25)
+        .map(|i| vec![-3.0 + 0.25 * i as f64, 1.5 - 0.12 * i as f64])
+        .collect()
+}
+
+fn query(mode: QueryMode, threshold: f64) -> QueryRequest {
+    QueryRequest {
+        configurations: grid(),
+        mode,
+        confidence: 0.95,
+        threshold,
+        oracle_samples: 4,
+        gradient: true,
+    }
+}
+
+fn samples(n: usize, offset: f64) -> SamplesRequest {
+    let configurations: Vec<Vec<f64>> =
+        (0..n).map(|i| vec![offset + 0.1 * i as f64, 0.3]).collect();
+    SamplesRequest {
+        distances: configurations.iter().map(|q| 1.0 + 0.1 * q[0]).collect(),
+        configurations,
+        refit: false,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn put_replace_append_and_delete_bump_versions() {
+    let dir = tempfile::tempdir().unwrap();
+    let registry = open(dir.path());
+    let (env, created) = registry.put("arm".into(), spec(40)).await.unwrap();
+    assert!(created);
+    assert_eq!((env.model_version, env.model.len()), (1, 40));
+    let state = env.state();
+    assert_eq!(state.dof, 2);
+    assert_eq!(state.spec, spec(40));
+    assert!(state.calibrated);
+    let (env, created) = registry.put("arm".into(), spec(30)).await.unwrap();
+    assert!(!created);
+    assert_eq!((env.model_version, env.model.len()), (2, 30));
+
+    let old = registry.get("arm").unwrap();
+    let env = registry
+        .append("arm".into(), samples(5, 0.0))
+        .await
+        .unwrap();
+    assert_eq!((env.model_version, env.model.len()), (3, 35));
+    assert_eq!(env.model.hyperparameters(), old.model.hyperparameters());
+    // a snapshot taken before the write still answers from its own version
+    let a = query::answer(&old, &query(QueryMode::Model, 0.0), 100).unwrap();
+    assert_eq!(a.model_version, 2);
+    let b = registry
+        .query("arm", query(QueryMode::Model, 0.0))
+        .await
+        .unwrap();
+    assert_eq!(b.model_version, 3);
+
+    // max_samples = 60: the oldest go, here and in the store
+    let env = registry
+        .append("arm".into(), samples(30, 1.0))
+        .await
+        .unwrap();
+    assert_eq!((env.model_version, env.model.len()), (4, 60));
+    assert_eq!(env.model.configurations()[0], old.model.configurations()[5]);
+    assert_eq!(registry.store.sample_count("arm").unwrap(), 60);
+
+    let mut refit = samples(3, 2.0);
+    refit.refit = true;
+    let env = registry.append("arm".into(), refit).await.unwrap();
+    assert_eq!((env.model_version, env.model.len()), (5, 60));
+
+    registry.delete("arm".into()).await.unwrap();
+    assert!(registry.get("arm").is_none());
+    assert!(registry.store.load("arm").unwrap().is_none());
+    assert!(matches!(
+        registry.delete("arm".into()).await,
+        Err(RegistryError::NotFound(_))
+    ));
+    let (env, created) = registry.put("arm".into(), spec(0)).await.unwrap();
+    assert!(created && env.model_version == 1 && env.model.is_empty());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_restart_serves_the_same_versions_and_answers() {
+    let dir = tempfile::tempdir().unwrap();
+    let before = {
+        let registry = open(dir.path());
+        registry.put("a".into(), spec(40)).await.unwrap();
+        registry.put("b".into(), spec(2)).await.unwrap();
+        registry.append("a".into(), samples(7, 0.5)).await.unwrap();
+        let mut refit = samples(4, -1.0);
+        refit.refit = true;
+        registry.append("b".into(), refit).await.unwrap();
+        let mut answers = vec![];
+        for name in ["a", "b"] {
+            answers.push(
+                registry
+                    .query(name, query(QueryMode::Model, 0.0))
+                    .await
+                    .unwrap(),
+            );
+        }
+        answers
+    };
+    let registry = open(dir.path());
+    assert_eq!(registry.list().len(), 2);
+    for (name, old) in ["a", "b"].into_iter().zip(before) {
+        let new = registry
+            .query(name, query(QueryMode::Model, 0.0))
+            .await
+            .unwrap();
+        assert_eq!(new.model_version, old.model_version);
+        for (x, y) in new
+            .distance
+            .iter()
+            .chain(&new.std)
+            .zip(old.distance.iter().chain(&old.std))
+        {
+            approx::assert_relative_eq!(*x, *y, epsilon = 1e-9, max_relative = 1e-9);
+        }
+        assert_eq!(new.source, old.source);
+    }
+    assert_eq!(registry.get("a").unwrap().model.len(), 47);
+    assert_eq!(registry.get("b").unwrap().model.len(), 6);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_samples_change_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let registry = open(dir.path());
+    registry.put("arm".into(), spec(20)).await.unwrap();
+    let mut bad = vec![
+        samples(0, 0.0),
+        samples(2, 0.0),
+        samples(2, 0.0),
+        samples(2, 0.0),
+    ];
+    bad[1].distances.pop();
+    bad[2].configurations[1] = vec![0.0];
+    bad[3].distances[0] = f64::NAN;
+    for request in bad {
+        let e = registry.append("arm".into(), request).await.unwrap_err();
+        assert!(matches!(e, RegistryError::InvalidSamples(_)), "{e:?}");
+    }
+    let big = samples(10_001, 0.0);
+    assert!(matches!(
+        registry.append("arm".into(), big).await,
+        Err(RegistryError::BatchTooLarge { .. })
+    ));
+    assert!(matches!(
+        registry.append("nope".into(), samples(1, 0.0)).await,
+        Err(RegistryError::NotFound(_))
+    ));
+    assert!(matches!(
+        registry.put("bad/name".into(), spec(1)).await,
+        Err(RegistryError::InvalidName(_))
+    ));
+    let env = registry.get("arm").unwrap();
+    assert_eq!((env.model_version, env.model.len()), (1, 20));
+    assert_eq!(registry.store.sample_count("arm").unwrap(), 20);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn hybrid_sends_uncertain_configurations_to_the_oracle() {
+    let dir = tempfile::tempdir().unwrap();
+    let registry = open(dir.path());
+    registry.put("arm".into(), spec(40)).await.unwrap();
+    let env = registry.get("arm").unwrap();
+    let model = query::answer(&env, &query(QueryMode::Model, 0.0), 100).unwrap();
+    // a threshold between the lower bounds splits the batch exactly where the model says
+    let mut bounds = model.lower_bound.clone();
+    bounds.sort_by(f64::total_cmp);
+    let threshold = 0.5 * (bounds[12] + bounds[13]);
+    let hybrid = query::answer(&env, &query(QueryMode::Hybrid, threshold), 100).unwrap();
+    let reading_std = 0.02 / 2.0;
+    for i in 0..grid().len() {
+        if model.lower_bound[i] >= threshold {
+            assert_eq!(hybrid.source[i], Source::Model);
+            assert_eq!(hybrid.distance[i], model.distance[i]);
+            assert_eq!(
+                hybrid.gradient.as_ref().unwrap()[i],
+                model.gradient.as_ref().unwrap()[i]
+            );
+        } else {
+            assert_eq!(hybrid.source[i], Source::Oracle);
+            let truth = env.runtime.scene.signed_distance(&grid()[i]);
+            assert!((hybrid.distance[i] - truth).abs() < 0.06);
+            approx::assert_relative_eq!(hybrid.std[i], reading_std);
+            let g = env.runtime.scene.signed_distance_gradient(&grid()[i]).1;
+            assert_eq!(hybrid.gradient.as_ref().unwrap()[i], g);
+        }
+    }
+    assert_eq!(
+        hybrid
+            .source
+            .iter()
+            .filter(|s| **s == Source::Oracle)
+            .count(),
+        13
+    );
+    let exact = query::answer(&env, &query(QueryMode::Exact, 0.0), 100).unwrap();
+    assert!(exact.std.iter().all(|s| *s == 0.0));
+    assert_eq!(
+        exact.distance[3],
+        env.runtime.scene.signed_distance(&grid()[3])
+    );
+    let oracle = query::answer(&env, &query(QueryMode::Oracle, 0.0), 100).unwrap();
+    assert!(oracle.source.iter().all(|s| *s == Source::Oracle));
+    assert!(matches!(
+        query::answer(&env, &query(QueryMode::Model, 0.0), 10),
+        Err(RegistryError::BatchTooLarge { got: 25, max: 10 })
+    ));
+    let mut q = query(QueryMode::Model, 0.0);
+    q.confidence = 1.0;
+    assert!(matches!(
+        query::answer(&env, &q, 100),
+        Err(RegistryError::InvalidArgument(_))
+    ));
+}
+
+#[test]
+fn names_and_timestamps() {
+    for good in ["a", "A-b_c.9", &"x".repeat(64)] {
+        assert!(validate_name(good).is_ok(), "{good}");
+    }
+    for bad in ["", "a/b", "a b", "é", &"x".repeat(65)] {
+        assert!(validate_name(bad).is_err(), "{bad}");
+    }
+    assert_eq!(rfc3339(0), "1970-01-01T00:00:00.000Z");
+    assert_eq!(rfc3339(951_782_400_123), "2000-02-29T00:00:00.123Z");
+    assert_eq!(rfc3339(1_796_000_000_000), "2026-11-30T00:53:20.000Z");
+}
