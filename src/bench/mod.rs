@@ -2,9 +2,14 @@
 
 pub mod accuracy;
 pub mod cspace;
+pub mod http;
+pub mod measure;
 pub mod planning;
+pub mod plot;
 pub mod protocol;
+pub mod prototype;
 pub mod scaling;
+pub mod speed;
 
 /// A boxed error for the command-line entry points.
 pub type BenchError = Box<dyn std::error::Error + Send + Sync>;

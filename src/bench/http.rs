@@ -1,0 +1,159 @@
+//! Query throughput over HTTP for the speed section: the same model as in-process (paper
+//! environment, given hyperparameters, the same 500 samples uploaded), queried with JSON
+//! batches of 1000 over two keep-alive connections on 127.0.0.1.
+//!
+//! Without a `--server` URL, the `clearance serve` of this very executable is started as a
+//! child process on a free port of 127.0.0.1 with a temporary data directory, and stopped
+//! afterwards.
+
+use super::BenchError;
+use crate::gp::Hyperparameters;
+use crate::scenario::paper_scene;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+/// How long the two clients query.
+const DURATION: Duration = Duration::from_secs(4);
+/// Name of the environment the measurement creates.
+const ENVIRONMENT: &str = "bench-speed";
+
+/// A `clearance serve` child process, killed on drop.
+struct ServerProcess {
+    child: Child,
+    data: std::path::PathBuf,
+}
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        let _ = std::fs::remove_dir_all(&self.data);
+    }
+}
+
+fn start_server() -> Result<(ServerProcess, String), BenchError> {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let data = std::env::temp_dir().join(format!("clearance-bench-{}-{port}", std::process::id()));
+    std::fs::create_dir_all(&data)?;
+    let child = Command::new(std::env::current_exe()?)
+        .args(["serve", "--listen", &format!("127.0.0.1:{port}")])
+        .arg("--data-dir")
+        .arg(&data)
+        .env_remove("CLEARANCE_API_TOKEN")
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()?;
+    let mut server = ServerProcess { child, data };
+    let url = format!("http://127.0.0.1:{port}");
+    let agent = new_agent();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        if let Some(status) = server.child.try_wait()? {
+            return Err(format!("`clearance serve` exited with {status}").into());
+        }
+        if agent.get(format!("{url}/healthz")).call().is_ok() {
+            return Ok((server, url));
+        }
+        if Instant::now() > deadline {
+            return Err("`clearance serve` did not answer /healthz within 20 s".into());
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn new_agent() -> ureq::Agent {
+    ureq::Agent::config_builder()
+        .timeout_global(Some(Duration::from_secs(120)))
+        .build()
+        .into()
+}
+
+/// Configurations per second answered over HTTP (mode `model`, batch `test.len()`), with the
+/// model built from `qs`/`ys` under `hyper` on the paper's environment 0.
+pub fn throughput(
+    server: Option<&str>,
+    hyper: Hyperparameters,
+    qs: &[Vec<f64>],
+    ys: &[f64],
+    test: &[Vec<f64>],
+) -> Result<f64, BenchError> {
+    let (_process, url) = match server {
+        Some(u) => (None, u.trim_end_matches('/').to_string()),
+        None => {
+            let (p, u) = start_server()?;
+            (Some(p), u)
+        }
+    };
+    let scene = paper_scene(0, 7)?;
+    let links: Vec<serde_json::Value> = scene
+        .arm()
+        .links()
+        .iter()
+        .map(|l| serde_json::json!({"length": l.length, "width": l.width}))
+        .collect();
+    let spec = serde_json::json!({
+        "robot": {"links": links},
+        "obstacles": [{"polygon": scene.obstacles()[0].vertices()}],
+        "oracle": {"kind": "simulated", "noise_std": super::scaling::NOISE, "seed": 1},
+        "model": {"kernel": "fk", "hyperparameters": hyper, "max_samples": 10000},
+        "training": {"samples": 0, "seed": 1}
+    });
+    let agent = new_agent();
+    let env = format!("{url}/v1/environments/{ENVIRONMENT}");
+    agent
+        .put(&env)
+        .header("content-type", "application/json")
+        .send(serde_json::to_vec(&spec)?)?;
+    let samples = serde_json::json!({"configurations": qs, "distances": ys, "refit": false});
+    agent
+        .post(format!("{env}/samples"))
+        .header("content-type", "application/json")
+        .send(serde_json::to_vec(&samples)?)?;
+    let body = serde_json::to_vec(&serde_json::json!({"configurations": test, "mode": "model"}))?;
+    let query = format!("{env}/query");
+    // check once that the answer has one distance per configuration
+    let answer: serde_json::Value = serde_json::from_str(
+        &agent
+            .post(&query)
+            .header("content-type", "application/json")
+            .send(&body[..])?
+            .body_mut()
+            .read_to_string()?,
+    )?;
+    let answered = answer["distance"].as_array().map_or(0, |a| a.len());
+    if answered != test.len() {
+        return Err(format!("the server answered {answered} of {} distances", test.len()).into());
+    }
+    let done = AtomicUsize::new(0);
+    let failed = AtomicBool::new(false);
+    let started = Instant::now();
+    std::thread::scope(|s| {
+        for _ in 0..2 {
+            s.spawn(|| {
+                let agent = new_agent();
+                while started.elapsed() < DURATION {
+                    let ok = agent
+                        .post(&query)
+                        .header("content-type", "application/json")
+                        .send(&body[..])
+                        .and_then(|mut r| r.body_mut().read_to_vec())
+                        .is_ok();
+                    if !ok {
+                        failed.store(true, Ordering::Relaxed);
+                        return;
+                    }
+                    done.fetch_add(1, Ordering::Relaxed);
+                }
+            });
+        }
+    });
+    let elapsed = started.elapsed().as_secs_f64();
+    if failed.load(Ordering::Relaxed) {
+        return Err("a query failed during the measurement".into());
+    }
+    let _ = agent.delete(&env).call();
+    Ok(done.load(Ordering::Relaxed) as f64 * test.len() as f64 / elapsed)
+}

@@ -1,0 +1,165 @@
+//! Small tools shared by the measuring commands: a repeat-until-budget timer, markdown tables
+//! and the files a command writes into its `--out` directory.
+
+use super::BenchError;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// The shortest wall time of one call of `f`, repeated until `budget` is spent (at least once,
+/// at most `max_reps` times). One untimed warm-up call runs first unless the first call alone
+/// exceeds the budget, in which case that call is the measurement.
+///
+/// The minimum, not the median: on a shared machine other processes only ever add time, so
+/// the fastest repetition is the best estimate of the code's own cost.
+pub fn best_time<F: FnMut()>(budget: Duration, max_reps: usize, mut f: F) -> Duration {
+    let start = Instant::now();
+    f();
+    let first = start.elapsed();
+    if first >= budget || max_reps <= 1 {
+        return first;
+    }
+    let mut times = Vec::new();
+    let started = Instant::now();
+    while times.len() < max_reps && (times.is_empty() || started.elapsed() < budget) {
+        let t = Instant::now();
+        f();
+        times.push(t.elapsed());
+    }
+    times.into_iter().min().unwrap_or(first)
+}
+
+/// Microseconds per item of a batch timed as a whole.
+pub fn micros_per(d: Duration, items: usize) -> f64 {
+    d.as_secs_f64() * 1e6 / items.max(1) as f64
+}
+
+/// A markdown table with a heading.
+#[derive(Debug, Clone, Default)]
+pub struct Table {
+    /// Heading printed above the table.
+    pub title: String,
+    /// Column headers.
+    pub headers: Vec<String>,
+    /// Cells, row by row.
+    pub rows: Vec<Vec<String>>,
+    /// Lines printed below the table.
+    pub notes: Vec<String>,
+}
+
+impl Table {
+    /// An empty table with the given heading and column headers.
+    pub fn new(title: &str, headers: &[&str]) -> Self {
+        Self {
+            title: title.to_string(),
+            headers: headers.iter().map(|h| h.to_string()).collect(),
+            rows: vec![],
+            notes: vec![],
+        }
+    }
+
+    /// Adds a row.
+    pub fn row(&mut self, cells: Vec<String>) {
+        self.rows.push(cells);
+    }
+
+    /// The table as markdown.
+    pub fn to_markdown(&self) -> String {
+        let mut s = format!("### {}\n\n", self.title);
+        s += &format!("| {} |\n", self.headers.join(" | "));
+        s += &format!("|{}\n", "---|".repeat(self.headers.len()));
+        for r in &self.rows {
+            s += &format!("| {} |\n", r.join(" | "));
+        }
+        for n in &self.notes {
+            s += &format!("\n{n}\n");
+        }
+        s
+    }
+}
+
+/// A number with `digits` significant digits (at least one decimal below 1000).
+pub fn sig(x: f64, digits: usize) -> String {
+    if !x.is_finite() {
+        return format!("{x}");
+    }
+    if x == 0.0 {
+        return "0".into();
+    }
+    let magnitude = x.abs().log10().floor() as i32;
+    let decimals = (digits as i32 - 1 - magnitude).max(0) as usize;
+    format!("{x:.decimals$}")
+}
+
+/// A line describing where and when a measurement ran: CPU model, core count, date (UTC).
+pub fn machine_line() -> String {
+    let model = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split(':').nth(1))
+                .map(|m| m.trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    format!(
+        "Machine: {model}, {cores} cores; measured {} UTC.",
+        utc_date(secs)
+    )
+}
+
+/// `YYYY-MM-DD HH:MM` for seconds since the Unix epoch.
+fn utc_date(secs: u64) -> String {
+    let days = (secs / 86_400) as i64;
+    let (h, m) = ((secs % 86_400) / 3600, (secs % 3600) / 60);
+    // civil-from-days (Howard Hinnant)
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!("{year:04}-{month:02}-{d:02} {h:02}:{m:02}")
+}
+
+/// Writes `contents` to `dir/name`, creating `dir`.
+pub fn write_output(dir: &Path, name: &str, contents: &str) -> Result<(), BenchError> {
+    std::fs::create_dir_all(dir)?;
+    std::fs::write(dir.join(name), contents)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dates_and_numbers_format() {
+        assert_eq!(utc_date(0), "1970-01-01 00:00");
+        assert_eq!(utc_date(1_797_033_600 + 3_660), "2026-12-12 01:01");
+        assert_eq!(sig(1234.5, 3), "1234");
+        assert_eq!(sig(0.012345, 3), "0.0123");
+        assert_eq!(sig(2.5, 3), "2.50");
+    }
+
+    #[test]
+    fn a_table_renders_as_markdown() {
+        let mut t = Table::new("T", &["a", "b"]);
+        t.row(vec!["1".into(), "2".into()]);
+        let md = t.to_markdown();
+        assert!(md.contains("| a | b |\n|---|---|\n| 1 | 2 |"));
+    }
+
+    #[test]
+    fn the_best_timer_runs_at_least_once_and_respects_max_reps() {
+        let mut calls = 0;
+        best_time(Duration::from_secs(1), 3, || calls += 1);
+        assert_eq!(calls, 4);
+    }
+}

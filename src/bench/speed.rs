@@ -1,0 +1,390 @@
+//! The speed section of `clearance bench scaling`: the project's speed targets, each measured
+//! figure next to its target, all in one run, plus what the prototypes of
+//! [`super::prototype`] would give on the same machine in the same run.
+//!
+//! Targets (exact f64 GP(FK), N = 500, 7 DOF, batch 1000):
+//! - mean only: at most 1.5 us per configuration on one core;
+//! - mean + std: at most 1.3x the time of a plain `dgemm` with the same number of multiply-adds
+//!   as its dense part (`N^2/2` for the triangular solve plus `2N` for the two dot products per
+//!   query), timed in the same run with the same matrix code (`matrixmultiply`);
+//! - appending 100 samples to N = 5000: at least 20x faster than a full refactorisation;
+//! - over HTTP on both cores (JSON, batch 1000): at least 80% of the in-process two-core
+//!   throughput.
+
+use super::measure::{best_time, micros_per, sig, Table};
+use super::prototype::{dgemm, fk_row_fused, fk_row_one_division, BlockedInverseFactor};
+use super::scaling::{paper_samples, two_threads, BATCH};
+use super::BenchError;
+use crate::gp::{CholeskyFactor, GpModel, Hyperparameters};
+use crate::kernel::{FeatureMatrix, Kernel, KernelKind};
+use crate::scenario::uniform_configurations;
+use std::sync::Arc;
+use std::time::Duration;
+
+/// Training-set size of the query targets.
+const N: usize = 500;
+/// Training-set size of the append target.
+const N_APPEND: usize = 5000;
+/// Rows per chunk in the prototype prediction (as in `src/gp`).
+const CHUNK: usize = 64;
+/// Rows per diagonal block of the prototype factor (as in `src/gp/factor.rs`).
+const BLOCK: usize = 96;
+
+fn verdict(ok: bool) -> String {
+    if ok { "met" } else { "NOT met" }.into()
+}
+
+/// Measures every speed figure and returns the table.
+pub fn speed_table(
+    hyper: Hyperparameters,
+    budget: Duration,
+    server: Option<&str>,
+) -> Result<Vec<Table>, BenchError> {
+    let mut t = Table::new(
+        "Speed targets (GP(FK), f64, N = 500, 7 DOF, batch 1000 unless stated)",
+        &["figure", "measured", "target", "verdict"],
+    );
+    let (scene, qs, ys) = paper_samples(N, 21)?;
+    let arm = Arc::new(scene.arm().clone());
+    let model = GpModel::fit(arm.clone(), KernelKind::Fk, hyper, qs.clone(), ys.clone())?;
+    let test = uniform_configurations(&arm, BATCH, 22);
+
+    // the model as it is
+    let mean1 = best_time(budget, 200, || {
+        std::hint::black_box(model.predict_mean_serial(&test));
+    });
+    let full1 = best_time(budget, 200, || {
+        std::hint::black_box(model.predict_serial(&test));
+    });
+    // the dense reference: same multiply-add count as the dense part of mean + std
+    let (m, k, n) = (BATCH, N, N / 2 + 2);
+    let a: Vec<f64> = (0..m * k).map(|i| ((i % 97) as f64) * 1e-3).collect();
+    let b: Vec<f64> = (0..k * n).map(|i| ((i % 89) as f64) * 1e-3).collect();
+    let mut c = vec![0.0; m * n];
+    let reference = best_time(budget, 200, || {
+        dgemm(m, k, n, 1.0, &a, k, &b, (n, 1), 0.0, &mut c, n);
+        std::hint::black_box(&c);
+    });
+    let rate = 2.0 * (m * k * n) as f64 / reference.as_secs_f64() / 1e9;
+    let mean_us = micros_per(mean1, BATCH);
+    let full_ratio = full1.as_secs_f64() / reference.as_secs_f64();
+    t.row(vec![
+        "mean only, one core (us/configuration)".into(),
+        sig(mean_us, 3),
+        "<= 1.5".into(),
+        verdict(mean_us <= 1.5),
+    ]);
+    t.row(vec![
+        format!(
+            "mean+std, one core: {} us/configuration vs dense dgemm {m}x{k}x{n} {} us/configuration ({} GFLOP/s) -> ratio",
+            sig(micros_per(full1, BATCH), 3),
+            sig(micros_per(reference, BATCH), 3),
+            sig(rate, 3)
+        ),
+        sig(full_ratio, 3),
+        "<= 1.3".into(),
+        verdict(full_ratio <= 1.3),
+    ]);
+
+    // where the time of mean + std goes: kernel rows, triangular solve (current and prototype)
+    let features = FeatureMatrix::new(KernelKind::Fk, &arm, &qs);
+    let kernel = Kernel {
+        kind: KernelKind::Fk,
+        gamma: hyper.gamma,
+        amplitude: hyper.amplitude,
+    };
+    let noise = hyper.noise_std * hyper.noise_std;
+    let mut kmat = vec![0.0; N * N];
+    for i in 0..N {
+        kernel.row(&features, &features.row(i), &mut kmat[i * N..(i + 1) * N]);
+        kmat[i * N + i] += noise;
+    }
+    let factor = CholeskyFactor::factorize(&kmat, N)?;
+    let blocked = BlockedInverseFactor::new(&factor, BLOCK);
+    let mut alpha: Vec<f64> = ys.iter().map(|y| y - hyper.mean).collect();
+    factor.solve(&mut alpha);
+    let test_features: Vec<Vec<f64>> = test
+        .iter()
+        .map(|q| KernelKind::Fk.features(&arm, q))
+        .collect();
+    let mut rows = vec![0.0; BATCH * N];
+    let row_current = best_time(budget, 200, || {
+        for (r, f) in test_features.iter().enumerate() {
+            kernel.row(&features, f, &mut rows[r * N..(r + 1) * N]);
+        }
+        std::hint::black_box(&rows);
+    });
+    let (mut num, mut den) = (vec![0.0; N], vec![0.0; N]);
+    let mut fast_rows = vec![0.0; BATCH * N];
+    let row_fast = best_time(budget, 200, || {
+        for (r, f) in test_features.iter().enumerate() {
+            let out = &mut fast_rows[r * N..(r + 1) * N];
+            fk_row_one_division(
+                &features,
+                f,
+                hyper.gamma,
+                hyper.amplitude,
+                out,
+                &mut num,
+                &mut den,
+            );
+        }
+        std::hint::black_box(&fast_rows);
+    });
+    let mut fused_rows = vec![0.0; BATCH * N];
+    let row_fused = best_time(budget, 200, || {
+        for (r, f) in test_features.iter().enumerate() {
+            let out = &mut fused_rows[r * N..(r + 1) * N];
+            fk_row_fused(&features, f, hyper.gamma, hyper.amplitude, out);
+        }
+        std::hint::black_box(&fused_rows);
+    });
+    let fused_diff = rows
+        .iter()
+        .zip(&fused_rows)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    let row_diff = rows
+        .iter()
+        .zip(&fast_rows)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    let features_only = best_time(budget, 200, || {
+        let mut f = vec![0.0; 14];
+        for q in &test {
+            KernelKind::Fk.features_into(&arm, q, &mut f);
+            std::hint::black_box(&f);
+        }
+    });
+    let mut work = rows.clone();
+    let solve_current = best_time(budget, 200, || {
+        work.copy_from_slice(&rows);
+        for chunk in work.chunks_mut(CHUNK * N) {
+            factor.solve_rows(chunk, chunk.len() / N);
+        }
+        std::hint::black_box(&work);
+    });
+    let mut work2 = rows.clone();
+    let mut scratch = Vec::new();
+    let solve_blocked = best_time(budget, 200, || {
+        work2.copy_from_slice(&rows);
+        for chunk in work2.chunks_mut(CHUNK * N) {
+            blocked.solve_rows(chunk, chunk.len() / N, &mut scratch);
+        }
+        std::hint::black_box(&work2);
+    });
+    let solve_diff = work
+        .iter()
+        .zip(&work2)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    // the whole prototype prediction (one-division rows + blocked inverse solve)
+    let proto_ctx = Prototype {
+        arm: &arm,
+        features: &features,
+        hyper,
+        alpha: &alpha,
+        calibration: model.calibration(),
+        prior_var: kernel.diagonal(14),
+    };
+    let mut proto = (vec![0.0; BATCH], vec![0.0; BATCH]);
+    let proto_full = best_time(budget, 200, || {
+        proto_ctx.predict(&test, CHUNK, &blocked, &mut proto.0, &mut proto.1);
+        std::hint::black_box(&proto);
+    });
+    let mut sweep = Table::new(
+        "Prototype mean+std against chunk size and diagonal block size (one core, us/configuration; dense reference in the same run)",
+        &["chunk (queries)", "block (rows)", "mean+std (us)", "ratio to dense reference"],
+    );
+    for block in [96, 192] {
+        let blocked = BlockedInverseFactor::new(&factor, block);
+        for chunk in [64, 256, 1000] {
+            let mut out = (vec![0.0; BATCH], vec![0.0; BATCH]);
+            let d = best_time(budget, 200, || {
+                proto_ctx.predict(&test, chunk, &blocked, &mut out.0, &mut out.1);
+                std::hint::black_box(&out);
+            });
+            sweep.row(vec![
+                chunk.to_string(),
+                block.to_string(),
+                sig(micros_per(d, BATCH), 3),
+                sig(d.as_secs_f64() / reference.as_secs_f64(), 3),
+            ]);
+        }
+    }
+    let proto_mean = best_time(budget, 200, || {
+        let mut f = vec![0.0; 14];
+        let mut row = vec![0.0; N];
+        let mut out = 0.0;
+        for q in &test {
+            KernelKind::Fk.features_into(&arm, q, &mut f);
+            fk_row_fused(&features, &f, hyper.gamma, hyper.amplitude, &mut row);
+            out += hyper.mean + dot(&row, &alpha);
+        }
+        std::hint::black_box(out);
+    });
+    let reference_pred = model.predict_serial(&test);
+    let pred_diff = reference_pred
+        .mean
+        .iter()
+        .zip(&proto.0)
+        .chain(reference_pred.std.iter().zip(&proto.1))
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max);
+    let us = |d: Duration| sig(micros_per(d, BATCH), 3);
+    t.row(vec![
+        "  where mean+std goes: features | kernel rows (current) | triangular solve (current) (us/configuration)".into(),
+        format!("{} / {} / {}", us(features_only), us(row_current), us(solve_current)),
+        "-".into(),
+        "-".into(),
+    ]);
+    t.row(vec![
+        "  prototypes: kernel row with one division per sample | the same fused over control points in registers | solve with inverted diagonal blocks (us/configuration)".into(),
+        format!("{} / {} / {}", us(row_fast), us(row_fused), us(solve_blocked)),
+        "-".into(),
+        format!(
+            "max |diff| {:.1e} / {:.1e} / {:.1e}",
+            row_diff, fused_diff, solve_diff
+        ),
+    ]);
+    let proto_mean_us = micros_per(proto_mean, BATCH);
+    let proto_ratio = proto_full.as_secs_f64() / reference.as_secs_f64();
+    t.row(vec![
+        "  prototype mean only, one core (us/configuration)".into(),
+        sig(proto_mean_us, 3),
+        "<= 1.5".into(),
+        verdict(proto_mean_us <= 1.5),
+    ]);
+    t.row(vec![
+        format!(
+            "  prototype mean+std, one core: {} us/configuration -> ratio to the dense reference",
+            us(proto_full)
+        ),
+        sig(proto_ratio, 3),
+        "<= 1.3".into(),
+        format!(
+            "{} (max |diff| to the model {:.1e})",
+            verdict(proto_ratio <= 1.3),
+            pred_diff
+        ),
+    ]);
+
+    // append 100 to N = 5000 against a full refactorisation
+    let (scene5, mut qs5, mut ys5) = paper_samples(N_APPEND + 100, 23)?;
+    let arm5 = Arc::new(scene5.arm().clone());
+    let (extra_q, extra_y) = (qs5.split_off(N_APPEND), ys5.split_off(N_APPEND));
+    let prior = GpModel::prior(arm5, KernelKind::Fk, hyper)?;
+    let base = prior.append(qs5.clone(), ys5.clone(), None)?;
+    let append = best_time(budget, 10, || {
+        let m = base.append(extra_q.clone(), extra_y.clone(), None);
+        std::hint::black_box(m.map(|m| m.len()).unwrap_or(0));
+    });
+    qs5.extend(extra_q);
+    ys5.extend(extra_y);
+    let refit = best_time(Duration::ZERO, 1, || {
+        let m = prior.append(qs5.clone(), ys5.clone(), None);
+        std::hint::black_box(m.map(|m| m.len()).unwrap_or(0));
+    });
+    let speedup = refit.as_secs_f64() / append.as_secs_f64();
+    t.row(vec![
+        format!(
+            "append 100 to N = 5000: {} s vs refactorisation of 5100 {} s -> speed-up",
+            sig(append.as_secs_f64(), 3),
+            sig(refit.as_secs_f64(), 3)
+        ),
+        sig(speedup, 3),
+        ">= 20".into(),
+        verdict(speedup >= 20.0),
+    ]);
+
+    // HTTP on both cores against in-process on both cores
+    let pool = two_threads()?;
+    let inproc = best_time(budget, 100, || {
+        std::hint::black_box(pool.install(|| model.predict(&test)));
+    });
+    let inproc_rate = BATCH as f64 / inproc.as_secs_f64();
+    match super::http::throughput(server, hyper, &qs, &ys, &test) {
+        Ok(http_rate) => {
+            let share = http_rate / inproc_rate;
+            t.row(vec![
+                format!(
+                    "HTTP (JSON, batch 1000, 2 client connections): {} configurations/s vs in-process 2 threads {} /s -> share",
+                    sig(http_rate, 3),
+                    sig(inproc_rate, 3)
+                ),
+                sig(share, 3),
+                ">= 0.8".into(),
+                verdict(share >= 0.8),
+            ]);
+        }
+        Err(e) => t.row(vec![
+            format!(
+                "HTTP throughput vs in-process 2 threads ({} configurations/s)",
+                sig(inproc_rate, 3)
+            ),
+            "not measured".into(),
+            ">= 0.8".into(),
+            format!("no server: {e}"),
+        ]),
+    }
+    t.notes.push(format!(
+        "Machine rate of the dense reference: {} GFLOP/s (one core).",
+        sig(rate, 3)
+    ));
+    t.notes.push(
+        "Dense reference: one `matrixmultiply::dgemm` of the stated shape, whose multiply-add \
+         count equals the batch's `N^2/2 + 2N` per configuration. Prototype rows are measured \
+         from `src/bench/prototype.rs` on the same data, same run; they show what the suggested \
+         changes in `src/kernel.rs` and `src/gp/factor.rs` would give."
+            .into(),
+    );
+    Ok(vec![t, sweep])
+}
+
+/// The prototype prediction: one-division kernel rows and a solve with inverted diagonal
+/// blocks, over chunks of queries.
+struct Prototype<'a> {
+    arm: &'a crate::robot::Arm,
+    features: &'a FeatureMatrix,
+    hyper: Hyperparameters,
+    alpha: &'a [f64],
+    calibration: &'a crate::calibration::Calibration,
+    prior_var: f64,
+}
+
+impl Prototype<'_> {
+    fn predict(
+        &self,
+        test: &[Vec<f64>],
+        chunk: usize,
+        factor: &BlockedInverseFactor,
+        mean: &mut [f64],
+        std: &mut [f64],
+    ) {
+        let n = self.features.len();
+        let h = self.hyper;
+        let noise = h.noise_std * h.noise_std;
+        let mut f = vec![0.0; self.features.dim()];
+        let mut rows = vec![0.0; chunk * n];
+        let mut scratch = Vec::new();
+        for (c0, qs) in test.chunks(chunk).enumerate() {
+            let base = c0 * chunk;
+            for (r, q) in qs.iter().enumerate() {
+                KernelKind::Fk.features_into(self.arm, q, &mut f);
+                let row = &mut rows[r * n..(r + 1) * n];
+                fk_row_fused(self.features, &f, h.gamma, h.amplitude, row);
+                mean[base + r] = h.mean + dot(row, self.alpha);
+            }
+            factor.solve_rows(&mut rows[..qs.len() * n], qs.len(), &mut scratch);
+            for r in 0..qs.len() {
+                let v = &rows[r * n..(r + 1) * n];
+                let var = (self.prior_var - dot(v, v)).max(0.0);
+                std[base + r] = self.calibration.scale(mean[base + r]).0 * (var + noise).sqrt();
+            }
+        }
+    }
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
