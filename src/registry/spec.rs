@@ -341,7 +341,7 @@ mod tests {
     fn example() -> serde_json::Value {
         json!({
             "robot": {"links": [{"length": 1.0, "width": 0.2}],
-                      "joint_limits": [[-3.141592653589793, 3.141592653589793]]},
+                      "joint_limits": [[-3.0, 3.0]]},
             "obstacles": [{"polygon": [[3.0, 0.0], [4.0, 0.0], [4.0, 1.0], [3.0, 1.0]]}],
             "oracle": {"kind": "simulated", "noise_std": 0.05, "seed": 1},
             "model": {"kernel": "fk", "hyperparameters": null, "max_samples": 5000},

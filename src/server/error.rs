@@ -1,0 +1,181 @@
+//! The server's one error type and the one place that maps errors to HTTP statuses.
+//!
+//! Every error answer has the body `{"error": {"code": "snake_case", "message": "..."}}`.
+//! Client mistakes get 4xx; internal failures are logged in full and answered with a generic
+//! message.
+//!
+//! | case | status | code |
+//! |---|---|---|
+//! | malformed JSON | 400 | `malformed_json` |
+//! | bad environment name | 400 | `invalid_name` |
+//! | missing/wrong token | 401 | `unauthorized` |
+//! | unknown environment | 404 | `environment_not_found` |
+//! | unknown route | 404 | `not_found` |
+//! | wrong method | 405 | `method_not_allowed` |
+//! | body too large | 413 | `body_too_large` |
+//! | batch over `--max-batch` | 413 | `batch_too_large` |
+//! | wrong content type | 415 | `unsupported_media_type` |
+//! | wrong types, unknown or missing fields | 422 | `invalid_body` |
+//! | bad spec / obstacle | 422 | `invalid_spec` / `invalid_obstacle` |
+//! | bad query configuration | 422 | `invalid_configuration` |
+//! | bad samples | 422 | `invalid_samples` |
+//! | bad query option (confidence, oracle_samples, threshold) | 422 | `invalid_argument` |
+//! | `exact` with an http oracle | 422 | `unsupported_by_oracle` |
+//! | data make the kernel matrix singular | 422 | `numerical_failure` |
+//! | oracle unreachable / bad answer | 502 | `oracle_unavailable` / `oracle_bad_response` |
+//! | oracle timeout | 504 | `oracle_timeout` |
+//! | overload (load shedding) | 503 + `Retry-After` | `overloaded` |
+//! | start-up rebuild not finished | 503 + `Retry-After` | `not_ready` |
+//! | request took longer than `--request-timeout-ms` | 504 | `request_timeout` |
+//! | anything else (store failure, panic) | 500 | `internal` |
+
+use crate::registry::RegistryError;
+use crate::store::StoreError;
+use crate::OracleError;
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+use serde::Serialize;
+
+/// Seconds a client is asked to wait after a 503.
+pub const RETRY_AFTER_SECONDS: u64 = 1;
+
+/// Everything a request can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ApiError {
+    /// An operation of the registry failed.
+    #[error(transparent)]
+    Registry(#[from] RegistryError),
+    /// The body is not JSON.
+    #[error("malformed JSON: {0}")]
+    MalformedJson(String),
+    /// The body is JSON of the wrong shape (types, unknown or missing fields).
+    #[error("invalid request body: {0}")]
+    InvalidBody(String),
+    /// The body is not declared as JSON.
+    #[error("expected Content-Type: application/json{0}")]
+    UnsupportedMediaType(String),
+    /// The body is over the limit.
+    #[error("request body too large (limit {0} bytes)")]
+    BodyTooLarge(usize),
+    /// Missing or wrong bearer token.
+    #[error("missing or invalid bearer token")]
+    Unauthorized,
+    /// No route for the path.
+    #[error("no route for {0}")]
+    RouteNotFound(String),
+    /// The route exists, the method does not.
+    #[error("method {0} is not allowed here")]
+    MethodNotAllowed(String),
+    /// Too many requests in flight.
+    #[error("the server is overloaded; retry later")]
+    Overloaded,
+    /// Stored environments are still being loaded.
+    #[error("the server is loading its environments; retry later")]
+    NotReady,
+    /// The request took longer than the per-request timeout.
+    #[error("the request took longer than the server's timeout")]
+    Timeout,
+    /// A bug, a panic, a store failure: logged, answered generically.
+    #[error("internal error: {0}")]
+    Internal(String),
+}
+
+#[derive(Serialize)]
+struct ErrorBody<'a> {
+    error: ErrorDetail<'a>,
+}
+
+#[derive(Serialize)]
+struct ErrorDetail<'a> {
+    code: &'a str,
+    message: &'a str,
+}
+
+impl ApiError {
+    /// Status and code: the one mapping of errors to HTTP.
+    pub fn status_and_code(&self) -> (StatusCode, &'static str) {
+        use RegistryError as R;
+        match self {
+            ApiError::Registry(e) => match e {
+                R::NotFound(_) | R::Store(StoreError::NotFound(_)) => {
+                    (StatusCode::NOT_FOUND, "environment_not_found")
+                }
+                R::InvalidName(_) => (StatusCode::BAD_REQUEST, "invalid_name"),
+                R::InvalidSpec(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec"),
+                R::InvalidObstacle(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_obstacle"),
+                R::InvalidConfiguration(_) => {
+                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_configuration")
+                }
+                R::InvalidSamples(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_samples"),
+                R::InvalidArgument(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_argument"),
+                R::Unsupported(_) => (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle"),
+                R::Numerical(_) => (StatusCode::UNPROCESSABLE_ENTITY, "numerical_failure"),
+                R::BatchTooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "batch_too_large"),
+                R::Oracle(OracleError::Timeout(_)) => {
+                    (StatusCode::GATEWAY_TIMEOUT, "oracle_timeout")
+                }
+                R::Oracle(OracleError::BadResponse(_)) => {
+                    (StatusCode::BAD_GATEWAY, "oracle_bad_response")
+                }
+                R::Oracle(OracleError::Unavailable(_)) => {
+                    (StatusCode::BAD_GATEWAY, "oracle_unavailable")
+                }
+                R::Oracle(OracleError::Unsupported(_)) => {
+                    (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle")
+                }
+                R::Store(_) | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+            },
+            ApiError::MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json"),
+            ApiError::InvalidBody(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
+            ApiError::UnsupportedMediaType(_) => {
+                (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
+            }
+            ApiError::BodyTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "body_too_large"),
+            ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized"),
+            ApiError::RouteNotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
+            ApiError::MethodNotAllowed(_) => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"),
+            ApiError::Overloaded => (StatusCode::SERVICE_UNAVAILABLE, "overloaded"),
+            ApiError::NotReady => (StatusCode::SERVICE_UNAVAILABLE, "not_ready"),
+            ApiError::Timeout => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
+            ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+        }
+    }
+}
+
+/// A JSON error response with the given status, code and message.
+pub fn error_response(status: StatusCode, code: &str, message: &str) -> Response {
+    let body = serde_json::to_vec(&ErrorBody {
+        error: ErrorDetail { code, message },
+    })
+    .unwrap_or_else(|_| br#"{"error":{"code":"internal","message":"internal error"}}"#.to_vec());
+    let mut response = (status, body).into_response();
+    response.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    if status == StatusCode::SERVICE_UNAVAILABLE {
+        response
+            .headers_mut()
+            .insert(header::RETRY_AFTER, HeaderValue::from(RETRY_AFTER_SECONDS));
+    }
+    if status == StatusCode::UNAUTHORIZED {
+        response
+            .headers_mut()
+            .insert(header::WWW_AUTHENTICATE, HeaderValue::from_static("Bearer"));
+    }
+    response
+}
+
+impl IntoResponse for ApiError {
+    fn into_response(self) -> Response {
+        let (status, code) = self.status_and_code();
+        if status.is_server_error() && status != StatusCode::SERVICE_UNAVAILABLE {
+            if status == StatusCode::INTERNAL_SERVER_ERROR {
+                tracing::error!(error = %self, "internal error");
+                return error_response(status, code, "internal error; see the server log");
+            }
+            tracing::warn!(error = %self, "request failed");
+        }
+        error_response(status, code, &self.to_string())
+    }
+}

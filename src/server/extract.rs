@@ -1,0 +1,102 @@
+//! Request extractors whose rejections are [`ApiError`]s, so that every bad request gets a
+//! JSON error body (axum's own `Json` and `Path` answer in plain text).
+
+use super::error::ApiError;
+use axum::body::Bytes;
+use axum::extract::{FromRequest, FromRequestParts, Path, Request};
+use axum::http::{header, request::Parts, StatusCode};
+use serde::de::DeserializeOwned;
+
+/// A JSON body: `Content-Type: application/json` (or `application/*+json`) required, syntax
+/// errors 400, shape errors (types, unknown or missing fields) 422, over the limit 413.
+#[derive(Debug, Clone)]
+pub struct ApiJson<T>(pub T);
+
+fn is_json(content_type: &str) -> bool {
+    let essence = content_type
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    essence == "application/json"
+        || (essence.starts_with("application/") && essence.ends_with("+json"))
+}
+
+impl<T, S> FromRequest<S> for ApiJson<T>
+where
+    T: DeserializeOwned,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
+        let content_type = request
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .map(|v| v.to_str().unwrap_or("?").to_string());
+        match content_type {
+            Some(ct) if is_json(&ct) => {}
+            Some(ct) => return Err(ApiError::UnsupportedMediaType(format!(", got {ct:?}"))),
+            None => {
+                return Err(ApiError::UnsupportedMediaType(
+                    ", got no Content-Type".into(),
+                ))
+            }
+        }
+        let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
+        let bytes = Bytes::from_request(request, state)
+            .await
+            .map_err(|rejection| {
+                if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                    ApiError::BodyTooLarge(limit)
+                } else {
+                    ApiError::MalformedJson(rejection.body_text())
+                }
+            })?;
+        serde_json::from_slice(&bytes).map(ApiJson).map_err(|e| {
+            use serde_json::error::Category;
+            match e.classify() {
+                Category::Data => ApiError::InvalidBody(e.to_string()),
+                Category::Syntax | Category::Eof | Category::Io => {
+                    ApiError::MalformedJson(e.to_string())
+                }
+            }
+        })
+    }
+}
+
+/// The configured body limit, put in the request extensions so that the 413 can say it.
+#[derive(Debug, Clone, Copy)]
+pub struct BodyLimit(pub usize);
+
+/// The `{name}` path parameter (validated by the registry).
+#[derive(Debug, Clone)]
+pub struct EnvName(pub String);
+
+impl<S: Send + Sync> FromRequestParts<S> for EnvName {
+    type Rejection = ApiError;
+
+    async fn from_request_parts(parts: &mut Parts, state: &S) -> Result<Self, ApiError> {
+        Path::<String>::from_request_parts(parts, state)
+            .await
+            .map(|Path(name)| EnvName(name))
+            .map_err(|e| {
+                ApiError::Registry(crate::registry::RegistryError::InvalidName(e.body_text()))
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::is_json;
+
+    #[test]
+    fn json_content_types() {
+        assert!(is_json("application/json"));
+        assert!(is_json("Application/JSON; charset=utf-8"));
+        assert!(is_json("application/merge-patch+json"));
+        assert!(!is_json("text/plain"));
+        assert!(!is_json("application/jsonx"));
+    }
+}
