@@ -279,15 +279,15 @@ mod tests {
     use std::io::{BufRead, BufReader, Read, Write};
     use std::net::TcpListener;
 
+    /// Requests seen by the stub: path, authorization, body.
+    type Seen = Vec<(String, String, String)>;
+
     /// A one-thread HTTP stub: answers every request with the body `answer(path, body)` gives,
     /// and records the requests.
     fn stub(
         answer: impl Fn(&str, &str) -> (u16, String) + Send + 'static,
         requests: usize,
-    ) -> (
-        String,
-        std::thread::JoinHandle<Vec<(String, String, String)>>,
-    ) {
+    ) -> (String, std::thread::JoinHandle<Seen>) {
         let listener = TcpListener::bind("127.0.0.1:0").unwrap();
         let url = format!("http://{}", listener.local_addr().unwrap());
         let handle = std::thread::spawn(move || {

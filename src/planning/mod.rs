@@ -136,7 +136,7 @@ mod tests {
         assert_eq!(pts.len(), 10);
         assert_eq!(pts[9], vec![1.0, 0.5]);
         // an obstacle at 45 degrees is hit between the two waypoints, not at them
-        let c = [2.0 * 0.70710678, 2.0 * 0.70710678];
+        let c = [std::f64::consts::SQRT_2, std::f64::consts::SQRT_2];
         let obstacle = Obstacle::rectangle(0, c, [0.1, 0.1]).unwrap();
         let scene = Scene::new(arm.clone(), vec![obstacle]);
         assert!(scene.signed_distance(&path[0]) > 0.5 && scene.signed_distance(&path[1]) > 0.5);

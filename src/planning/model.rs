@@ -370,10 +370,10 @@ mod tests {
         let q = vec![0.4, 0.3, -0.2];
         for (name, model) in &models {
             let (d, g) = model
-                .distances_with_gradients(&[q.clone()])
+                .distances_with_gradients(std::slice::from_ref(&q))
                 .unwrap()
                 .remove(0);
-            assert!((d - model.distances(&[q.clone()]).unwrap()[0]).abs() < 1e-9);
+            assert!((d - model.distances(std::slice::from_ref(&q)).unwrap()[0]).abs() < 1e-9);
             let fd = central_difference(model.as_ref(), &q, 1e-5);
             for j in 0..3 {
                 assert!(
@@ -395,7 +395,7 @@ mod tests {
         let model = OracleModel::new(Arc::new(silent), 3, 1, 1e-4).unwrap();
         let q = vec![0.4, 0.3, -0.2];
         let (d, g) = model
-            .distances_with_gradients(&[q.clone()])
+            .distances_with_gradients(std::slice::from_ref(&q))
             .unwrap()
             .remove(0);
         let (de, ge) = exact.distances_with_gradients(&[q]).unwrap().remove(0);

@@ -15,9 +15,10 @@
 //!   (linearised) for every constraint point and `s <= d(start), d(goal)`. The QP uses the
 //!   convex part of `1/2 log E` (its Gauss-Newton quadratic divided by `2 E`); the
 //!   `d >= d_min` constraints are kept as in (a).
-//! - **constraint points**: the interior waypoints and the midpoints of all segments (a
-//!   midpoint's gradient is shared half and half by its two waypoints), so the path is
-//!   constrained between waypoints too.
+//! - **constraint points**: the interior waypoints and `segment_points` evenly spaced points
+//!   inside every segment (a point at `(1 - s) q_t + s q_{t+1}` passes its gradient to the two
+//!   waypoints with weights `1 - s` and `s`), so the path is constrained between waypoints
+//!   too: a 0.2 rad step of a 7-link arm sweeps its distal links through a long arc.
 //! - **L1 penalty**: `d(q_k) + g_k . delta + slack_k >= d_min`, `slack_k >= 0`, cost
 //!   `mu sum slack_k`; when the inner loop has converged with a violation left, `mu` grows
 //!   by `penalty_factor` up to `penalty_max`.
@@ -57,8 +58,9 @@ pub struct OptimizerOptions {
     pub dq: f64,
     /// Weight of the squared joint steps in the path cost.
     pub joint_weight: f64,
-    /// Constrain the segment midpoints too.
-    pub midpoints: bool,
+    /// Constraint points inside every segment, evenly spaced (1: the midpoint); the
+    /// waypoints are always constrained.
+    pub segment_points: usize,
     /// Initial trust-region radius (radians per joint).
     pub trust_initial: f64,
     /// The inner loop stops when the radius falls below this.
@@ -86,7 +88,7 @@ impl Default for OptimizerOptions {
             d_min: 0.2,
             dq: 0.2,
             joint_weight: 0.05,
-            midpoints: true,
+            segment_points: 3,
             trust_initial: 0.2,
             trust_min: 1e-3,
             trust_max: 1.0,
@@ -107,7 +109,7 @@ pub struct OptimizedPath {
     pub path: Vec<Vec<f64>>,
     /// The true end-effector path length `L`.
     pub length: f64,
-    /// The model's smallest distance over the waypoints and segment midpoints.
+    /// The model's smallest distance over the waypoints and the points inside the segments.
     pub min_distance: f64,
     /// The model's largest violation of `d >= d_min` at the constraint points (0 when met).
     pub max_violation: f64,
@@ -119,7 +121,7 @@ pub struct OptimizedPath {
     pub seconds: f64,
 }
 
-/// Where the constraint points sit: waypoint `t` with weight 1, or a midpoint of `t, t+1`.
+/// Where the constraint points sit: waypoint `t` with weight 1, or a point inside segment `t`.
 struct Layout {
     waypoints: usize,
     dof: usize,
@@ -127,11 +129,14 @@ struct Layout {
 }
 
 impl Layout {
-    fn new(waypoints: usize, dof: usize, midpoints: bool) -> Self {
+    fn new(waypoints: usize, dof: usize, segment_points: usize) -> Self {
         let mut points: Vec<Vec<(usize, f64)>> =
             (1..waypoints - 1).map(|t| vec![(t, 1.0)]).collect();
-        if midpoints {
-            points.extend((0..waypoints - 1).map(|t| vec![(t, 0.5), (t + 1, 0.5)]));
+        for t in 0..waypoints - 1 {
+            for i in 1..=segment_points {
+                let s = i as f64 / (segment_points + 1) as f64;
+                points.push(vec![(t, 1.0 - s), (t + 1, s)]);
+            }
         }
         Self {
             waypoints,
@@ -176,6 +181,9 @@ impl Layout {
         row
     }
 }
+
+/// A sparse linear form: `(variable, coefficient)` pairs.
+type Row = Vec<(usize, f64)>;
 
 /// The model's view of one path.
 struct Evaluation {
@@ -266,6 +274,7 @@ impl Problem<'_> {
         self.merit(&e.distances, e.energy, 0.0, mu)
     }
 
+    #[allow(clippy::needless_range_loop)] // indices of waypoints, joints and EE axes
     /// The residual rows of the linearised path cost for segment `t`: `(r, [(var, coeff)])`.
     fn cost_rows(
         &self,
@@ -273,7 +282,7 @@ impl Problem<'_> {
         e: &Evaluation,
         jac: &[[Vec<f64>; 2]],
         t: usize,
-    ) -> Vec<(f64, Vec<(usize, f64)>)> {
+    ) -> Vec<(f64, Row)> {
         let sw = self.options.joint_weight.sqrt();
         let dof = self.layout.dof;
         let mut rows = Vec::with_capacity(2 + dof);
@@ -302,6 +311,7 @@ impl Problem<'_> {
         rows
     }
 
+    #[allow(clippy::needless_range_loop)] // waypoint and joint indices into several arrays
     /// Solves the QP at `path`; returns the step and the model merit it predicts.
     fn subproblem(
         &self,
@@ -318,7 +328,7 @@ impl Problem<'_> {
         let jac: Vec<[Vec<f64>; 2]> = path.iter().map(|q| ee_jacobian(self.arm, q)).collect();
         let (mut pi, mut pj, mut pv) = (vec![], vec![], vec![]);
         let mut q = vec![0.0; n];
-        let segments: Vec<Vec<(f64, Vec<(usize, f64)>)>> = (0..path.len() - 1)
+        let segments: Vec<Vec<(f64, Row)>> = (0..path.len() - 1)
             .map(|t| self.cost_rows(path, e, &jac, t))
             .collect();
         for (r, row) in segments.iter().flatten() {
@@ -472,7 +482,7 @@ pub fn optimize(
         arm,
         model,
         options,
-        layout: Layout::new(seed.len(), dof, options.midpoints),
+        layout: Layout::new(seed.len(), dof, options.segment_points),
         ends: ends[0].min(ends[1]),
         energy0: 1.0,
         evaluations: 1,

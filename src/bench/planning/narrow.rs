@@ -1,0 +1,310 @@
+//! The narrow passage (the paper's Fig. 5): the arm reaches straight out between two
+//! obstacles 0.9 apart. The hybrid (P = 95%, N_d = 5, threshold d_min) plans with the GP(FK)
+//! where its lower bound clears `d_min` and with averaged sensor readings elsewhere; the figure
+//! shows the arm along the optimised path coloured by who answered.
+
+use super::{BenchError, PlanningArgs};
+use crate::geometry::{Obstacle, Scene};
+use crate::gp::{FitOptions, GpModel};
+use crate::hybrid::{HybridPolicy, Source};
+use crate::kernel::KernelKind;
+use crate::oracle::{Oracle, SimulatedOracle};
+use crate::planning::dense_min_distance;
+use crate::planning::model::{DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel};
+use crate::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
+use crate::planning::sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
+use crate::scenario::{paper_arm, uniform_configurations};
+use plotters::prelude::*;
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+/// The experiment's markdown section and JSON record.
+pub struct NarrowResult {
+    /// Markdown.
+    pub markdown: String,
+    /// JSON.
+    pub json: serde_json::Value,
+}
+
+/// The two obstacles: walls above and below the x axis for x in [3.5, 5], 0.9 apart.
+fn scene() -> Result<Scene, BenchError> {
+    let upper = Obstacle::new(0, vec![[3.5, 0.45], [5.0, 0.45], [5.0, 1.6], [3.5, 1.6]])?;
+    let lower = Obstacle::new(
+        1,
+        vec![[3.5, -1.6], [5.0, -1.6], [5.0, -0.45], [3.5, -0.45]],
+    )?;
+    Ok(Scene::new(paper_arm(7), vec![upper, lower]))
+}
+
+/// Runs the narrow passage and draws `narrow_passage.png` into the output directory.
+pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
+    let scene = Arc::new(scene()?);
+    let arm = Arc::new(scene.arm().clone());
+    let start = vec![1.3, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0];
+    let goal = vec![0.0; 7];
+    for (name, q) in [("start", &start), ("goal", &goal)] {
+        let d = scene.signed_distance(q);
+        if d < args.d_min {
+            return Err(format!("narrow passage: the {name} has clearance {d:.3}").into());
+        }
+    }
+    let sensor: Arc<dyn Oracle> = Arc::new(SimulatedOracle::new(
+        scene.clone(),
+        args.noise,
+        0xFACE,
+        Duration::ZERO,
+    )?);
+    let qs = uniform_configurations(&arm, args.samples, 0x5A11);
+    let ys = sensor.read(&qs, 1)?;
+    let gp = Arc::new(GpModel::fit_auto(
+        arm.clone(),
+        KernelKind::Fk,
+        qs,
+        ys,
+        &FitOptions::default(),
+    )?);
+    let policy = HybridPolicy {
+        confidence: args.confidence,
+        threshold: args.d_min,
+        oracle_samples: 5,
+    };
+    let hybrid = HybridDistanceModel::new(gp.clone(), sensor.clone(), policy)?;
+    let exact = ExactModel::new(scene.clone());
+    let rrt_options = RrtOptions {
+        margin: args.d_min,
+        seed: 7,
+        max_nodes: 20_000,
+        ..RrtOptions::default()
+    };
+    let path = rrt(&exact, arm.joint_limits(), &start, &goal, &rrt_options)?;
+    let path = shortcut(&exact, path, &rrt_options)?;
+    let needed = (inf_length(&path) / args.dq).ceil() as usize + 1;
+    let seed = resample(&path, args.waypoints.max(needed), args.dq)?;
+    let options = OptimizerOptions {
+        formulation: Formulation::Clearance,
+        d_min: args.d_min,
+        dq: args.dq,
+        ..OptimizerOptions::default()
+    };
+    let planned = optimize(&hybrid, &arm, &seed, &options)?;
+    let (model_queries, oracle_queries) = hybrid.counts();
+    let answers = hybrid.answer(&planned.path)?;
+    let oracle_waypoints: Vec<usize> = answers
+        .source
+        .iter()
+        .enumerate()
+        .filter(|(_, s)| **s == Source::Oracle)
+        .map(|(i, _)| i)
+        .collect();
+    let (truth, at) = dense_min_distance(&scene, &planned.path, 0.01);
+    let truth_at_waypoints = exact.distances(&planned.path)?;
+    let switch = oracle_waypoints.first().copied();
+    // the same problem with the exact geometry and with the GP(FK) lower bound alone
+    let with_exact = optimize(&exact, &arm, &seed, &options)?;
+    let gp_only = optimize(
+        &GpDistanceModel::lower_bound(gp.clone(), z)?,
+        &arm,
+        &seed,
+        &options,
+    )?;
+    let gp_truth = dense_min_distance(&scene, &gp_only.path, 0.01).0;
+    let exact_truth = dense_min_distance(&scene, &with_exact.path, 0.01).0;
+    let figure = args.out.join("narrow_passage.png");
+    let text = draw(&figure, &scene, &planned, &answers.source)?;
+    let t = planned.path.len();
+    let share = oracle_waypoints.len() as f64 / t as f64;
+    let query_share = oracle_queries as f64 / (model_queries + oracle_queries).max(1) as f64;
+    let switch_text = match switch {
+        Some(i) => format!(
+            "waypoint {i} of {t} (true distance there {:.3}, EE at ({:.2}, {:.2}))",
+            truth_at_waypoints[i],
+            arm.end_effector(&planned.path[i])[0],
+            arm.end_effector(&planned.path[i])[1]
+        ),
+        None => "never (every waypoint answered by the model)".into(),
+    };
+    let mut md = String::new();
+    md.push_str("## Narrow passage (Fig. 5): hybrid GP(FK) + sensor, P = 95%, N_d = 5\n\n");
+    md.push_str(&format!(
+        "Two walls 0.9 apart (x in [3.5, 5]); the 7-link arm reaches straight out through the \
+         gap. Hybrid threshold = d_min = {}: the model answers where its lower bound is >= \
+         d_min, else the mean of 5 sensor readings (gradient: GP mean). {t} waypoints.\n\n",
+        args.d_min
+    ));
+    md.push_str("| | time (s) | L | true min d | model min d | QPs |\n|---|---|---|---|---|---|\n");
+    md.push_str(&format!(
+        "| hybrid | {:.3} | {:.2} | {:.3} | {:.3} | {} |\n",
+        planned.seconds, planned.length, truth, planned.min_distance, planned.iterations
+    ));
+    md.push_str(&format!(
+        "| GP (FK), lower bound only | {:.3} | {:.2} | {:.3} | {:.3} | {} |\n",
+        gp_only.seconds, gp_only.length, gp_truth, gp_only.min_distance, gp_only.iterations
+    ));
+    md.push_str(&format!(
+        "| GJK/EPA | {:.3} | {:.2} | {:.3} | {:.3} | {} |\n\n",
+        with_exact.seconds,
+        with_exact.length,
+        exact_truth,
+        with_exact.min_distance,
+        with_exact.iterations
+    ));
+    md.push_str(&format!(
+        "- switches to the oracle first at {switch_text}; oracle waypoints: {:?}\n\
+         - share of final waypoints answered by the oracle: {}/{t} ({:.0}%); of all {} \
+         configurations queried while optimising: {:.0}%\n\
+         - true min distance along the hybrid path {truth:.3} at waypoint {at:.1}\n\
+         - figure: {}{}\n",
+        oracle_waypoints,
+        oracle_waypoints.len(),
+        100.0 * share,
+        model_queries + oracle_queries,
+        100.0 * query_share,
+        figure.display(),
+        if text {
+            ""
+        } else {
+            " (no font found: drawn without text)"
+        }
+    ));
+    let json = serde_json::json!({
+        "waypoints": t,
+        "hybrid": planned,
+        "sources": answers.source,
+        "oracle_waypoints": oracle_waypoints,
+        "first_oracle_waypoint": switch,
+        "oracle_share_waypoints": share,
+        "oracle_share_queries": query_share,
+        "true_min_distance": truth,
+        "true_distance_at_waypoints": truth_at_waypoints,
+        "gp_lower_bound_only": {"length": gp_only.length, "true_min_distance": gp_truth},
+        "exact": {"length": with_exact.length, "true_min_distance": exact_truth},
+    });
+    Ok(NarrowResult { markdown: md, json })
+}
+
+/// Registers a TrueType font found on the machine as `sans-serif`, once; false without one.
+fn font() -> bool {
+    static FONT: OnceLock<bool> = OnceLock::new();
+    *FONT.get_or_init(|| {
+        let candidates = [
+            "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+            "/usr/share/fonts/TTF/DejaVuSans.ttf",
+            "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+            "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+        ];
+        candidates.iter().any(|path| {
+            std::fs::read(path).is_ok_and(|bytes| {
+                // plotters keeps the font for the process: leak one copy
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
+            })
+        })
+    })
+}
+
+/// Draws obstacles, the arm at every waypoint (blue: model answered, red: oracle) and the
+/// end-effector path; returns whether text could be drawn.
+fn draw(
+    file: &std::path::Path,
+    scene: &Scene,
+    planned: &OptimizedPath,
+    sources: &[Source],
+) -> Result<bool, BenchError> {
+    let text = font();
+    let err = |e: DrawingAreaErrorKind<_>| -> BenchError { format!("drawing: {e}").into() };
+    let arm = scene.arm();
+    let (x0, x1, y0, y1) = (-2.5, 7.5, -2.5, 4.5);
+    let root = BitMapBackend::new(file, (1000, 760)).into_drawing_area();
+    root.fill(&WHITE).map_err(err)?;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(15);
+    if text {
+        builder
+            .caption(
+                "Narrow passage: hybrid GP(FK) + sensor (blue: model, red: oracle)",
+                ("sans-serif", 22),
+            )
+            .x_label_area_size(35)
+            .y_label_area_size(40);
+    }
+    let mut chart = builder
+        .build_cartesian_2d(x0..x1, y0..y1)
+        .map_err(|e| format!("drawing: {e}"))?;
+    if text {
+        chart
+            .configure_mesh()
+            .light_line_style(WHITE)
+            .draw()
+            .map_err(|e| format!("drawing: {e}"))?;
+    }
+    for obstacle in scene.obstacles() {
+        let v: Vec<(f64, f64)> = obstacle.vertices().iter().map(|p| (p[0], p[1])).collect();
+        chart
+            .draw_series(std::iter::once(Polygon::new(
+                v,
+                RGBColor(120, 120, 120).filled(),
+            )))
+            .map_err(|e| format!("drawing: {e}"))?;
+    }
+    let blue = RGBColor(40, 90, 200);
+    let red = RGBColor(215, 40, 40);
+    let colour = |s: Source| if s == Source::Oracle { red } else { blue };
+    for (q, s) in planned.path.iter().zip(sources) {
+        let joints: Vec<(f64, f64)> = arm
+            .joint_positions(q)
+            .iter()
+            .map(|p| (p[0], p[1]))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(
+                joints,
+                colour(*s).mix(0.35).stroke_width(2),
+            ))
+            .map_err(|e| format!("drawing: {e}"))?;
+    }
+    for q in [&planned.path[0], &planned.path[planned.path.len() - 1]] {
+        let joints: Vec<(f64, f64)> = arm
+            .joint_positions(q)
+            .iter()
+            .map(|p| (p[0], p[1]))
+            .collect();
+        chart
+            .draw_series(LineSeries::new(joints.clone(), BLACK.stroke_width(3)))
+            .map_err(|e| format!("drawing: {e}"))?;
+        chart
+            .draw_series(
+                joints
+                    .into_iter()
+                    .map(|p| Circle::new(p, 3, BLACK.filled())),
+            )
+            .map_err(|e| format!("drawing: {e}"))?;
+    }
+    let tips: Vec<(f64, f64)> = planned
+        .path
+        .iter()
+        .map(|q| {
+            let p = arm.end_effector(q);
+            (p[0], p[1])
+        })
+        .collect();
+    chart
+        .draw_series(LineSeries::new(tips.clone(), BLACK.stroke_width(1)))
+        .map_err(|e| format!("drawing: {e}"))?;
+    chart
+        .draw_series(
+            tips.iter()
+                .zip(sources)
+                .map(|(p, s)| Circle::new(*p, 4, colour(*s).filled())),
+        )
+        .map_err(|e| format!("drawing: {e}"))?;
+    if text {
+        root.draw(&Text::new(
+            "start and goal: black; end-effector path: dots",
+            (70, 730),
+            ("sans-serif", 16),
+        ))
+        .map_err(err)?;
+    }
+    root.present().map_err(err)?;
+    Ok(text)
+}
