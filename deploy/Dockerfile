@@ -1,0 +1,33 @@
+# syntax=docker/dockerfile:1
+# Multi-stage build of the clearance service (build context: the repository root).
+#   docker build -f deploy/Dockerfile -t clearance .
+#   docker run -p 8080:8080 -v clearance-data:/var/lib/clearance clearance
+# Set CLEARANCE_API_TOKEN in the container's environment to require a bearer token.
+# deploy/Dockerfile.dockerignore keeps target/ and .git out of the context.
+
+FROM rust:1.95-bookworm AS build
+WORKDIR /src
+COPY . .
+# .cargo/config.toml builds for the build host's CPU; an image must run on any x86-64-v2
+# machine, and RUSTFLAGS takes precedence over build.rustflags.
+ENV RUSTFLAGS="-C target-cpu=x86-64-v2"
+RUN --mount=type=cache,target=/usr/local/cargo/registry \
+    --mount=type=cache,target=/src/target \
+    cargo build --release --locked --bin clearance \
+    && cp target/release/clearance /usr/local/bin/clearance \
+    && strip /usr/local/bin/clearance
+
+FROM debian:bookworm-slim
+RUN apt-get update && apt-get install -y --no-install-recommends ca-certificates curl \
+    && rm -rf /var/lib/apt/lists/* \
+    && useradd --system --uid 10001 --home-dir /var/lib/clearance clearance \
+    && mkdir -p /var/lib/clearance && chown clearance /var/lib/clearance
+COPY --from=build /usr/local/bin/clearance /usr/local/bin/clearance
+USER clearance
+VOLUME ["/var/lib/clearance"]
+EXPOSE 8080
+STOPSIGNAL SIGTERM
+HEALTHCHECK --interval=10s --timeout=3s --start-period=60s \
+    CMD curl -fsS http://127.0.0.1:8080/healthz || exit 1
+ENTRYPOINT ["/usr/local/bin/clearance"]
+CMD ["serve", "--listen", "0.0.0.0:8080", "--data-dir", "/var/lib/clearance", "--log-format", "json"]

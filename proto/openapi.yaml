@@ -1,0 +1,868 @@
+openapi: 3.1.0
+info:
+  title: clearance
+  version: "1"
+  summary: Distance to collision for planar manipulators, with a calibrated lower bound.
+  description: |
+    A Gaussian process with the forward-kinematics kernel, fitted to noisy distance readings of
+    a planar arm among convex obstacles, answers the distance to collision with a standard
+    deviation and a one-sided lower bound `distance - z * std`, `z = Phi^-1(confidence)`.
+    Where that bound falls below a threshold (`mode: hybrid`) the answer comes from averaged
+    oracle (sensor) readings instead.
+
+    This document is the machine-readable form of `notes/api.md` (contract v1); the project's
+    integration tests (`tests/integration/contract.rs`) keep it equal to the routes of the
+    server and check the server's real answers against these schemas.
+
+    Every error answer has the body `{"error": {"code": "snake_case_code", "message": "..."}}`.
+    A client's mistake is a 4xx and never changes stored state.
+  license:
+    name: MIT OR Apache-2.0
+servers:
+  - url: http://127.0.0.1:8080
+    description: the default `clearance serve --listen`
+security:
+  - bearerAuth: []
+tags:
+  - name: environments
+    description: Named environments (arm, obstacles, oracle, model).
+  - name: queries
+    description: Distance answers.
+  - name: training
+    description: Online training with measured samples.
+  - name: operations
+    description: Health, readiness and metrics; no token needed.
+
+paths:
+  /healthz:
+    get:
+      tags: [operations]
+      operationId: health
+      summary: 200 while the process runs.
+      security: []
+      responses:
+        "200":
+          description: The process is alive.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Health"
+              example: {"status": "ok"}
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+  /readyz:
+    get:
+      tags: [operations]
+      operationId: ready
+      summary: 200 once the store is open and every stored environment's model is loaded.
+      security: []
+      responses:
+        "200":
+          description: Ready to serve.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Health"
+              example: {"status": "ready"}
+        "503":
+          description: Still loading (or shutting down).
+          headers:
+            Retry-After:
+              $ref: "#/components/headers/RetryAfter"
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example: {"error": {"code": "not_ready", "message": "loading stored environments"}}
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+  /metrics:
+    get:
+      tags: [operations]
+      operationId: metrics
+      summary: Prometheus text exposition.
+      description: |
+        Request counts and latency histograms by route (the path template) and status,
+        configurations answered by source (`model`, `oracle`, `exact`), oracle calls and
+        failures, model version and training-set size per environment, fit durations.
+      security: []
+      responses:
+        "200":
+          description: Prometheus text format 0.0.4.
+          content:
+            text/plain:
+              schema:
+                type: string
+              example: |
+                # TYPE clearance_model_version gauge
+                clearance_model_version{environment="arm7"} 3
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+
+  /v1/environments:
+    get:
+      tags: [environments]
+      operationId: listEnvironments
+      summary: Every environment's state.
+      responses:
+        "200":
+          description: The environments.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/EnvironmentList"
+              example:
+                environments: []
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+
+  /v1/environments/{name}:
+    parameters:
+      - $ref: "#/components/parameters/EnvironmentName"
+    put:
+      tags: [environments]
+      operationId: putEnvironment
+      summary: Create (201) or replace (200) an environment and train its first model.
+      description: |
+        Draws `training.samples` configurations uniformly within the joint limits, labels
+        them with the oracle and trains the first model (fitting the hyperparameters by the
+        log marginal likelihood when they are null or omitted) before answering. A replaced
+        environment loses its samples and model.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/EnvironmentSpec"
+            examples:
+              contract:
+                summary: The contract's example (one link, a unit square).
+                value:
+                  robot:
+                    links: [{"length": 1.0, "width": 0.2}]
+                    joint_limits: [[-3.141592653589793, 3.141592653589793]]
+                  obstacles: [{"polygon": [[3.0, 0.0], [4.0, 0.0], [4.0, 1.0], [3.0, 1.0]]}]
+                  oracle: {"kind": "simulated", "noise_std": 0.05, "seed": 1}
+                  model: {"kernel": "fk", "hyperparameters": null, "max_samples": 5000}
+                  training: {"samples": 500, "seed": 7}
+              paper:
+                summary: The paper's 7-DOF arm and one hexagon (examples/paper_environment.json).
+                value:
+                  robot:
+                    links:
+                      - {"length": 1.0, "width": 0.2}
+                      - {"length": 1.0, "width": 0.2}
+                      - {"length": 1.0, "width": 0.2}
+                      - {"length": 1.0, "width": 0.2}
+                      - {"length": 1.0, "width": 0.2}
+                      - {"length": 1.0, "width": 0.2}
+                      - {"length": 1.0, "width": 0.2}
+                  obstacles:
+                    - polygon: [[4.05, 1.0], [3.65, 1.6928], [2.85, 1.6928], [2.45, 1.0], [2.85, 0.3072], [3.65, 0.3072]]
+                  oracle: {"kind": "simulated", "noise_std": 0.05, "seed": 1}
+                  model: {"kernel": "fk", "hyperparameters": null, "max_samples": 5000}
+                  training: {"samples": 500, "seed": 7}
+              remote_sensor:
+                summary: A remote sensor, given hyperparameters, no initial samples.
+                value:
+                  robot:
+                    links: [{"length": 1.0, "width": 0.2}, {"length": 0.8, "width": 0.15}]
+                    joint_limits: [[-1.5, 1.5], [-2.0, 2.0]]
+                  obstacles: []
+                  oracle: {"kind": "http", "url": "http://127.0.0.1:9000/distances", "timeout_ms": 2000, "noise_std": 0.02}
+                  model:
+                    kernel: fk
+                    hyperparameters: {"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.02, "mean": 1.0}
+                  training: {"samples": 0}
+      responses:
+        "200":
+          description: Replaced; the new environment's state.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/EnvironmentState"
+        "201":
+          description: Created; the environment's state.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/EnvironmentState"
+              example:
+                name: arm1
+                dof: 1
+                model_version: 1
+                samples: 500
+                kernel: fk
+                hyperparameters: {"gamma": 1.3, "amplitude": 0.9, "noise_std": 0.05, "mean": 2.1}
+                oracle: simulated
+                max_samples: 5000
+                calibrated: true
+                created_at: "2026-12-12T14:00:00.000Z"
+                updated_at: "2026-12-12T14:00:00.000Z"
+                spec:
+                  robot:
+                    links: [{"length": 1.0, "width": 0.2}]
+                    joint_limits: [[-3.141592653589793, 3.141592653589793]]
+                  obstacles: [{"polygon": [[3.0, 0.0], [4.0, 0.0], [4.0, 1.0], [3.0, 1.0]]}]
+                  oracle: {"kind": "simulated", "noise_std": 0.05, "seed": 1}
+                  model: {"kernel": "fk", "hyperparameters": null, "max_samples": 5000}
+                  training: {"samples": 500, "seed": 7}
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "422":
+          $ref: "#/components/responses/Unprocessable"
+        "502":
+          $ref: "#/components/responses/OracleFailed"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
+    get:
+      tags: [environments]
+      operationId: getEnvironment
+      summary: The environment's state.
+      responses:
+        "200":
+          description: The state.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/EnvironmentState"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+    delete:
+      tags: [environments]
+      operationId: deleteEnvironment
+      summary: Removes the environment, its samples and its models.
+      responses:
+        "204":
+          description: Deleted.
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+
+  /v1/environments/{name}/query:
+    parameters:
+      - $ref: "#/components/parameters/EnvironmentName"
+    post:
+      tags: [queries]
+      operationId: query
+      summary: Distances, standard deviations and lower bounds for a batch of configurations.
+      description: |
+        Every answer of one request comes from one model version. `mode`:
+        `model` (posterior mean and calibrated predictive std), `hybrid` (model where
+        `distance - z * std >= threshold`, else the mean of `oracle_samples` readings),
+        `oracle` (averaged readings for all), `exact` (noise-free geometry; simulated oracle
+        only, a 4xx otherwise).
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/QueryRequest"
+            examples:
+              contract:
+                summary: The contract's example (all options at their defaults).
+                value:
+                  configurations: [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]]
+                  mode: model
+                  confidence: 0.95
+                  threshold: 0.0
+                  oracle_samples: 5
+                  gradient: false
+              minimal:
+                summary: Only the configurations.
+                value:
+                  configurations: [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+              hybrid_with_gradient:
+                summary: The hybrid with a clearance threshold, with gradients.
+                value:
+                  configurations: [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7], [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+                  mode: hybrid
+                  threshold: 0.2
+                  gradient: true
+              exact:
+                summary: The noise-free distance.
+                value:
+                  configurations: [[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]]
+                  mode: exact
+      responses:
+        "200":
+          description: Columnar answers, one entry per configuration, in order.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/QueryAnswer"
+              example:
+                model_version: 3
+                distance: [1.52]
+                std: [0.21]
+                lower_bound: [1.1745807]
+                source: [model]
+                gradient: [[0.11, -0.3, 0.02, 0.4, -0.05, 0.0, 0.01]]
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "422":
+          $ref: "#/components/responses/Unprocessable"
+        "502":
+          $ref: "#/components/responses/OracleFailed"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
+
+  /v1/environments/{name}/samples:
+    parameters:
+      - $ref: "#/components/parameters/EnvironmentName"
+    post:
+      tags: [training]
+      operationId: uploadSamples
+      summary: Appends measured samples; answers once they are durable and serve queries.
+      description: |
+        With `refit: false` the hyperparameters stay and the model is updated incrementally
+        (its calibration is kept); with `refit: true` they are fitted again on all kept
+        samples. Beyond `max_samples` the oldest samples go. The model version grows by one.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/SamplesRequest"
+            examples:
+              contract:
+                summary: Two measured samples, incremental update.
+                value:
+                  configurations: [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7], [0.7, 0.6, 0.5, 0.4, 0.3, 0.2, 0.1]]
+                  distances: [1.48, 2.03]
+                  refit: false
+      responses:
+        "200":
+          description: The environment's state with the new model version and sample count.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/EnvironmentState"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "422":
+          $ref: "#/components/responses/Unprocessable"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+
+components:
+  securitySchemes:
+    bearerAuth:
+      type: http
+      scheme: bearer
+      description: |
+        Needed on every `/v1/...` request when the server runs with `--api-token`
+        (`CLEARANCE_API_TOKEN`): `Authorization: Bearer TOKEN`. Without a token configured
+        the header is ignored.
+
+  parameters:
+    EnvironmentName:
+      name: name
+      in: path
+      required: true
+      description: 1 to 64 of `[A-Za-z0-9_.-]`.
+      schema:
+        type: string
+        pattern: "^[A-Za-z0-9_.-]{1,64}$"
+        minLength: 1
+        maxLength: 64
+      example: arm7
+
+  headers:
+    RetryAfter:
+      description: Seconds after which to try again.
+      schema:
+        type: integer
+        minimum: 0
+
+  responses:
+    BadRequest:
+      description: Malformed JSON, wrong types, unknown fields, non-finite numbers, a bad name.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "invalid_json", "message": "configurations[0][1]: invalid type: string \"a\", expected f64"}}
+    Unauthorized:
+      description: Missing or wrong bearer token.
+      headers:
+        WWW-Authenticate:
+          schema:
+            type: string
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "unauthorized", "message": "missing or wrong bearer token"}}
+    NotFound:
+      description: Unknown environment or path.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "not_found", "message": "environment \"arm7\" does not exist"}}
+    MethodNotAllowed:
+      description: The path exists, the method does not; `Allow` lists the methods.
+      headers:
+        Allow:
+          schema:
+            type: string
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "method_not_allowed", "message": "PATCH is not allowed here"}}
+    PayloadTooLarge:
+      description: The body exceeds `--body-limit` or the batch exceeds `--max-batch`.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "batch_too_large", "message": "20000 configurations in one request; the maximum is 10000"}}
+    UnsupportedMediaType:
+      description: The body is not `application/json`.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "unsupported_media_type", "message": "expected Content-Type: application/json"}}
+    Unprocessable:
+      description: |
+        Well-formed but unusable: wrong configuration length, a non-convex or degenerate
+        obstacle (the message names the obstacle's index), an option out of range, exact mode
+        for an http oracle.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "invalid_obstacle", "message": "invalid spec: obstacle 2: the polygon is not convex at vertex 2"}}
+    OracleFailed:
+      description: The oracle (sensor) failed or gave an invalid answer.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "oracle_unavailable", "message": "oracle unavailable: http://127.0.0.1:9000/distances answered HTTP 500"}}
+    OracleTimeout:
+      description: The oracle did not answer within its `timeout_ms`.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: http://127.0.0.1:9000/distances"}}
+    Overloaded:
+      description: More requests than `--concurrency-limit`; retry after `Retry-After` seconds.
+      headers:
+        Retry-After:
+          $ref: "#/components/headers/RetryAfter"
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "overloaded", "message": "too many requests in flight, retry shortly"}}
+
+  schemas:
+    Error:
+      type: object
+      additionalProperties: false
+      required: [error]
+      properties:
+        error:
+          type: object
+          additionalProperties: false
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              pattern: "^[a-z][a-z0-9_]*$"
+              description: A stable snake_case code.
+            message:
+              type: string
+              minLength: 1
+              description: What was wrong and why, for a person.
+
+    Health:
+      type: object
+      required: [status]
+      properties:
+        status:
+          type: string
+
+    Configuration:
+      type: array
+      description: One joint angle per link, radians, finite; length `dof`.
+      items:
+        type: number
+      minItems: 1
+      maxItems: 32
+
+    Hyperparameters:
+      type: object
+      additionalProperties: false
+      required: [gamma, amplitude, noise_std, mean]
+      description: |
+        The kernel is `amplitude * k(q, q')`, the prior mean the constant `mean`, the noise
+        variance `noise_std^2`; `gamma` scales the kernel's inverse squared length.
+      properties:
+        gamma:
+          type: number
+          exclusiveMinimum: 0
+        amplitude:
+          type: number
+          exclusiveMinimum: 0
+        noise_std:
+          type: number
+          exclusiveMinimum: 0
+        mean:
+          type: number
+
+    Link:
+      type: object
+      additionalProperties: false
+      required: [length, width]
+      properties:
+        length:
+          type: number
+          exclusiveMinimum: 0
+        width:
+          type: number
+          exclusiveMinimum: 0
+
+    Robot:
+      type: object
+      additionalProperties: false
+      required: [links]
+      properties:
+        links:
+          type: array
+          minItems: 1
+          maxItems: 32
+          items:
+            $ref: "#/components/schemas/Link"
+        joint_limits:
+          description: "`[low, high]` per joint, low < high; default [-pi, pi] for every joint."
+          type: [array, "null"]
+          items:
+            type: array
+            minItems: 2
+            maxItems: 2
+            items:
+              type: number
+
+    Obstacle:
+      type: object
+      additionalProperties: false
+      required: [polygon]
+      properties:
+        polygon:
+          description: A convex polygon, 3 or more vertices, either orientation.
+          type: array
+          minItems: 3
+          items:
+            type: array
+            minItems: 2
+            maxItems: 2
+            items:
+              type: number
+
+    SimulatedOracle:
+      type: object
+      additionalProperties: false
+      required: [kind, noise_std, seed]
+      description: The parry2d-f64 signed distance plus seeded Gaussian noise.
+      properties:
+        kind:
+          const: simulated
+        noise_std:
+          type: number
+          minimum: 0
+        seed:
+          type: integer
+          minimum: 0
+        latency_ms:
+          type: integer
+          minimum: 0
+          default: 0
+
+    HttpOracle:
+      type: object
+      additionalProperties: false
+      required: [kind, url, timeout_ms]
+      description: |
+        A remote sensor: the service POSTs `{"configurations": [[...], ...]}` to `url` and
+        expects `{"distances": [...]}`, one per configuration, within `timeout_ms`. A reading
+        averaged over N repeats asks for the configuration N times in the same request.
+      properties:
+        kind:
+          const: http
+        url:
+          type: string
+        timeout_ms:
+          type: integer
+          minimum: 1
+        noise_std:
+          description: The standard deviation of one reading, when known.
+          type: [number, "null"]
+          minimum: 0
+
+    Oracle:
+      oneOf:
+        - $ref: "#/components/schemas/SimulatedOracle"
+        - $ref: "#/components/schemas/HttpOracle"
+      discriminator:
+        propertyName: kind
+        mapping:
+          simulated: "#/components/schemas/SimulatedOracle"
+          http: "#/components/schemas/HttpOracle"
+
+    Kernel:
+      type: string
+      enum: [fk, fk_stacked, gaussian]
+      description: "`fk`: the paper's kernel, a sum over control points; `fk_stacked`: one kernel over the stacked control points; `gaussian`: on joint angles."
+
+    Model:
+      type: object
+      additionalProperties: false
+      properties:
+        kernel:
+          $ref: "#/components/schemas/Kernel"
+          default: fk
+        hyperparameters:
+          description: null or omitted means fit them by the log marginal likelihood.
+          oneOf:
+            - $ref: "#/components/schemas/Hyperparameters"
+            - type: "null"
+        max_samples:
+          type: integer
+          minimum: 1
+          default: 5000
+
+    Training:
+      type: object
+      additionalProperties: false
+      properties:
+        samples:
+          description: Configurations drawn uniformly within the joint limits and labelled by the oracle before the first model; 0 means the prior.
+          type: integer
+          minimum: 0
+          default: 0
+        seed:
+          type: integer
+          minimum: 0
+          default: 0
+
+    EnvironmentSpec:
+      type: object
+      additionalProperties: false
+      required: [robot, oracle]
+      properties:
+        robot:
+          $ref: "#/components/schemas/Robot"
+        obstacles:
+          type: array
+          items:
+            $ref: "#/components/schemas/Obstacle"
+          default: []
+        oracle:
+          $ref: "#/components/schemas/Oracle"
+        model:
+          $ref: "#/components/schemas/Model"
+        training:
+          $ref: "#/components/schemas/Training"
+
+    EnvironmentState:
+      type: object
+      additionalProperties: false
+      required: [name, dof, model_version, samples, kernel, hyperparameters, oracle, max_samples, calibrated, created_at, updated_at, spec]
+      properties:
+        name:
+          type: string
+          pattern: "^[A-Za-z0-9_.-]{1,64}$"
+        dof:
+          type: integer
+          minimum: 1
+          maximum: 32
+        model_version:
+          description: Starts at 1, +1 with every change of the model.
+          type: integer
+          minimum: 1
+        samples:
+          description: The training-set size.
+          type: integer
+          minimum: 0
+        kernel:
+          $ref: "#/components/schemas/Kernel"
+        hyperparameters:
+          $ref: "#/components/schemas/Hyperparameters"
+        oracle:
+          type: string
+          enum: [simulated, http]
+        max_samples:
+          type: integer
+          minimum: 1
+        calibrated:
+          description: Whether the model's std carries a leave-one-out calibration (fitted with at least 10 samples).
+          type: boolean
+        created_at:
+          type: string
+          format: date-time
+        updated_at:
+          description: Time of the current model version.
+          type: string
+          format: date-time
+        spec:
+          $ref: "#/components/schemas/EnvironmentSpec"
+
+    EnvironmentList:
+      type: object
+      additionalProperties: false
+      required: [environments]
+      properties:
+        environments:
+          type: array
+          items:
+            $ref: "#/components/schemas/EnvironmentState"
+
+    QueryRequest:
+      type: object
+      additionalProperties: false
+      required: [configurations]
+      properties:
+        configurations:
+          type: array
+          minItems: 1
+          description: 1 to `--max-batch` (default 10000) configurations, each of length `dof`.
+          items:
+            $ref: "#/components/schemas/Configuration"
+        mode:
+          type: string
+          enum: [model, hybrid, oracle, exact]
+          default: model
+        confidence:
+          description: One-sided confidence of the lower bound, in (0, 1).
+          type: number
+          exclusiveMinimum: 0
+          exclusiveMaximum: 1
+          default: 0.95
+        threshold:
+          description: The hybrid's threshold on the model's lower bound.
+          type: number
+          default: 0.0
+        oracle_samples:
+          description: Readings averaged per oracle answer.
+          type: integer
+          minimum: 1
+          maximum: 1000
+          default: 5
+        gradient:
+          type: boolean
+          default: false
+
+    QueryAnswer:
+      type: object
+      additionalProperties: false
+      required: [model_version, distance, std, lower_bound, source]
+      properties:
+        model_version:
+          description: The one model version every answer of this request came from.
+          type: integer
+          minimum: 1
+        distance:
+          type: array
+          items:
+            type: number
+        std:
+          description: "model: calibrated predictive std of the true distance; oracle: noise_std / sqrt(oracle_samples) (0 when unknown); exact: 0."
+          type: array
+          items:
+            type: number
+            minimum: 0
+        lower_bound:
+          description: "`distance - z * std`, `z = Phi^-1(confidence)`."
+          type: array
+          items:
+            type: number
+        source:
+          description: "Who answered each configuration (`oracle` also for `mode: exact`)."
+          type: array
+          items:
+            type: string
+            enum: [model, oracle]
+        gradient:
+          description: "Only with `gradient: true`; per configuration the derivative of `distance` with respect to each joint angle."
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+
+    SamplesRequest:
+      type: object
+      additionalProperties: false
+      required: [configurations, distances]
+      properties:
+        configurations:
+          type: array
+          minItems: 1
+          items:
+            $ref: "#/components/schemas/Configuration"
+        distances:
+          description: One measured distance per configuration, finite.
+          type: array
+          minItems: 1
+          items:
+            type: number
+        refit:
+          type: boolean
+          default: false

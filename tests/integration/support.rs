@@ -1,0 +1,696 @@
+//! `TestApp`: the real `clearance serve` binary on an ephemeral 127.0.0.1 port with its own
+//! data directory, driven over HTTP with a blocking `ureq` client; plus small environment
+//! specs and numeric helpers shared by the test modules.
+//!
+//! A `TestApp` owns its child process (killed on drop) and, unless a directory was given, a
+//! temporary data directory that outlives restarts of the server, so `stop` / `kill` followed
+//! by `restart` reopens the same store.
+
+#![allow(dead_code)]
+
+use serde_json::{json, Value};
+use std::io::{BufRead, BufReader, Read};
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+/// How long a server may take to print its address and to become ready.
+const START_TIMEOUT: Duration = Duration::from_secs(60);
+/// How long a SIGTERM'd server may take to exit.
+const STOP_TIMEOUT: Duration = Duration::from_secs(30);
+
+/// How to start a server.
+#[derive(Debug, Clone, Default)]
+pub struct AppOptions {
+    /// Extra flags after `serve --listen 127.0.0.1:0 --data-dir DIR`.
+    pub args: Vec<String>,
+    /// `--api-token`; also sent by default on every request of the app's client.
+    pub token: Option<String>,
+    /// A data directory to use instead of a fresh temporary one.
+    pub data_dir: Option<PathBuf>,
+}
+
+impl AppOptions {
+    /// Adds a flag and its value.
+    pub fn arg(mut self, flag: &str, value: impl ToString) -> Self {
+        self.args.push(flag.to_string());
+        self.args.push(value.to_string());
+        self
+    }
+
+    /// Sets the API token.
+    pub fn token(mut self, token: &str) -> Self {
+        self.token = Some(token.to_string());
+        self
+    }
+
+    /// Uses `dir` as the data directory.
+    pub fn data_dir(mut self, dir: &Path) -> Self {
+        self.data_dir = Some(dir.to_path_buf());
+        self
+    }
+
+    /// Starts the server.
+    pub fn start(self) -> TestApp {
+        TestApp::start_with(self)
+    }
+}
+
+/// A running `clearance serve`.
+pub struct TestApp {
+    child: Option<Child>,
+    addr: SocketAddr,
+    data_dir: PathBuf,
+    _temp: Option<Arc<tempfile::TempDir>>,
+    options: AppOptions,
+    agent: ureq::Agent,
+    stderr: Arc<Mutex<String>>,
+}
+
+/// An HTTP answer: status, headers (lower-case names) and body text.
+#[derive(Debug, Clone)]
+pub struct Reply {
+    /// HTTP status code.
+    pub status: u16,
+    /// Response headers, names lower-cased.
+    pub headers: Vec<(String, String)>,
+    /// The body as text.
+    pub body: String,
+}
+
+impl Reply {
+    /// The body parsed as JSON; panics with the body when it is not JSON.
+    pub fn json(&self) -> Value {
+        serde_json::from_str(&self.body).unwrap_or_else(|e| {
+            panic!(
+                "status {} body is not JSON ({e}): {:?}",
+                self.status, self.body
+            )
+        })
+    }
+
+    /// A header's value.
+    pub fn header(&self, name: &str) -> Option<&str> {
+        let name = name.to_ascii_lowercase();
+        self.headers
+            .iter()
+            .find(|(k, _)| *k == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    /// Asserts the status, showing the body on failure; returns `self` for chaining.
+    #[track_caller]
+    pub fn expect(&self, status: u16) -> &Self {
+        assert_eq!(
+            self.status, status,
+            "unexpected status, body: {}",
+            self.body
+        );
+        self
+    }
+
+    /// Asserts a JSON error body `{"error": {"code": snake_case, "message": non-empty}}` and
+    /// a status in `statuses`; returns the error code.
+    #[track_caller]
+    pub fn expect_error(&self, statuses: &[u16]) -> String {
+        assert!(
+            statuses.contains(&self.status),
+            "status {} not in {statuses:?}, body: {}",
+            self.status,
+            self.body
+        );
+        let content_type = self.header("content-type").unwrap_or("");
+        assert!(
+            content_type.starts_with("application/json"),
+            "error content-type {content_type:?} (status {}, body {})",
+            self.status,
+            self.body
+        );
+        let body = self.json();
+        let error = body
+            .get("error")
+            .and_then(Value::as_object)
+            .unwrap_or_else(|| panic!("no error object in {body}"));
+        let code = error
+            .get("code")
+            .and_then(Value::as_str)
+            .unwrap_or_else(|| panic!("no error.code string in {body}"));
+        let message = error
+            .get("message")
+            .and_then(Value::as_str)
+            .unwrap_or_else(|| panic!("no error.message string in {body}"));
+        assert!(
+            !code.is_empty()
+                && code
+                    .chars()
+                    .all(|c| c.is_ascii_lowercase() || c.is_ascii_digit() || c == '_'),
+            "error code {code:?} is not snake_case"
+        );
+        assert!(!message.trim().is_empty(), "empty error message in {body}");
+        code.to_string()
+    }
+}
+
+/// A request being built: method, path, optional body, headers.
+pub struct Call<'a> {
+    app: &'a TestApp,
+    method: String,
+    path: String,
+    body: Option<Vec<u8>>,
+    content_type: Option<String>,
+    authorization: Option<String>,
+    headers: Vec<(String, String)>,
+}
+
+impl Call<'_> {
+    /// A JSON body.
+    pub fn json(mut self, value: &Value) -> Self {
+        self.body = Some(value.to_string().into_bytes());
+        self.content_type = Some("application/json".into());
+        self
+    }
+
+    /// A raw body sent as `application/json`.
+    pub fn raw_json(mut self, text: &str) -> Self {
+        self.body = Some(text.as_bytes().to_vec());
+        self.content_type = Some("application/json".into());
+        self
+    }
+
+    /// A raw body with the given content type (`None`: no Content-Type header).
+    pub fn raw(mut self, content_type: Option<&str>, body: &[u8]) -> Self {
+        self.body = Some(body.to_vec());
+        self.content_type = content_type.map(str::to_string);
+        self
+    }
+
+    /// Sends `Authorization: Bearer TOKEN` instead of the app's token.
+    pub fn bearer(mut self, token: &str) -> Self {
+        self.authorization = Some(format!("Bearer {token}"));
+        self
+    }
+
+    /// Sends this exact Authorization header value.
+    pub fn authorization(mut self, value: &str) -> Self {
+        self.authorization = Some(value.to_string());
+        self
+    }
+
+    /// Sends no Authorization header.
+    pub fn no_token(mut self) -> Self {
+        self.authorization = Some(String::new());
+        self
+    }
+
+    /// Adds a header.
+    pub fn header(mut self, name: &str, value: &str) -> Self {
+        self.headers.push((name.to_string(), value.to_string()));
+        self
+    }
+
+    /// Sends the request; transport failures panic.
+    pub fn send(self) -> Reply {
+        let url = format!("{}{}", self.app.base_url(), self.path);
+        let mut builder = ureq::http::Request::builder()
+            .method(self.method.as_str())
+            .uri(&url);
+        if let Some(ct) = &self.content_type {
+            builder = builder.header("content-type", ct);
+        }
+        let auth = match self.authorization {
+            Some(a) if a.is_empty() => None,
+            Some(a) => Some(a),
+            None => self
+                .app
+                .options
+                .token
+                .as_ref()
+                .map(|t| format!("Bearer {t}")),
+        };
+        if let Some(a) = auth {
+            builder = builder.header("authorization", a);
+        }
+        for (k, v) in &self.headers {
+            builder = builder.header(k, v);
+        }
+        let result = match self.body {
+            Some(body) => self.app.agent.run(builder.body(body).expect("request")),
+            None => self.app.agent.run(builder.body(()).expect("request")),
+        };
+        let mut response = result.unwrap_or_else(|e| {
+            panic!(
+                "{} {url} failed: {e}\nserver stderr:\n{}",
+                self.method,
+                self.app.stderr_tail()
+            )
+        });
+        let status = response.status().as_u16();
+        let headers = response
+            .headers()
+            .iter()
+            .map(|(k, v)| {
+                (
+                    k.as_str().to_ascii_lowercase(),
+                    v.to_str().unwrap_or("").to_string(),
+                )
+            })
+            .collect();
+        let body = response
+            .body_mut()
+            .with_config()
+            .limit(256 * 1024 * 1024)
+            .read_to_string()
+            .unwrap_or_else(|e| panic!("reading the body of {url}: {e}"));
+        Reply {
+            status,
+            headers,
+            body,
+        }
+    }
+}
+
+impl TestApp {
+    /// A server with a fresh temporary data directory and default flags.
+    pub fn start() -> TestApp {
+        Self::start_with(AppOptions::default())
+    }
+
+    /// A server on the given data directory (kept after the app is dropped).
+    pub fn start_in(dir: &Path) -> TestApp {
+        Self::start_with(AppOptions::default().data_dir(dir))
+    }
+
+    /// A server with the given options.
+    pub fn start_with(options: AppOptions) -> TestApp {
+        let (data_dir, temp) = match &options.data_dir {
+            Some(d) => (d.clone(), None),
+            None => {
+                let t = tempfile::Builder::new()
+                    .prefix("clearance-it-")
+                    .tempdir()
+                    .expect("temporary data dir");
+                (t.path().join("data"), Some(Arc::new(t)))
+            }
+        };
+        let agent = ureq::Agent::config_builder()
+            .http_status_as_error(false)
+            .timeout_global(Some(Duration::from_secs(120)))
+            .build()
+            .new_agent();
+        let mut app = TestApp {
+            child: None,
+            addr: "127.0.0.1:0".parse().expect("addr"),
+            data_dir,
+            _temp: temp,
+            options,
+            agent,
+            stderr: Arc::new(Mutex::new(String::new())),
+        };
+        app.spawn();
+        app
+    }
+
+    fn spawn(&mut self) {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_clearance"));
+        command
+            .arg("serve")
+            .arg("--listen")
+            .arg("127.0.0.1:0")
+            .arg("--data-dir")
+            .arg(&self.data_dir)
+            .args(&self.options.args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped());
+        for (key, _) in std::env::vars() {
+            if key.starts_with("CLEARANCE_") {
+                command.env_remove(key);
+            }
+        }
+        if let Some(t) = &self.options.token {
+            command.arg("--api-token").arg(t);
+        }
+        let mut child = command.spawn().expect("spawning clearance serve");
+        let stdout = child.stdout.take().expect("stdout");
+        let stderr = child.stderr.take().expect("stderr");
+        self.stderr = Arc::new(Mutex::new(String::new()));
+        let sink = self.stderr.clone();
+        std::thread::spawn(move || {
+            let mut reader = BufReader::new(stderr);
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = reader.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                let mut s = sink.lock().unwrap_or_else(|p| p.into_inner());
+                s.push_str(&String::from_utf8_lossy(&buf[..n]));
+                if s.len() > 1 << 20 {
+                    let cut = s.len() - (1 << 19);
+                    let cut = (cut..s.len()).find(|&i| s.is_char_boundary(i)).unwrap_or(0);
+                    s.drain(..cut);
+                }
+            }
+        });
+        let (tx, rx) = mpsc::channel();
+        std::thread::spawn(move || {
+            let mut lines = BufReader::new(stdout).lines();
+            let first = lines.next();
+            let _ = tx.send(first);
+            // keep draining so the server never blocks on a full pipe
+            for _ in lines {}
+        });
+        self.child = Some(child);
+        let line = match rx.recv_timeout(START_TIMEOUT) {
+            Ok(Some(Ok(line))) => line,
+            other => panic!(
+                "server printed no address line ({other:?}); stderr:\n{}",
+                self.stderr_tail()
+            ),
+        };
+        let addr = line
+            .strip_prefix("listening on ")
+            .unwrap_or_else(|| panic!("first stdout line {line:?} is not `listening on ADDR`"));
+        self.addr = addr
+            .trim()
+            .parse()
+            .unwrap_or_else(|e| panic!("bad address in {line:?}: {e}"));
+        assert!(
+            self.addr.ip().is_loopback() && self.addr.port() != 0,
+            "server bound {addr}, expected 127.0.0.1 with a real port"
+        );
+        self.wait_ready();
+    }
+
+    fn wait_ready(&mut self) {
+        let deadline = Instant::now() + START_TIMEOUT;
+        loop {
+            if let Some(child) = self.child.as_mut() {
+                if let Ok(Some(status)) = child.try_wait() {
+                    panic!(
+                        "server exited with {status} before ready; stderr:\n{}",
+                        self.stderr_tail()
+                    );
+                }
+            }
+            let url = format!("{}/readyz", self.base_url());
+            if let Ok(r) = self.agent.get(&url).call() {
+                if r.status().as_u16() == 200 {
+                    return;
+                }
+            }
+            assert!(
+                Instant::now() < deadline,
+                "server not ready within {START_TIMEOUT:?}; stderr:\n{}",
+                self.stderr_tail()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    /// `http://127.0.0.1:PORT`.
+    pub fn base_url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// The bound address.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The data directory.
+    pub fn data_dir(&self) -> &Path {
+        &self.data_dir
+    }
+
+    /// The options the server was started with.
+    pub fn options(&self) -> &AppOptions {
+        &self.options
+    }
+
+    /// The last part of what the server wrote to stderr.
+    pub fn stderr_tail(&self) -> String {
+        let s = self.stderr.lock().unwrap_or_else(|p| p.into_inner());
+        let start = s.len().saturating_sub(8000);
+        let start = (start..=s.len())
+            .find(|&i| s.is_char_boundary(i))
+            .unwrap_or(0);
+        s[start..].to_string()
+    }
+
+    /// A request to `path` (starting with `/`).
+    pub fn call(&self, method: &str, path: &str) -> Call<'_> {
+        Call {
+            app: self,
+            method: method.to_string(),
+            path: path.to_string(),
+            body: None,
+            content_type: None,
+            authorization: None,
+            headers: vec![],
+        }
+    }
+
+    /// `GET path`.
+    pub fn get(&self, path: &str) -> Reply {
+        self.call("GET", path).send()
+    }
+
+    /// `PUT /v1/environments/{name}` with `spec`.
+    pub fn put_env(&self, name: &str, spec: &Value) -> Reply {
+        self.call("PUT", &format!("/v1/environments/{name}"))
+            .json(spec)
+            .send()
+    }
+
+    /// `PUT` that must succeed (200 or 201); returns the state.
+    #[track_caller]
+    pub fn create_env(&self, name: &str, spec: &Value) -> Value {
+        let r = self.put_env(name, spec);
+        assert!(
+            r.status == 201 || r.status == 200,
+            "PUT {name}: {} {}",
+            r.status,
+            r.body
+        );
+        r.json()
+    }
+
+    /// `GET /v1/environments/{name}`.
+    pub fn get_env(&self, name: &str) -> Reply {
+        self.get(&format!("/v1/environments/{name}"))
+    }
+
+    /// `DELETE /v1/environments/{name}`.
+    pub fn delete_env(&self, name: &str) -> Reply {
+        self.call("DELETE", &format!("/v1/environments/{name}"))
+            .send()
+    }
+
+    /// `POST /v1/environments/{name}/query` with `body`.
+    pub fn query(&self, name: &str, body: &Value) -> Reply {
+        self.call("POST", &format!("/v1/environments/{name}/query"))
+            .json(body)
+            .send()
+    }
+
+    /// A query that must succeed; returns the answer.
+    #[track_caller]
+    pub fn query_ok(&self, name: &str, body: &Value) -> Value {
+        let r = self.query(name, body);
+        assert_eq!(r.status, 200, "query {name}: {}", r.body);
+        r.json()
+    }
+
+    /// `POST /v1/environments/{name}/samples` with `body`.
+    pub fn upload(&self, name: &str, body: &Value) -> Reply {
+        self.call("POST", &format!("/v1/environments/{name}/samples"))
+            .json(body)
+            .send()
+    }
+
+    /// The Prometheus text of `/metrics`.
+    pub fn metrics(&self) -> String {
+        let r = self.call("GET", "/metrics").no_token().send();
+        assert_eq!(r.status, 200, "metrics: {}", r.body);
+        r.body
+    }
+
+    /// Graceful stop: SIGTERM, then wait for the exit (bounded); returns whether it exited 0.
+    pub fn stop(&mut self) -> bool {
+        let Some(mut child) = self.child.take() else {
+            return true;
+        };
+        let _ = Command::new("kill")
+            .arg("-TERM")
+            .arg(child.id().to_string())
+            .status();
+        let deadline = Instant::now() + STOP_TIMEOUT;
+        loop {
+            match child.try_wait() {
+                Ok(Some(status)) => return status.success(),
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(20))
+                }
+                _ => {
+                    let _ = child.kill();
+                    let _ = child.wait();
+                    panic!(
+                        "server did not exit within {STOP_TIMEOUT:?} of SIGTERM; stderr:\n{}",
+                        self.stderr_tail()
+                    );
+                }
+            }
+        }
+    }
+
+    /// Abrupt stop: SIGKILL, no chance to flush anything.
+    pub fn kill(&mut self) {
+        if let Some(mut child) = self.child.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+
+    /// Starts the server again on the same data directory with the same options (stopping
+    /// it first with SIGTERM if it still runs). The port changes.
+    pub fn restart(&mut self) {
+        if self.child.is_some() {
+            self.stop();
+        }
+        self.spawn();
+    }
+
+    /// Whether the process is still alive.
+    pub fn is_running(&mut self) -> bool {
+        match self.child.as_mut() {
+            Some(c) => matches!(c.try_wait(), Ok(None)),
+            None => false,
+        }
+    }
+}
+
+impl Drop for TestApp {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Environment specs
+
+/// A `dof`-link unit arm (width 0.2) and a square obstacle of side 0.8 centred at
+/// `(dof - 0.5, 0)`: the straight arm along +x (q = 0) penetrates it, the folded-back arm
+/// is far from it. Simulated oracle noise 0.05 seed 1; `hyperparameters` JSON or null.
+pub fn small_spec(dof: usize, samples: usize, hyperparameters: Value) -> Value {
+    let links: Vec<Value> = (0..dof)
+        .map(|_| json!({"length": 1.0, "width": 0.2}))
+        .collect();
+    let c = dof as f64 - 0.5;
+    json!({
+        "robot": {"links": links},
+        "obstacles": [{"polygon": [[c - 0.4, -0.4], [c + 0.4, -0.4], [c + 0.4, 0.4], [c - 0.4, 0.4]]}],
+        "oracle": {"kind": "simulated", "noise_std": 0.05, "seed": 1},
+        "model": {"kernel": "fk", "hyperparameters": hyperparameters},
+        "training": {"samples": samples, "seed": 7}
+    })
+}
+
+/// Fixed hyperparameters for the FK kernel on unit links (no fit needed).
+pub fn fixed_hyper() -> Value {
+    json!({"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.05, "mean": 1.0})
+}
+
+/// `small_spec` with fixed hyperparameters: created quickly, no likelihood fit.
+pub fn quick_spec(dof: usize, samples: usize) -> Value {
+    small_spec(dof, samples, fixed_hyper())
+}
+
+/// The paper's 7-DOF environment of `examples/paper_environment.json`.
+pub fn paper_spec() -> Value {
+    let text = std::fs::read_to_string(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/paper_environment.json"),
+    )
+    .expect("examples/paper_environment.json");
+    serde_json::from_str(&text).expect("paper_environment.json is JSON")
+}
+
+/// `n` configurations for a `dof`-link arm, deterministic in `seed`, uniform in [-pi, pi].
+pub fn configurations(dof: usize, n: usize, seed: u64) -> Vec<Vec<f64>> {
+    clearance::scenario::uniform_configurations(&clearance::scenario::paper_arm(dof), n, seed)
+}
+
+/// The noise-free signed distance of `small_spec(dof, ..)`'s scene at `q`.
+pub fn small_scene_distance(dof: usize, q: &[f64]) -> f64 {
+    small_scene(dof).signed_distance(q)
+}
+
+/// The scene of `small_spec(dof, ..)`.
+pub fn small_scene(dof: usize) -> clearance::geometry::Scene {
+    let c = dof as f64 - 0.5;
+    let obstacle =
+        clearance::geometry::Obstacle::rectangle(0, [c, 0.0], [0.4, 0.4]).expect("square obstacle");
+    clearance::geometry::Scene::new(clearance::scenario::paper_arm(dof), vec![obstacle])
+}
+
+// ---------------------------------------------------------------------------------------------
+// JSON helpers
+
+/// A JSON array of numbers as `Vec<f64>`; panics with the value otherwise.
+#[track_caller]
+pub fn floats(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| {
+            x.as_f64()
+                .unwrap_or_else(|| panic!("not a number: {x} in {v}"))
+        })
+        .collect()
+}
+
+/// A JSON array of arrays of numbers.
+#[track_caller]
+pub fn matrix(v: &Value) -> Vec<Vec<f64>> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(floats)
+        .collect()
+}
+
+/// A JSON array of strings.
+#[track_caller]
+pub fn strings(v: &Value) -> Vec<String> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| {
+            x.as_str()
+                .unwrap_or_else(|| panic!("not a string: {x}"))
+                .to_string()
+        })
+        .collect()
+}
+
+/// `|a - b| <= tol * max(1, |a|, |b|)`.
+pub fn close(a: f64, b: f64, tol: f64) -> bool {
+    (a - b).abs() <= tol * 1f64.max(a.abs()).max(b.abs())
+}
+
+/// `Phi^-1(confidence)`, computed independently of the crate by bisection on `erfc`.
+pub fn z_for(confidence: f64) -> f64 {
+    let cdf = |x: f64| 0.5 * statrs::function::erf::erfc(-x / std::f64::consts::SQRT_2);
+    let (mut lo, mut hi) = (-40.0f64, 40.0f64);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if cdf(mid) < confidence {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
