@@ -230,7 +230,7 @@ pub fn run(args: AccuracyArgs) -> Result<(), BenchError> {
         &args.out.join("accuracy_errors.png"),
         (900, 560),
         "Absolute error |prediction - d| on the test sets (all environments)",
-        "absolute error",
+        "absolute error (errors of 1.95 and more in the last bin)",
         &series,
         2.0,
         40,

@@ -13,13 +13,11 @@ use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-/// How long the two clients query.
-const DURATION: Duration = Duration::from_secs(4);
 /// Name of the environment the measurement creates.
 const ENVIRONMENT: &str = "bench-speed";
 
 /// A `clearance serve` child process, killed on drop.
-struct ServerProcess {
+pub struct ServerProcess {
     child: Child,
     data: std::path::PathBuf,
 }
@@ -71,89 +69,119 @@ fn new_agent() -> ureq::Agent {
         .into()
 }
 
-/// Configurations per second answered over HTTP (mode `model`, batch `test.len()`), with the
-/// model built from `qs`/`ys` under `hyper` on the paper's environment 0.
-pub fn throughput(
-    server: Option<&str>,
-    hyper: Hyperparameters,
-    qs: &[Vec<f64>],
-    ys: &[f64],
-    test: &[Vec<f64>],
-) -> Result<f64, BenchError> {
-    let (_process, url) = match server {
-        Some(u) => (None, u.trim_end_matches('/').to_string()),
-        None => {
-            let (p, u) = start_server()?;
-            (Some(p), u)
-        }
-    };
-    let scene = paper_scene(0, 7)?;
-    let links: Vec<serde_json::Value> = scene
-        .arm()
-        .links()
-        .iter()
-        .map(|l| serde_json::json!({"length": l.length, "width": l.width}))
-        .collect();
-    let spec = serde_json::json!({
-        "robot": {"links": links},
-        "obstacles": [{"polygon": scene.obstacles()[0].vertices()}],
-        "oracle": {"kind": "simulated", "noise_std": super::scaling::NOISE, "seed": 1},
-        "model": {"kernel": "fk", "hyperparameters": hyper, "max_samples": 10000},
-        "training": {"samples": 0, "seed": 1}
-    });
-    let agent = new_agent();
-    let env = format!("{url}/v1/environments/{ENVIRONMENT}");
-    agent
-        .put(&env)
-        .header("content-type", "application/json")
-        .send(serde_json::to_vec(&spec)?)?;
-    let samples = serde_json::json!({"configurations": qs, "distances": ys, "refit": false});
-    agent
-        .post(format!("{env}/samples"))
-        .header("content-type", "application/json")
-        .send(serde_json::to_vec(&samples)?)?;
-    let body = serde_json::to_vec(&serde_json::json!({"configurations": test, "mode": "model"}))?;
-    let query = format!("{env}/query");
-    // check once that the answer has one distance per configuration
-    let answer: serde_json::Value = serde_json::from_str(
-        &agent
-            .post(&query)
+/// A service with the measurement's environment, ready to be queried.
+pub struct HttpBench {
+    _process: Option<ServerProcess>,
+    environment: String,
+    query: String,
+    body: Vec<u8>,
+    batch: usize,
+}
+
+impl HttpBench {
+    /// Connects to `server` (or starts one) and creates the environment: the paper's
+    /// environment 0 with `hyper` and the samples `qs`/`ys` uploaded; `test` is the query batch.
+    pub fn new(
+        server: Option<&str>,
+        hyper: Hyperparameters,
+        qs: &[Vec<f64>],
+        ys: &[f64],
+        test: &[Vec<f64>],
+    ) -> Result<Self, BenchError> {
+        let (process, url) = match server {
+            Some(u) => (None, u.trim_end_matches('/').to_string()),
+            None => {
+                let (p, u) = start_server()?;
+                (Some(p), u)
+            }
+        };
+        let scene = paper_scene(0, 7)?;
+        let links: Vec<serde_json::Value> = scene
+            .arm()
+            .links()
+            .iter()
+            .map(|l| serde_json::json!({"length": l.length, "width": l.width}))
+            .collect();
+        let spec = serde_json::json!({
+            "robot": {"links": links},
+            "obstacles": [{"polygon": scene.obstacles()[0].vertices()}],
+            "oracle": {"kind": "simulated", "noise_std": super::scaling::NOISE, "seed": 1},
+            "model": {"kernel": "fk", "hyperparameters": hyper, "max_samples": 10000},
+            "training": {"samples": 0, "seed": 1}
+        });
+        let agent = new_agent();
+        let environment = format!("{url}/v1/environments/{ENVIRONMENT}");
+        agent
+            .put(&environment)
             .header("content-type", "application/json")
-            .send(&body[..])?
-            .body_mut()
-            .read_to_string()?,
-    )?;
-    let answered = answer["distance"].as_array().map_or(0, |a| a.len());
-    if answered != test.len() {
-        return Err(format!("the server answered {answered} of {} distances", test.len()).into());
-    }
-    let done = AtomicUsize::new(0);
-    let failed = AtomicBool::new(false);
-    let started = Instant::now();
-    std::thread::scope(|s| {
-        for _ in 0..2 {
-            s.spawn(|| {
-                let agent = new_agent();
-                while started.elapsed() < DURATION {
-                    let ok = agent
-                        .post(&query)
-                        .header("content-type", "application/json")
-                        .send(&body[..])
-                        .and_then(|mut r| r.body_mut().read_to_vec())
-                        .is_ok();
-                    if !ok {
-                        failed.store(true, Ordering::Relaxed);
-                        return;
-                    }
-                    done.fetch_add(1, Ordering::Relaxed);
-                }
-            });
+            .send(serde_json::to_vec(&spec)?)?;
+        let samples = serde_json::json!({"configurations": qs, "distances": ys, "refit": false});
+        agent
+            .post(format!("{environment}/samples"))
+            .header("content-type", "application/json")
+            .send(serde_json::to_vec(&samples)?)?;
+        let body =
+            serde_json::to_vec(&serde_json::json!({"configurations": test, "mode": "model"}))?;
+        let query = format!("{environment}/query");
+        // check once that the answer has one distance per configuration
+        let answer: serde_json::Value = serde_json::from_str(
+            &agent
+                .post(&query)
+                .header("content-type", "application/json")
+                .send(&body[..])?
+                .body_mut()
+                .read_to_string()?,
+        )?;
+        let answered = answer["distance"].as_array().map_or(0, |a| a.len());
+        if answered != test.len() {
+            return Err(
+                format!("the server answered {answered} of {} distances", test.len()).into(),
+            );
         }
-    });
-    let elapsed = started.elapsed().as_secs_f64();
-    if failed.load(Ordering::Relaxed) {
-        return Err("a query failed during the measurement".into());
+        Ok(Self {
+            _process: process,
+            environment,
+            query,
+            body,
+            batch: test.len(),
+        })
     }
-    let _ = agent.delete(&env).call();
-    Ok(done.load(Ordering::Relaxed) as f64 * test.len() as f64 / elapsed)
+
+    /// Configurations per second over `connections` keep-alive connections for `duration`.
+    pub fn rate(&self, connections: usize, duration: Duration) -> Result<f64, BenchError> {
+        let done = AtomicUsize::new(0);
+        let failed = AtomicBool::new(false);
+        let started = Instant::now();
+        std::thread::scope(|s| {
+            for _ in 0..connections.max(1) {
+                s.spawn(|| {
+                    let agent = new_agent();
+                    while started.elapsed() < duration {
+                        let ok = agent
+                            .post(&self.query)
+                            .header("content-type", "application/json")
+                            .send(&self.body[..])
+                            .and_then(|mut r| r.body_mut().read_to_vec())
+                            .is_ok();
+                        if !ok {
+                            failed.store(true, Ordering::Relaxed);
+                            return;
+                        }
+                        done.fetch_add(1, Ordering::Relaxed);
+                    }
+                });
+            }
+        });
+        let elapsed = started.elapsed().as_secs_f64();
+        if failed.load(Ordering::Relaxed) {
+            return Err("a query failed during the measurement".into());
+        }
+        Ok(done.load(Ordering::Relaxed) as f64 * self.batch as f64 / elapsed)
+    }
+}
+
+impl Drop for HttpBench {
+    fn drop(&mut self) {
+        let _ = new_agent().delete(&self.environment).call();
+    }
 }

@@ -156,6 +156,39 @@ pub fn speed_table(
             std::hint::black_box(&f);
         }
     });
+    // the panel products of the current solve alone, in its shapes (chunk x s x block)
+    let panel_src: Vec<f64> = (0..CHUNK * N).map(|i| ((i % 83) as f64) * 1e-3).collect();
+    let panel_l: Vec<f64> = (0..N * N).map(|i| ((i % 79) as f64) * 1e-3).collect();
+    let mut panel_out = vec![0.0; CHUNK * BLOCK];
+    let mut panel_mas = 0usize;
+    let panels = best_time(budget, 200, || {
+        panel_mas = 0;
+        for chunk in test.chunks(CHUNK) {
+            let rows = chunk.len();
+            let mut s = BLOCK;
+            while s < N {
+                let b = BLOCK.min(N - s);
+                dgemm(
+                    rows,
+                    s,
+                    b,
+                    -1.0,
+                    &panel_src,
+                    s,
+                    &panel_l,
+                    (1, s),
+                    1.0,
+                    &mut panel_out,
+                    b,
+                );
+                panel_mas += rows * s * b;
+                s += b;
+            }
+        }
+        std::hint::black_box(&panel_out);
+    });
+    let panel_ratio =
+        (panels.as_secs_f64() / panel_mas as f64) / (reference.as_secs_f64() / (m * k * n) as f64);
     let mut work = rows.clone();
     let solve_current = best_time(budget, 200, || {
         work.copy_from_slice(&rows);
@@ -239,6 +272,17 @@ pub fn speed_table(
         "-".into(),
     ]);
     t.row(vec![
+        format!(
+            "  the solve's panel products alone (dgemm {CHUNK} x s x {BLOCK}, s = {BLOCK}..{N}): {} us/configuration for {} of the {} multiply-adds -> time per multiply-add relative to the reference",
+            us(panels),
+            panel_mas / BATCH,
+            N * N / 2
+        ),
+        sig(panel_ratio, 3),
+        "-".into(),
+        "-".into(),
+    ]);
+    t.row(vec![
         "  prototypes: kernel row with one division per sample | the same fused over control points in registers | solve with inverted diagonal blocks (us/configuration)".into(),
         format!("{} / {} / {}", us(row_fast), us(row_fused), us(solve_blocked)),
         "-".into(),
@@ -297,30 +341,46 @@ pub fn speed_table(
         verdict(speedup >= 20.0),
     ]);
 
-    // HTTP on both cores against in-process on both cores
+    // HTTP on both cores against in-process on both cores, interleaved in rounds so that both
+    // see the same background load; the best round of each counts
     let pool = two_threads()?;
-    let inproc = best_time(budget, 100, || {
-        std::hint::black_box(pool.install(|| model.predict(&test)));
-    });
-    let inproc_rate = BATCH as f64 / inproc.as_secs_f64();
-    match super::http::throughput(server, hyper, &qs, &ys, &test) {
-        Ok(http_rate) => {
+    let in_process_round = |model: &GpModel| {
+        let d = best_time(Duration::from_millis(1500), 1000, || {
+            std::hint::black_box(pool.install(|| model.predict(&test)));
+        });
+        BATCH as f64 / d.as_secs_f64()
+    };
+    let http = super::http::HttpBench::new(server, hyper, &qs, &ys, &test);
+    match http {
+        Ok(http) => {
+            let (mut inproc_rate, mut http_rate) = (0.0f64, 0.0f64);
+            let mut failure = None;
+            for _ in 0..3 {
+                inproc_rate = inproc_rate.max(in_process_round(&model));
+                match http.rate(2, Duration::from_millis(1500)) {
+                    Ok(r) => http_rate = http_rate.max(r),
+                    Err(e) => failure = Some(e.to_string()),
+                }
+            }
             let share = http_rate / inproc_rate;
             t.row(vec![
                 format!(
-                    "HTTP (JSON, batch 1000, 2 client connections): {} configurations/s vs in-process 2 threads {} /s -> share",
+                    "HTTP (JSON, batch 1000, 2 keep-alive connections, client in this process): {} configurations/s vs in-process 2 threads {} /s -> share",
                     sig(http_rate, 3),
                     sig(inproc_rate, 3)
                 ),
                 sig(share, 3),
                 ">= 0.8".into(),
-                verdict(share >= 0.8),
+                match failure {
+                    Some(e) => format!("{} (a round failed: {e})", verdict(share >= 0.8)),
+                    None => verdict(share >= 0.8),
+                },
             ]);
         }
         Err(e) => t.row(vec![
             format!(
                 "HTTP throughput vs in-process 2 threads ({} configurations/s)",
-                sig(inproc_rate, 3)
+                sig(in_process_round(&model), 3)
             ),
             "not measured".into(),
             ">= 0.8".into(),
