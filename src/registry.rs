@@ -358,14 +358,14 @@ impl Registry {
 
     /// Creates (`true`) or replaces (`false`) `name` from its spec: draws and labels the
     /// training set, fits the first model, commits, then serves it.
+    /// `spec` is the JSON text as the client sent it; it is stored as is.
     pub async fn put(
         self: &Arc<Self>,
         name: String,
-        spec: serde_json::Value,
+        spec: String,
     ) -> Result<(Arc<Environment>, bool)> {
         validate_name(&name)?;
-        let parsed = EnvironmentSpec::parse(&spec)?;
-        let runtime = parsed.build(Arc::new(spec))?;
+        let runtime = EnvironmentSpec::runtime_from_text(&spec)?;
         let guard = self.lock(&name).await;
         let this = self.clone();
         blocking(move || {
@@ -438,6 +438,7 @@ impl Registry {
         check_samples(&current, &request)?;
         let runtime = &current.runtime;
         let max = runtime.max_samples;
+        let drops = current.model.len() + request.configurations.len() > max;
         let started = Instant::now();
         let (model, how) = if request.refit {
             let mut qs = current.model.configurations().to_vec();
@@ -476,6 +477,7 @@ impl Registry {
                 hyperparameters: environment.model.hyperparameters(),
                 calibration: environment.model.calibration().clone(),
                 updated_at_ms: environment.updated_at_ms,
+                refactorised: request.refit || drops,
             },
         )?;
         let environment = Arc::new(environment);
@@ -521,7 +523,7 @@ impl Registry {
 fn record(e: &Environment) -> EnvironmentRecord {
     EnvironmentRecord {
         name: e.name.clone(),
-        spec: e.runtime.spec_json.to_string(),
+        spec: e.runtime.spec_text.to_string(),
         kernel: e.model.kernel_kind(),
         hyperparameters: e.model.hyperparameters(),
         calibration: e.model.calibration().clone(),
@@ -621,19 +623,18 @@ fn fit(
 fn rebuild_one(stored: store::StoredEnvironment) -> Result<Environment> {
     let started = Instant::now();
     let record = stored.record;
-    let spec_json: serde_json::Value = serde_json::from_str(&record.spec)
-        .map_err(|e| RegistryError::Internal(format!("stored spec is not JSON: {e}")))?;
-    let runtime = EnvironmentSpec::parse(&spec_json)?.build(Arc::new(spec_json))?;
-    let prior = GpModel::prior(runtime.arm.clone(), record.kernel, record.hyperparameters)
+    let runtime = EnvironmentSpec::runtime_from_text(&record.spec)?;
+    let mut model = GpModel::prior(runtime.arm.clone(), record.kernel, record.hyperparameters)
         .map_err(training_error)?;
-    let model = if stored.configurations.is_empty() {
-        prior
-    } else {
-        prior
-            .append(stored.configurations, stored.distances, None)
-            .map_err(training_error)?
+    // one append per stored segment, as the model was built: the same factor bit for bit
+    let mut configurations = stored.configurations.into_iter();
+    let mut distances = stored.distances.into_iter();
+    for length in stored.segments {
+        let qs: Vec<Vec<f64>> = configurations.by_ref().take(length).collect();
+        let ys: Vec<f64> = distances.by_ref().take(length).collect();
+        model = model.append(qs, ys, None).map_err(training_error)?;
     }
-    .with_calibration(record.calibration);
+    let model = model.with_calibration(record.calibration);
     metrics::histogram!("clearance_fit_duration_seconds", "kind" => "rebuild")
         .record(started.elapsed().as_secs_f64());
     Ok(Environment {

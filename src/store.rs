@@ -5,15 +5,22 @@
 //! or a power loss. Every write is one transaction: either all of it is on disk or none.
 //!
 //! Samples and hyperparameters are stored bit-exactly (`REAL` columns and little-endian `f64`
-//! blobs, never decimal text), so a model rebuilt from the store is the model that was served;
-//! the calibration is stored as JSON (its shape belongs to the core).
+//! blobs); the calibration is JSON whose floats are written as their bit patterns; the spec
+//! is the client's own text, parsed again on load by the same parser. So a model rebuilt from
+//! the store is the model that was served.
 //!
 //! Schema (version 1, kept in `PRAGMA user_version`):
 //! - `environments`: name, the spec JSON as the client gave it, kernel, the four
 //!   hyperparameters, the calibration (JSON), model version, `max_samples`, timestamps (unix ms).
 //! - `samples`: environment, sequence number (increasing per environment, oldest first),
-//!   configuration (blob of `f64`), distance. Every training sample, including those drawn
-//!   when the environment was created.
+//!   configuration (blob of `f64`), distance, and segment: the model version whose append
+//!   added the sample to the current factorisation. Every training sample, including those
+//!   drawn when the environment was created.
+//!
+//! Segments let a restart rebuild a model exactly as it was built: one `append` per segment,
+//! in order, gives the same Cholesky factor bit for bit as the incremental appends did. A
+//! write that refactorises the whole training set (dropping the oldest samples, a refit)
+//! makes all kept samples one segment.
 
 use crate::calibration::Calibration;
 use crate::gp::Hyperparameters;
@@ -86,6 +93,8 @@ pub struct StoredEnvironment {
     pub configurations: Vec<Vec<f64>>,
     /// Training distances, one per configuration.
     pub distances: Vec<f64>,
+    /// Lengths of the append segments, oldest first (they sum to the number of samples).
+    pub segments: Vec<usize>,
 }
 
 /// The model state written together with appended samples.
@@ -99,6 +108,9 @@ pub struct ModelUpdate {
     pub calibration: Calibration,
     /// Time of the change, unix milliseconds.
     pub updated_at_ms: i64,
+    /// The new model was factorised in one pass over all kept samples (oldest dropped, or a
+    /// refit) rather than by appending to the old factor.
+    pub refactorised: bool,
 }
 
 /// The current time in unix milliseconds.
@@ -135,6 +147,7 @@ CREATE TABLE samples (
     sequence INTEGER NOT NULL,
     configuration BLOB NOT NULL,
     distance REAL NOT NULL,
+    segment INTEGER NOT NULL,
     PRIMARY KEY (environment, sequence)
 ) WITHOUT ROWID;
 ";
@@ -235,7 +248,8 @@ impl Store {
                     record.updated_at_ms,
                 ],
             )?;
-            insert_samples(&tx, &record.name, 0, configurations, distances)?;
+            let segment = record.model_version as i64;
+            insert_samples(&tx, &record.name, 0, segment, configurations, distances)?;
             tx.commit()?;
             Ok(())
         })
@@ -276,7 +290,8 @@ impl Store {
                 params![name],
                 |r| r.get(0),
             )?;
-            insert_samples(&tx, name, next, configurations, distances)?;
+            let segment = update.model_version as i64;
+            insert_samples(&tx, name, next, segment, configurations, distances)?;
             let count: i64 = tx.query_row(
                 "SELECT COUNT(*) FROM samples WHERE environment = ?1",
                 params![name],
@@ -289,6 +304,12 @@ impl Store {
                      (SELECT sequence FROM samples WHERE environment = ?1
                       ORDER BY sequence LIMIT ?2)",
                     params![name, excess],
+                )?;
+            }
+            if excess > 0 || update.refactorised {
+                tx.execute(
+                    "UPDATE samples SET segment = ?2 WHERE environment = ?1",
+                    params![name, segment],
                 )?;
             }
             tx.commit()?;
@@ -352,19 +373,21 @@ fn insert_samples(
     tx: &Transaction<'_>,
     name: &str,
     first_sequence: i64,
+    segment: i64,
     configurations: &[Vec<f64>],
     distances: &[f64],
 ) -> Result<()> {
     let mut insert = tx.prepare_cached(
-        "INSERT INTO samples (environment, sequence, configuration, distance)
-         VALUES (?1, ?2, ?3, ?4)",
+        "INSERT INTO samples (environment, sequence, configuration, distance, segment)
+         VALUES (?1, ?2, ?3, ?4, ?5)",
     )?;
     for (i, (q, d)) in configurations.iter().zip(distances).enumerate() {
         insert.execute(params![
             name,
             first_sequence + i as i64,
             encode_floats(q),
-            d
+            d,
+            segment
         ])?;
     }
     Ok(())
@@ -402,10 +425,13 @@ fn load_one(c: &Connection, name: &str) -> Result<Option<StoredEnvironment>> {
     let kernel: KernelKind = serde_json::from_value(serde_json::Value::String(kernel.clone()))
         .map_err(|_| StoreError::Corrupt(format!("{name}: unknown kernel {kernel:?}")))?;
     let mut statement = c.prepare_cached(
-        "SELECT configuration, distance FROM samples WHERE environment = ?1 ORDER BY sequence",
+        "SELECT configuration, distance, segment FROM samples WHERE environment = ?1
+         ORDER BY sequence",
     )?;
     let mut configurations = Vec::new();
     let mut distances = Vec::new();
+    let mut segments: Vec<usize> = Vec::new();
+    let mut last_segment = None;
     let mut rows = statement.query(params![name])?;
     while let Some(r) = rows.next()? {
         let blob: Vec<u8> = r.get(0)?;
@@ -413,6 +439,12 @@ fn load_one(c: &Connection, name: &str) -> Result<Option<StoredEnvironment>> {
             StoreError::Corrupt(format!("{name}: a configuration blob is malformed"))
         })?);
         distances.push(r.get(1)?);
+        let segment: i64 = r.get(2)?;
+        match segments.last_mut() {
+            Some(n) if last_segment == Some(segment) => *n += 1,
+            _ => segments.push(1),
+        }
+        last_segment = Some(segment);
     }
     Ok(Some(StoredEnvironment {
         record: EnvironmentRecord {
@@ -429,6 +461,7 @@ fn load_one(c: &Connection, name: &str) -> Result<Option<StoredEnvironment>> {
         },
         configurations,
         distances,
+        segments,
     }))
 }
 
@@ -447,13 +480,49 @@ fn decode_floats(blob: &[u8]) -> Option<Vec<f64>> {
     )
 }
 
-/// The calibration as JSON (its fields evolve with the core; serde defaults fill old rows).
+/// Prefix of a float written as its bit pattern.
+const FLOAT_BITS: &str = "f64:";
+
+/// The calibration as JSON (its fields belong to the core; serde defaults fill old rows), every
+/// float written as its bit pattern so that it reads back exactly.
 fn encode_calibration(c: &Calibration) -> Result<String> {
-    serde_json::to_string(c).map_err(|e| StoreError::Corrupt(format!("calibration: {e}")))
+    fn exact(v: serde_json::Value) -> serde_json::Value {
+        use serde_json::Value;
+        match v {
+            Value::Number(n) if n.is_f64() => {
+                let bits = n.as_f64().unwrap_or(0.0).to_bits();
+                Value::String(format!("{FLOAT_BITS}{bits:016x}"))
+            }
+            Value::Array(a) => Value::Array(a.into_iter().map(exact).collect()),
+            Value::Object(o) => Value::Object(o.into_iter().map(|(k, v)| (k, exact(v))).collect()),
+            v => v,
+        }
+    }
+    let value =
+        serde_json::to_value(c).map_err(|e| StoreError::Corrupt(format!("calibration: {e}")))?;
+    Ok(exact(value).to_string())
 }
 
 fn decode_calibration(text: &str) -> Option<Calibration> {
-    serde_json::from_str(text).ok()
+    fn restore(v: serde_json::Value) -> serde_json::Value {
+        use serde_json::Value;
+        match v {
+            Value::String(s) if s.starts_with(FLOAT_BITS) => {
+                u64::from_str_radix(&s[FLOAT_BITS.len()..], 16)
+                    .ok()
+                    .map(f64::from_bits)
+                    .and_then(serde_json::Number::from_f64)
+                    .map_or(Value::String(s), Value::Number)
+            }
+            Value::Array(a) => Value::Array(a.into_iter().map(restore).collect()),
+            Value::Object(o) => {
+                Value::Object(o.into_iter().map(|(k, v)| (k, restore(v))).collect())
+            }
+            v => v,
+        }
+    }
+    let value: serde_json::Value = serde_json::from_str(text).ok()?;
+    serde_json::from_value(restore(value)).ok()
 }
 
 #[cfg(test)]
@@ -472,8 +541,8 @@ mod tests {
                 mean: -1e-300,
             },
             calibration: Calibration {
-                knots: vec![0.0, 0.5],
-                scales: vec![1.5, 2.25],
+                knots: vec![0.0, 0.1 + 0.2],
+                scales: vec![1.5, std::f64::consts::PI / 3.0],
                 ..Calibration::identity()
             },
             model_version: version,
@@ -502,6 +571,7 @@ mod tests {
         assert_eq!(back.record, r);
         assert_eq!(back.configurations, qs);
         assert_eq!(back.distances, ys);
+        assert_eq!(back.segments, vec![4]);
         assert!(store.load("other").unwrap().is_none());
         assert_eq!(store.load_all().unwrap().len(), 1);
     }
@@ -518,6 +588,7 @@ mod tests {
             hyperparameters: record("a", 1).hyperparameters,
             calibration: Calibration::identity(),
             updated_at_ms: 3000,
+            refactorised: false,
         };
         store
             .append_samples("a", &more, &more_y, 5, &update)
@@ -537,17 +608,29 @@ mod tests {
         assert_eq!(back.configurations, expected_q);
         assert_eq!(back.distances, expected_y);
         assert_eq!(reopened.sample_count("a").unwrap(), 5);
+        // a drop refactorises: one segment
+        assert_eq!(back.segments, vec![5]);
         // appending after drops keeps the sequence increasing
         let update3 = ModelUpdate {
             model_version: 3,
             ..update
         };
         reopened
-            .append_samples("a", &qs[..1], &ys[..1], 5, &update3)
+            .append_samples("a", &qs[..1], &ys[..1], 10, &update3)
             .unwrap();
         let back = reopened.load("a").unwrap().unwrap();
         assert_eq!(back.configurations.last(), Some(&qs[0]));
-        assert_eq!(back.configurations[0], expected_q[1]);
+        assert_eq!(back.configurations[..5], expected_q[..]);
+        assert_eq!(back.segments, vec![5, 1]);
+        let refit = ModelUpdate {
+            model_version: 4,
+            refactorised: true,
+            ..update3
+        };
+        reopened
+            .append_samples("a", &qs[1..2], &ys[1..2], 10, &refit)
+            .unwrap();
+        assert_eq!(reopened.load("a").unwrap().unwrap().segments, vec![7]);
     }
 
     #[test]
@@ -560,6 +643,7 @@ mod tests {
             hyperparameters: record("a", 1).hyperparameters,
             calibration: Calibration::identity(),
             updated_at_ms: 0,
+            refactorised: false,
         };
         assert!(matches!(
             store.append_samples("missing", &qs, &ys, 10, &update),

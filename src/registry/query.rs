@@ -134,7 +134,10 @@ fn check_request(
         .map_err(|e| RegistryError::InvalidArgument(e.to_string()))?;
     model
         .check_configurations(&request.configurations)
-        .map_err(|e| RegistryError::InvalidConfiguration(e.to_string()))?;
+        .map_err(|e| match e {
+            crate::CoreError::InvalidConfiguration(m) => RegistryError::InvalidConfiguration(m),
+            e => RegistryError::InvalidConfiguration(e.to_string()),
+        })?;
     Ok((z, policy))
 }
 

@@ -164,6 +164,8 @@ impl OracleKind {
 
 /// What an environment is served with, validated; shared by all its model versions.
 pub struct Runtime {
+    /// The spec text exactly as the client sent it (what the store keeps).
+    pub spec_text: Arc<str>,
     /// The spec JSON as given.
     pub spec_json: Arc<serde_json::Value>,
     /// The arm.
@@ -218,14 +220,64 @@ fn spec_error(e: CoreError) -> RegistryError {
     }
 }
 
+/// Checks that the parts the contract defines as objects are objects: serde's derived structs
+/// also accept an array of the fields in order, which would make `[1, 2, 3, 4]` pass for
+/// the hyperparameters.
+fn check_objects(spec: &serde_json::Value) -> Result<(), RegistryError> {
+    use serde_json::Value;
+    let fail = |path: &str| {
+        Err(RegistryError::InvalidSpec(format!(
+            "{path} must be a JSON object"
+        )))
+    };
+    let Some(top) = spec.as_object() else {
+        return fail("the spec");
+    };
+    let object_or_absent = |v: Option<&Value>| v.is_none_or(Value::is_object);
+    for key in ["robot", "oracle", "model", "training"] {
+        if !object_or_absent(top.get(key)) {
+            return fail(key);
+        }
+    }
+    let items_are_objects = |v: Option<&Value>| {
+        v.and_then(Value::as_array)
+            .is_none_or(|a| a.iter().all(Value::is_object))
+    };
+    if !items_are_objects(spec.pointer("/robot/links")) {
+        return fail("every item of robot.links");
+    }
+    if !items_are_objects(top.get("obstacles")) {
+        return fail("every item of obstacles");
+    }
+    if !spec
+        .pointer("/model/hyperparameters")
+        .is_none_or(|h| h.is_null() || h.is_object())
+    {
+        return fail("model.hyperparameters (or null)");
+    }
+    Ok(())
+}
+
 impl EnvironmentSpec {
-    /// Parses the spec JSON (unknown fields refused).
+    /// Parses the spec JSON (unknown fields refused, objects must be objects).
     pub fn parse(value: &serde_json::Value) -> Result<Self, RegistryError> {
+        check_objects(value)?;
         Self::deserialize(value).map_err(|e| RegistryError::InvalidSpec(e.to_string()))
     }
 
+    /// Parses and validates the spec text a client sent.
+    pub fn runtime_from_text(text: &str) -> Result<Runtime, RegistryError> {
+        let value: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| RegistryError::InvalidSpec(format!("not JSON: {e}")))?;
+        Self::parse(&value)?.build(Arc::new(value), Arc::from(text))
+    }
+
     /// Validates the spec into the arm, scene and oracle it describes.
-    pub fn build(&self, spec_json: Arc<serde_json::Value>) -> Result<Runtime, RegistryError> {
+    pub fn build(
+        &self,
+        spec_json: Arc<serde_json::Value>,
+        spec_text: Arc<str>,
+    ) -> Result<Runtime, RegistryError> {
         let links = self
             .robot
             .links
@@ -320,6 +372,7 @@ impl EnvironmentSpec {
             )));
         }
         Ok(Runtime {
+            spec_text,
             spec_json,
             arm: Arc::new(arm),
             scene,
@@ -350,7 +403,7 @@ mod tests {
     }
 
     fn build(v: serde_json::Value) -> Result<Runtime, RegistryError> {
-        EnvironmentSpec::parse(&v)?.build(Arc::new(v))
+        EnvironmentSpec::runtime_from_text(&v.to_string())
     }
 
     #[test]
@@ -399,6 +452,18 @@ mod tests {
                 "gamma",
             ),
             ("/obstacles", json!([]), "at least one obstacle"),
+            (
+                "/model/hyperparameters",
+                json!([1.0, 1.0, 0.1, 0.0]),
+                "must be a JSON object",
+            ),
+            ("/robot/links", json!([[1.0, 0.2]]), "must be a JSON object"),
+            (
+                "/obstacles",
+                json!([[[3.0, 0.0], [4.0, 0.0], [4.0, 1.0]]]),
+                "must be a JSON object",
+            ),
+            ("/training", json!([10, 7]), "must be a JSON object"),
         ];
         for (pointer, value, needle) in cases {
             let mut spec = example();

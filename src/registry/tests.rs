@@ -50,14 +50,20 @@ fn samples(n: usize, offset: f64) -> SamplesRequest {
 async fn put_replace_append_and_delete_bump_versions() {
     let dir = tempfile::tempdir().unwrap();
     let registry = open(dir.path());
-    let (env, created) = registry.put("arm".into(), spec(40)).await.unwrap();
+    let (env, created) = registry
+        .put("arm".into(), spec(40).to_string())
+        .await
+        .unwrap();
     assert!(created);
     assert_eq!((env.model_version, env.model.len()), (1, 40));
     let state = env.state();
     assert_eq!(state.dof, 2);
     assert_eq!(state.spec, spec(40));
     assert!(state.calibrated);
-    let (env, created) = registry.put("arm".into(), spec(30)).await.unwrap();
+    let (env, created) = registry
+        .put("arm".into(), spec(30).to_string())
+        .await
+        .unwrap();
     assert!(!created);
     assert_eq!((env.model_version, env.model.len()), (2, 30));
 
@@ -98,7 +104,10 @@ async fn put_replace_append_and_delete_bump_versions() {
         registry.delete("arm".into()).await,
         Err(RegistryError::NotFound(_))
     ));
-    let (env, created) = registry.put("arm".into(), spec(0)).await.unwrap();
+    let (env, created) = registry
+        .put("arm".into(), spec(0).to_string())
+        .await
+        .unwrap();
     assert!(created && env.model_version == 1 && env.model.is_empty());
 }
 
@@ -107,8 +116,11 @@ async fn a_restart_serves_the_same_versions_and_answers() {
     let dir = tempfile::tempdir().unwrap();
     let before = {
         let registry = open(dir.path());
-        registry.put("a".into(), spec(40)).await.unwrap();
-        registry.put("b".into(), spec(2)).await.unwrap();
+        registry
+            .put("a".into(), spec(40).to_string())
+            .await
+            .unwrap();
+        registry.put("b".into(), spec(2).to_string()).await.unwrap();
         registry.append("a".into(), samples(7, 0.5)).await.unwrap();
         let mut refit = samples(4, -1.0);
         refit.refit = true;
@@ -131,16 +143,8 @@ async fn a_restart_serves_the_same_versions_and_answers() {
             .query(name, query(QueryMode::Model, 0.0))
             .await
             .unwrap();
-        assert_eq!(new.model_version, old.model_version);
-        for (x, y) in new
-            .distance
-            .iter()
-            .chain(&new.std)
-            .zip(old.distance.iter().chain(&old.std))
-        {
-            approx::assert_relative_eq!(*x, *y, epsilon = 1e-9, max_relative = 1e-9);
-        }
-        assert_eq!(new.source, old.source);
+        // the segments are replayed: the same model bit for bit
+        assert_eq!(new, old, "{name}");
     }
     assert_eq!(registry.get("a").unwrap().model.len(), 47);
     assert_eq!(registry.get("b").unwrap().model.len(), 6);
@@ -150,7 +154,10 @@ async fn a_restart_serves_the_same_versions_and_answers() {
 async fn bad_samples_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let registry = open(dir.path());
-    registry.put("arm".into(), spec(20)).await.unwrap();
+    registry
+        .put("arm".into(), spec(20).to_string())
+        .await
+        .unwrap();
     let mut bad = vec![
         samples(0, 0.0),
         samples(2, 0.0),
@@ -174,7 +181,7 @@ async fn bad_samples_change_nothing() {
         Err(RegistryError::NotFound(_))
     ));
     assert!(matches!(
-        registry.put("bad/name".into(), spec(1)).await,
+        registry.put("bad/name".into(), spec(1).to_string()).await,
         Err(RegistryError::InvalidName(_))
     ));
     let env = registry.get("arm").unwrap();
@@ -186,7 +193,10 @@ async fn bad_samples_change_nothing() {
 async fn hybrid_sends_uncertain_configurations_to_the_oracle() {
     let dir = tempfile::tempdir().unwrap();
     let registry = open(dir.path());
-    registry.put("arm".into(), spec(40)).await.unwrap();
+    registry
+        .put("arm".into(), spec(40).to_string())
+        .await
+        .unwrap();
     let env = registry.get("arm").unwrap();
     let model = query::answer(&env, &query(QueryMode::Model, 0.0), 100).unwrap();
     // a threshold between the lower bounds splits the batch exactly where the model says

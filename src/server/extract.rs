@@ -23,6 +23,51 @@ fn is_json(content_type: &str) -> bool {
         || (essence.starts_with("application/") && essence.ends_with("+json"))
 }
 
+/// Reads a JSON body: the content type, the size limit, and a JSON object at the top (every
+/// body of the API is an object; serde's derived structs would also take an array).
+async fn json_body<S: Send + Sync>(request: Request, state: &S) -> Result<Bytes, ApiError> {
+    let content_type = request
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .map(|v| v.to_str().unwrap_or("?").to_string());
+    match content_type {
+        Some(ct) if is_json(&ct) => {}
+        Some(ct) => return Err(ApiError::UnsupportedMediaType(format!(", got {ct:?}"))),
+        None => {
+            return Err(ApiError::UnsupportedMediaType(
+                ", got no Content-Type".into(),
+            ))
+        }
+    }
+    let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
+    let bytes = Bytes::from_request(request, state)
+        .await
+        .map_err(|rejection| {
+            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::BodyTooLarge(limit)
+            } else {
+                ApiError::MalformedJson(rejection.body_text())
+            }
+        })?;
+    let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
+    if first != Some(&b'{') {
+        // a syntax error is reported as such; valid JSON of another kind is the wrong type
+        serde_json::from_slice::<serde::de::IgnoredAny>(&bytes).map_err(json_error)?;
+        return Err(ApiError::InvalidBody(
+            "the body must be a JSON object".into(),
+        ));
+    }
+    Ok(bytes)
+}
+
+fn json_error(e: serde_json::Error) -> ApiError {
+    use serde_json::error::Category;
+    match e.classify() {
+        Category::Data => ApiError::InvalidBody(e.to_string()),
+        Category::Syntax | Category::Eof | Category::Io => ApiError::MalformedJson(e.to_string()),
+    }
+}
+
 impl<T, S> FromRequest<S> for ApiJson<T>
 where
     T: DeserializeOwned,
@@ -31,38 +76,27 @@ where
     type Rejection = ApiError;
 
     async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
-        let content_type = request
-            .headers()
-            .get(header::CONTENT_TYPE)
-            .map(|v| v.to_str().unwrap_or("?").to_string());
-        match content_type {
-            Some(ct) if is_json(&ct) => {}
-            Some(ct) => return Err(ApiError::UnsupportedMediaType(format!(", got {ct:?}"))),
-            None => {
-                return Err(ApiError::UnsupportedMediaType(
-                    ", got no Content-Type".into(),
-                ))
-            }
-        }
-        let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
-        let bytes = Bytes::from_request(request, state)
-            .await
-            .map_err(|rejection| {
-                if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                    ApiError::BodyTooLarge(limit)
-                } else {
-                    ApiError::MalformedJson(rejection.body_text())
-                }
-            })?;
-        serde_json::from_slice(&bytes).map(ApiJson).map_err(|e| {
-            use serde_json::error::Category;
-            match e.classify() {
-                Category::Data => ApiError::InvalidBody(e.to_string()),
-                Category::Syntax | Category::Eof | Category::Io => {
-                    ApiError::MalformedJson(e.to_string())
-                }
-            }
-        })
+        let bytes = json_body(request, state).await?;
+        serde_json::from_slice(&bytes)
+            .map(ApiJson)
+            .map_err(json_error)
+    }
+}
+
+/// A JSON object body kept as the client's text (checked for syntax), for what is stored as
+/// given.
+#[derive(Debug, Clone)]
+pub struct JsonText(pub String);
+
+impl<S: Send + Sync> FromRequest<S> for JsonText {
+    type Rejection = ApiError;
+
+    async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
+        let bytes = json_body(request, state).await?;
+        serde_json::from_slice::<serde::de::IgnoredAny>(&bytes).map_err(json_error)?;
+        String::from_utf8(bytes.to_vec())
+            .map(JsonText)
+            .map_err(|e| ApiError::MalformedJson(format!("the body is not UTF-8: {e}")))
     }
 }
 

@@ -2,7 +2,7 @@
 //! encode.
 
 use super::error::ApiError;
-use super::extract::{ApiJson, EnvName};
+use super::extract::{ApiJson, EnvName, JsonText};
 use super::AppState;
 use crate::registry::{EnvironmentState, QueryAnswer, QueryRequest, SamplesRequest};
 use axum::extract::State;
@@ -70,7 +70,7 @@ pub async fn get_environment(
 pub async fn put_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
-    ApiJson(spec): ApiJson<serde_json::Value>,
+    JsonText(spec): JsonText,
 ) -> Result<Response, ApiError> {
     let (environment, created) = state.registry().put(name, spec).await?;
     let status = if created {

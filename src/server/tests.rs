@@ -414,6 +414,38 @@ async fn client_mistakes_get_json_4xx_and_change_nothing() {
         ),
         (
             "PUT",
+            e,
+            ct,
+            "[1, 2]".into(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_body",
+        ),
+        (
+            "PUT",
+            e,
+            ct,
+            "{\"robot\": ".into(),
+            StatusCode::BAD_REQUEST,
+            "malformed_json",
+        ),
+        (
+            "POST",
+            q,
+            ct,
+            r#"[[[0, 0]], "model"]"#.into(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_body",
+        ),
+        (
+            "POST",
+            s,
+            ct,
+            r#"[[[0, 0]], [1.0], false]"#.into(),
+            StatusCode::UNPROCESSABLE_ENTITY,
+            "invalid_body",
+        ),
+        (
+            "PUT",
             "/v1/environments/bad%20name",
             ct,
             spec(1).to_string(),
@@ -767,18 +799,8 @@ async fn restart_keeps_versions_and_answers() {
         .await
         .body;
     assert_eq!(after["model_version"], 2);
-    assert_eq!(after["source"], before["source"]);
-    for key in ["distance", "std", "lower_bound"] {
-        for (x, y) in after[key]
-            .as_array()
-            .unwrap()
-            .iter()
-            .zip(before[key].as_array().unwrap())
-        {
-            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
-            assert!((x - y).abs() <= 1e-9 * (1.0 + y.abs()), "{key}: {x} vs {y}");
-        }
-    }
+    // rebuilt by replaying the stored append segments: the same answers bit for bit
+    assert_eq!(after, before);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
