@@ -262,3 +262,46 @@ fn names_and_timestamps() {
     assert_eq!(rfc3339(951_782_400_123), "2000-02-29T00:00:00.123Z");
     assert_eq!(rfc3339(1_796_000_000_000), "2026-11-30T00:53:20.000Z");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_writes_to_one_environment_are_serialised() {
+    let dir = tempfile::tempdir().unwrap();
+    let registry = open(dir.path());
+    registry
+        .put("a".into(), spec(10).to_string())
+        .await
+        .unwrap();
+    registry
+        .put("b".into(), spec(10).to_string())
+        .await
+        .unwrap();
+    let mut tasks = vec![];
+    for i in 0..12 {
+        let registry = registry.clone();
+        let name = if i % 3 == 0 { "b" } else { "a" };
+        tasks.push(tokio::spawn(async move {
+            let env = registry
+                .append(name.into(), samples(2, 0.05 * i as f64))
+                .await
+                .unwrap();
+            (name, env.model_version, env.model.len())
+        }));
+    }
+    let mut versions: HashMap<&str, Vec<(u64, usize)>> = HashMap::new();
+    for t in tasks {
+        let (name, version, len) = t.await.unwrap();
+        versions.entry(name).or_default().push((version, len));
+    }
+    for (name, writes) in [("a", 8), ("b", 4)] {
+        let mut seen = versions.remove(name).unwrap();
+        seen.sort();
+        // every write saw the one before it: versions 2..=writes+1, two samples more each
+        let expected: Vec<(u64, usize)> = (0..writes)
+            .map(|k| (k as u64 + 2, 10 + 2 * (k + 1)))
+            .collect();
+        assert_eq!(seen, expected, "{name}");
+        assert_eq!(registry.store.sample_count(name).unwrap(), 10 + 2 * writes);
+        let stored = registry.store.load(name).unwrap().unwrap();
+        assert_eq!(stored.record.model_version, writes as u64 + 1);
+    }
+}
