@@ -32,21 +32,8 @@ fn documented_routes(doc: &Value) -> BTreeSet<(String, String)> {
 }
 
 /// The routes of the server.
-// TODO(server): switch to `clearance::server::ROUTES` once it lands.
-const ROUTES: &[(&str, &str)] = &[
-    ("GET", "/healthz"),
-    ("GET", "/readyz"),
-    ("GET", "/metrics"),
-    ("GET", "/v1/environments"),
-    ("PUT", "/v1/environments/{name}"),
-    ("GET", "/v1/environments/{name}"),
-    ("DELETE", "/v1/environments/{name}"),
-    ("POST", "/v1/environments/{name}/query"),
-    ("POST", "/v1/environments/{name}/samples"),
-];
-
 fn server_routes() -> BTreeSet<(String, String)> {
-    ROUTES
+    clearance::server::ROUTES
         .iter()
         .map(|(m, p)| (m.to_uppercase(), p.to_string()))
         .collect()

@@ -166,7 +166,6 @@ fn wrong_types_are_refused() {
         spec_with(|s| s["model"]["kernel"] = json!("rbf")),
         spec_with(|s| s["oracle"]["kind"] = json!("psychic")),
         spec_with(|s| s["oracle"]["noise_std"] = json!("low")),
-        spec_with(|s| s["model"]["hyperparameters"] = json!([1, 2, 3, 4])),
         spec_with(|s| s["obstacles"] = json!({"polygon": []})),
         spec_with(|s| {
             s.as_object_mut().map(|o| o.remove("robot"));
@@ -177,6 +176,28 @@ fn wrong_types_are_refused() {
         c.refused(&format!("PUT new {s}"), &[400, 422], c.put("fresh", s));
     }
     app.get_env("fresh").expect_error(&[404]);
+}
+
+#[test]
+fn arrays_are_not_objects() {
+    // serde's derived structs also accept a JSON array of the fields in order; the contract's
+    // objects are objects, so `[1, 2, 3, 4]` for the hyperparameters is a wrong type
+    let app = app_with_env(AppOptions::default());
+    let c = Checker::new(&app);
+    let specs = [
+        spec_with(|s| s["model"]["hyperparameters"] = json!([1.0, 2.0, 3.0, 4.0])),
+        spec_with(|s| s["robot"]["links"] = json!([[1.0, 0.2], [1.0, 0.2]])),
+        spec_with(|s| s["obstacles"] = json!([[[5.0, 5.0], [6.0, 5.0], [6.0, 6.0]]])),
+        spec_with(|s| s["training"] = json!([10, 7])),
+    ];
+    for s in &specs {
+        c.refused(&format!("PUT {s}"), &[400, 422], c.put(ENV, s));
+        c.refused(&format!("PUT new {s}"), &[400, 422], c.put("fresh", s));
+    }
+    let query = json!([[[0.1, 0.2]], "model", 0.95, 0.0, 5, false]).to_string();
+    c.refused("query as an array", &[400, 422], c.query(&query));
+    let samples = json!([[[0.1, 0.2]], [1.0], false]).to_string();
+    c.refused("samples as an array", &[400, 422], c.samples(&samples));
 }
 
 #[test]
@@ -618,4 +639,94 @@ fn client_mistakes_never_get_a_5xx() {
         }
     }
     assert_eq!(snapshot(&app), c.before);
+}
+
+#[test]
+fn early_rejections_close_cleanly_or_keep_the_connection() {
+    // A rejection sent before the body is read must either say `Connection: close` or leave
+    // the keep-alive connection usable; otherwise a client's next request on that connection
+    // fails with a reset.
+    let app = AppOptions::default()
+        .keep_alive()
+        .token("tok")
+        .arg("--body-limit", 1 << 20)
+        .start();
+    app.create_env(ENV, &quick_spec(2, 0));
+    let path = format!("/v1/environments/{ENV}/query");
+    // under the limit (415, 401) and over it (413); small enough for the socket buffers, so
+    // that the client's write completes even when the server answers before reading
+    let under = json!({"configurations": vec![[0.1, 0.2]; 16_000]}).to_string();
+    let over = "x".repeat((1 << 20) + 1000);
+    assert!(under.len() > 150_000 && under.len() < 1 << 20);
+    let cases: Vec<(&str, Box<dyn Fn() -> Result<Reply, ureq::Error> + '_>)> = vec![
+        (
+            "415",
+            Box::new(|| {
+                app.call("POST", &path)
+                    .raw(Some("text/plain"), under.as_bytes())
+                    .try_send()
+            }),
+        ),
+        (
+            "401",
+            Box::new(|| {
+                app.call("POST", &path)
+                    .no_token()
+                    .raw_json(&under)
+                    .try_send()
+            }),
+        ),
+        (
+            "413",
+            Box::new(|| app.call("POST", &path).raw_json(&over).try_send()),
+        ),
+    ];
+    for (what, reject) in &cases {
+        for round in 0..3 {
+            let r = reject().unwrap_or_else(|e| {
+                panic!("{what} (round {round}): no answer, the request failed: {e}")
+            });
+            assert!(r.status >= 400 && r.status < 500, "{what}: {}", r.status);
+            let says_close = r
+                .header("connection")
+                .is_some_and(|c| c.eq_ignore_ascii_case("close"));
+            let next = app.call("GET", "/v1/environments").no_retry().try_send();
+            assert!(
+                says_close || next.is_ok(),
+                "{what} (round {round}): the connection was dropped without `Connection: close`; \
+                 the next request failed: {:?}",
+                next.err()
+            );
+        }
+    }
+}
+
+#[test]
+fn overload_is_503_with_retry_after() {
+    let app = AppOptions::default().arg("--concurrency-limit", 1).start();
+    let mut spec = quick_spec(2, 0);
+    spec["oracle"]["latency_ms"] = json!(1500);
+    app.create_env("slow", &spec);
+    app.create_env(ENV, &quick_spec(2, 0));
+    let before = snapshot(&app);
+    std::thread::scope(|scope| {
+        let busy = scope.spawn(|| {
+            app.query_ok(
+                "slow",
+                &json!({"configurations": [[0.1, 0.2]], "mode": "oracle"}),
+            )
+        });
+        // wait until the slow request holds the only slot
+        std::thread::sleep(std::time::Duration::from_millis(400));
+        let shed = app.get("/v1/environments");
+        let code = shed.expect_error(&[503]);
+        assert!(!code.is_empty());
+        let retry = shed
+            .header("retry-after")
+            .unwrap_or_else(|| panic!("503 without Retry-After: {:?}", shed.headers));
+        assert!(retry.trim().parse::<u64>().is_ok(), "Retry-After {retry:?}");
+        let answer = busy.join().expect("slow query");
+        assert_eq!(strings(&answer["source"]), ["oracle"]);
+    });
+    assert_eq!(snapshot(&app), before, "shedding changed the state");
 }

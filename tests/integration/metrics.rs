@@ -97,6 +97,7 @@ fn metrics_count_requests_sources_and_versions() {
         app.query_ok("met", &json!({"configurations": qs, "mode": "hybrid"}));
     }
     app.query_ok("met", &json!({"configurations": qs, "mode": "oracle"}));
+    app.query_ok("met", &json!({"configurations": qs, "mode": "model"}));
     app.query("met", &json!({"configurations": [[1.0]]}))
         .expect_error(&[400, 422]);
     app.get_env("nope").expect_error(&[404]);

@@ -40,6 +40,7 @@ pub struct StubSensor {
     behaviour: Arc<Mutex<Behaviour>>,
     log: Arc<Mutex<Log>>,
     stop: Arc<AtomicBool>,
+    connections: Arc<Mutex<Vec<TcpStream>>>,
 }
 
 impl StubSensor {
@@ -50,13 +51,22 @@ impl StubSensor {
         let behaviour = Arc::new(Mutex::new(Behaviour::Honest));
         let log = Arc::new(Mutex::new(Log::default()));
         let stop = Arc::new(AtomicBool::new(false));
-        let (b, l, s) = (behaviour.clone(), log.clone(), stop.clone());
+        let connections = Arc::new(Mutex::new(Vec::new()));
+        let (b, l, s, conns) = (
+            behaviour.clone(),
+            log.clone(),
+            stop.clone(),
+            connections.clone(),
+        );
         std::thread::spawn(move || {
             for stream in listener.incoming() {
                 if s.load(Ordering::SeqCst) {
                     break;
                 }
                 let Ok(stream) = stream else { continue };
+                if let Ok(clone) = stream.try_clone() {
+                    conns.lock().unwrap_or_else(|p| p.into_inner()).push(clone);
+                }
                 let (b, l) = (b.clone(), l.clone());
                 std::thread::spawn(move || {
                     let _ = serve_connection(stream, dof, &b, &l);
@@ -68,6 +78,7 @@ impl StubSensor {
             behaviour,
             log,
             stop,
+            connections,
         }
     }
 
@@ -93,11 +104,20 @@ impl StubSensor {
         l.batches.last().cloned().unwrap_or_default()
     }
 
-    /// Stops accepting connections: the port then refuses them.
+    /// Stops the sensor: open (keep-alive) connections are closed and the port then refuses
+    /// new ones.
     pub fn shutdown(self) {
         self.stop.store(true, Ordering::SeqCst);
         // wake the accept loop so it sees the flag and drops the listener
         let _ = TcpStream::connect_timeout(&self.addr, Duration::from_secs(1));
+        for c in self
+            .connections
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .drain(..)
+        {
+            let _ = c.shutdown(std::net::Shutdown::Both);
+        }
         std::thread::sleep(Duration::from_millis(50));
     }
 }

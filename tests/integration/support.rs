@@ -31,6 +31,11 @@ pub struct AppOptions {
     pub token: Option<String>,
     /// A data directory to use instead of a fresh temporary one.
     pub data_dir: Option<PathBuf>,
+    /// Reuse connections (HTTP keep-alive) between requests of the app's client. Off by
+    /// default: then an early rejection that closes its connection cannot disturb the next
+    /// request; `errors::early_rejections_close_cleanly_or_keep_the_connection` turns it on
+    /// to test exactly that.
+    pub keep_alive: bool,
 }
 
 impl AppOptions {
@@ -44,6 +49,12 @@ impl AppOptions {
     /// Sets the API token.
     pub fn token(mut self, token: &str) -> Self {
         self.token = Some(token.to_string());
+        self
+    }
+
+    /// Reuses connections between requests.
+    pub fn keep_alive(mut self) -> Self {
+        self.keep_alive = true;
         self
     }
 
@@ -163,9 +174,16 @@ pub struct Call<'a> {
     content_type: Option<String>,
     authorization: Option<String>,
     headers: Vec<(String, String)>,
+    retry: bool,
 }
 
 impl Call<'_> {
+    /// Does not retry an idempotent request whose pooled connection turned out closed.
+    pub fn no_retry(mut self) -> Self {
+        self.retry = false;
+        self
+    }
+
     /// A JSON body.
     pub fn json(mut self, value: &Value) -> Self {
         self.body = Some(value.to_string().into_bytes());
@@ -212,7 +230,40 @@ impl Call<'_> {
     }
 
     /// Sends the request; transport failures panic.
+    ///
+    /// An idempotent request (GET, PUT, DELETE) that fails in transport is sent once more on a
+    /// fresh connection, as HTTP clients do when a pooled keep-alive connection was closed by
+    /// the server (see `errors::early_rejections_close_cleanly_or_keep_the_connection` for the
+    /// test of that behaviour itself).
     pub fn send(self) -> Reply {
+        let idempotent = matches!(self.method.as_str(), "GET" | "PUT" | "DELETE" | "HEAD");
+        let what = format!("{} {}{}", self.method, self.app.base_url(), self.path);
+        let app = self.app;
+        let again = (self.retry && idempotent).then(|| self.duplicate());
+        let result = match (self.try_send(), again) {
+            (Ok(r), _) => Ok(r),
+            (Err(_), Some(again)) => again.try_send(),
+            (Err(e), None) => Err(e),
+        };
+        result
+            .unwrap_or_else(|e| panic!("{what} failed: {e}\nserver stderr:\n{}", app.stderr_tail()))
+    }
+
+    fn duplicate(&self) -> Self {
+        Call {
+            app: self.app,
+            method: self.method.clone(),
+            path: self.path.clone(),
+            body: self.body.clone(),
+            content_type: self.content_type.clone(),
+            authorization: self.authorization.clone(),
+            headers: self.headers.clone(),
+            retry: false,
+        }
+    }
+
+    /// Sends the request once; a transport failure is an error.
+    pub fn try_send(self) -> Result<Reply, ureq::Error> {
         let url = format!("{}{}", self.app.base_url(), self.path);
         let mut builder = ureq::http::Request::builder()
             .method(self.method.as_str())
@@ -240,13 +291,7 @@ impl Call<'_> {
             Some(body) => self.app.agent.run(builder.body(body).expect("request")),
             None => self.app.agent.run(builder.body(()).expect("request")),
         };
-        let mut response = result.unwrap_or_else(|e| {
-            panic!(
-                "{} {url} failed: {e}\nserver stderr:\n{}",
-                self.method,
-                self.app.stderr_tail()
-            )
-        });
+        let mut response = result?;
         let status = response.status().as_u16();
         let headers = response
             .headers()
@@ -262,13 +307,12 @@ impl Call<'_> {
             .body_mut()
             .with_config()
             .limit(256 * 1024 * 1024)
-            .read_to_string()
-            .unwrap_or_else(|e| panic!("reading the body of {url}: {e}"));
-        Reply {
+            .read_to_string()?;
+        Ok(Reply {
             status,
             headers,
             body,
-        }
+        })
     }
 }
 
@@ -298,6 +342,8 @@ impl TestApp {
         let agent = ureq::Agent::config_builder()
             .http_status_as_error(false)
             .timeout_global(Some(Duration::from_secs(120)))
+            .max_idle_connections(if options.keep_alive { 10 } else { 0 })
+            .max_idle_connections_per_host(if options.keep_alive { 10 } else { 0 })
             .build()
             .new_agent();
         let mut app = TestApp {
@@ -450,6 +496,7 @@ impl TestApp {
             content_type: None,
             authorization: None,
             headers: vec![],
+            retry: true,
         }
     }
 
