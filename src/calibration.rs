@@ -190,7 +190,7 @@ impl Calibration {
         };
         // half of Silverman's rule: the scale changes faster than a density estimate assumes
         let bandwidth = (settings.bandwidth * 1.06 * spread * (n as f64).powf(-0.2)).max(1e-6);
-        if !(hi > lo) {
+        if hi.partial_cmp(&lo) != Some(std::cmp::Ordering::Greater) {
             let s = global.sqrt().clamp(SCALE_RANGE.0, SCALE_RANGE.1);
             return Self {
                 knots: vec![lo],
@@ -249,7 +249,7 @@ impl Calibration {
             0 => (1.0, 0.0),
             1 => (self.scales[0], 0.0),
             len => {
-                if !(m > k[0]) {
+                if m.is_nan() || m <= k[0] {
                     return (self.scales[0], 0.0);
                 }
                 if m >= k[len - 1] {

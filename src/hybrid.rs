@@ -102,7 +102,12 @@ pub fn fallbacks(prediction: &Prediction, z: f64, threshold: f64) -> Vec<usize> 
         .iter()
         .zip(&prediction.std)
         .enumerate()
-        .filter(|(_, (m, s))| !(*m - z * *s >= threshold))
+        // a NaN bound is not trusted either
+        .filter(|(_, (m, s))| {
+            (*m - z * *s)
+                .partial_cmp(&threshold)
+                .is_none_or(|o| o.is_lt())
+        })
         .map(|(i, _)| i)
         .collect()
 }

@@ -47,7 +47,11 @@ fn posterior_matches_a_dense_reference() {
         let p = model.predict(std::slice::from_ref(&q));
         assert_relative_eq!(p.mean[0], mean, epsilon = 1e-9);
         assert_relative_eq!(p.latent_std[0], var.max(0.0).sqrt(), epsilon = 1e-7);
-        assert_relative_eq!(model.predict_mean(&[q.clone()])[0], mean, epsilon = 1e-9);
+        assert_relative_eq!(
+            model.predict_mean(std::slice::from_ref(&q))[0],
+            mean,
+            epsilon = 1e-9
+        );
         let lml = -0.5 * r.dot(&alpha)
             - chol.l().diagonal().iter().map(|x| x.ln()).sum::<f64>()
             - 0.5 * n as f64 * (2.0 * std::f64::consts::PI).ln();
