@@ -45,5 +45,11 @@ fn signed_distance(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, signed_distance);
+// No plots: this crate turns on plotters' `ab_glyph` font backend for the whole build, which
+// has no font registered inside criterion, and criterion's plotting would fail on text.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = signed_distance
+}
 criterion_main!(benches);

@@ -130,5 +130,11 @@ fn append(c: &mut Criterion) {
     g.finish();
 }
 
-criterion_group!(benches, kernel_row, predict, fit, append);
+// No plots: this crate turns on plotters' `ab_glyph` font backend for the whole build, which
+// has no font registered inside criterion, and criterion's plotting would fail on text.
+criterion_group! {
+    name = benches;
+    config = Criterion::default().without_plots();
+    targets = kernel_row, predict, fit, append
+}
 criterion_main!(benches);

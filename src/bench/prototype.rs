@@ -97,11 +97,12 @@ pub fn fk_row_one_division(
 }
 
 /// Samples per register block of [`fk_row_fused`].
-const LANES: usize = 8;
+const LANES: usize = 16;
 
 /// As [`fk_row_one_division`], but all control points of a block of [`LANES`] samples are
-/// combined in registers before the one division, so that `num`/`den` never go to memory:
-/// one pass over the feature columns per query.
+/// combined in registers before the one division, so that `num`/`den` never go to memory
+/// (one pass over the feature columns per query), with explicit `mul_add`s (one instruction
+/// each on a CPU with FMA; the crate builds with `target-cpu=native`).
 pub fn fk_row_fused(train: &FeatureMatrix, f: &[f64], gamma: f64, amplitude: f64, out: &mut [f64]) {
     let n = train.len();
     let out = &mut out[..n];
@@ -119,15 +120,16 @@ pub fn fk_row_fused(train: &FeatureMatrix, f: &[f64], gamma: f64, amplitude: f64
         .collect();
     let full = n - n % LANES;
     for i0 in (0..full).step_by(LANES) {
-        let mut num = [0.0; LANES];
-        let mut den = [1.0; LANES];
+        let mut num = [0.0f64; LANES];
+        let mut den = [1.0f64; LANES];
         for &(xs, ys, qx, qy) in &columns {
             let (xs, ys) = (&xs[i0..i0 + LANES], &ys[i0..i0 + LANES]);
             for l in 0..LANES {
+                // explicit fused multiply-adds: rustc never contracts `a * b + c` by itself
                 let (dx, dy) = (xs[l] - qx, ys[l] - qy);
-                let d = 1.0 + c * (dx * dx + dy * dy);
+                let d = c.mul_add(dx.mul_add(dx, dy * dy), 1.0);
                 let p = d * d;
-                num[l] = num[l] * p + den[l];
+                num[l] = num[l].mul_add(p, den[l]);
                 den[l] *= p;
             }
         }

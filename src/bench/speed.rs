@@ -27,8 +27,8 @@ const N: usize = 500;
 const N_APPEND: usize = 5000;
 /// Rows per chunk in the prototype prediction (as in `src/gp`).
 const CHUNK: usize = 64;
-/// Rows per diagonal block of the prototype factor (as in `src/gp/factor.rs`).
-const BLOCK: usize = 96;
+/// Rows per diagonal block of the prototype factor (as `BLOCK_ROWS` in `src/gp/factor.rs`).
+const BLOCK: usize = 64;
 
 fn verdict(ok: bool) -> String {
     if ok { "met" } else { "NOT met" }.into()
@@ -229,7 +229,7 @@ pub fn speed_table(
         "Prototype mean+std against chunk size and diagonal block size (one core, us/configuration; dense reference in the same run)",
         &["chunk (queries)", "block (rows)", "mean+std (us)", "ratio to dense reference"],
     );
-    for block in [96, 192] {
+    for block in [BLOCK, 2 * BLOCK] {
         let blocked = BlockedInverseFactor::new(&factor, block);
         for chunk in [64, 256, 1000] {
             let mut out = (vec![0.0; BATCH], vec![0.0; BATCH]);
@@ -283,7 +283,7 @@ pub fn speed_table(
         "-".into(),
     ]);
     t.row(vec![
-        "  prototypes: kernel row with one division per sample | the same fused over control points in registers | solve with inverted diagonal blocks (us/configuration)".into(),
+        "  prototypes: kernel row with one division per sample | the same fused in registers with explicit mul_add | solve with inverted diagonal blocks (us/configuration)".into(),
         format!("{} / {} / {}", us(row_fast), us(row_fused), us(solve_blocked)),
         "-".into(),
         format!(
