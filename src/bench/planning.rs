@@ -15,10 +15,12 @@ use super::BenchError;
 use crate::geometry::Scene;
 use crate::gp::{FitOptions, GpModel};
 use crate::hybrid::z_for_confidence;
+use crate::hybrid::HybridPolicy;
 use crate::kernel::KernelKind;
 use crate::oracle::{Oracle, SimulatedOracle};
 use crate::planning::model::{
-    DistanceModel, ExactModel, GpDistanceModel, KernelRegressionModel, OracleModel,
+    DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
+    OracleModel,
 };
 use crate::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
 use crate::planning::sco::{optimize, Formulation, OptimizerOptions};
@@ -62,6 +64,9 @@ pub struct PlanningArgs {
     /// Confidence of the GP lower bound the "lower bound" rows plan with.
     #[arg(long, default_value_t = 0.95)]
     pub confidence: f64,
+    /// Extra clearance every model plans with (`d_min + margin`); paths are judged on `d_min`.
+    #[arg(long, default_value_t = 0.03)]
+    pub margin: f64,
     /// Skip the narrow passage.
     #[arg(long)]
     pub skip_narrow: bool,
@@ -75,6 +80,9 @@ const PAPER: [(&str, [f64; 3], [f64; 3]); 5] = [
     ("GP (Gaussian)", [49.2, 16.1, -0.12], [15.7, 4.5, -0.25]),
     ("GP (FK)", [106.8, 13.7, 0.06], [51.0, 4.9, 1.24]),
 ];
+
+/// The hybrid row's name.
+const HYBRID: &str = "Hybrid GP (FK) + sensor (P = 95%, N_d = 5)";
 
 /// One optimised path, judged on the true geometry.
 #[derive(Debug, Clone, Serialize)]
@@ -101,6 +109,8 @@ pub struct Record {
     pub meets_clearance: bool,
     /// Whether the true minimum distance is positive.
     pub collision_free: bool,
+    /// Sensor readings the method took while planning (beyond its training set).
+    pub readings: usize,
 }
 
 /// One problem's setup.
@@ -205,10 +215,17 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
         args.problems, args.d_min, args.dq, args.samples, args.noise
     ));
     report.push_str(&format!(
-        "Lower-bound rows plan with `mu - z sigma`, z = {z:.3} (P = {}); the others with the \
-         model's mean. \"true\" columns are the geometric distance checked densely (0.01 rad) \
-         along the path. Times: this machine; paper: MATLAB fmincon.\n\n",
-        args.confidence
+        "Every model plans with d >= d_min + {} (margin for the stretches between constraint \
+         points). The lower-bound row plans with `mu - z sigma`, z = {z:.3} (P = {}); the \
+         others with the model's mean. The hybrid answers with the GP (FK) mean where its \
+         lower bound is >= d_min + margin and with the mean of 5 sensor readings elsewhere \
+         (gradient: GP mean for model answers, the simulated sensor's geometry for sensor \
+         answers); its sensor readings per path: {}. \
+         \"true\" columns: the geometric distance checked densely (0.01 rad) along the path. \
+         Times: this machine; paper: MATLAB fmincon.\n\n",
+        args.margin,
+        args.confidence,
+        readings_note(&records),
     ));
     report.push_str(&table(&records, Formulation::Clearance, args.d_min));
     report.push('\n');
@@ -238,6 +255,21 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
     )?;
     eprintln!("wrote {}", args.out.join("planning.md").display());
     Ok(())
+}
+
+fn readings_note(records: &[Record]) -> String {
+    let refined: Vec<usize> = records
+        .iter()
+        .filter(|r| r.readings > 0)
+        .map(|r| r.readings)
+        .collect();
+    if refined.is_empty() {
+        return "none".into();
+    }
+    format!(
+        "mean {:.0}",
+        refined.iter().sum::<usize>() as f64 / refined.len() as f64
+    )
 }
 
 fn summary_line(problems: &[ProblemInfo]) -> String {
@@ -329,6 +361,12 @@ fn run_problem(
         seed ^ 0xB015E,
         Duration::ZERO,
     )?);
+    let hybrid_sensor: Arc<dyn Oracle> = Arc::new(SimulatedOracle::new(
+        scene.clone(),
+        args.noise,
+        seed ^ 0x2EF1,
+        Duration::ZERO,
+    )?);
     let models: Vec<(&str, Box<dyn DistanceModel>)> = vec![
         ("GJK/EPA", Box::new(exact)),
         (
@@ -342,19 +380,15 @@ fn run_problem(
         ),
         ("GP (FK)", Box::new(GpDistanceModel::mean(fk.clone()))),
         (
-            "GP (Gaussian), lower bound",
-            Box::new(GpDistanceModel::lower_bound(gaussian, z)?),
-        ),
-        (
             "GP (FK), lower bound",
-            Box::new(GpDistanceModel::lower_bound(fk, z)?),
+            Box::new(GpDistanceModel::lower_bound(fk.clone(), z)?),
         ),
     ];
     let mut records = vec![];
     for formulation in [Formulation::Clearance, Formulation::Maximize] {
         let options = OptimizerOptions {
             formulation,
-            d_min: args.d_min,
+            d_min: args.d_min + args.margin,
             dq: args.dq,
             ..OptimizerOptions::default()
         };
@@ -377,8 +411,35 @@ fn run_problem(
                 iterations: out.iterations,
                 meets_clearance: truth >= args.d_min,
                 collision_free: truth > 0.0,
+                readings: 0,
             });
         }
+        // the hybrid: GP (FK) where its lower bound clears the planning clearance, the mean
+        // of 5 sensor readings elsewhere (a fresh one per formulation, for its counts)
+        let policy = HybridPolicy {
+            confidence: args.confidence,
+            threshold: options.d_min,
+            oracle_samples: 5,
+        };
+        let hybrid = HybridDistanceModel::new(fk.clone(), hybrid_sensor.clone(), policy)?
+            .with_geometric_gradient(scene.clone());
+        let out = optimize(&hybrid, &arm, &seed_path, &options)?;
+        let (_, oracle_answers) = hybrid.counts();
+        let (truth, _) = dense_min_distance(&scene, &out.path, 0.01);
+        records.push(Record {
+            problem,
+            formulation,
+            method: HYBRID.to_string(),
+            seconds: out.seconds,
+            length: out.length,
+            exact_length,
+            true_min_distance: truth,
+            model_min_distance: out.min_distance,
+            iterations: out.iterations,
+            meets_clearance: truth >= args.d_min,
+            collision_free: truth > 0.0,
+            readings: oracle_answers * policy.oracle_samples,
+        });
     }
     Ok((info, records))
 }

@@ -6,7 +6,7 @@
 //! | [`OracleModel`] | mean of `repeats` sensor readings | central differences of readings |
 //! | [`KernelRegressionModel`] | Nadaraya-Watson estimate | its analytic gradient |
 //! | [`GpDistanceModel`] | posterior mean, or `mean - z std` | analytic, of the same quantity |
-//! | [`HybridDistanceModel`] | GP where `mean - z std >= threshold`, else sensor mean | GP mean |
+//! | [`HybridDistanceModel`] | GP where `mean - z std >= threshold`, else sensor mean | GP mean, or geometry for sensor answers |
 //!
 //! A sensor gives no gradient. [`OracleModel`] differentiates its own readings (a step of
 //! `step` radians, so that the noise of a difference, `sqrt(2) eta / (2 step)`, stays moderate)
@@ -251,11 +251,14 @@ impl DistanceModel for GpDistanceModel {
 }
 
 /// The hybrid: the GP mean where its lower bound is at least the policy's threshold, the mean of
-/// `oracle_samples` sensor readings elsewhere; gradients from the GP mean. Counts who answered.
+/// `oracle_samples` sensor readings elsewhere; gradients from the GP mean (or, for oracle
+/// answers, from the geometry: [`HybridDistanceModel::with_geometric_gradient`]). Counts who
+/// answered.
 pub struct HybridDistanceModel {
     gp: Arc<GpModel>,
     oracle: Arc<dyn Oracle>,
     policy: HybridPolicy,
+    geometry: Option<Arc<Scene>>,
     model_answers: AtomicUsize,
     oracle_answers: AtomicUsize,
 }
@@ -272,9 +275,18 @@ impl HybridDistanceModel {
             gp,
             oracle,
             policy,
+            geometry: None,
             model_answers: AtomicUsize::new(0),
             oracle_answers: AtomicUsize::new(0),
         })
+    }
+
+    /// Oracle answers take their gradient from `scene`'s geometry (the contact normal through
+    /// the link Jacobian) instead of the GP mean: for a simulated sensor, whose geometry is
+    /// known; a real sensor would need differences of readings.
+    pub fn with_geometric_gradient(mut self, scene: Arc<Scene>) -> Self {
+        self.geometry = Some(scene);
+        self
     }
 
     /// The full hybrid answers (distance, std, lower bound and source) for a batch.
@@ -310,7 +322,14 @@ impl DistanceModel for HybridDistanceModel {
         configurations: &[Vec<f64>],
     ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
         let answers = self.answer(configurations)?;
-        let grads = self.gp.mean_gradients(configurations);
+        let mut grads = self.gp.mean_gradients(configurations);
+        if let Some(scene) = &self.geometry {
+            for (i, source) in answers.source.iter().enumerate() {
+                if *source == Source::Oracle {
+                    grads[i] = scene.signed_distance_gradient(&configurations[i]).1;
+                }
+            }
+        }
         Ok(answers.distance.into_iter().zip(grads).collect())
     }
 }

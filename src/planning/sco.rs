@@ -26,7 +26,7 @@
 //!   joint limits are hard linear constraints; the seed satisfies them so every QP is feasible.
 //! - **trust region**: a box `|delta|_inf <= radius`. A step is accepted when the true merit
 //!   (the exact cost plus `mu` times the true violations) improves by at least 10% of what
-//!   the QP predicted; the radius doubles above 75% and halves below 25% (and on rejection).
+//!   the QP predicted; the radius grows by half above 75% and halves below 25% (and on rejection).
 
 use super::model::DistanceModel;
 use super::{end_effector_length, PlanningError};
@@ -75,7 +75,8 @@ pub struct OptimizerOptions {
     pub penalty_max: f64,
     /// A constraint counts as met when violated by at most this.
     pub tolerance: f64,
-    /// The inner loop stops when the QP predicts less improvement than this.
+    /// The inner loop stops when the QP predicts less improvement than this (relative to
+    /// `1 + |merit|`).
     pub improvement_tolerance: f64,
     /// At most this many QPs in all.
     pub max_iterations: usize,
@@ -97,7 +98,7 @@ impl Default for OptimizerOptions {
             penalty_max: 1e4,
             tolerance: 1e-4,
             improvement_tolerance: 1e-5,
-            max_iterations: 150,
+            max_iterations: 100,
         }
     }
 }
@@ -413,6 +414,10 @@ impl Problem<'_> {
         let settings = DefaultSettings {
             verbose: false,
             max_iter: 100,
+            // a step direction is all that is needed: 1e-7 instead of 1e-8
+            tol_gap_abs: 1e-7,
+            tol_gap_rel: 1e-7,
+            tol_feas: 1e-7,
             ..DefaultSettings::default()
         };
         let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
@@ -471,7 +476,7 @@ pub fn optimize(
         ));
     }
     let worst = super::max_step(seed);
-    if worst > options.dq * (1.0 + 1e-9) {
+    if worst > options.dq + 1e-6 {
         return Err(PlanningError::InvalidArgument(format!(
             "the seed has a joint step of {worst:.4} > dq = {}",
             options.dq
@@ -516,7 +521,7 @@ pub fn optimize(
                 continue;
             };
             let improvement = merit - predicted;
-            if improvement < options.improvement_tolerance {
+            if improvement < options.improvement_tolerance * (1.0 + merit.abs()) {
                 break;
             }
             let mut candidate = path.clone();
@@ -534,7 +539,7 @@ pub fn optimize(
                 path = candidate;
                 current = evaluation;
                 if ratio > 0.75 && longest > 0.9 * radius {
-                    radius = (2.0 * radius).min(options.trust_max);
+                    radius = (1.5 * radius).min(options.trust_max);
                 } else if ratio < 0.25 {
                     radius *= 0.5;
                 }

@@ -1,5 +1,5 @@
 //! The narrow passage (the paper's Fig. 5): the arm reaches straight out between two
-//! obstacles 0.9 apart. The hybrid (P = 95%, N_d = 5, threshold d_min) plans with the GP(FK)
+//! obstacles 1.2 apart. The hybrid (P = 95%, N_d = 5, threshold d_min) plans with the GP(FK)
 //! where its lower bound clears `d_min` and with averaged sensor readings elsewhere; the figure
 //! shows the arm along the optimised path coloured by who answered.
 
@@ -11,7 +11,7 @@ use crate::kernel::KernelKind;
 use crate::oracle::{Oracle, SimulatedOracle};
 use crate::planning::dense_min_distance;
 use crate::planning::model::{DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel};
-use crate::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
+use crate::planning::rrt::resample;
 use crate::planning::sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
 use crate::scenario::{paper_arm, uniform_configurations};
 use plotters::prelude::*;
@@ -26,13 +26,10 @@ pub struct NarrowResult {
     pub json: serde_json::Value,
 }
 
-/// The two obstacles: walls above and below the x axis for x in [3.5, 5], 0.9 apart.
+/// The two obstacles: walls above and below the x axis for x in [4.5, 6], 1.2 apart.
 fn scene() -> Result<Scene, BenchError> {
-    let upper = Obstacle::new(0, vec![[3.5, 0.45], [5.0, 0.45], [5.0, 1.6], [3.5, 1.6]])?;
-    let lower = Obstacle::new(
-        1,
-        vec![[3.5, -1.6], [5.0, -1.6], [5.0, -0.45], [3.5, -0.45]],
-    )?;
+    let upper = Obstacle::new(0, vec![[4.5, 0.6], [6.0, 0.6], [6.0, 1.7], [4.5, 1.7]])?;
+    let lower = Obstacle::new(1, vec![[4.5, -1.7], [6.0, -1.7], [6.0, -0.6], [4.5, -0.6]])?;
     Ok(Scene::new(paper_arm(7), vec![upper, lower]))
 }
 
@@ -40,7 +37,9 @@ fn scene() -> Result<Scene, BenchError> {
 pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     let scene = Arc::new(scene()?);
     let arm = Arc::new(scene.arm().clone());
-    let start = vec![1.3, 0.5, 0.4, 0.3, 0.2, 0.1, 0.0];
+    // retracted: the first four links zigzag near the base, the rest lies on the slot's axis
+    // left of the walls; the goal is the straight arm through the gap
+    let start = vec![1.4, -2.8, 2.8, -2.8, 1.4, 0.0, 0.0];
     let goal = vec![0.0; 7];
     for (name, q) in [("start", &start), ("goal", &goal)] {
         let d = scene.signed_distance(q);
@@ -70,19 +69,17 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     };
     let hybrid = HybridDistanceModel::new(gp.clone(), sensor.clone(), policy)?;
     let exact = ExactModel::new(scene.clone());
-    let rrt_options = RrtOptions {
-        margin: args.d_min,
-        seed: 7,
-        max_nodes: 20_000,
-        ..RrtOptions::default()
-    };
-    let path = rrt(&exact, arm.joint_limits(), &start, &goal, &rrt_options)?;
-    let path = shortcut(&exact, path, &rrt_options)?;
-    let needed = (inf_length(&path) / args.dq).ceil() as usize + 1;
-    let seed = resample(&path, args.waypoints.max(needed), args.dq)?;
+    // the seed is the straight joint-space line: an RRT rarely finds the passage's entrance
+    // (a slot 1.2 wide for a 7-link arm), and the optimiser's L1 penalty pulls a seed out of
+    // collision as TrajOpt does
+    let waypoints = args
+        .waypoints
+        .max((crate::planning::inf_distance(&start, &goal) / args.dq).ceil() as usize + 1);
+    let seed = resample(&[start.clone(), goal.clone()], waypoints, args.dq)?;
+    let seed_truth = dense_min_distance(&scene, &seed, 0.01).0;
     let options = OptimizerOptions {
         formulation: Formulation::Clearance,
-        d_min: args.d_min,
+        d_min: args.d_min + args.margin,
         dq: args.dq,
         ..OptimizerOptions::default()
     };
@@ -126,9 +123,10 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     let mut md = String::new();
     md.push_str("## Narrow passage (Fig. 5): hybrid GP(FK) + sensor, P = 95%, N_d = 5\n\n");
     md.push_str(&format!(
-        "Two walls 0.9 apart (x in [3.5, 5]); the 7-link arm reaches straight out through the \
+        "Two walls 1.2 apart (x in [4.5, 6]); the 7-link arm reaches straight out through the \
          gap. Hybrid threshold = d_min = {}: the model answers where its lower bound is >= \
-         d_min, else the mean of 5 sensor readings (gradient: GP mean). {t} waypoints.\n\n",
+         d_min, else the mean of 5 sensor readings (gradient: GP mean). {t} waypoints; the \
+         seed is the straight joint-space line (true min distance {seed_truth:.3}).\n\n",
         args.d_min
     ));
     md.push_str("| | time (s) | L | true min d | model min d | QPs |\n|---|---|---|---|---|---|\n");
@@ -168,6 +166,7 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     ));
     let json = serde_json::json!({
         "waypoints": t,
+        "seed_true_min_distance": seed_truth,
         "hybrid": planned,
         "sources": answers.source,
         "oracle_waypoints": oracle_waypoints,
