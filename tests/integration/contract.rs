@@ -215,6 +215,9 @@ fn check_object(
     }
 }
 
+/// A pattern atom: a character set (ranges), and how often it may repeat (min, max).
+type Atom = (Vec<(char, char)>, usize, usize);
+
 /// Anchored patterns made of character classes (`[A-Za-z0-9_.-]`) or literal characters,
 /// each with an optional `*`, `+`, `?`, `{n}` or `{m,n}`.
 fn pattern_matches(pattern: &str, text: &str) -> bool {
@@ -223,7 +226,7 @@ fn pattern_matches(pattern: &str, text: &str) -> bool {
         .and_then(|p| p.strip_suffix('$'))
         .unwrap_or_else(|| panic!("patterns must be anchored: {pattern}"));
     let chars: Vec<char> = p.chars().collect();
-    let mut atoms: Vec<(Vec<(char, char)>, usize, usize)> = vec![];
+    let mut atoms: Vec<Atom> = vec![];
     let mut i = 0;
     while i < chars.len() {
         let mut set = vec![];
@@ -267,7 +270,7 @@ fn pattern_matches(pattern: &str, text: &str) -> bool {
         }
         atoms.push((set, lo, hi));
     }
-    fn matches(atoms: &[(Vec<(char, char)>, usize, usize)], text: &[char]) -> bool {
+    fn matches(atoms: &[Atom], text: &[char]) -> bool {
         let Some(((set, lo, hi), rest)) = atoms.split_first() else {
             return text.is_empty();
         };

@@ -271,8 +271,7 @@ fn systemd_unit_runs_the_real_flags() {
 fn dockerfile_array(dockerfile: &str, instruction: &str) -> Vec<String> {
     let line = dockerfile
         .lines()
-        .filter(|l| l.starts_with(instruction))
-        .last()
+        .rfind(|l| l.starts_with(instruction))
         .unwrap_or_else(|| panic!("no {instruction} in the Dockerfile"));
     let json = line[instruction.len()..].trim();
     serde_json::from_str(json)

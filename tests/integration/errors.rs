@@ -649,16 +649,18 @@ fn early_rejections_close_cleanly_or_keep_the_connection() {
     let app = AppOptions::default()
         .keep_alive()
         .token("tok")
-        .arg("--body-limit", 1 << 20)
+        .arg("--body-limit", 8 << 20)
         .start();
     app.create_env(ENV, &quick_spec(2, 0));
     let path = format!("/v1/environments/{ENV}/query");
-    // under the limit (415, 401) and over it (413); small enough for the socket buffers, so
-    // that the client's write completes even when the server answers before reading
-    let under = json!({"configurations": vec![[0.1, 0.2]; 16_000]}).to_string();
-    let over = "x".repeat((1 << 20) + 1000);
-    assert!(under.len() > 150_000 && under.len() < 1 << 20);
-    let cases: Vec<(&str, Box<dyn Fn() -> Result<Reply, ureq::Error> + '_>)> = vec![
+    // under the limit (415, 401: the server must read or drain it, or say `Connection:
+    // close`) and over it (413); larger than the socket buffers, so that a server that answers
+    // and closes before reading makes the client's write fail
+    let under = json!({"configurations": vec![[0.1, 0.2]; 400_000]}).to_string();
+    let over = "x".repeat((8 << 20) + 1000);
+    assert!(under.len() > 3 << 20 && under.len() < 8 << 20);
+    type Reject<'a> = Box<dyn Fn() -> Result<Reply, ureq::Error> + 'a>;
+    let cases: Vec<(&str, Reject<'_>)> = vec![
         (
             "415",
             Box::new(|| {
@@ -681,24 +683,34 @@ fn early_rejections_close_cleanly_or_keep_the_connection() {
             Box::new(|| app.call("POST", &path).raw_json(&over).try_send()),
         ),
     ];
+    let mut failures = vec![];
     for (what, reject) in &cases {
         for round in 0..3 {
-            let r = reject().unwrap_or_else(|e| {
-                panic!("{what} (round {round}): no answer, the request failed: {e}")
-            });
+            let r = match reject() {
+                Ok(r) => r,
+                Err(e) => {
+                    failures.push(format!(
+                        "{what} round {round}: no answer, the request failed: {e}"
+                    ));
+                    continue;
+                }
+            };
             assert!(r.status >= 400 && r.status < 500, "{what}: {}", r.status);
             let says_close = r
                 .header("connection")
                 .is_some_and(|c| c.eq_ignore_ascii_case("close"));
             let next = app.call("GET", "/v1/environments").no_retry().try_send();
-            assert!(
-                says_close || next.is_ok(),
-                "{what} (round {round}): the connection was dropped without `Connection: close`; \
-                 the next request failed: {:?}",
-                next.err()
-            );
+            if !says_close {
+                if let Err(e) = next {
+                    failures.push(format!(
+                        "{what} round {round}: connection dropped without `Connection: close`, \
+                         the next request failed: {e}"
+                    ));
+                }
+            }
         }
     }
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
 }
 
 #[test]
