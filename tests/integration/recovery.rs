@@ -68,27 +68,15 @@ fn graceful_restart_serves_the_same_everything() {
     );
     app.restart();
     let after = observe(&app, &names, dof);
-    // states bit for bit; answers of models rebuilt from stored samples to rounding (an
-    // environment grown by incremental appends is refactorised in one pass on load)
-    assert_eq!(after["list"], before["list"]);
+    // bit for bit: the stored samples, hyperparameters and calibration rebuild the same model
+    // (also for an environment grown by incremental appends)
     for name in names {
         assert_eq!(
-            after[name]["state"], before[name]["state"],
-            "{name}: state changed"
-        );
-        let deviation = max_relative_deviation(&after[name], &before[name])
-            .unwrap_or_else(|e| panic!("{name}: a restart changed the answers: {e}"));
-        println!("{name}: largest relative change of an answer after restart {deviation:e}");
-        assert!(
-            deviation <= 1e-9,
-            "{name}: answers moved by {deviation:e} (relative)"
+            after[name], before[name],
+            "{name}: a restart changed the answers"
         );
     }
-    // an environment without appends is rebuilt exactly as it was first fitted
-    assert_eq!(
-        after["fitted"], before["fitted"],
-        "a one-shot fit is not rebuilt bit for bit"
-    );
+    assert_eq!(after, before);
     app.get_env("deleted").expect_error(&[404]);
 
     // the restarted service keeps counting versions from where it was
@@ -99,38 +87,7 @@ fn graceful_restart_serves_the_same_everything() {
     // and a second restart still agrees
     let again = observe(&app, &names, dof);
     app.restart();
-    let third = observe(&app, &names, dof);
-    assert!(max_relative_deviation(&third, &again).is_ok_and(|d| d <= 1e-9));
-}
-
-/// The largest relative difference between the numbers of two JSON values of the same shape
-/// (strings, booleans and structure must be equal).
-fn max_relative_deviation(a: &Value, b: &Value) -> Result<f64, String> {
-    match (a, b) {
-        (Value::Number(x), Value::Number(y)) => {
-            let (x, y) = (
-                x.as_f64().unwrap_or(f64::NAN),
-                y.as_f64().unwrap_or(f64::NAN),
-            );
-            if x == y {
-                Ok(0.0)
-            } else {
-                Ok((x - y).abs() / 1f64.max(x.abs()).max(y.abs()))
-            }
-        }
-        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => x
-            .iter()
-            .zip(y)
-            .try_fold(0.0f64, |m, (p, q)| Ok(m.max(max_relative_deviation(p, q)?))),
-        (Value::Object(x), Value::Object(y)) if x.len() == y.len() => {
-            x.iter().try_fold(0.0f64, |m, (k, p)| {
-                let q = y.get(k).ok_or_else(|| format!("key {k} missing"))?;
-                Ok(m.max(max_relative_deviation(p, q).map_err(|e| format!("{k}: {e}"))?))
-            })
-        }
-        (x, y) if x == y => Ok(0.0),
-        (x, y) => Err(format!("{x} != {y}")),
-    }
+    assert_eq!(observe(&app, &names, dof), again);
 }
 
 #[test]
