@@ -119,6 +119,10 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "500":
+          $ref: "#/components/responses/Internal"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
 
   /v1/environments/{name}:
     parameters:
@@ -227,6 +231,8 @@ paths:
           $ref: "#/components/responses/OracleFailed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "500":
+          $ref: "#/components/responses/Internal"
         "504":
           $ref: "#/components/responses/OracleTimeout"
     get:
@@ -250,6 +256,10 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "500":
+          $ref: "#/components/responses/Internal"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
     delete:
       tags: [environments]
       operationId: deleteEnvironment
@@ -267,6 +277,10 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "500":
+          $ref: "#/components/responses/Internal"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
 
   /v1/environments/{name}/query:
     parameters:
@@ -345,6 +359,8 @@ paths:
           $ref: "#/components/responses/OracleFailed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "500":
+          $ref: "#/components/responses/Internal"
         "504":
           $ref: "#/components/responses/OracleTimeout"
 
@@ -395,6 +411,10 @@ paths:
           $ref: "#/components/responses/Unprocessable"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "500":
+          $ref: "#/components/responses/Internal"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
 
 components:
   securitySchemes:
@@ -428,12 +448,12 @@ components:
 
   responses:
     BadRequest:
-      description: Malformed JSON, wrong types, unknown fields, non-finite numbers, a bad name.
+      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`) or a bad environment name (`invalid_name`).
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
-          example: {"error": {"code": "invalid_json", "message": "configurations[0][1]: invalid type: string \"a\", expected f64"}}
+          example: {"error": {"code": "malformed_json", "message": "expected value at line 1 column 24"}}
     Unauthorized:
       description: Missing or wrong bearer token.
       headers:
@@ -446,12 +466,12 @@ components:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "unauthorized", "message": "missing or wrong bearer token"}}
     NotFound:
-      description: Unknown environment or path.
+      description: Unknown environment (`environment_not_found`) or path (`not_found`).
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
-          example: {"error": {"code": "not_found", "message": "environment \"arm7\" does not exist"}}
+          example: {"error": {"code": "environment_not_found", "message": "environment \"arm7\" does not exist"}}
     MethodNotAllowed:
       description: The path exists, the method does not; `Allow` lists the methods.
       headers:
@@ -464,7 +484,7 @@ components:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "method_not_allowed", "message": "PATCH is not allowed here"}}
     PayloadTooLarge:
-      description: The body exceeds `--body-limit` or the batch exceeds `--max-batch`.
+      description: The body exceeds `--body-limit` (`body_too_large`) or the batch exceeds `--max-batch` (`batch_too_large`).
       content:
         application/json:
           schema:
@@ -479,28 +499,41 @@ components:
           example: {"error": {"code": "unsupported_media_type", "message": "expected Content-Type: application/json"}}
     Unprocessable:
       description: |
-        Well-formed but unusable: wrong configuration length, a non-convex or degenerate
-        obstacle (the message names the obstacle's index), an option out of range, exact mode
-        for an http oracle.
+        Well-formed JSON that is not a valid request: wrong types, unknown or missing fields
+        (`invalid_body`); an unusable spec (`invalid_spec`) or obstacle (`invalid_obstacle`, a
+        non-convex or degenerate polygon; the message names the obstacle's index); a
+        configuration of the wrong length or with a non-finite angle
+        (`invalid_configuration`); unusable samples (`invalid_samples`); an option out of range
+        (`invalid_argument`); exact mode for an http oracle (`unsupported_by_oracle`); data
+        that make the kernel matrix singular (`numerical_failure`).
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "invalid_obstacle", "message": "invalid spec: obstacle 2: the polygon is not convex at vertex 2"}}
     OracleFailed:
-      description: The oracle (sensor) failed or gave an invalid answer.
+      description: The oracle (sensor) is unreachable or failed (`oracle_unavailable`) or gave an invalid answer (`oracle_bad_response`).
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "oracle_unavailable", "message": "oracle unavailable: http://127.0.0.1:9000/distances answered HTTP 500"}}
     OracleTimeout:
-      description: The oracle did not answer within its `timeout_ms`.
+      description: |
+        The oracle did not answer within its `timeout_ms` (`oracle_timeout`), or the request
+        took longer than `--request-timeout-ms` (`request_timeout`).
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: http://127.0.0.1:9000/distances"}}
+    Internal:
+      description: A failure of the service itself (store, bug); the message is generic and the details are in the server log.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "internal", "message": "internal error; see the server log"}}
     Overloaded:
       description: More requests than `--concurrency-limit`; retry after `Retry-After` seconds.
       headers:
@@ -526,7 +559,14 @@ components:
             code:
               type: string
               pattern: "^[a-z][a-z0-9_]*$"
-              description: A stable snake_case code.
+              description: |
+                A stable snake_case code: malformed_json, invalid_name, unauthorized,
+                environment_not_found, not_found, method_not_allowed, body_too_large,
+                batch_too_large, unsupported_media_type, invalid_body, invalid_spec,
+                invalid_obstacle, invalid_configuration, invalid_samples, invalid_argument,
+                unsupported_by_oracle, numerical_failure, oracle_unavailable,
+                oracle_bad_response, oracle_timeout, overloaded, not_ready, request_timeout,
+                internal.
             message:
               type: string
               minLength: 1

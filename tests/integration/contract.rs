@@ -372,6 +372,19 @@ fn assert_documented(doc: &Value, method: &str, path: &str, reply: &Reply) {
     }
 }
 
+/// The error codes listed in the description of `Error.error.code`.
+fn documented_error_codes(doc: &Value) -> BTreeSet<String> {
+    let description = doc["components"]["schemas"]["Error"]["properties"]["error"]["properties"]
+        ["code"]["description"]
+        .as_str()
+        .expect("Error code description");
+    let list = description.split_once(':').map_or("", |(_, l)| l);
+    list.split(|c: char| c == ',' || c == '.' || c.is_whitespace())
+        .filter(|w| !w.is_empty())
+        .map(str::to_string)
+        .collect()
+}
+
 // ---------------------------------------------------------------------------------------------
 // The tests
 
@@ -696,8 +709,13 @@ fn real_error_answers_match_the_documented_statuses_and_error_schema() {
         ),
         ("GET", "/v1/environments", app.call("POST", "/v1/environments").json(&json!({})).send()),
     ];
+    let codes = documented_error_codes(&doc);
     for (method, path, reply) in &cases {
         let code = reply.expect_error(&[400, 404, 405, 413, 415, 422]);
+        assert!(
+            codes.contains(&code),
+            "error code {code} is not documented: {codes:?}"
+        );
         // the status is documented for the operation (405: for the path's operations)
         let op_method = if reply.status == 405 { "GET" } else { method };
         assert_documented(&doc, op_method, path, reply);
@@ -709,6 +727,7 @@ fn real_error_answers_match_the_documented_statuses_and_error_schema() {
     }
     let token_app = AppOptions::default().token("t").start();
     let r = token_app.call("GET", "/v1/environments").no_token().send();
-    r.expect_error(&[401]);
+    let code = r.expect_error(&[401]);
+    assert!(codes.contains(&code), "error code {code} is not documented");
     assert_documented(&doc, "GET", "/v1/environments", &r);
 }

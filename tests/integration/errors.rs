@@ -742,3 +742,22 @@ fn overload_is_503_with_retry_after() {
     });
     assert_eq!(snapshot(&app), before, "shedding changed the state");
 }
+
+#[test]
+fn a_request_past_the_timeout_is_504_and_changes_nothing() {
+    let app = AppOptions::default()
+        .arg("--request-timeout-ms", 300)
+        .start();
+    let mut spec = quick_spec(2, 0);
+    spec["oracle"]["latency_ms"] = json!(1200);
+    app.create_env("slow", &spec);
+    app.create_env(ENV, &quick_spec(2, 0));
+    let before = snapshot(&app);
+    let r = app.query(
+        "slow",
+        &json!({"configurations": [[0.1, 0.2]], "mode": "oracle"}),
+    );
+    r.expect_error(&[504]);
+    app.get("/healthz").expect(200);
+    assert_eq!(snapshot(&app), before);
+}
