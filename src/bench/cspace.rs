@@ -197,3 +197,39 @@ pub fn run(args: CspaceArgs) -> Result<(), BenchError> {
     println!("figures written to {}", args.out.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_figures_and_the_table_are_written() {
+        let dir = tempfile::tempdir().unwrap();
+        run(CspaceArgs {
+            out: dir.path().to_path_buf(),
+            samples: 40,
+            resolution: 24,
+            seed: 2,
+        })
+        .unwrap();
+        for f in [
+            "cspace_true_distance.png",
+            "cspace_confidence_gaussian.png",
+            "cspace_confidence_fk.png",
+        ] {
+            assert!(
+                std::fs::metadata(dir.path().join(f)).unwrap().len() > 1000,
+                "{f}"
+            );
+        }
+        let md = std::fs::read_to_string(dir.path().join("cspace.md")).unwrap();
+        assert!(md.contains("| GP(FK) |") && md.contains("| GP(Gaussian) |"));
+    }
+
+    #[test]
+    fn the_square_is_reachable_and_some_configurations_collide() {
+        let scene = cspace_scene().unwrap();
+        assert!(scene.signed_distance(&[0.67, 0.0]) < 0.0);
+        assert!(scene.signed_distance(&[-2.5, 0.0]) > 0.5);
+    }
+}

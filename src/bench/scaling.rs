@@ -327,3 +327,44 @@ fn samples_table(
     );
     Ok(t)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const HYPER: Hyperparameters = Hyperparameters {
+        gamma: 0.06,
+        amplitude: 0.09,
+        noise_std: 0.23,
+        mean: 1.8,
+    };
+
+    #[test]
+    fn box_scenes_have_the_asked_number_of_obstacles_in_reach() {
+        let scene = boxes_scene(25, 3).unwrap();
+        assert_eq!(scene.obstacles().len(), 25);
+        let reach = scene.arm().reach();
+        for o in scene.obstacles() {
+            for v in o.vertices() {
+                assert!(v[0].hypot(v[1]) < reach + 0.3);
+            }
+        }
+    }
+
+    #[test]
+    fn small_tables_have_one_row_per_size_and_finite_figures() {
+        let budget = Duration::from_millis(1);
+        let t = obstacles_table(&[1, 3], HYPER, budget).unwrap();
+        assert_eq!(t.rows.len(), 2);
+        let t = samples_table(&[40, 80], HYPER, budget).unwrap();
+        assert_eq!(t.rows.len(), 2);
+        assert_eq!(t.rows[1][0], "80");
+        for row in &t.rows {
+            assert_eq!(row.len(), t.headers.len());
+            for cell in &row[1..] {
+                let x: f64 = cell.parse().unwrap();
+                assert!(x.is_finite() && x > 0.0, "{cell}");
+            }
+        }
+    }
+}
