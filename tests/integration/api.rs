@@ -506,9 +506,9 @@ fn upload_increments_the_version_and_equals_a_fresh_fit_of_the_same_samples() {
 
 #[test]
 fn upload_to_a_trained_environment_pulls_the_mean_to_the_labels() {
-    // Training samples are drawn and labelled by the service, so a one-shot twin cannot be
-    // built through the API here; the contract-level properties are checked instead: version
-    // and count move by one upload, and the posterior mean follows the uploaded labels.
+    // Far-off labels at new configurations: version and count move by one upload and the
+    // posterior mean follows the labels (the exact equivalence is checked below in
+    // `upload_after_training_equals_a_fresh_environment_given_all_the_samples`).
     let app = TestApp::start();
     let state = app.create_env("t", &quick_spec(2, 40));
     let qs = vec![vec![2.0, 1.0], vec![-2.0, 0.5], vec![1.0, -2.5]];
@@ -626,4 +626,70 @@ fn the_paper_environment_trains_and_answers() {
         covered >= 170,
         "the 95% lower bound covers the truth for {covered}/200 held-out configurations"
     );
+}
+
+/// The training set the service draws for `small_spec(dof, n, ..)` (configurations uniform
+/// from `training.seed` 7, one reading each of the simulated sensor seeded 1), rebuilt with
+/// the library's public API.
+fn training_set(dof: usize, n: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
+    use clearance::oracle::Oracle;
+    let scene = std::sync::Arc::new(small_scene(dof));
+    let qs = clearance::scenario::uniform_configurations(scene.arm(), n, 7);
+    let sensor = clearance::oracle::SimulatedOracle::new(scene, 0.05, 1, std::time::Duration::ZERO)
+        .expect("sensor");
+    let ys = sensor.read(&qs, 1).expect("readings");
+    (qs, ys)
+}
+
+#[test]
+fn upload_after_training_equals_a_fresh_environment_given_all_the_samples() {
+    // A: trained with 40 samples by the service, then 12 uploaded. B: no training, the same
+    // 40 + 12 samples uploaded. Same fixed hyperparameters, so the posterior mean must agree.
+    // The std does not, by design: A's calibration was computed from leave-one-out residuals
+    // when it was fitted and is kept through appends, while B, fitted without samples, keeps
+    // the identity calibration until a refit.
+    let app = TestApp::start();
+    let a0 = app.create_env("a", &quick_spec(2, 40));
+    let (qs, ys) = training_set(2, 40);
+    let extra = configurations(2, 12, 71);
+    let extra_ys = labels(2, &extra);
+    let a1 = app.upload(
+        "a",
+        &json!({"configurations": extra, "distances": extra_ys}),
+    );
+    a1.expect(200);
+    let a1 = a1.json();
+    assert_eq!(version(&a1), version(&a0) + 1);
+    assert_eq!(sample_count(&a1), 52);
+
+    app.create_env("b", &quick_spec(2, 0));
+    let mut all_qs = qs.clone();
+    all_qs.extend(extra.iter().cloned());
+    let mut all_ys = ys.clone();
+    all_ys.extend(&extra_ys);
+    let b1 = app.upload("b", &json!({"configurations": all_qs, "distances": all_ys}));
+    b1.expect(200);
+    let b1 = b1.json();
+    assert_eq!(sample_count(&b1), 52);
+    assert_eq!(a1["calibrated"], json!(true));
+    assert_eq!(
+        b1["calibrated"],
+        json!(false),
+        "no calibration without a fit on samples"
+    );
+
+    let test_qs = configurations(2, 40, 72);
+    let a = app.query_ok("a", &json!({"configurations": test_qs, "gradient": true}));
+    let b = app.query_ok("b", &json!({"configurations": test_qs, "gradient": true}));
+    for (x, y) in floats(&a["distance"]).iter().zip(floats(&b["distance"])) {
+        assert!(
+            close(*x, y, 1e-9),
+            "trained+uploaded {x} vs all uploaded {y}"
+        );
+    }
+    for (g, h) in matrix(&a["gradient"]).iter().zip(matrix(&b["gradient"])) {
+        for (x, y) in g.iter().zip(&h) {
+            assert!(close(*x, *y, 1e-8), "gradient {x} vs {y}");
+        }
+    }
 }
