@@ -241,6 +241,8 @@ fn exact_mode_is_the_geometric_signed_distance() {
     );
     assert!(floats(&answer["std"]).iter().all(|s| *s == 0.0));
     assert_eq!(floats(&answer["lower_bound"]), d, "std 0: bound = distance");
+    // documented in proto/openapi.yaml: exact answers come from the oracle's geometry
+    assert!(strings(&answer["source"]).iter().all(|s| s == "oracle"));
 }
 
 #[test]
