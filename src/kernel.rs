@@ -197,13 +197,10 @@ impl Kernel {
         let c = self.gamma / 2.0;
         match self.kind {
             KernelKind::Fk => {
-                let points = f.len() / 2;
                 let columns: Vec<&[f64]> = (0..f.len()).map(|d| &train.column(d)[..n]).collect();
                 // Each term is 1 / t_m with t_m = (1 + c s_m)^2 <= t_max; a group of G terms is
                 // summed over one common denominator of G factors, which must stay finite.
-                let reach = train.radius + pair_radius(f);
-                let t_max = (1.0 + c * reach * reach).powi(2).max(2.0);
-                let group = ((280.0 / t_max.log10()) as usize).clamp(1, points.max(1));
+                let group = fk_group(train, f, c);
                 let mut start = 0;
                 while start < n {
                     let len = LANES.min(n - start);
@@ -229,6 +226,42 @@ impl Kernel {
                 }
             }
         }
+    }
+
+    /// `sum_i w_i k(f, sample i)`: the posterior mean's kernel sum. For the FK kernel the row is
+    /// never stored (each register block is weighted as it is made); `scratch` is reused for
+    /// the other kernels.
+    pub fn weighted_sum(
+        &self,
+        train: &FeatureMatrix,
+        f: &[f64],
+        weights: &[f64],
+        scratch: &mut Vec<f64>,
+    ) -> f64 {
+        let n = train.len();
+        if self.kind != KernelKind::Fk {
+            scratch.resize(n, 0.0);
+            self.row(train, f, scratch);
+            return crate::gp::dot(scratch, &weights[..n]);
+        }
+        let c = self.gamma / 2.0;
+        let columns: Vec<&[f64]> = (0..f.len()).map(|d| &train.column(d)[..n]).collect();
+        let group = fk_group(train, f, c);
+        let mut total = [0.0; LANES];
+        let mut start = 0;
+        while start < n {
+            let len = LANES.min(n - start);
+            let mut acc = [0.0; LANES];
+            fk_block(&columns, f, c, start, len, group, &mut acc);
+            for (t, (a, w)) in total
+                .iter_mut()
+                .zip(acc.iter().zip(&weights[start..start + len]))
+            {
+                *t = fma(*a, *w, *t);
+            }
+            start += len;
+        }
+        self.amplitude * total.iter().sum::<f64>()
     }
 
     /// `sum_i w_i * d k(f, sample i) / d f`, written into `out` (length `f.len()`).
@@ -307,11 +340,34 @@ impl Kernel {
     }
 }
 
+/// `a * b + c`, as one fused instruction where the target has FMA (the crate builds for the
+/// native CPU); without FMA, `mul_add` would be a slow library call, so it is not used.
+#[inline(always)]
+pub(crate) fn fma(a: f64, b: f64, c: f64) -> f64 {
+    #[cfg(target_feature = "fma")]
+    {
+        a.mul_add(b, c)
+    }
+    #[cfg(not(target_feature = "fma"))]
+    {
+        a * b + c
+    }
+}
+
 /// The largest norm of a consecutive pair of `f` (a control point).
 fn pair_radius(f: &[f64]) -> f64 {
     f.chunks(2)
         .map(|p| p.iter().map(|x| x * x).sum::<f64>().sqrt())
         .fold(0.0, f64::max)
+}
+
+/// How many FK terms may share one denominator: each term is `1 / t_m` with
+/// `t_m = (1 + c s_m)^2 <= t_max`, and a product of that many factors must stay finite.
+fn fk_group(train: &FeatureMatrix, f: &[f64], c: f64) -> usize {
+    let points = f.len() / 2;
+    let reach = train.radius + pair_radius(f);
+    let t_max = (1.0 + c * reach * reach).powi(2).max(2.0);
+    ((280.0 / t_max.log10()) as usize).clamp(1, points.max(1))
 }
 
 /// Samples per register block of the FK kernel row.
@@ -358,9 +414,9 @@ fn fk_block(
             let (qx, qy) = (f[2 * p], f[2 * p + 1]);
             for l in 0..LANES {
                 let (dx, dy) = (xs[l] - qx, ys[l] - qy);
-                let u = 1.0 + c * (dx * dx + dy * dy);
+                let u = fma(c, fma(dx, dx, dy * dy), 1.0);
                 let t = u * u;
-                num[l] = num[l] * t + den[l];
+                num[l] = fma(num[l], t, den[l]);
                 den[l] *= t;
             }
         }
@@ -377,7 +433,7 @@ fn squared_distances(train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
     for (d, &q) in f.iter().enumerate() {
         for (o, x) in out.iter_mut().zip(train.column(d)) {
             let t = x - q;
-            *o += t * t;
+            *o = fma(t, t, *o);
         }
     }
 }

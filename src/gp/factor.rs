@@ -11,6 +11,7 @@
 //! `matrixmultiply`.
 
 use crate::error::{CoreError, Result};
+use crate::kernel::fma;
 use std::sync::Arc;
 
 /// Rows per block when a batch is factorised from scratch.
@@ -25,6 +26,9 @@ struct Block {
     rows: usize,
     /// row-major `rows x (start + rows)`
     data: Vec<f64>,
+    /// the inverse of the diagonal square `L[start.., start..]`, row-major `rows x rows`, so
+    /// that a batched solve is matrix products only
+    inverse: Vec<f64>,
 }
 
 impl Block {
@@ -58,9 +62,15 @@ fn gemm(
     if m == 0 || n == 0 {
         return;
     }
-    // SAFETY: callers pass slices that cover every element addressed by the given dimensions
-    // and strides (checked with debug assertions at the call sites' construction); `c` does not
-    // alias `a` or `b` because it is a distinct `&mut`.
+    let last = |rows: usize, cols: usize, (rs, cs): (isize, isize)| {
+        (rows - 1) * rs as usize + (cols.max(1) - 1) * cs as usize
+    };
+    assert!(rsa >= 0 && csa >= 0 && rsb >= 0 && csb >= 0 && rsc >= 0);
+    assert!(k == 0 || (a.len() > last(m, k, (rsa, csa)) && b.len() > last(k, n, (rsb, csb))));
+    assert!(c.len() > last(m, n, (rsc, 1)));
+    // SAFETY: the assertions above show that every element addressed through the dimensions
+    // and (non-negative) strides lies inside its slice; `c` is a distinct `&mut`, so it
+    // aliases neither `a` nor `b`.
     unsafe {
         matrixmultiply::dgemm(
             m,
@@ -160,6 +170,7 @@ impl CholeskyFactor {
             start: n,
             rows: k,
             data,
+            inverse: lower_inverse(&chol, k),
         }));
         Ok(Self { blocks, n: w })
     }
@@ -182,30 +193,43 @@ impl CholeskyFactor {
             }
             return;
         }
+        let mut scratch = vec![0.0; rows * self.blocks.iter().map(|b| b.rows).max().unwrap_or(0)];
         for block in &self.blocks {
             let (s, b, bw) = (block.start, block.rows, block.width());
-            // x[:, s..s+b] -= x[:, 0..s] * L[s..s+b, 0..s]^T
+            // t = x[:, s..s+b] - x[:, 0..s] L[s..s+b, 0..s]^T
+            let t = &mut scratch[..rows * b];
+            for r in 0..rows {
+                t[r * b..(r + 1) * b].copy_from_slice(&x[r * ld + s..r * ld + s + b]);
+            }
             if s > 0 {
-                // the left panel x[:, 0..s] is read while x[:, s..s+b] is written: copy it
-                let mut panel = vec![0.0; rows * s];
-                for r in 0..rows {
-                    panel[r * s..(r + 1) * s].copy_from_slice(&x[r * ld..r * ld + s]);
-                }
                 gemm(
                     rows,
                     s,
                     b,
                     -1.0,
-                    &panel,
-                    (s as isize, 1),
+                    x,
+                    (ld as isize, 1),
                     &block.data,
                     (1, bw as isize),
                     1.0,
-                    &mut x[s..],
-                    ld as isize,
+                    t,
+                    b as isize,
                 );
             }
-            solve_diagonal_block(block, x, rows, ld);
+            // x[:, s..s+b] = t L_bb^-T
+            gemm(
+                rows,
+                b,
+                b,
+                1.0,
+                t,
+                (b as isize, 1),
+                &block.inverse,
+                (1, b as isize),
+                0.0,
+                &mut x[s..],
+                ld as isize,
+            );
         }
     }
 
@@ -236,7 +260,7 @@ impl CholeskyFactor {
                 v[s + i] = yi;
                 let row = &block.data[i * bw..i * bw + s + i];
                 for (vj, l) in v[..s + i].iter_mut().zip(row) {
-                    *vj -= l * yi;
+                    *vj = fma(-l, yi, *vj);
                 }
             }
         }
@@ -308,50 +332,21 @@ impl CholeskyFactor {
 /// instead of calling the matrix product.
 const SMALL_BATCH: usize = 4;
 
-/// Right-hand sides solved together by [`solve_diagonal_block`]: enough independent
-/// accumulators to hide the latency of the multiply-adds.
-const GROUP: usize = 32;
-
-/// Rows of `x` (row stride `ld`) times the inverse transpose of `block`'s diagonal square, on
-/// the block's columns. Rows are taken [`GROUP`] at a time and transposed into a small
-/// column-major scratch, so that each step of the substitution is a vector update across the
-/// group held in registers.
-fn solve_diagonal_block(block: &Block, x: &mut [f64], rows: usize, ld: usize) {
-    let (s, b, bw) = (block.start, block.rows, block.width());
-    let mut cols = vec![0.0; b * GROUP];
-    for g in (0..rows).step_by(GROUP) {
-        let width = GROUP.min(rows - g);
-        cols.fill(0.0);
-        for r in 0..width {
-            let row = &x[(g + r) * ld + s..(g + r) * ld + s + b];
-            for (i, v) in row.iter().enumerate() {
-                cols[i * GROUP + r] = *v;
+/// The inverse of a lower triangular `b x b` matrix (row-major), column by column by forward
+/// substitution.
+fn lower_inverse(l: &[f64], b: usize) -> Vec<f64> {
+    let mut inv = vec![0.0; b * b];
+    for col in 0..b {
+        inv[col * b + col] = 1.0 / l[col * b + col];
+        for i in col + 1..b {
+            let mut v = 0.0;
+            for j in col..i {
+                v -= l[i * b + j] * inv[j * b + col];
             }
-        }
-        for i in 0..b {
-            let li = &block.data[i * bw + s..i * bw + s + i + 1];
-            let (done, rest) = cols.split_at_mut(i * GROUP);
-            let target: &mut [f64; GROUP] = (&mut rest[..GROUP]).try_into().expect("group");
-            let mut acc = *target;
-            for (j, &l) in li[..i].iter().enumerate() {
-                let src: &[f64; GROUP] =
-                    done[j * GROUP..(j + 1) * GROUP].try_into().expect("group");
-                for r in 0..GROUP {
-                    acc[r] -= l * src[r];
-                }
-            }
-            let inv = 1.0 / li[i];
-            for r in 0..GROUP {
-                target[r] = acc[r] * inv;
-            }
-        }
-        for r in 0..width {
-            let row = &mut x[(g + r) * ld + s..(g + r) * ld + s + b];
-            for (i, v) in row.iter_mut().enumerate() {
-                *v = cols[i * GROUP + r];
-            }
+            inv[i * b + col] = v / l[i * b + i];
         }
     }
+    inv
 }
 
 /// A dot product with independent partial sums, so that it vectorises and the multiply-add
@@ -365,7 +360,7 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let (ra, rb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for k in 0..32 {
-            wide[k] += x[k] * y[k];
+            wide[k] = fma(x[k], y[k], wide[k]);
         }
     }
     let mut narrow = [0.0; 8];
@@ -373,7 +368,7 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     let (ta, tb) = (ca.remainder(), cb.remainder());
     for (x, y) in ca.zip(cb) {
         for k in 0..8 {
-            narrow[k] += x[k] * y[k];
+            narrow[k] = fma(x[k], y[k], narrow[k]);
         }
     }
     for k in 0..8 {

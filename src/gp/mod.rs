@@ -9,7 +9,7 @@
 mod factor;
 mod hyper;
 
-pub use factor::CholeskyFactor;
+pub use factor::{dot, CholeskyFactor};
 pub use hyper::{fit_hyperparameters, log_marginal_likelihood, FitOptions};
 
 use crate::calibration::Calibration;
@@ -20,8 +20,16 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
-/// Queries per parallel chunk of a batched prediction.
-const CHUNK: usize = 64;
+/// Queries per chunk of a batched prediction: large chunks make the triangular solve's matrix
+/// products efficient, but a batch is split into at least two chunks per thread.
+const MAX_CHUNK: usize = 256;
+const MIN_CHUNK: usize = 16;
+
+/// The chunk size for a batch of `n` queries.
+fn chunk_size(n: usize) -> usize {
+    let per_thread = n.div_ceil(2 * rayon::current_num_threads().max(1));
+    per_thread.clamp(MIN_CHUNK, MAX_CHUNK)
+}
 /// At most this many (most recent) samples are used to compute the calibration.
 const CALIBRATION_SAMPLES: usize = 1500;
 
@@ -398,8 +406,9 @@ impl GpModel {
     /// Posterior means of a batch (parallel over chunks).
     pub fn predict_mean(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
         let mut out = vec![0.0; configurations.len()];
-        out.par_chunks_mut(CHUNK)
-            .zip(configurations.par_chunks(CHUNK))
+        let chunk = chunk_size(configurations.len());
+        out.par_chunks_mut(chunk)
+            .zip(configurations.par_chunks(chunk))
             .for_each(|(o, qs)| self.mean_chunk(qs, o));
         out
     }
@@ -407,20 +416,22 @@ impl GpModel {
     /// Posterior means of a batch on the calling thread only.
     pub fn predict_mean_serial(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
         let mut out = vec![0.0; configurations.len()];
-        for (o, qs) in out.chunks_mut(CHUNK).zip(configurations.chunks(CHUNK)) {
+        let chunk = MAX_CHUNK;
+        for (o, qs) in out.chunks_mut(chunk).zip(configurations.chunks(chunk)) {
             self.mean_chunk(qs, o);
         }
         out
     }
 
     fn mean_chunk(&self, qs: &[Vec<f64>], out: &mut [f64]) {
-        let n = self.len();
-        let mut row = vec![0.0; n];
         let mut f = vec![0.0; self.features.dim()];
+        let mut scratch = Vec::new();
         for (o, q) in out.iter_mut().zip(qs) {
             self.kernel.kind.features_into(&self.arm, q, &mut f);
-            self.kernel.row(&self.features, &f, &mut row);
-            *o = self.hyper.mean + dot(&row, &self.alpha);
+            *o = self.hyper.mean
+                + self
+                    .kernel
+                    .weighted_sum(&self.features, &f, &self.alpha, &mut scratch);
         }
     }
 
@@ -430,10 +441,11 @@ impl GpModel {
         let mut mean = vec![0.0; b];
         let mut std = vec![0.0; b];
         let mut latent = vec![0.0; b];
-        mean.par_chunks_mut(CHUNK)
-            .zip(std.par_chunks_mut(CHUNK))
-            .zip(latent.par_chunks_mut(CHUNK))
-            .zip(configurations.par_chunks(CHUNK))
+        let chunk = chunk_size(b);
+        mean.par_chunks_mut(chunk)
+            .zip(std.par_chunks_mut(chunk))
+            .zip(latent.par_chunks_mut(chunk))
+            .zip(configurations.par_chunks(chunk))
             .for_each(|(((m, s), l), qs)| self.predict_chunk(qs, m, s, l));
         Prediction {
             mean,
@@ -447,10 +459,10 @@ impl GpModel {
         let b = configurations.len();
         let (mut mean, mut std, mut latent) = (vec![0.0; b], vec![0.0; b], vec![0.0; b]);
         for (((m, s), l), qs) in mean
-            .chunks_mut(CHUNK)
-            .zip(std.chunks_mut(CHUNK))
-            .zip(latent.chunks_mut(CHUNK))
-            .zip(configurations.chunks(CHUNK))
+            .chunks_mut(MAX_CHUNK)
+            .zip(std.chunks_mut(MAX_CHUNK))
+            .zip(latent.chunks_mut(MAX_CHUNK))
+            .zip(configurations.chunks(MAX_CHUNK))
         {
             self.predict_chunk(qs, m, s, l);
         }
@@ -553,8 +565,6 @@ impl GpModel {
 fn solve_tail(factor: &CholeskyFactor, x: &mut [f64], from: usize) {
     factor.forward_from(x, from);
 }
-
-use factor::dot;
 
 #[cfg(test)]
 mod tests;
