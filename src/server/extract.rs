@@ -30,14 +30,14 @@ async fn json_body<S: Send + Sync>(request: Request, state: &S) -> Result<Bytes,
         .headers()
         .get(header::CONTENT_TYPE)
         .map(|v| v.to_str().unwrap_or("?").to_string());
-    match content_type {
-        Some(ct) if is_json(&ct) => {}
-        Some(ct) => return Err(ApiError::UnsupportedMediaType(format!(", got {ct:?}"))),
-        None => {
-            return Err(ApiError::UnsupportedMediaType(
-                ", got no Content-Type".into(),
-            ))
-        }
+    let refusal = match content_type {
+        Some(ct) if is_json(&ct) => None,
+        Some(ct) => Some(format!(", got {ct:?}")),
+        None => Some(", got no Content-Type".into()),
+    };
+    if let Some(got) = refusal {
+        discard_body(request).await;
+        return Err(ApiError::UnsupportedMediaType(got));
     }
     let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
     let bytes = Bytes::from_request(request, state)
@@ -98,6 +98,14 @@ impl<S: Send + Sync> FromRequest<S> for JsonText {
             .map(JsonText)
             .map_err(|e| ApiError::MalformedJson(format!("the body is not UTF-8: {e}")))
     }
+}
+
+/// Reads and drops what the client is still sending, up to the body limit, so that an answer
+/// given before the body was needed (401, 415, 503) reaches a client that is still uploading,
+/// and the connection stays usable.
+pub async fn discard_body(request: Request) {
+    let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
+    let _ = axum::body::to_bytes(request.into_body(), limit).await;
 }
 
 /// The configured body limit, put in the request extensions so that the 413 can say it.

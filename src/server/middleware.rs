@@ -18,16 +18,20 @@ pub async fn require_token(
     next: Next,
 ) -> Response {
     if let Some(expected) = state.api_token() {
-        let given = request
-            .headers()
-            .get(header::AUTHORIZATION)
-            .and_then(|v| v.to_str().ok())
-            .and_then(|v| {
-                let (scheme, token) = v.split_once(' ')?;
-                scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
-            })
-            .unwrap_or("");
-        if !bool::from(given.as_bytes().ct_eq(expected.as_bytes())) {
+        let authorized = {
+            let given = request
+                .headers()
+                .get(header::AUTHORIZATION)
+                .and_then(|v| v.to_str().ok())
+                .and_then(|v| {
+                    let (scheme, token) = v.split_once(' ')?;
+                    scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
+                })
+                .unwrap_or("");
+            bool::from(given.as_bytes().ct_eq(expected.as_bytes()))
+        };
+        if !authorized {
+            super::extract::discard_body(request).await;
             return ApiError::Unauthorized.into_response();
         }
     }
@@ -41,6 +45,7 @@ pub async fn require_ready(
     next: Next,
 ) -> Response {
     if !state.is_ready() {
+        super::extract::discard_body(request).await;
         return ApiError::NotReady.into_response();
     }
     next.run(request).await
