@@ -25,6 +25,6 @@ pub mod scenario;
 pub use error::{CoreError, OracleError};
 pub mod bench;
 pub mod planning;
-pub mod server;
 pub mod registry;
+pub mod server;
 pub mod store;
