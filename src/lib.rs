@@ -11,6 +11,7 @@
 //! [`bench`] runs the paper's experiments.
 #![warn(missing_docs)]
 
+pub mod bench;
 pub mod calibration;
 pub mod error;
 pub mod geometry;
@@ -18,13 +19,12 @@ pub mod gp;
 pub mod hybrid;
 pub mod kernel;
 pub mod oracle;
+pub mod planning;
 pub mod regression;
+pub mod registry;
 pub mod robot;
 pub mod scenario;
-
-pub use error::{CoreError, OracleError};
-pub mod bench;
-pub mod planning;
-pub mod registry;
 pub mod server;
 pub mod store;
+
+pub use error::{CoreError, OracleError};
