@@ -118,6 +118,8 @@ pub struct Record {
 pub struct ProblemInfo {
     /// Problem number.
     pub problem: usize,
+    /// The scene's seed (`paper_scene(seed, 7)`).
+    pub seed: u64,
     /// Number of waypoints.
     pub waypoints: usize,
     /// RRT + shortcut + resampling time.
@@ -184,9 +186,21 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
     let z = z_for_confidence(args.confidence)?;
     let mut records = vec![];
     let mut problems = vec![];
+    // a scene whose start and goal the RRT cannot connect (5 draws) is replaced by the next
+    let mut skipped = vec![];
+    let mut next_seed = args.seed;
     for problem in 0..args.problems {
-        let seed = args.seed + problem as u64;
-        let (info, mut rows) = run_problem(&args, problem, seed, z)?;
+        let (info, mut rows) = loop {
+            let seed = next_seed;
+            next_seed += 1;
+            match run_problem(&args, problem, seed, z)? {
+                Some(done) => break done,
+                None if skipped.len() >= args.problems => {
+                    return Err("too many scenes without an RRT seed".into())
+                }
+                None => skipped.push(seed),
+            }
+        };
         eprintln!(
             "problem {problem}: T = {}, seed L = {:.2}; {}",
             info.waypoints,
@@ -230,7 +244,12 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
     report.push_str(&table(&records, Formulation::Clearance, args.d_min));
     report.push('\n');
     report.push_str(&table(&records, Formulation::Maximize, args.d_min));
-    let seeds = summary_line(&problems);
+    let mut seeds = summary_line(&problems);
+    if !skipped.is_empty() {
+        seeds.push_str(&format!(
+            " Scenes skipped because the RRT found no seed for 5 start/goal draws: {skipped:?}."
+        ));
+    }
     report.push_str(&format!("\n{seeds}\n"));
     let narrow = if args.skip_narrow {
         None
@@ -294,7 +313,7 @@ fn run_problem(
     problem: usize,
     seed: u64,
     z: f64,
-) -> Result<(ProblemInfo, Vec<Record>), BenchError> {
+) -> Result<Option<(ProblemInfo, Vec<Record>)>, BenchError> {
     let scene = Arc::new(paper_scene(seed, 7)?);
     let arm = Arc::new(scene.arm().clone());
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x97A1);
@@ -338,7 +357,7 @@ fn run_problem(
         let (start, goal) = start_and_goal(&scene, &mut rng, args.d_min);
         match rrt(&exact, arm.joint_limits(), &start, &goal, &rrt_options) {
             Ok(path) => break path,
-            Err(e) if attempts >= 5 => return Err(e.into()),
+            Err(_) if attempts >= 5 => return Ok(None),
             Err(_) => attempts += 1,
         }
     };
@@ -349,6 +368,7 @@ fn run_problem(
     let seed_seconds = timer.elapsed().as_secs_f64();
     let info = ProblemInfo {
         problem,
+        seed,
         waypoints,
         seed_seconds,
         seed_length: end_effector_length(&arm, &seed_path),
@@ -441,7 +461,7 @@ fn run_problem(
             readings: oracle_answers * policy.oracle_samples,
         });
     }
-    Ok((info, records))
+    Ok(Some((info, records)))
 }
 
 fn table(records: &[Record], formulation: Formulation, d_min: f64) -> String {

@@ -125,9 +125,11 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     md.push_str(&format!(
         "Two walls 1.2 apart (x in [4.5, 6]); the 7-link arm reaches straight out through the \
          gap. Hybrid threshold = d_min = {}: the model answers where its lower bound is >= \
-         d_min, else the mean of 5 sensor readings (gradient: GP mean). {t} waypoints; the \
-         seed is the straight joint-space line (true min distance {seed_truth:.3}).\n\n",
-        args.d_min
+         d_min, else the mean of 5 sensor readings (gradient: GP mean). Every row plans with \
+         d >= d_min + {} and a 0.2 rad step bound; {t} waypoints; the seed is the straight \
+         joint-space line (a piston motion along the slot, true min distance \
+         {seed_truth:.3}).\n\n",
+        args.d_min, args.margin
     ));
     md.push_str("| | time (s) | L | true min d | model min d | QPs |\n|---|---|---|---|---|---|\n");
     md.push_str(&format!(
