@@ -30,6 +30,8 @@ fn chunk_size(n: usize) -> usize {
     let per_thread = n.div_ceil(2 * rayon::current_num_threads().max(1));
     per_thread.clamp(MIN_CHUNK, MAX_CHUNK)
 }
+/// Rows per block when samples are appended to a non-empty model.
+const APPEND_BLOCK: usize = 256;
 /// At most this many (most recent) samples are used to compute the calibration.
 const CALIBRATION_SAMPLES: usize = 1500;
 
@@ -238,11 +240,12 @@ impl GpModel {
         } else if n == 0 {
             CholeskyFactor::factorize(&diag, k)?
         } else {
-            // new rows in blocks so that large uploads stay cache friendly
+            // new rows in blocks of at most APPEND_BLOCK: an upload of that size is one pass
+            // over the old factor, and larger uploads stay cache friendly
             let mut f = self.factor.clone();
             let mut start = 0;
             while start < k {
-                let b = factor::BLOCK_ROWS.min(k - start);
+                let b = APPEND_BLOCK.min(k - start);
                 let width = f.len();
                 let mut c = Vec::with_capacity(b * width);
                 for r in start..start + b {
