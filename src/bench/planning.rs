@@ -81,9 +81,6 @@ const PAPER: [(&str, [f64; 3], [f64; 3]); 5] = [
     ("GP (FK)", [106.8, 13.7, 0.06], [51.0, 4.9, 1.24]),
 ];
 
-/// The hybrid row's name.
-const HYBRID: &str = "Hybrid GP (FK) + sensor (P = 95%, N_d = 5)";
-
 /// One optimised path, judged on the true geometry.
 #[derive(Debug, Clone, Serialize)]
 pub struct Record {
@@ -449,7 +446,10 @@ fn run_problem(
         records.push(Record {
             problem,
             formulation,
-            method: HYBRID.to_string(),
+            method: format!(
+                "Hybrid GP (FK) + sensor (P = {:.0}%, N_d = 5)",
+                100.0 * args.confidence
+            ),
             seconds: out.seconds,
             length: out.length,
             exact_length,
