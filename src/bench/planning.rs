@@ -125,8 +125,9 @@ pub struct ProblemInfo {
     pub seed_length: f64,
     /// The seed's true min distance.
     pub seed_min_distance: f64,
-    /// Hyperparameter fit + posterior time for GP(Gaussian) and GP(FK), and the KR fit.
-    pub fit_seconds: [f64; 3],
+    /// Hyperparameter fit + posterior time for GP(Gaussian), GP(FK) and GP(FK stacked), and
+    /// the KR fit (in that order).
+    pub fit_seconds: [f64; 4],
 }
 
 /// Picks start and goal: free by `clear` on the truth, end effectors at least 2 from the base
@@ -227,7 +228,7 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
     ));
     report.push_str(&format!(
         "Every model plans with d >= d_min + {} (margin for the stretches between constraint \
-         points). The lower-bound row plans with `mu - z sigma`, z = {z:.3} (P = {}); the \
+         points). The lower-bound rows plan with `mu - z sigma`, z = {z:.3} (P = {}); the \
          others with the model's mean. The hybrid answers with the GP (FK) mean where its \
          lower bound is >= d_min + margin and with the mean of 5 sensor readings elsewhere \
          (gradient: GP mean for model answers, the simulated sensor's geometry for sensor \
@@ -293,15 +294,16 @@ fn summary_line(problems: &[ProblemInfo]) -> String {
     let mean = |f: &dyn Fn(&ProblemInfo) -> f64| problems.iter().map(f).sum::<f64>() / n;
     format!(
         "Seeds: {:.1} waypoints, RRT+shortcut {:.3} s, L {:.2}, true min d {:.3} (means). \
-         Training per problem: KR {:.2} s, GP (Gaussian) {:.2} s, GP (FK) {:.2} s \
-         (hyperparameters by marginal likelihood + posterior).",
+         Training per problem: KR {:.2} s, GP (Gaussian) {:.2} s, GP (FK) {:.2} s, \
+         GP (FK stacked) {:.2} s (hyperparameters by marginal likelihood + posterior).",
         mean(&|p| p.waypoints as f64),
         mean(&|p| p.seed_seconds),
         mean(&|p| p.seed_length),
         mean(&|p| p.seed_min_distance),
-        mean(&|p| p.fit_seconds[2]),
+        mean(&|p| p.fit_seconds[3]),
         mean(&|p| p.fit_seconds[0]),
         mean(&|p| p.fit_seconds[1]),
+        mean(&|p| p.fit_seconds[2]),
     )
 }
 
@@ -337,6 +339,15 @@ fn run_problem(
     )?);
     let t_fk = timer.elapsed().as_secs_f64();
     let timer = Instant::now();
+    let stacked = Arc::new(GpModel::fit_auto(
+        arm.clone(),
+        KernelKind::FkStacked,
+        qs.clone(),
+        ys.clone(),
+        &FitOptions::default(),
+    )?);
+    let t_stacked = timer.elapsed().as_secs_f64();
+    let timer = Instant::now();
     let kr = Arc::new(KernelRegression::fit(qs, ys)?);
     let t_kr = timer.elapsed().as_secs_f64();
     // the shared seed
@@ -370,7 +381,7 @@ fn run_problem(
         seed_seconds,
         seed_length: end_effector_length(&arm, &seed_path),
         seed_min_distance: dense_min_distance(&scene, &seed_path, 0.01).0,
-        fit_seconds: [t_gaussian, t_fk, t_kr],
+        fit_seconds: [t_gaussian, t_fk, t_stacked, t_kr],
     };
     let noisy_sensor: Arc<dyn Oracle> = Arc::new(SimulatedOracle::new(
         scene.clone(),
@@ -399,6 +410,14 @@ fn run_problem(
         (
             "GP (FK), lower bound",
             Box::new(GpDistanceModel::lower_bound(fk.clone(), z)?),
+        ),
+        (
+            "GP (FK stacked)",
+            Box::new(GpDistanceModel::mean(stacked.clone())),
+        ),
+        (
+            "GP (FK stacked), lower bound",
+            Box::new(GpDistanceModel::lower_bound(stacked.clone(), z)?),
         ),
     ];
     let mut records = vec![];
