@@ -67,6 +67,9 @@ pub struct PlanningArgs {
     /// Extra clearance every model plans with (`d_min + margin`); paths are judged on `d_min`.
     #[arg(long, default_value_t = 0.03)]
     pub margin: f64,
+    /// Constraint points inside every segment between waypoints (besides the waypoints).
+    #[arg(long, default_value_t = 3)]
+    pub segment_points: usize,
     /// Skip the narrow passage.
     #[arg(long)]
     pub skip_narrow: bool,
@@ -227,8 +230,8 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
         args.problems, args.d_min, args.dq, args.samples, args.noise
     ));
     report.push_str(&format!(
-        "Every model plans with d >= d_min + {} (margin for the stretches between constraint \
-         points). The lower-bound rows plan with `mu - z sigma`, z = {z:.3} (P = {}); the \
+        "Every model plans with d >= d_min + {} at the waypoints and {} evenly spaced points \
+         inside every segment (the margin covers the stretches between them). The lower-bound rows plan with `mu - z sigma`, z = {z:.3} (P = {}); the \
          others with the model's mean. The hybrid answers with the GP (FK) mean where its \
          lower bound is >= d_min + margin and with the mean of 5 sensor readings elsewhere \
          (gradient: GP mean for model answers, the simulated sensor's geometry for sensor \
@@ -236,6 +239,7 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
          \"true\" columns: the geometric distance checked densely (0.01 rad) along the path. \
          Times: this machine; paper: MATLAB fmincon.\n\n",
         args.margin,
+        args.segment_points,
         args.confidence,
         readings_note(&records),
     ));
@@ -264,7 +268,8 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
         "records": records,
         "narrow_passage": narrow,
         "settings": {"d_min": args.d_min, "dq": args.dq, "samples": args.samples,
-                     "noise": args.noise, "confidence": args.confidence, "z": z},
+                     "noise": args.noise, "confidence": args.confidence, "z": z,
+                     "margin": args.margin, "segment_points": args.segment_points},
     });
     std::fs::write(
         args.out.join("planning.json"),
@@ -426,6 +431,7 @@ fn run_problem(
             formulation,
             d_min: args.d_min + args.margin,
             dq: args.dq,
+            segment_points: args.segment_points,
             ..OptimizerOptions::default()
         };
         let mut exact_length = f64::NAN;

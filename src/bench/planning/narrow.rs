@@ -81,6 +81,7 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
         formulation: Formulation::Clearance,
         d_min: args.d_min + args.margin,
         dq: args.dq,
+        segment_points: args.segment_points,
         ..OptimizerOptions::default()
     };
     let planned = optimize(&hybrid, &arm, &seed, &options)?;
