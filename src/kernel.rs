@@ -11,7 +11,7 @@
 //! - `fk_stacked`: `a * (1 + gamma/2 S)^-2`
 //! - `gaussian`:   `a * exp(-gamma |q - q'|^2)`
 
-use crate::robot::Arm;
+use crate::robot::{Arm, MAX_LINKS};
 use serde::{Deserialize, Serialize};
 
 /// Which kernel a model uses.
@@ -197,7 +197,11 @@ impl Kernel {
         let c = self.gamma / 2.0;
         match self.kind {
             KernelKind::Fk => {
-                let columns: Vec<&[f64]> = (0..f.len()).map(|d| &train.column(d)[..n]).collect();
+                let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
+                for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
+                    *slot = &train.column(d)[..n];
+                }
+                let columns = &slots[..f.len()];
                 // Each term is 1 / t_m with t_m = (1 + c s_m)^2 <= t_max; a group of G terms is
                 // summed over one common denominator of G factors, which must stay finite.
                 let group = fk_group(train, f, c);
@@ -205,7 +209,7 @@ impl Kernel {
                 while start < n {
                     let len = LANES.min(n - start);
                     let mut acc = [0.0; LANES];
-                    fk_block(&columns, f, c, start, len, group, &mut acc);
+                    fk_block(columns, f, c, start, len, group, &mut acc);
                     for (o, a) in out[start..start + len].iter_mut().zip(&acc) {
                         *o = self.amplitude * a;
                     }
@@ -245,14 +249,18 @@ impl Kernel {
             return crate::gp::dot(scratch, &weights[..n]);
         }
         let c = self.gamma / 2.0;
-        let columns: Vec<&[f64]> = (0..f.len()).map(|d| &train.column(d)[..n]).collect();
+        let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
+        for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
+            *slot = &train.column(d)[..n];
+        }
+        let columns = &slots[..f.len()];
         let group = fk_group(train, f, c);
         let mut total = [0.0; LANES];
         let mut start = 0;
         while start < n {
             let len = LANES.min(n - start);
             let mut acc = [0.0; LANES];
-            fk_block(&columns, f, c, start, len, group, &mut acc);
+            fk_block(columns, f, c, start, len, group, &mut acc);
             for (t, (a, w)) in total
                 .iter_mut()
                 .zip(acc.iter().zip(&weights[start..start + len]))
