@@ -15,7 +15,7 @@ use crate::planning::rrt::resample;
 use crate::planning::sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
 use crate::scenario::{paper_arm, uniform_configurations};
 use plotters::prelude::*;
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 use std::time::Duration;
 
 /// The experiment's markdown section and JSON record.
@@ -184,26 +184,6 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     Ok(NarrowResult { markdown: md, json })
 }
 
-/// Registers a TrueType font found on the machine as `sans-serif`, once; false without one.
-fn font() -> bool {
-    static FONT: OnceLock<bool> = OnceLock::new();
-    *FONT.get_or_init(|| {
-        let candidates = [
-            "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
-            "/usr/share/fonts/TTF/DejaVuSans.ttf",
-            "/usr/share/fonts/dejavu/DejaVuSans.ttf",
-            "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
-        ];
-        candidates.iter().any(|path| {
-            std::fs::read(path).is_ok_and(|bytes| {
-                // plotters keeps the font for the process: leak one copy
-                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
-                plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok()
-            })
-        })
-    })
-}
-
 /// Draws obstacles, the arm at every waypoint (blue: model answered, red: oracle) and the
 /// end-effector path; returns whether text could be drawn.
 fn draw(
@@ -212,7 +192,7 @@ fn draw(
     planned: &OptimizedPath,
     sources: &[Source],
 ) -> Result<bool, BenchError> {
-    let text = font();
+    let text = crate::bench::plot::has_font();
     let err = |e: DrawingAreaErrorKind<_>| -> BenchError { format!("drawing: {e}").into() };
     let arm = scene.arm();
     let (x0, x1, y0, y1) = (-2.5, 7.5, -2.5, 4.5);
