@@ -7,7 +7,7 @@
 use super::http::{HttpDistanceModel, QueryMode};
 use super::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
 use super::sco::{optimize, Formulation, OptimizerOptions};
-use super::PlanningError;
+use super::{DistanceModel, PlanningError};
 use std::time::Instant;
 
 /// Flags of `clearance plan`.
@@ -117,11 +117,22 @@ fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanningError> {
             )));
         }
     }
+    // The seed only has to be collision-free by the model: the optimiser then pushes every
+    // waypoint out to d_min. Asking the seed for the full clearance makes the tree fail
+    // wherever start or goal sit closer than d_min, or the free space is narrow.
     let rrt_options = RrtOptions {
-        margin: args.d_min,
+        margin: 0.0,
         seed: args.seed,
         ..RrtOptions::default()
     };
+    let ends = model.distances(&[args.start.clone(), args.goal.clone()])?;
+    for (name, d) in ["start", "goal"].iter().zip(&ends) {
+        if *d < rrt_options.margin {
+            return Err(PlanningError::NoPath(format!(
+                "the {name} is in collision according to the model (distance {d:.3})"
+            )));
+        }
+    }
     let limits = arm.joint_limits().to_vec();
     let path = rrt(&model, &limits, &args.start, &args.goal, &rrt_options)?;
     let path = shortcut(&model, path, &rrt_options)?;
