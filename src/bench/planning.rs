@@ -325,33 +325,20 @@ fn run_problem(
     let sensor = SimulatedOracle::new(scene.clone(), args.noise, seed ^ 0x5E75, Duration::ZERO)?;
     let qs = uniform_configurations(&arm, args.samples, seed ^ 0x7A1);
     let ys = sensor.read(&qs, 1)?;
-    let timer = Instant::now();
-    let gaussian = Arc::new(GpModel::fit_auto(
-        arm.clone(),
-        KernelKind::Gaussian,
-        qs.clone(),
-        ys.clone(),
-        &FitOptions::default(),
-    )?);
-    let t_gaussian = timer.elapsed().as_secs_f64();
-    let timer = Instant::now();
-    let fk = Arc::new(GpModel::fit_auto(
-        arm.clone(),
-        KernelKind::Fk,
-        qs.clone(),
-        ys.clone(),
-        &FitOptions::default(),
-    )?);
-    let t_fk = timer.elapsed().as_secs_f64();
-    let timer = Instant::now();
-    let stacked = Arc::new(GpModel::fit_auto(
-        arm.clone(),
-        KernelKind::FkStacked,
-        qs.clone(),
-        ys.clone(),
-        &FitOptions::default(),
-    )?);
-    let t_stacked = timer.elapsed().as_secs_f64();
+    let fit = |kind| -> Result<(Arc<GpModel>, f64), BenchError> {
+        let timer = Instant::now();
+        let model = GpModel::fit_auto(
+            arm.clone(),
+            kind,
+            qs.clone(),
+            ys.clone(),
+            &FitOptions::default(),
+        )?;
+        Ok((Arc::new(model), timer.elapsed().as_secs_f64()))
+    };
+    let (gaussian, t_gaussian) = fit(KernelKind::Gaussian)?;
+    let (fk, t_fk) = fit(KernelKind::Fk)?;
+    let (stacked, t_stacked) = fit(KernelKind::FkStacked)?;
     let timer = Instant::now();
     let kr = Arc::new(KernelRegression::fit(qs, ys)?);
     let t_kr = timer.elapsed().as_secs_f64();

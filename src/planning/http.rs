@@ -3,7 +3,8 @@
 
 use super::model::DistanceModel;
 use super::PlanningError;
-use crate::robot::{Arm, Link};
+use crate::registry::spec::RobotSpec;
+use crate::robot::Arm;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
@@ -79,22 +80,10 @@ struct EnvironmentState {
     spec: EnvironmentSpec,
 }
 
+/// The part of the spec the planner needs; the rest of what the service echoes is ignored.
 #[derive(Deserialize)]
 struct EnvironmentSpec {
     robot: RobotSpec,
-}
-
-#[derive(Deserialize)]
-struct RobotSpec {
-    links: Vec<LinkSpec>,
-    #[serde(default)]
-    joint_limits: Option<Vec<(f64, f64)>>,
-}
-
-#[derive(Deserialize)]
-struct LinkSpec {
-    length: f64,
-    width: f64,
 }
 
 impl HttpDistanceModel {
@@ -186,17 +175,10 @@ impl HttpDistanceModel {
         let url = self.url("");
         let state: EnvironmentState =
             self.read(&url, self.authorize(self.agent.get(&url)).call())?;
-        let links = state
+        state
             .spec
             .robot
-            .links
-            .iter()
-            .map(|l| Link {
-                length: l.length,
-                width: l.width,
-            })
-            .collect();
-        Arm::new(links, state.spec.robot.joint_limits)
+            .arm()
             .map_err(|e| PlanningError::Service(format!("{url}: unusable robot: {e}")))
     }
 

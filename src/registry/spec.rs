@@ -57,6 +57,25 @@ pub struct RobotSpec {
     pub joint_limits: Option<Vec<[f64; 2]>>,
 }
 
+impl RobotSpec {
+    /// The arm this describes (validated by [`Arm::new`]).
+    pub fn arm(&self) -> Result<Arm, crate::CoreError> {
+        let links = self
+            .links
+            .iter()
+            .map(|l| Link {
+                length: l.length,
+                width: l.width,
+            })
+            .collect();
+        let limits = self
+            .joint_limits
+            .as_ref()
+            .map(|l| l.iter().map(|p| (p[0], p[1])).collect());
+        Arm::new(links, limits)
+    }
+}
+
 /// One link.
 #[derive(Debug, Clone, Copy, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -278,21 +297,7 @@ impl EnvironmentSpec {
         spec_json: Arc<serde_json::Value>,
         spec_text: Arc<str>,
     ) -> Result<Runtime, RegistryError> {
-        let links = self
-            .robot
-            .links
-            .iter()
-            .map(|l| Link {
-                length: l.length,
-                width: l.width,
-            })
-            .collect();
-        let limits = self
-            .robot
-            .joint_limits
-            .as_ref()
-            .map(|l| l.iter().map(|p| (p[0], p[1])).collect());
-        let arm = Arm::new(links, limits).map_err(spec_error)?;
+        let arm = self.robot.arm().map_err(spec_error)?;
         let obstacles = self
             .obstacles
             .iter()
