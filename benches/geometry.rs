@@ -2,8 +2,9 @@
 //! 7-link paper arm against one convex polygon (forward kinematics included), and against
 //! many small boxes.
 
-use clearance::geometry::{Obstacle, Scene};
-use clearance::scenario::{paper_arm, paper_scene, uniform_configurations};
+use clearance_core::geometry::{Obstacle, Scene};
+use clearance_core::sampling::uniform_configurations;
+use clearance_core::scenario::{paper_arm, paper_scene};
 use criterion::{criterion_group, criterion_main, Criterion};
 use std::hint::black_box;
 use std::time::Duration;

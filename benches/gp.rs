@@ -2,10 +2,11 @@
 //! incremental append (7-DOF paper arm, f64). The project's own side-by-side figures against
 //! the speed targets come from `clearance bench scaling --section speed`.
 
-use clearance::gp::{GpModel, Hyperparameters};
-use clearance::kernel::{FeatureMatrix, Kernel, KernelKind};
-use clearance::oracle::{Oracle, SimulatedOracle};
-use clearance::scenario::{paper_scene, uniform_configurations};
+use clearance_core::gp::{GpModel, Hyperparameters};
+use clearance_core::kernel::{FeatureMatrix, Kernel, KernelKind};
+use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::sampling::uniform_configurations;
+use clearance_core::scenario::paper_scene;
 use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
 use std::hint::black_box;
 use std::sync::Arc;
@@ -19,7 +20,7 @@ const HYPER: Hyperparameters = Hyperparameters {
     mean: 1.8,
 };
 
-fn samples(n: usize, seed: u64) -> (Arc<clearance::robot::Arm>, Vec<Vec<f64>>, Vec<f64>) {
+fn samples(n: usize, seed: u64) -> (Arc<clearance_core::robot::Arm>, Vec<Vec<f64>>, Vec<f64>) {
     let scene = Arc::new(paper_scene(0, 7).expect("paper scene"));
     let qs = uniform_configurations(scene.arm(), n, seed);
     let oracle = SimulatedOracle::new(scene.clone(), 0.05, seed, Duration::ZERO).expect("oracle");

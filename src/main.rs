@@ -20,7 +20,7 @@ enum Command {
     /// Run the HTTP service.
     Serve(clearance::server::ServeArgs),
     /// Plan a path with a running service as the distance model.
-    Plan(clearance::planning::cli::PlanArgs),
+    Plan(clearance::plan_cli::PlanArgs),
     /// Run the paper's experiments and the benchmarks.
     Bench(clearance::bench::BenchArgs),
 }
@@ -29,7 +29,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => clearance::server::run(args),
-        Command::Plan(args) => clearance::planning::cli::run(args),
+        Command::Plan(args) => clearance::plan_cli::run(args),
         Command::Bench(args) => clearance::bench::run(args),
     };
     match result {

@@ -18,11 +18,11 @@ pub mod spec;
 pub use query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
 pub use spec::{EnvironmentSpec, OracleKind, Runtime};
 
-use crate::error::{CoreError, OracleError};
-use crate::gp::{FitOptions, GpModel};
-use crate::scenario::uniform_configurations;
 use crate::store::{self, EnvironmentRecord, ModelUpdate, Store, StoreError};
 use arc_swap::ArcSwap;
+use clearance_core::error::{CoreError, OracleError};
+use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::sampling::uniform_configurations;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
@@ -151,9 +151,9 @@ pub struct EnvironmentState {
     /// Training-set size.
     pub samples: usize,
     /// Kernel name.
-    pub kernel: crate::kernel::KernelKind,
+    pub kernel: clearance_core::kernel::KernelKind,
     /// The four hyperparameters in use.
-    pub hyperparameters: crate::gp::Hyperparameters,
+    pub hyperparameters: clearance_core::gp::Hyperparameters,
     /// `simulated` or `http`.
     pub oracle: String,
     /// Training-set cap.
@@ -602,8 +602,8 @@ fn fit(
     configurations: Vec<Vec<f64>>,
     distances: Vec<f64>,
     options: &RegistryOptions,
-    hyper: Option<crate::gp::Hyperparameters>,
-) -> crate::error::Result<GpModel> {
+    hyper: Option<clearance_core::gp::Hyperparameters>,
+) -> clearance_core::error::Result<GpModel> {
     let (arm, kind) = (runtime.arm.clone(), runtime.kernel);
     match hyper {
         Some(h) => GpModel::fit(arm, kind, h, configurations, distances),

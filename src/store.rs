@@ -22,9 +22,9 @@
 //! write that refactorises the whole training set (dropping the oldest samples, a refit)
 //! makes all kept samples one segment.
 
-use crate::calibration::Calibration;
-use crate::gp::Hyperparameters;
-use crate::kernel::KernelKind;
+use clearance_core::calibration::Calibration;
+use clearance_core::gp::Hyperparameters;
+use clearance_core::kernel::KernelKind;
 use rusqlite::{params, Connection, OptionalExtension, Transaction};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;

@@ -14,12 +14,12 @@
 use super::measure::{machine_line, sig, write_output, Table};
 use super::plot::{heatmap, Grid, Heatmap, DIVERGING, VIRIDIS};
 use super::BenchError;
-use crate::geometry::{Obstacle, Scene};
-use crate::gp::{FitOptions, GpModel};
-use crate::kernel::KernelKind;
-use crate::oracle::{Oracle, SimulatedOracle};
-use crate::robot::Arm;
-use crate::scenario::uniform_configurations;
+use clearance_core::geometry::{Obstacle, Scene};
+use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::kernel::KernelKind;
+use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::robot::Arm;
+use clearance_core::sampling::uniform_configurations;
 use statrs::distribution::{ContinuousCDF, Normal};
 use std::f64::consts::PI;
 use std::path::PathBuf;

@@ -7,8 +7,8 @@
 //! afterwards.
 
 use super::BenchError;
-use crate::gp::Hyperparameters;
-use crate::scenario::paper_scene;
+use clearance_core::gp::Hyperparameters;
+use clearance_core::scenario::paper_scene;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};

@@ -12,21 +12,22 @@
 mod narrow;
 
 use super::BenchError;
-use crate::geometry::Scene;
-use crate::gp::{FitOptions, GpModel};
-use crate::hybrid::z_for_confidence;
-use crate::hybrid::HybridPolicy;
-use crate::kernel::KernelKind;
-use crate::oracle::{Oracle, SimulatedOracle};
-use crate::planning::model::{
+use clearance_core::geometry::Scene;
+use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::hybrid::z_for_confidence;
+use clearance_core::hybrid::HybridPolicy;
+use clearance_core::kernel::KernelKind;
+use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::planning::model::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
     OracleModel,
 };
-use crate::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
-use crate::planning::sco::{optimize, Formulation, OptimizerOptions};
-use crate::planning::{dense_min_distance, edge_points, end_effector_length};
-use crate::regression::KernelRegression;
-use crate::scenario::{paper_scene, uniform_configurations};
+use clearance_core::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
+use clearance_core::planning::sco::{optimize, Formulation, OptimizerOptions};
+use clearance_core::planning::{dense_min_distance, edge_points, end_effector_length};
+use clearance_core::regression::KernelRegression;
+use clearance_core::sampling::uniform_configurations;
+use clearance_core::scenario::paper_scene;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;

@@ -1,20 +1,21 @@
 //! The paper's accuracy protocol on one environment.
 //!
 //! A `dof`-link unit arm (width 0.2) with one random convex polygon
-//! ([`crate::scenario::paper_scene`]), `train` uniform configurations labelled by the noisy
+//! ([`clearance_core::scenario::paper_scene`]), `train` uniform configurations labelled by the noisy
 //! oracle (`eta = noise_std`), `test` uniform configurations labelled by the noise-free
 //! geometry. Every method is trained on the same data and scored on the same test set: MSE,
 //! TPMSE (test points with `d > 0`), TNMSE (`d < 0`), query times, training time, and for the
 //! GPs the one-sided coverage of `mu - z * std` overall and near the obstacle (`0 < d < 0.3`)
 //! and the in-collision test configurations that the hybrid would leave to the model.
 
-use crate::error::Result;
-use crate::gp::{FitOptions, GpModel};
-use crate::hybrid::z_for_confidence;
-use crate::kernel::KernelKind;
-use crate::oracle::{Oracle, SimulatedOracle};
-use crate::regression::KernelRegression;
-use crate::scenario::{paper_scene, uniform_configurations};
+use clearance_core::error::Result;
+use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::hybrid::z_for_confidence;
+use clearance_core::kernel::KernelKind;
+use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::regression::KernelRegression;
+use clearance_core::sampling::uniform_configurations;
+use clearance_core::scenario::paper_scene;
 use serde::Serialize;
 use std::sync::Arc;
 use std::time::{Duration, Instant};

@@ -12,8 +12,8 @@
 //!
 //! These are measurement aids for `bench scaling --section speed`, not part of the model.
 
-use crate::gp::CholeskyFactor;
-use crate::kernel::FeatureMatrix;
+use clearance_core::gp::CholeskyFactor;
+use clearance_core::kernel::FeatureMatrix;
 
 /// `c (m x n) = beta c + alpha a (m x k) b (k x n)`, row-major with the given row strides and unit
 /// column strides (`b` may be read transposed through `b_strides`).
@@ -223,9 +223,10 @@ fn lower_inverse(l: &[f64], b: usize) -> Vec<f64> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::kernel::{Kernel, KernelKind};
-    use crate::scenario::{paper_arm, uniform_configurations};
     use approx::assert_relative_eq;
+    use clearance_core::kernel::{Kernel, KernelKind};
+    use clearance_core::sampling::uniform_configurations;
+    use clearance_core::scenario::paper_arm;
 
     #[test]
     fn one_division_row_agrees_with_the_kernel() {

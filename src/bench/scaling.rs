@@ -14,11 +14,12 @@
 
 use super::measure::{best_time, machine_line, micros_per, sig, write_output, Table};
 use super::BenchError;
-use crate::geometry::{Obstacle, Scene};
-use crate::gp::{fit_hyperparameters, FitOptions, GpModel, Hyperparameters};
-use crate::kernel::KernelKind;
-use crate::oracle::{Oracle, SimulatedOracle};
-use crate::scenario::{paper_scene, uniform_configurations};
+use clearance_core::geometry::{Obstacle, Scene};
+use clearance_core::gp::{fit_hyperparameters, FitOptions, GpModel, Hyperparameters};
+use clearance_core::kernel::KernelKind;
+use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::sampling::uniform_configurations;
+use clearance_core::scenario::paper_scene;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use std::path::PathBuf;
@@ -163,7 +164,7 @@ pub fn run(args: ScalingArgs) -> Result<(), BenchError> {
 
 /// A scene of the paper's arm among `count` small random boxes in its workspace.
 pub fn boxes_scene(count: usize, seed: u64) -> Result<Scene, BenchError> {
-    let arm = crate::scenario::paper_arm(DOF);
+    let arm = clearance_core::scenario::paper_arm(DOF);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let reach = arm.reach();
     let obstacles = (0..count)

@@ -15,9 +15,9 @@ use super::measure::{best_time, micros_per, sig, Table};
 use super::prototype::{dgemm, fk_row_fused, fk_row_one_division, BlockedInverseFactor};
 use super::scaling::{paper_samples, two_threads, BATCH};
 use super::BenchError;
-use crate::gp::{CholeskyFactor, GpModel, Hyperparameters};
-use crate::kernel::{FeatureMatrix, Kernel, KernelKind};
-use crate::scenario::uniform_configurations;
+use clearance_core::gp::{CholeskyFactor, GpModel, Hyperparameters};
+use clearance_core::kernel::{FeatureMatrix, Kernel, KernelKind};
+use clearance_core::sampling::uniform_configurations;
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -404,11 +404,11 @@ pub fn speed_table(
 /// The prototype prediction: one-division kernel rows and a solve with inverted diagonal
 /// blocks, over chunks of queries.
 struct Prototype<'a> {
-    arm: &'a crate::robot::Arm,
+    arm: &'a clearance_core::robot::Arm,
     features: &'a FeatureMatrix,
     hyper: Hyperparameters,
     alpha: &'a [f64],
-    calibration: &'a crate::calibration::Calibration,
+    calibration: &'a clearance_core::calibration::Calibration,
     prior_var: f64,
 }
 

@@ -7,8 +7,8 @@
 //! oracle is a remote sensor, which gives no gradients.
 
 use super::{Environment, RegistryError, Result, Runtime};
-use crate::gp::GpModel;
-use crate::hybrid::{self, Answers, HybridPolicy, Source};
+use clearance_core::gp::GpModel;
+use clearance_core::hybrid::{self, Answers, HybridPolicy, Source};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -89,10 +89,10 @@ pub(crate) fn read_oracle(
     metrics::counter!("clearance_oracle_calls_total", "oracle" => kind).increment(1);
     runtime.oracle.read(configurations, repeats).map_err(|e| {
         let reason = match &e {
-            crate::OracleError::Timeout(_) => "timeout",
-            crate::OracleError::Unavailable(_) => "unavailable",
-            crate::OracleError::BadResponse(_) => "bad_response",
-            crate::OracleError::Unsupported(_) => "unsupported",
+            clearance_core::OracleError::Timeout(_) => "timeout",
+            clearance_core::OracleError::Unavailable(_) => "unavailable",
+            clearance_core::OracleError::BadResponse(_) => "bad_response",
+            clearance_core::OracleError::Unsupported(_) => "unsupported",
         };
         metrics::counter!("clearance_oracle_failures_total", "oracle" => kind, "reason" => reason)
             .increment(1);
@@ -135,7 +135,9 @@ fn check_request(
     model
         .check_configurations(&request.configurations)
         .map_err(|e| match e {
-            crate::CoreError::InvalidConfiguration(m) => RegistryError::InvalidConfiguration(m),
+            clearance_core::CoreError::InvalidConfiguration(m) => {
+                RegistryError::InvalidConfiguration(m)
+            }
             e => RegistryError::InvalidConfiguration(e.to_string()),
         })?;
     Ok((z, policy))

@@ -7,12 +7,13 @@
 //! [`Runtime`]: the arm, the scene and the oracle an environment is served with.
 
 use super::RegistryError;
-use crate::error::CoreError;
-use crate::geometry::{Obstacle, Scene};
-use crate::gp::Hyperparameters;
-use crate::kernel::KernelKind;
-use crate::oracle::{Oracle, RemoteOracle, SimulatedOracle};
-use crate::robot::{Arm, Link};
+use crate::sensor::RemoteOracle;
+use clearance_core::error::CoreError;
+use clearance_core::geometry::{Obstacle, Scene};
+use clearance_core::gp::Hyperparameters;
+use clearance_core::kernel::KernelKind;
+use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::robot::{Arm, Link};
 use serde::Deserialize;
 use std::sync::Arc;
 use std::time::Duration;
@@ -59,7 +60,7 @@ pub struct RobotSpec {
 
 impl RobotSpec {
     /// The arm this describes (validated by [`Arm::new`]).
-    pub fn arm(&self) -> Result<Arm, crate::CoreError> {
+    pub fn arm(&self) -> Result<Arm, clearance_core::CoreError> {
         let links = self
             .links
             .iter()

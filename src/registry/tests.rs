@@ -1,5 +1,5 @@
 use super::*;
-use crate::hybrid::Source;
+use clearance_core::hybrid::Source;
 use serde_json::json;
 
 fn spec(samples: usize) -> serde_json::Value {

@@ -31,9 +31,9 @@
 
 use crate::registry::RegistryError;
 use crate::store::StoreError;
-use crate::OracleError;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
+use clearance_core::OracleError;
 use serde::Serialize;
 
 /// Seconds a client is asked to wait after a 503.

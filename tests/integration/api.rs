@@ -634,11 +634,12 @@ fn the_paper_environment_trains_and_answers() {
 /// from `training.seed` 7, one reading each of the simulated sensor seeded 1), rebuilt with
 /// the library's public API.
 fn training_set(dof: usize, n: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
-    use clearance::oracle::Oracle;
+    use clearance_core::oracle::Oracle;
     let scene = std::sync::Arc::new(small_scene(dof));
-    let qs = clearance::scenario::uniform_configurations(scene.arm(), n, 7);
-    let sensor = clearance::oracle::SimulatedOracle::new(scene, 0.05, 1, std::time::Duration::ZERO)
-        .expect("sensor");
+    let qs = clearance_core::sampling::uniform_configurations(scene.arm(), n, 7);
+    let sensor =
+        clearance_core::oracle::SimulatedOracle::new(scene, 0.05, 1, std::time::Duration::ZERO)
+            .expect("sensor");
     let ys = sensor.read(&qs, 1).expect("readings");
     (qs, ys)
 }

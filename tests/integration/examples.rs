@@ -3,8 +3,8 @@
 //! configurations (the paper reports about 1.7), simulated noise 0.05, 500 training samples.
 
 use crate::support::*;
-use clearance::geometry::{Obstacle, Scene};
-use clearance::robot::{Arm, Link};
+use clearance_core::geometry::{Obstacle, Scene};
+use clearance_core::robot::{Arm, Link};
 use serde_json::json;
 
 #[test]

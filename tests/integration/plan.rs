@@ -2,7 +2,7 @@
 //! `plan` subcommand, and its one JSON line checked against the contract and the geometry.
 
 use crate::support::{quick_spec, small_scene, TestApp};
-use clearance::planning::{dense_min_distance, max_step};
+use clearance_core::planning::{dense_min_distance, max_step};
 use serde_json::Value;
 use std::process::Command;
 

@@ -666,7 +666,11 @@ pub fn paper_spec() -> Value {
 
 /// `n` configurations for a `dof`-link arm, deterministic in `seed`, uniform in [-pi, pi].
 pub fn configurations(dof: usize, n: usize, seed: u64) -> Vec<Vec<f64>> {
-    clearance::scenario::uniform_configurations(&clearance::scenario::paper_arm(dof), n, seed)
+    clearance_core::sampling::uniform_configurations(
+        &clearance_core::scenario::paper_arm(dof),
+        n,
+        seed,
+    )
 }
 
 /// The noise-free signed distance of `small_spec(dof, ..)`'s scene at `q`.
@@ -675,11 +679,11 @@ pub fn small_scene_distance(dof: usize, q: &[f64]) -> f64 {
 }
 
 /// The scene of `small_spec(dof, ..)`.
-pub fn small_scene(dof: usize) -> clearance::geometry::Scene {
+pub fn small_scene(dof: usize) -> clearance_core::geometry::Scene {
     let c = dof as f64 - 0.5;
-    let obstacle =
-        clearance::geometry::Obstacle::rectangle(0, [c, 0.0], [0.4, 0.4]).expect("square obstacle");
-    clearance::geometry::Scene::new(clearance::scenario::paper_arm(dof), vec![obstacle])
+    let obstacle = clearance_core::geometry::Obstacle::rectangle(0, [c, 0.0], [0.4, 0.4])
+        .expect("square obstacle");
+    clearance_core::geometry::Scene::new(clearance_core::scenario::paper_arm(dof), vec![obstacle])
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -4,16 +4,19 @@
 //! shows the arm along the optimised path coloured by who answered.
 
 use super::{BenchError, PlanningArgs};
-use crate::geometry::{Obstacle, Scene};
-use crate::gp::{FitOptions, GpModel};
-use crate::hybrid::{HybridPolicy, Source};
-use crate::kernel::KernelKind;
-use crate::oracle::{Oracle, SimulatedOracle};
-use crate::planning::dense_min_distance;
-use crate::planning::model::{DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel};
-use crate::planning::rrt::resample;
-use crate::planning::sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
-use crate::scenario::{paper_arm, uniform_configurations};
+use clearance_core::geometry::{Obstacle, Scene};
+use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::hybrid::{HybridPolicy, Source};
+use clearance_core::kernel::KernelKind;
+use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::planning::dense_min_distance;
+use clearance_core::planning::model::{
+    DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel,
+};
+use clearance_core::planning::rrt::resample;
+use clearance_core::planning::sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
+use clearance_core::sampling::uniform_configurations;
+use clearance_core::scenario::paper_arm;
 use plotters::prelude::*;
 use std::sync::Arc;
 use std::time::Duration;
@@ -74,7 +77,7 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     // collision as TrajOpt does
     let waypoints = args
         .waypoints
-        .max((crate::planning::inf_distance(&start, &goal) / args.dq).ceil() as usize + 1);
+        .max((clearance_core::planning::inf_distance(&start, &goal) / args.dq).ceil() as usize + 1);
     let seed = resample(&[start.clone(), goal.clone()], waypoints, args.dq)?;
     let seed_truth = dense_min_distance(&scene, &seed, 0.01).0;
     let options = OptimizerOptions {

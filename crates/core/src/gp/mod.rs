@@ -9,15 +9,15 @@
 mod factor;
 mod hyper;
 
-pub use factor::{dot, CholeskyFactor};
+pub use factor::CholeskyFactor;
 pub use hyper::{fit_hyperparameters, log_marginal_likelihood, FitOptions};
 
 use crate::calibration::Calibration;
 use crate::error::{CoreError, Result};
 use crate::kernel::{pull_back, FeatureMatrix, Kernel, KernelKind};
+use crate::linalg::dot;
 use crate::robot::Arm;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// Queries per chunk of a batched prediction: large chunks make the triangular solve's matrix
@@ -37,8 +37,9 @@ const CALIBRATION_SAMPLES: usize = 1500;
 
 /// The four numbers that define a GP(kernel): `amplitude * k_gamma(q, q')`, constant prior
 /// `mean`, and Gaussian observation noise of standard deviation `noise_std`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(deny_unknown_fields))]
 pub struct Hyperparameters {
     /// Inverse squared length scale of the kernel.
     pub gamma: f64,

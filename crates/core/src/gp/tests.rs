@@ -1,5 +1,6 @@
 use super::*;
-use crate::scenario::{paper_scene, uniform_configurations};
+use crate::sampling::uniform_configurations;
+use crate::scenario::paper_scene;
 use approx::assert_relative_eq;
 
 fn data(n: usize, seed: u64) -> (Arc<Arm>, Vec<Vec<f64>>, Vec<f64>) {

@@ -93,12 +93,6 @@ pub fn paper_scene(seed: u64, dof: usize) -> Result<Scene> {
     Ok(best.expect("at least one candidate").1)
 }
 
-/// Draws `n` uniform configurations within the arm's limits from `seed`.
-pub fn uniform_configurations(arm: &Arm, n: usize, seed: u64) -> Vec<Vec<f64>> {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n).map(|_| arm.sample_uniform(&mut rng)).collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -107,7 +101,7 @@ mod tests {
     fn paper_scenes_have_the_papers_mean_distance() {
         for seed in 0..3 {
             let scene = paper_scene(seed, 7).unwrap();
-            let qs = uniform_configurations(scene.arm(), 500, 99);
+            let qs = crate::sampling::uniform_configurations(scene.arm(), 500, 99);
             let mean = qs.iter().map(|q| scene.signed_distance(q)).sum::<f64>() / 500.0;
             assert!((1.3..=2.2).contains(&mean), "seed {seed}: mean {mean}");
             assert_eq!(scene.obstacles().len(), 1);

@@ -4,16 +4,13 @@
 //! Everything plans against a [`DistanceModel`], a batched source of distances and their
 //! gradients with respect to the joint angles. The in-process models ([`model`]) wrap the
 //! geometry, a noisy sensor, kernel regression, a GP (mean or calibrated lower bound) and the
-//! hybrid; [`HttpDistanceModel`] asks a running `clearance serve`, one request per batch. The
+//! hybrid; a running `clearance serve` is one too (`clearance-api`'s `HttpDistanceModel`). The
 //! planner ([`rrt`], [`sco`]) never knows which one it has.
 
-pub mod cli;
-pub mod http;
 pub mod model;
 pub mod rrt;
 pub mod sco;
 
-pub use http::{HttpDistanceModel, QueryMode};
 pub use model::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
     OracleModel,

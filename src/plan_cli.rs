@@ -4,10 +4,10 @@
 //! The arm (links and joint limits) comes from `GET /v1/environments/{name}`; the RRT seed and
 //! every optimiser iteration ask the service in one batched query each.
 
-use super::http::{HttpDistanceModel, QueryMode};
-use super::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
-use super::sco::{optimize, Formulation, OptimizerOptions};
-use super::{DistanceModel, PlanningError};
+use crate::http_model::{HttpDistanceModel, QueryMode};
+use clearance_core::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
+use clearance_core::planning::sco::{optimize, Formulation, OptimizerOptions};
+use clearance_core::planning::{DistanceModel, PlanningError};
 use std::time::Instant;
 
 /// Flags of `clearance plan`.
@@ -36,7 +36,7 @@ pub struct PlanArgs {
     )]
     pub goal: Vec<f64>,
     /// `clearance`: shortest EE path with d >= d_min; `maximize`: min exp(-min d) L.
-    #[arg(long, value_enum, default_value = "clearance")]
+    #[arg(long, default_value = "clearance")]
     pub mode: Formulation,
     /// Bearer token of the service.
     #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true)]

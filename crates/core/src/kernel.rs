@@ -11,12 +11,13 @@
 //! - `fk_stacked`: `a * (1 + gamma/2 S)^-2`
 //! - `gaussian`:   `a * exp(-gamma |q - q'|^2)`
 
+use crate::linalg::{dot, fma};
 use crate::robot::{Arm, MAX_LINKS};
-use serde::{Deserialize, Serialize};
 
 /// Which kernel a model uses.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum KernelKind {
     /// The paper's kernel: a sum over control points of rational-quadratic terms.
     #[default]
@@ -246,7 +247,7 @@ impl Kernel {
         if self.kind != KernelKind::Fk {
             scratch.resize(n, 0.0);
             self.row(train, f, scratch);
-            return crate::gp::dot(scratch, &weights[..n]);
+            return dot(scratch, &weights[..n]);
         }
         let c = self.gamma / 2.0;
         let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
@@ -345,20 +346,6 @@ impl Kernel {
             })
             .sum();
         self.amplitude * sum
-    }
-}
-
-/// `a * b + c`, as one fused instruction where the target has FMA (the crate builds for the
-/// native CPU); without FMA, `mul_add` would be a slow library call, so it is not used.
-#[inline(always)]
-pub(crate) fn fma(a: f64, b: f64, c: f64) -> f64 {
-    #[cfg(target_feature = "fma")]
-    {
-        a.mul_add(b, c)
-    }
-    #[cfg(not(target_feature = "fma"))]
-    {
-        a * b + c
     }
 }
 

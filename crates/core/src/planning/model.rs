@@ -365,7 +365,7 @@ mod tests {
     #[test]
     fn gradients_match_central_differences() {
         let scene = scene();
-        let qs = crate::scenario::uniform_configurations(scene.arm(), 80, 3);
+        let qs = crate::sampling::uniform_configurations(scene.arm(), 80, 3);
         let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
         let arm = Arc::new(scene.arm().clone());
         let hyper = Hyperparameters {

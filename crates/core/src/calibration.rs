@@ -33,8 +33,6 @@
 //! The residuals are measured against noisy labels, so `c` slightly over-covers when the
 //! fitted noise is mostly sensor noise; with the FK kernels it is mostly misspecification.
 
-use serde::{Deserialize, Serialize};
-
 /// Number of knots of the smoothed scale curve.
 const KNOTS: usize = 48;
 /// How the scale curve is estimated.
@@ -69,8 +67,9 @@ const SCALE_RANGE: (f64, f64) = (0.25, 20.0);
 /// A distance-dependent factor on the predictive standard deviation, piecewise linear over
 /// knots in the predicted distance and constant beyond them, times the near-obstacle
 /// inflation.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(default)]
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(default))]
 pub struct Calibration {
     /// Predicted distances at which the scale is tabulated (increasing, evenly spaced).
     pub knots: Vec<f64>,

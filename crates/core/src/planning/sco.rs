@@ -38,13 +38,44 @@ use clarabel::solver::{
 use std::time::Instant;
 
 /// Which problem is solved.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
-#[serde(rename_all = "snake_case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
 pub enum Formulation {
     /// (a) minimise the EE path length subject to `d >= d_min`.
     Clearance,
     /// (b) minimise `exp(-min d) L` (with the same `d >= d_min` constraints).
     Maximize,
+}
+
+impl Formulation {
+    /// Every formulation, in the order the command lines list them.
+    pub const ALL: [Formulation; 2] = [Formulation::Clearance, Formulation::Maximize];
+
+    /// The name used on the command line and in reports.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Formulation::Clearance => "clearance",
+            Formulation::Maximize => "maximize",
+        }
+    }
+}
+
+impl std::fmt::Display for Formulation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl std::str::FromStr for Formulation {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|f| f.as_str() == s)
+            .ok_or_else(|| format!("unknown formulation {s:?}: use clearance or maximize"))
+    }
 }
 
 /// Options of [`optimize`].
@@ -104,7 +135,8 @@ impl Default for OptimizerOptions {
 }
 
 /// The optimised path and how it was found.
-#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
 pub struct OptimizedPath {
     /// The waypoints, start and goal exactly as given.
     pub path: Vec<Vec<f64>>,

@@ -11,7 +11,7 @@
 //! `matrixmultiply`.
 
 use crate::error::{CoreError, Result};
-use crate::kernel::fma;
+use crate::linalg::{dot, fma};
 use std::sync::Arc;
 
 /// Rows per block when a batch is factorised from scratch.
@@ -347,34 +347,6 @@ fn lower_inverse(l: &[f64], b: usize) -> Vec<f64> {
         }
     }
     inv
-}
-
-/// A dot product with independent partial sums, so that it vectorises and the multiply-add
-/// latency is hidden: four 8-wide accumulators over 32-element chunks, then 8-element chunks,
-/// then a short scalar tail.
-pub fn dot(a: &[f64], b: &[f64]) -> f64 {
-    let n = a.len().min(b.len());
-    let (a, b) = (&a[..n], &b[..n]);
-    let mut wide = [0.0; 32];
-    let (ca, cb) = (a.chunks_exact(32), b.chunks_exact(32));
-    let (ra, rb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..32 {
-            wide[k] = fma(x[k], y[k], wide[k]);
-        }
-    }
-    let mut narrow = [0.0; 8];
-    let (ca, cb) = (ra.chunks_exact(8), rb.chunks_exact(8));
-    let (ta, tb) = (ca.remainder(), cb.remainder());
-    for (x, y) in ca.zip(cb) {
-        for k in 0..8 {
-            narrow[k] = fma(x[k], y[k], narrow[k]);
-        }
-    }
-    for k in 0..8 {
-        narrow[k] += wide[k] + wide[k + 8] + wide[k + 16] + wide[k + 24];
-    }
-    narrow.iter().sum::<f64>() + ta.iter().zip(tb).map(|(x, y)| x * y).sum::<f64>()
 }
 
 /// Dense Cholesky of a small symmetric matrix with bounded jitter.

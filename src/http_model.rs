@@ -1,10 +1,9 @@
 //! A running `clearance serve` as the distance model: every batch is one
 //! `POST /v1/environments/{name}/query` with `"gradient": true` (blocking `ureq`).
 
-use super::model::DistanceModel;
-use super::PlanningError;
 use crate::registry::spec::RobotSpec;
-use crate::robot::Arm;
+use clearance_core::planning::{DistanceModel, PlanningError};
+use clearance_core::robot::Arm;
 use serde::{Deserialize, Serialize};
 use std::time::Duration;
 
