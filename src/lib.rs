@@ -5,10 +5,9 @@
 //! hybrid, planning), which knows nothing about HTTP or storage.
 //!
 //! [`store`], [`registry`] and [`server`] make the service; [`sensor`] is the remote
-//! (HTTP) distance sensor; [`bench`] runs the paper's experiments.
+//! (HTTP) distance sensor. The paper's experiments are the separate `clearance-bench` binary.
 #![warn(missing_docs)]
 
-pub mod bench;
 pub mod http_model;
 pub mod plan_cli;
 pub mod registry;

@@ -1,5 +1,5 @@
 //! The `clearance` command: `serve` runs the service, `plan` plans a path through a running
-//! service, `bench` runs the paper's experiments.
+//! service. The experiments are the separate `clearance-bench` binary.
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -21,8 +21,6 @@ enum Command {
     Serve(clearance::server::ServeArgs),
     /// Plan a path with a running service as the distance model.
     Plan(clearance::plan_cli::PlanArgs),
-    /// Run the paper's experiments and the benchmarks.
-    Bench(clearance::bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -30,7 +28,6 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Serve(args) => clearance::server::run(args),
         Command::Plan(args) => clearance::plan_cli::run(args),
-        Command::Bench(args) => clearance::bench::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

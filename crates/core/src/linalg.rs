@@ -1,5 +1,5 @@
-//! The small dense linear algebra under the kernels and the GP: a vectorisable dot product and
-//! a multiply-add that is fused where the CPU has FMA. Nothing here knows about kernels or
+//! The small dense linear algebra under the kernels and the GP: a vectorisable dot product, a
+//! multiply-add that is fused where the CPU has FMA, and a safe matrix product. Nothing here knows about kernels or
 //! models; [`crate::kernel`] and [`crate::gp`] both build on it.
 
 /// `a * b + c`, as one fused instruction where the target has FMA; without FMA, `mul_add`
@@ -44,6 +44,57 @@ pub fn dot(a: &[f64], b: &[f64]) -> f64 {
     narrow.iter().sum::<f64>() + ta.iter().zip(tb).map(|(x, y)| x * y).sum::<f64>()
 }
 
+/// `c (m x n) = beta c + alpha a (m x k) b (k x n)` on slices with explicit `(row, column)`
+/// strides for `a` and `b` and a row stride for `c` (unit column stride), by `matrixmultiply`.
+///
+/// # Panics
+/// When a stride is negative or a slice is too short for the dimensions and strides.
+#[allow(clippy::too_many_arguments)]
+pub fn gemm(
+    m: usize,
+    k: usize,
+    n: usize,
+    alpha: f64,
+    a: &[f64],
+    (rsa, csa): (isize, isize),
+    b: &[f64],
+    (rsb, csb): (isize, isize),
+    beta: f64,
+    c: &mut [f64],
+    rsc: isize,
+) {
+    if m == 0 || n == 0 {
+        return;
+    }
+    let last = |rows: usize, cols: usize, (rs, cs): (isize, isize)| {
+        (rows - 1) * rs as usize + (cols.max(1) - 1) * cs as usize
+    };
+    assert!(rsa >= 0 && csa >= 0 && rsb >= 0 && csb >= 0 && rsc >= 0);
+    assert!(k == 0 || (a.len() > last(m, k, (rsa, csa)) && b.len() > last(k, n, (rsb, csb))));
+    assert!(c.len() > last(m, n, (rsc, 1)));
+    // SAFETY: the assertions above show that every element addressed through the dimensions
+    // and (non-negative) strides lies inside its slice; `c` is a distinct `&mut`, so it
+    // aliases neither `a` nor `b`.
+    unsafe {
+        matrixmultiply::dgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.as_ptr(),
+            rsa,
+            csa,
+            b.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            rsc,
+            1,
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -61,6 +112,15 @@ mod tests {
         }
         // uneven lengths use the common prefix
         assert_eq!(dot(&[1.0, 2.0, 3.0], &[4.0, 5.0]), 14.0);
+    }
+
+    #[test]
+    fn gemm_multiplies_with_strides() {
+        // a = [[1, 2], [3, 4]], b read transposed from [[5, 6], [7, 8]]
+        let (a, b) = ([1.0, 2.0, 3.0, 4.0], [5.0, 6.0, 7.0, 8.0]);
+        let mut c = [1.0; 4];
+        gemm(2, 2, 2, 1.0, &a, (2, 1), &b, (1, 2), 2.0, &mut c, 2);
+        assert_eq!(c, [2.0 + 17.0, 2.0 + 23.0, 2.0 + 39.0, 2.0 + 53.0]);
     }
 
     #[test]

@@ -11,7 +11,7 @@
 //! `matrixmultiply`.
 
 use crate::error::{CoreError, Result};
-use crate::linalg::{dot, fma};
+use crate::linalg::{dot, fma, gemm};
 use std::sync::Arc;
 
 /// Rows per block when a batch is factorised from scratch.
@@ -42,53 +42,6 @@ impl Block {
 pub struct CholeskyFactor {
     blocks: Vec<Arc<Block>>,
     n: usize,
-}
-
-/// `c (m x n) = beta c + alpha a (m x k) b (k x n)` on row-major slices with explicit strides.
-#[allow(clippy::too_many_arguments)]
-fn gemm(
-    m: usize,
-    k: usize,
-    n: usize,
-    alpha: f64,
-    a: &[f64],
-    (rsa, csa): (isize, isize),
-    b: &[f64],
-    (rsb, csb): (isize, isize),
-    beta: f64,
-    c: &mut [f64],
-    rsc: isize,
-) {
-    if m == 0 || n == 0 {
-        return;
-    }
-    let last = |rows: usize, cols: usize, (rs, cs): (isize, isize)| {
-        (rows - 1) * rs as usize + (cols.max(1) - 1) * cs as usize
-    };
-    assert!(rsa >= 0 && csa >= 0 && rsb >= 0 && csb >= 0 && rsc >= 0);
-    assert!(k == 0 || (a.len() > last(m, k, (rsa, csa)) && b.len() > last(k, n, (rsb, csb))));
-    assert!(c.len() > last(m, n, (rsc, 1)));
-    // SAFETY: the assertions above show that every element addressed through the dimensions
-    // and (non-negative) strides lies inside its slice; `c` is a distinct `&mut`, so it
-    // aliases neither `a` nor `b`.
-    unsafe {
-        matrixmultiply::dgemm(
-            m,
-            k,
-            n,
-            alpha,
-            a.as_ptr(),
-            rsa,
-            csa,
-            b.as_ptr(),
-            rsb,
-            csb,
-            beta,
-            c.as_mut_ptr(),
-            rsc,
-            1,
-        );
-    }
 }
 
 impl CholeskyFactor {

@@ -1,6 +1,5 @@
-//! The speed section of `clearance bench scaling`: the project's speed targets, each measured
-//! figure next to its target, all in one run, plus what the prototypes of
-//! [`super::prototype`] would give on the same machine in the same run.
+//! The speed section of `clearance-bench scaling`: the project's speed targets, each measured
+//! figure next to its target, all in one run, with where the time of mean + std goes.
 //!
 //! Targets (exact f64 GP(FK), N = 500, 7 DOF, batch 1000):
 //! - mean only: at most 1.5 us per configuration on one core;
@@ -12,11 +11,11 @@
 //!   throughput.
 
 use super::measure::{best_time, micros_per, sig, Table};
-use super::prototype::{dgemm, fk_row_fused, fk_row_one_division, BlockedInverseFactor};
 use super::scaling::{paper_samples, two_threads, BATCH};
 use super::BenchError;
 use clearance_core::gp::{CholeskyFactor, GpModel, Hyperparameters};
 use clearance_core::kernel::{FeatureMatrix, Kernel, KernelKind};
+use clearance_core::linalg::gemm;
 use clearance_core::sampling::uniform_configurations;
 use std::sync::Arc;
 use std::time::Duration;
@@ -25,9 +24,9 @@ use std::time::Duration;
 const N: usize = 500;
 /// Training-set size of the append target.
 const N_APPEND: usize = 5000;
-/// Rows per chunk in the prototype prediction (as in `src/gp`).
+/// Rows per chunk of the panel-product measurement (as in the GP's prediction).
 const CHUNK: usize = 64;
-/// Rows per diagonal block of the prototype factor (as `BLOCK_ROWS` in `src/gp/factor.rs`).
+/// Rows per diagonal block of the panel-product measurement (as `BLOCK_ROWS` in the factor).
 const BLOCK: usize = 64;
 
 fn verdict(ok: bool) -> String {
@@ -62,7 +61,19 @@ pub fn speed_table(
     let b: Vec<f64> = (0..k * n).map(|i| ((i % 89) as f64) * 1e-3).collect();
     let mut c = vec![0.0; m * n];
     let reference = best_time(budget, 200, || {
-        dgemm(m, k, n, 1.0, &a, k, &b, (n, 1), 0.0, &mut c, n);
+        gemm(
+            m,
+            k,
+            n,
+            1.0,
+            &a,
+            (k as isize, 1),
+            &b,
+            (n as isize, 1),
+            0.0,
+            &mut c,
+            n as isize,
+        );
         std::hint::black_box(&c);
     });
     let rate = 2.0 * (m * k * n) as f64 / reference.as_secs_f64() / 1e9;
@@ -86,7 +97,7 @@ pub fn speed_table(
         verdict(full_ratio <= 1.3),
     ]);
 
-    // where the time of mean + std goes: kernel rows, triangular solve (current and prototype)
+    // where the time of mean + std goes: features, kernel rows, triangular solve
     let features = FeatureMatrix::new(KernelKind::Fk, &arm, &qs);
     let kernel = Kernel {
         kind: KernelKind::Fk,
@@ -100,7 +111,6 @@ pub fn speed_table(
         kmat[i * N + i] += noise;
     }
     let factor = CholeskyFactor::factorize(&kmat, N)?;
-    let blocked = BlockedInverseFactor::new(&factor, BLOCK);
     let mut alpha: Vec<f64> = ys.iter().map(|y| y - hyper.mean).collect();
     factor.solve(&mut alpha);
     let test_features: Vec<Vec<f64>> = test
@@ -114,41 +124,6 @@ pub fn speed_table(
         }
         std::hint::black_box(&rows);
     });
-    let (mut num, mut den) = (vec![0.0; N], vec![0.0; N]);
-    let mut fast_rows = vec![0.0; BATCH * N];
-    let row_fast = best_time(budget, 200, || {
-        for (r, f) in test_features.iter().enumerate() {
-            let out = &mut fast_rows[r * N..(r + 1) * N];
-            fk_row_one_division(
-                &features,
-                f,
-                hyper.gamma,
-                hyper.amplitude,
-                out,
-                &mut num,
-                &mut den,
-            );
-        }
-        std::hint::black_box(&fast_rows);
-    });
-    let mut fused_rows = vec![0.0; BATCH * N];
-    let row_fused = best_time(budget, 200, || {
-        for (r, f) in test_features.iter().enumerate() {
-            let out = &mut fused_rows[r * N..(r + 1) * N];
-            fk_row_fused(&features, f, hyper.gamma, hyper.amplitude, out);
-        }
-        std::hint::black_box(&fused_rows);
-    });
-    let fused_diff = rows
-        .iter()
-        .zip(&fused_rows)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
-    let row_diff = rows
-        .iter()
-        .zip(&fast_rows)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
     let features_only = best_time(budget, 200, || {
         let mut f = vec![0.0; 14];
         for q in &test {
@@ -168,18 +143,18 @@ pub fn speed_table(
             let mut s = BLOCK;
             while s < N {
                 let b = BLOCK.min(N - s);
-                dgemm(
+                gemm(
                     rows,
                     s,
                     b,
                     -1.0,
                     &panel_src,
-                    s,
+                    (s as isize, 1),
                     &panel_l,
-                    (1, s),
+                    (1, s as isize),
                     1.0,
                     &mut panel_out,
-                    b,
+                    b as isize,
                 );
                 panel_mas += rows * s * b;
                 s += b;
@@ -197,77 +172,16 @@ pub fn speed_table(
         }
         std::hint::black_box(&work);
     });
-    let mut work2 = rows.clone();
-    let mut scratch = Vec::new();
-    let solve_blocked = best_time(budget, 200, || {
-        work2.copy_from_slice(&rows);
-        for chunk in work2.chunks_mut(CHUNK * N) {
-            blocked.solve_rows(chunk, chunk.len() / N, &mut scratch);
-        }
-        std::hint::black_box(&work2);
-    });
-    let solve_diff = work
-        .iter()
-        .zip(&work2)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
-    // the whole prototype prediction (one-division rows + blocked inverse solve)
-    let proto_ctx = Prototype {
-        arm: &arm,
-        features: &features,
-        hyper,
-        alpha: &alpha,
-        calibration: model.calibration(),
-        prior_var: kernel.diagonal(14),
-    };
-    let mut proto = (vec![0.0; BATCH], vec![0.0; BATCH]);
-    let proto_full = best_time(budget, 200, || {
-        proto_ctx.predict(&test, CHUNK, &blocked, &mut proto.0, &mut proto.1);
-        std::hint::black_box(&proto);
-    });
-    let mut sweep = Table::new(
-        "Prototype mean+std against chunk size and diagonal block size (one core, us/configuration; dense reference in the same run)",
-        &["chunk (queries)", "block (rows)", "mean+std (us)", "ratio to dense reference"],
-    );
-    for block in [BLOCK, 2 * BLOCK] {
-        let blocked = BlockedInverseFactor::new(&factor, block);
-        for chunk in [64, 256, 1000] {
-            let mut out = (vec![0.0; BATCH], vec![0.0; BATCH]);
-            let d = best_time(budget, 200, || {
-                proto_ctx.predict(&test, chunk, &blocked, &mut out.0, &mut out.1);
-                std::hint::black_box(&out);
-            });
-            sweep.row(vec![
-                chunk.to_string(),
-                block.to_string(),
-                sig(micros_per(d, BATCH), 3),
-                sig(d.as_secs_f64() / reference.as_secs_f64(), 3),
-            ]);
-        }
-    }
-    let proto_mean = best_time(budget, 200, || {
-        let mut f = vec![0.0; 14];
-        let mut row = vec![0.0; N];
-        let mut out = 0.0;
-        for q in &test {
-            KernelKind::Fk.features_into(&arm, q, &mut f);
-            fk_row_fused(&features, &f, hyper.gamma, hyper.amplitude, &mut row);
-            out += hyper.mean + dot(&row, &alpha);
-        }
-        std::hint::black_box(out);
-    });
-    let reference_pred = model.predict_serial(&test);
-    let pred_diff = reference_pred
-        .mean
-        .iter()
-        .zip(&proto.0)
-        .chain(reference_pred.std.iter().zip(&proto.1))
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
     let us = |d: Duration| sig(micros_per(d, BATCH), 3);
     t.row(vec![
-        "  where mean+std goes: features | kernel rows (current) | triangular solve (current) (us/configuration)".into(),
-        format!("{} / {} / {}", us(features_only), us(row_current), us(solve_current)),
+        "  where mean+std goes: features | kernel rows | triangular solve (us/configuration)"
+            .into(),
+        format!(
+            "{} / {} / {}",
+            us(features_only),
+            us(row_current),
+            us(solve_current)
+        ),
         "-".into(),
         "-".into(),
     ]);
@@ -282,37 +196,6 @@ pub fn speed_table(
         "-".into(),
         "-".into(),
     ]);
-    t.row(vec![
-        "  prototypes: kernel row with one division per sample | the same fused in registers with explicit mul_add | solve with inverted diagonal blocks (us/configuration)".into(),
-        format!("{} / {} / {}", us(row_fast), us(row_fused), us(solve_blocked)),
-        "-".into(),
-        format!(
-            "max |diff| {:.1e} / {:.1e} / {:.1e}",
-            row_diff, fused_diff, solve_diff
-        ),
-    ]);
-    let proto_mean_us = micros_per(proto_mean, BATCH);
-    let proto_ratio = proto_full.as_secs_f64() / reference.as_secs_f64();
-    t.row(vec![
-        "  prototype mean only, one core (us/configuration)".into(),
-        sig(proto_mean_us, 3),
-        "<= 1.5".into(),
-        verdict(proto_mean_us <= 1.5),
-    ]);
-    t.row(vec![
-        format!(
-            "  prototype mean+std, one core: {} us/configuration -> ratio to the dense reference",
-            us(proto_full)
-        ),
-        sig(proto_ratio, 3),
-        "<= 1.3".into(),
-        format!(
-            "{} (max |diff| to the model {:.1e})",
-            verdict(proto_ratio <= 1.3),
-            pred_diff
-        ),
-    ]);
-
     // append 100 to N = 5000 against a full refactorisation
     let (scene5, mut qs5, mut ys5) = paper_samples(N_APPEND + 100, 23)?;
     let arm5 = Arc::new(scene5.arm().clone());
@@ -393,58 +276,8 @@ pub fn speed_table(
     ));
     t.notes.push(
         "Dense reference: one `matrixmultiply::dgemm` of the stated shape, whose multiply-add \
-         count equals the batch's `N^2/2 + 2N` per configuration. Prototype rows are measured \
-         from `src/bench/prototype.rs` on the same data, same run; they show what the suggested \
-         changes in `src/kernel.rs` and `src/gp/factor.rs` would give."
+         count equals the batch's `N^2/2 + 2N` per configuration."
             .into(),
     );
-    Ok(vec![t, sweep])
-}
-
-/// The prototype prediction: one-division kernel rows and a solve with inverted diagonal
-/// blocks, over chunks of queries.
-struct Prototype<'a> {
-    arm: &'a clearance_core::robot::Arm,
-    features: &'a FeatureMatrix,
-    hyper: Hyperparameters,
-    alpha: &'a [f64],
-    calibration: &'a clearance_core::calibration::Calibration,
-    prior_var: f64,
-}
-
-impl Prototype<'_> {
-    fn predict(
-        &self,
-        test: &[Vec<f64>],
-        chunk: usize,
-        factor: &BlockedInverseFactor,
-        mean: &mut [f64],
-        std: &mut [f64],
-    ) {
-        let n = self.features.len();
-        let h = self.hyper;
-        let noise = h.noise_std * h.noise_std;
-        let mut f = vec![0.0; self.features.dim()];
-        let mut rows = vec![0.0; chunk * n];
-        let mut scratch = Vec::new();
-        for (c0, qs) in test.chunks(chunk).enumerate() {
-            let base = c0 * chunk;
-            for (r, q) in qs.iter().enumerate() {
-                KernelKind::Fk.features_into(self.arm, q, &mut f);
-                let row = &mut rows[r * n..(r + 1) * n];
-                fk_row_fused(self.features, &f, h.gamma, h.amplitude, row);
-                mean[base + r] = h.mean + dot(row, self.alpha);
-            }
-            factor.solve_rows(&mut rows[..qs.len() * n], qs.len(), &mut scratch);
-            for r in 0..qs.len() {
-                let v = &rows[r * n..(r + 1) * n];
-                let var = (self.prior_var - dot(v, v)).max(0.0);
-                std[base + r] = self.calibration.scale(mean[base + r]).0 * (var + noise).sqrt();
-            }
-        }
-    }
-}
-
-fn dot(a: &[f64], b: &[f64]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    Ok(vec![t])
 }

@@ -1,4 +1,9 @@
-//! The paper's experiments and the project's measurements as commands (`clearance bench ...`).
+//! `clearance-bench`: the paper's experiments and the project's measurements as commands.
+//!
+//! A separate binary from the service (`clearance`), so that neither the experiments nor their
+//! plotting ship in the service image. It links the service library only to run
+//! `clearance serve` as a child process of itself for the HTTP figures (`serve` is a hidden
+//! subcommand with the service's own flags).
 
 pub mod accuracy;
 pub mod cspace;
@@ -7,15 +12,19 @@ pub mod measure;
 pub mod planning;
 pub mod plot;
 pub mod protocol;
-pub mod prototype;
 pub mod scaling;
 pub mod speed;
 
 /// A boxed error for the command-line entry points.
 pub type BenchError = Box<dyn std::error::Error + Send + Sync>;
 
-/// Flags of `clearance bench`.
-#[derive(Debug, Clone, clap::Args)]
+/// Flags of `clearance-bench`.
+#[derive(Debug, Clone, clap::Parser)]
+#[command(
+    name = "clearance-bench",
+    version,
+    about = "The paper's experiments and the benchmarks of clearance"
+)]
 pub struct BenchArgs {
     /// Which experiment.
     #[command(subcommand)]
@@ -33,6 +42,9 @@ pub enum BenchCommand {
     Cspace(cspace::CspaceArgs),
     /// Path optimisation (Tables II and III) and the narrow passage (Fig. 5).
     Planning(planning::PlanningArgs),
+    /// The service, as a child process of the HTTP measurements.
+    #[command(hide = true)]
+    Serve(clearance::server::ServeArgs),
 }
 
 /// Runs an experiment.
@@ -42,5 +54,17 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Scaling(a) => scaling::run(a),
         BenchCommand::Cspace(a) => cspace::run(a),
         BenchCommand::Planning(a) => planning::run(a),
+        BenchCommand::Serve(a) => clearance::server::run(a),
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    let args = <BenchArgs as clap::Parser>::parse();
+    match run(args) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("clearance-bench: {e}");
+            std::process::ExitCode::FAILURE
+        }
     }
 }

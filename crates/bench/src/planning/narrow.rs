@@ -195,7 +195,7 @@ fn draw(
     planned: &OptimizedPath,
     sources: &[Source],
 ) -> Result<bool, BenchError> {
-    let text = crate::bench::plot::has_font();
+    let text = crate::plot::has_font();
     let err = |e: DrawingAreaErrorKind<_>| -> BenchError { format!("drawing: {e}").into() };
     let arm = scene.arm();
     let (x0, x1, y0, y1) = (-2.5, 7.5, -2.5, 4.5);
