@@ -655,10 +655,15 @@ pub fn quick_spec(dof: usize, samples: usize) -> Value {
     small_spec(dof, samples, fixed_hyper())
 }
 
+/// The repository's root (the workspace), where `examples/`, `proto/` and `deploy/` live.
+pub fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
 /// The paper's 7-DOF environment of `examples/paper_environment.json`.
 pub fn paper_spec() -> Value {
     let text = std::fs::read_to_string(
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/paper_environment.json"),
+        repo_root().join("examples/paper_environment.json"),
     )
     .expect("examples/paper_environment.json");
     serde_json::from_str(&text).expect("paper_environment.json is JSON")

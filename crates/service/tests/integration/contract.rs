@@ -13,7 +13,7 @@ use std::collections::BTreeSet;
 
 /// The OpenAPI document as JSON.
 pub fn openapi() -> Value {
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("proto/openapi.yaml");
+    let path = crate::support::repo_root().join("proto/openapi.yaml");
     let text = std::fs::read_to_string(&path).expect("proto/openapi.yaml");
     serde_yaml::from_str(&text).expect("proto/openapi.yaml parses as YAML")
 }
