@@ -8,7 +8,6 @@
 //! (HTTP) distance sensor. The paper's experiments are the separate `clearance-bench` binary.
 #![warn(missing_docs)]
 
-pub mod http_model;
 pub mod plan_cli;
 pub mod registry;
 pub mod sensor;

@@ -4,7 +4,8 @@
 //! The arm (links and joint limits) comes from `GET /v1/environments/{name}`; the RRT seed and
 //! every optimiser iteration ask the service in one batched query each.
 
-use crate::http_model::{HttpDistanceModel, QueryMode};
+use clearance_api::client::{Client, HttpDistanceModel};
+use clearance_api::query::QueryMode;
 use clearance_core::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
 use clearance_core::planning::sco::{optimize, Formulation, OptimizerOptions};
 use clearance_core::planning::{DistanceModel, PlanningError};
@@ -54,7 +55,7 @@ pub struct PlanArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Which answers the service gives (`model`, `hybrid`, `oracle`, `exact`).
-    #[arg(long, value_enum, default_value = "model")]
+    #[arg(long, default_value = "model")]
     pub query_mode: QueryMode,
     /// Plan with the service's lower bound `mean - z std` instead of its distance.
     #[arg(long)]
@@ -97,12 +98,9 @@ fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanningError> {
             "--confidence must lie strictly between 0 and 1".into(),
         ));
     }
-    let mut model = HttpDistanceModel::new(
-        args.server.clone(),
-        args.env.clone(),
-        args.token.clone(),
-        args.query_mode,
-    )?;
+    let client =
+        Client::new(args.server.clone(), args.token.clone()).map_err(PlanningError::model)?;
+    let mut model = HttpDistanceModel::new(client, args.env.clone(), args.query_mode)?;
     model.confidence = args.confidence;
     model.threshold = args.d_min;
     model.use_lower_bound = args.lower_bound;

@@ -15,23 +15,22 @@
 pub mod query;
 pub mod spec;
 
-pub use query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
-pub use spec::{EnvironmentSpec, OracleKind, Runtime};
+pub use spec::{OracleKind, Runtime};
 
 use crate::store::{self, EnvironmentRecord, ModelUpdate, Store, StoreError};
 use arc_swap::ArcSwap;
+use clearance_api::names::{validate_name, InvalidName};
+use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
+use clearance_api::spec::SpecError;
+use clearance_api::state::EnvironmentState;
 use clearance_core::error::{CoreError, OracleError};
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::sampling::uniform_configurations;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::Instant;
 use thiserror::Error;
-
-/// Longest environment name.
-pub const MAX_NAME_LEN: usize = 64;
 
 /// Everything an operation on the registry can fail with. Variants up to `BatchTooLarge` are
 /// the client's mistakes; `Oracle` is the sensor's failure; `Store` and `Internal` are ours.
@@ -41,14 +40,12 @@ pub enum RegistryError {
     #[error("environment {0:?} does not exist")]
     NotFound(String),
     /// The name breaks the naming rule.
-    #[error("invalid environment name {0:?}: use 1 to 64 of A-Z a-z 0-9 _ . -")]
-    InvalidName(String),
-    /// The spec is unusable (robot, oracle, model or training section).
-    #[error("invalid spec: {0}")]
-    InvalidSpec(String),
-    /// An obstacle polygon is unusable; the message names it.
-    #[error("invalid spec: {0}")]
-    InvalidObstacle(String),
+    #[error(transparent)]
+    InvalidName(#[from] InvalidName),
+    /// The spec is unusable (its shape, the robot, an obstacle, the oracle, model or training
+    /// section).
+    #[error(transparent)]
+    Spec(#[from] SpecError),
     /// A query configuration has the wrong length or a non-finite angle.
     #[error("{0}")]
     InvalidConfiguration(String),
@@ -100,25 +97,15 @@ fn training_error(e: CoreError) -> RegistryError {
     match e {
         CoreError::NotPositiveDefinite { .. } => RegistryError::Numerical(e.to_string()),
         CoreError::Oracle(o) => o.into(),
-        CoreError::InvalidTrainingData(m) => RegistryError::InvalidSamples(m),
-        CoreError::InvalidHyperparameters(_) | CoreError::InvalidRobot(_) => {
-            RegistryError::InvalidSpec(e.to_string())
+        CoreError::InvalidTrainingData(m) | CoreError::InvalidConfiguration(m) => {
+            RegistryError::InvalidSamples(m)
         }
-        e => RegistryError::InvalidSamples(e.to_string()),
-    }
-}
-
-/// Checks the naming rule: 1 to 64 of `[A-Za-z0-9_.-]`.
-pub fn validate_name(name: &str) -> Result<()> {
-    let ok = !name.is_empty()
-        && name.len() <= MAX_NAME_LEN
-        && name
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'.' | b'-'));
-    if ok {
-        Ok(())
-    } else {
-        Err(RegistryError::InvalidName(name.to_string()))
+        CoreError::InvalidHyperparameters(_) => SpecError::Value(e.to_string()).into(),
+        CoreError::InvalidRobot(m) => SpecError::Robot(m).into(),
+        CoreError::InvalidObstacle { index, reason } => {
+            SpecError::Obstacle { index, reason }.into()
+        }
+        CoreError::InvalidArgument(m) => RegistryError::InvalidArgument(m),
     }
 }
 
@@ -137,35 +124,6 @@ pub struct Environment {
     pub created_at_ms: i64,
     /// Time of this version, unix ms.
     pub updated_at_ms: i64,
-}
-
-/// The state of an environment as the API shows it.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct EnvironmentState {
-    /// The name.
-    pub name: String,
-    /// Number of joints.
-    pub dof: usize,
-    /// Current model version.
-    pub model_version: u64,
-    /// Training-set size.
-    pub samples: usize,
-    /// Kernel name.
-    pub kernel: clearance_core::kernel::KernelKind,
-    /// The four hyperparameters in use.
-    pub hyperparameters: clearance_core::gp::Hyperparameters,
-    /// `simulated` or `http`.
-    pub oracle: String,
-    /// Training-set cap.
-    pub max_samples: usize,
-    /// Whether the model's standard deviation is calibrated (>= 10 samples).
-    pub calibrated: bool,
-    /// Creation time (RFC 3339, UTC).
-    pub created_at: String,
-    /// Time of the current model version (RFC 3339, UTC).
-    pub updated_at: String,
-    /// The spec as given.
-    pub spec: serde_json::Value,
 }
 
 impl Environment {
@@ -214,19 +172,6 @@ pub fn rfc3339(ms: i64) -> String {
         rem / 60 % 60,
         rem % 60
     )
-}
-
-/// `POST .../samples`: measured samples to append.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SamplesRequest {
-    /// Configurations, one per distance.
-    pub configurations: Vec<Vec<f64>>,
-    /// Measured distances.
-    pub distances: Vec<f64>,
-    /// Fit the hyperparameters again on all kept samples.
-    #[serde(default)]
-    pub refit: bool,
 }
 
 /// Tunables of the registry.
@@ -365,7 +310,7 @@ impl Registry {
         spec: String,
     ) -> Result<(Arc<Environment>, bool)> {
         validate_name(&name)?;
-        let runtime = EnvironmentSpec::runtime_from_text(&spec)?;
+        let runtime = Runtime::from_text(&spec)?;
         let guard = self.lock(&name).await;
         let this = self.clone();
         blocking(move || {
@@ -623,7 +568,7 @@ fn fit(
 fn rebuild_one(stored: store::StoredEnvironment) -> Result<Environment> {
     let started = Instant::now();
     let record = stored.record;
-    let runtime = EnvironmentSpec::runtime_from_text(&record.spec)?;
+    let runtime = Runtime::from_text(&record.spec)?;
     let mut model = GpModel::prior(runtime.arm.clone(), record.kernel, record.hyperparameters)
         .map_err(training_error)?;
     // one append per stored segment, as the model was built: the same factor bit for bit

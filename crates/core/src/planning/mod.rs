@@ -28,12 +28,10 @@ pub enum PlanningError {
     /// The caller's input is unusable (wrong lengths, outside the joint limits, bad options).
     #[error("invalid argument: {0}")]
     InvalidArgument(String),
-    /// The distance model failed (a sensor outage, a model error).
+    /// The distance model failed: a sensor outage, a model error, an unreachable or failing
+    /// distance service. The source error is kept.
     #[error("distance model failed: {0}")]
-    Model(String),
-    /// The distance service could not be reached or answered with an error.
-    #[error("{0}")]
-    Service(String),
+    Model(#[source] Box<dyn std::error::Error + Send + Sync>),
     /// No collision-free path was found (RRT budget spent, start or goal in collision).
     #[error("no path: {0}")]
     NoPath(String),
@@ -42,20 +40,31 @@ pub enum PlanningError {
     Solver(String),
 }
 
+impl PlanningError {
+    /// A failure of the distance model, with its source.
+    pub fn model(source: impl std::error::Error + Send + Sync + 'static) -> Self {
+        PlanningError::Model(Box::new(source))
+    }
+}
+
 impl From<crate::CoreError> for PlanningError {
     fn from(e: crate::CoreError) -> Self {
+        use crate::CoreError as E;
         match e {
-            crate::CoreError::InvalidConfiguration(m) | crate::CoreError::InvalidArgument(m) => {
-                PlanningError::InvalidArgument(m)
-            }
-            e => PlanningError::Model(e.to_string()),
+            E::InvalidConfiguration(m) | E::InvalidArgument(m) => PlanningError::InvalidArgument(m),
+            e @ (E::InvalidRobot(_)
+            | E::InvalidObstacle { .. }
+            | E::InvalidHyperparameters(_)
+            | E::InvalidTrainingData(_)
+            | E::NotPositiveDefinite { .. }
+            | E::Oracle(_)) => PlanningError::model(e),
         }
     }
 }
 
 impl From<crate::OracleError> for PlanningError {
     fn from(e: crate::OracleError) -> Self {
-        PlanningError::Model(e.to_string())
+        PlanningError::model(e)
     }
 }
 

@@ -7,77 +7,11 @@
 //! oracle is a remote sensor, which gives no gradients.
 
 use super::{Environment, RegistryError, Result, Runtime};
+use clearance_api::query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
 use clearance_core::gp::GpModel;
 use clearance_core::hybrid::{self, Answers, HybridPolicy, Source};
+use clearance_core::CoreError;
 use rayon::prelude::*;
-use serde::{Deserialize, Serialize};
-
-/// The most oracle readings averaged per configuration.
-pub const MAX_ORACLE_SAMPLES: usize = 1000;
-
-/// Who answers a query.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum QueryMode {
-    /// The posterior for every configuration.
-    #[default]
-    Model,
-    /// The model where its lower bound clears the threshold, the oracle elsewhere.
-    Hybrid,
-    /// Averaged oracle readings for every configuration.
-    Oracle,
-    /// The noise-free geometric distance (simulated oracle only).
-    Exact,
-}
-
-/// `POST .../query`.
-#[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct QueryRequest {
-    /// The configurations, each of length `dof`.
-    pub configurations: Vec<Vec<f64>>,
-    /// Who answers (default `model`).
-    #[serde(default)]
-    pub mode: QueryMode,
-    /// One-sided confidence of the lower bound, in `(0, 1)` (default 0.95).
-    #[serde(default = "default_confidence")]
-    pub confidence: f64,
-    /// Hybrid threshold on the lower bound (default 0).
-    #[serde(default)]
-    pub threshold: f64,
-    /// Readings averaged per oracle answer (default 5).
-    #[serde(default = "default_oracle_samples")]
-    pub oracle_samples: usize,
-    /// Add the gradient of `distance` per configuration.
-    #[serde(default)]
-    pub gradient: bool,
-}
-
-fn default_confidence() -> f64 {
-    0.95
-}
-
-fn default_oracle_samples() -> usize {
-    5
-}
-
-/// Columnar answers, one entry per configuration, from one model version.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct QueryAnswer {
-    /// The model version every answer came from.
-    pub model_version: u64,
-    /// Distance estimates.
-    pub distance: Vec<f64>,
-    /// Their standard deviations.
-    pub std: Vec<f64>,
-    /// `distance - z * std`.
-    pub lower_bound: Vec<f64>,
-    /// `model` or `oracle` per configuration.
-    pub source: Vec<Source>,
-    /// Gradient of `distance` with respect to the joint angles, when asked for.
-    #[serde(skip_serializing_if = "Option::is_none", default)]
-    pub gradient: Option<Vec<Vec<f64>>>,
-}
 
 /// Reads the environment's oracle (blocking), counting calls and failures.
 pub(crate) fn read_oracle(
@@ -129,18 +63,26 @@ fn check_request(
         threshold: request.threshold,
         oracle_samples: request.oracle_samples,
     };
-    let z = policy
-        .validate()
-        .map_err(|e| RegistryError::InvalidArgument(e.to_string()))?;
+    let z = policy.validate().map_err(query_error)?;
     model
         .check_configurations(&request.configurations)
-        .map_err(|e| match e {
-            clearance_core::CoreError::InvalidConfiguration(m) => {
-                RegistryError::InvalidConfiguration(m)
-            }
-            e => RegistryError::InvalidConfiguration(e.to_string()),
-        })?;
+        .map_err(query_error)?;
     Ok((z, policy))
+}
+
+/// Maps a core error raised while answering a query.
+fn query_error(e: CoreError) -> RegistryError {
+    match e {
+        CoreError::InvalidConfiguration(m) => RegistryError::InvalidConfiguration(m),
+        CoreError::InvalidArgument(m) => RegistryError::InvalidArgument(m),
+        CoreError::Oracle(o) => o.into(),
+        CoreError::NotPositiveDefinite { .. } => RegistryError::Numerical(e.to_string()),
+        // a served model was validated when it was built: these are bugs, not client errors
+        CoreError::InvalidRobot(_)
+        | CoreError::InvalidObstacle { .. }
+        | CoreError::InvalidHyperparameters(_)
+        | CoreError::InvalidTrainingData(_) => RegistryError::Internal(e.to_string()),
+    }
 }
 
 /// Gradients of oracle-answered distances: geometric for a simulated oracle, the model's mean

@@ -1,4 +1,5 @@
 use super::*;
+use clearance_api::query::QueryMode;
 use clearance_core::hybrid::Source;
 use serde_json::json;
 

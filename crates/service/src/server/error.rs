@@ -33,8 +33,9 @@ use crate::registry::RegistryError;
 use crate::store::StoreError;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
+use clearance_api::error::ErrorBody;
+use clearance_api::spec::SpecError;
 use clearance_core::OracleError;
-use serde::Serialize;
 
 /// Seconds a client is asked to wait after a 503.
 pub const RETRY_AFTER_SECONDS: u64 = 1;
@@ -80,17 +81,6 @@ pub enum ApiError {
     Internal(String),
 }
 
-#[derive(Serialize)]
-struct ErrorBody<'a> {
-    error: ErrorDetail<'a>,
-}
-
-#[derive(Serialize)]
-struct ErrorDetail<'a> {
-    code: &'a str,
-    message: &'a str,
-}
-
 impl ApiError {
     /// Status and code: the one mapping of errors to HTTP.
     pub fn status_and_code(&self) -> (StatusCode, &'static str) {
@@ -101,8 +91,12 @@ impl ApiError {
                     (StatusCode::NOT_FOUND, "environment_not_found")
                 }
                 R::InvalidName(_) => (StatusCode::BAD_REQUEST, "invalid_name"),
-                R::InvalidSpec(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec"),
-                R::InvalidObstacle(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_obstacle"),
+                R::Spec(SpecError::Obstacle { .. }) => {
+                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_obstacle")
+                }
+                R::Spec(SpecError::Shape(_) | SpecError::Robot(_) | SpecError::Value(_)) => {
+                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
+                }
                 R::InvalidConfiguration(_) => {
                     (StatusCode::UNPROCESSABLE_ENTITY, "invalid_configuration")
                 }
@@ -144,10 +138,9 @@ impl ApiError {
 
 /// A JSON error response with the given status, code and message.
 pub fn error_response(status: StatusCode, code: &str, message: &str) -> Response {
-    let body = serde_json::to_vec(&ErrorBody {
-        error: ErrorDetail { code, message },
-    })
-    .unwrap_or_else(|_| br#"{"error":{"code":"internal","message":"internal error"}}"#.to_vec());
+    let body = serde_json::to_vec(&ErrorBody::new(code, message)).unwrap_or_else(|_| {
+        br#"{"error":{"code":"internal","message":"internal error"}}"#.to_vec()
+    });
     let mut response = (status, body).into_response();
     response.headers_mut().insert(
         header::CONTENT_TYPE,

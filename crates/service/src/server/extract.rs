@@ -124,7 +124,7 @@ impl<S: Send + Sync> FromRequestParts<S> for EnvName {
             .await
             .map(|Path(name)| EnvName(name))
             .map_err(|e| {
-                ApiError::Registry(crate::registry::RegistryError::InvalidName(e.body_text()))
+                ApiError::Registry(clearance_api::names::InvalidName(e.body_text()).into())
             })
     }
 }

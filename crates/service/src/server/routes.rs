@@ -4,12 +4,12 @@
 use super::error::ApiError;
 use super::extract::{ApiJson, EnvName, JsonText};
 use super::AppState;
-use crate::registry::{EnvironmentState, QueryAnswer, QueryRequest, SamplesRequest};
 use axum::extract::State;
 use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use serde::Serialize;
+use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
+use clearance_api::state::{EnvironmentList, EnvironmentState};
 
 /// `GET /healthz`: 200 while the process runs.
 pub async fn healthz() -> Json<serde_json::Value> {
@@ -39,13 +39,6 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
         .into_response()
 }
 
-/// The list answer.
-#[derive(Serialize)]
-pub struct EnvironmentList {
-    /// Every environment's state, by name.
-    pub environments: Vec<EnvironmentState>,
-}
-
 /// `GET /v1/environments`.
 pub async fn list_environments(State(state): State<AppState>) -> Json<EnvironmentList> {
     Json(EnvironmentList {
@@ -58,7 +51,7 @@ pub async fn get_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
 ) -> Result<Json<EnvironmentState>, ApiError> {
-    crate::registry::validate_name(&name)?;
+    clearance_api::names::validate_name(&name).map_err(crate::registry::RegistryError::from)?;
     let environment = state
         .registry()
         .get(&name)

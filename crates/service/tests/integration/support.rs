@@ -662,10 +662,8 @@ pub fn repo_root() -> PathBuf {
 
 /// The paper's 7-DOF environment of `examples/paper_environment.json`.
 pub fn paper_spec() -> Value {
-    let text = std::fs::read_to_string(
-        repo_root().join("examples/paper_environment.json"),
-    )
-    .expect("examples/paper_environment.json");
+    let text = std::fs::read_to_string(repo_root().join("examples/paper_environment.json"))
+        .expect("examples/paper_environment.json");
     serde_json::from_str(&text).expect("paper_environment.json is JSON")
 }
 

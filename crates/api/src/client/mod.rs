@@ -1,0 +1,274 @@
+//! A blocking HTTP client of `clearance serve` (ureq, keep-alive), and a running service as a
+//! planning [`DistanceModel`](clearance_core::planning::DistanceModel).
+//!
+//! ```no_run
+//! use clearance_api::client::Client;
+//! use clearance_api::query::{QueryMode, QueryRequest};
+//!
+//! let client = Client::new("http://127.0.0.1:8080", None)?;
+//! let state = client.environment("paper")?;
+//! let answer = client.query(
+//!     "paper",
+//!     &QueryRequest::new(vec![vec![0.0; state.dof]]).mode(QueryMode::Hybrid),
+//! )?;
+//! println!("{:?} from {:?}", answer.distance, answer.source);
+//! # Ok::<(), clearance_api::client::ClientError>(())
+//! ```
+
+mod planning;
+
+pub use planning::HttpDistanceModel;
+
+use crate::error::ErrorBody;
+use crate::names::validate_name;
+use crate::query::{QueryAnswer, QueryRequest, SamplesRequest};
+use crate::state::{EnvironmentList, EnvironmentState};
+use serde::de::DeserializeOwned;
+use serde::Serialize;
+use std::time::Duration;
+
+/// What a request to the service can fail with.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// The caller's input is unusable (a URL that is not http(s), a bad environment name).
+    #[error("invalid argument: {0}")]
+    InvalidArgument(String),
+    /// The service could not be reached (refused, reset, timed out).
+    #[error("cannot reach the distance service at {url}: {source}")]
+    Unreachable {
+        /// The request's URL.
+        url: String,
+        /// What the transport said.
+        #[source]
+        source: Box<ureq::Error>,
+    },
+    /// The service answered with an error status and its JSON error body.
+    #[error("{url} answered HTTP {status}: {code}: {message}")]
+    Api {
+        /// The request's URL.
+        url: String,
+        /// The HTTP status.
+        status: u16,
+        /// The error code of the body (`"unknown"` when the body was not the JSON error).
+        code: String,
+        /// The error message of the body (or the body's text).
+        message: String,
+    },
+    /// The service answered success with something that is not the documented answer.
+    #[error("{url} gave an unreadable answer: {reason}")]
+    BadAnswer {
+        /// The request's URL.
+        url: String,
+        /// What was wrong with it.
+        reason: String,
+    },
+}
+
+impl ClientError {
+    /// The HTTP status, for errors the service answered.
+    pub fn status(&self) -> Option<u16> {
+        match self {
+            ClientError::Api { status, .. } => Some(*status),
+            ClientError::InvalidArgument(_)
+            | ClientError::Unreachable { .. }
+            | ClientError::BadAnswer { .. } => None,
+        }
+    }
+}
+
+/// A client of one service.
+#[derive(Debug, Clone)]
+pub struct Client {
+    base_url: String,
+    token: Option<String>,
+    agent: ureq::Agent,
+}
+
+impl Client {
+    /// A client of the service at `base_url` (`http://` or `https://`), sending `token` as a
+    /// bearer token when given; every request times out after 60 s.
+    pub fn new(base_url: impl Into<String>, token: Option<String>) -> Result<Self, ClientError> {
+        Self::with_timeout(base_url, token, Duration::from_secs(60))
+    }
+
+    /// [`Client::new`] with another timeout per request.
+    pub fn with_timeout(
+        base_url: impl Into<String>,
+        token: Option<String>,
+        timeout: Duration,
+    ) -> Result<Self, ClientError> {
+        let base_url = base_url.into().trim_end_matches('/').to_string();
+        if !(base_url.starts_with("http://") || base_url.starts_with("https://")) {
+            return Err(ClientError::InvalidArgument(format!(
+                "the server URL must start with http:// or https://, got {base_url:?}"
+            )));
+        }
+        let agent = ureq::Agent::config_builder()
+            .timeout_global(Some(timeout))
+            .http_status_as_error(false)
+            .build()
+            .new_agent();
+        Ok(Self {
+            base_url,
+            token: token.filter(|t| !t.is_empty()),
+            agent,
+        })
+    }
+
+    /// The service's base URL, without a trailing slash.
+    pub fn base_url(&self) -> &str {
+        &self.base_url
+    }
+
+    fn url(&self, name: Option<&str>, tail: &str) -> Result<String, ClientError> {
+        match name {
+            None => Ok(format!("{}/v1/environments{tail}", self.base_url)),
+            Some(name) => {
+                validate_name(name).map_err(|e| ClientError::InvalidArgument(e.to_string()))?;
+                Ok(format!("{}/v1/environments/{name}{tail}", self.base_url))
+            }
+        }
+    }
+
+    fn authorize<B>(&self, request: ureq::RequestBuilder<B>) -> ureq::RequestBuilder<B> {
+        match &self.token {
+            Some(t) => request.header("Authorization", format!("Bearer {t}")),
+            None => request,
+        }
+    }
+
+    /// Sends a request and reads the answer: a success status with a JSON body of type `T`, or
+    /// the error the service answered.
+    fn exchange<T: DeserializeOwned>(
+        &self,
+        url: &str,
+        result: Result<ureq::http::Response<ureq::Body>, ureq::Error>,
+    ) -> Result<Option<T>, ClientError> {
+        let mut response = result.map_err(|source| ClientError::Unreachable {
+            url: url.to_string(),
+            source: Box::new(source),
+        })?;
+        let status = response.status().as_u16();
+        let text = response
+            .body_mut()
+            .read_to_string()
+            .map_err(|e| ClientError::BadAnswer {
+                url: url.to_string(),
+                reason: e.to_string(),
+            })?;
+        if !(200..300).contains(&status) {
+            let (code, message) = match serde_json::from_str::<ErrorBody>(&text) {
+                Ok(body) => (body.error.code, body.error.message),
+                Err(_) => ("unknown".to_string(), text),
+            };
+            return Err(ClientError::Api {
+                url: url.to_string(),
+                status,
+                code,
+                message,
+            });
+        }
+        if status == 204 {
+            return Ok(None);
+        }
+        serde_json::from_str(&text)
+            .map(Some)
+            .map_err(|e| ClientError::BadAnswer {
+                url: url.to_string(),
+                reason: e.to_string(),
+            })
+    }
+
+    fn required<T>(url: &str, answer: Option<T>) -> Result<T, ClientError> {
+        answer.ok_or_else(|| ClientError::BadAnswer {
+            url: url.to_string(),
+            reason: "no body".into(),
+        })
+    }
+
+    fn get<T: DeserializeOwned>(&self, url: &str) -> Result<T, ClientError> {
+        let answer = self.exchange(url, self.authorize(self.agent.get(url)).call())?;
+        Self::required(url, answer)
+    }
+
+    fn send<T: DeserializeOwned>(
+        &self,
+        method: &str,
+        url: &str,
+        body: &impl Serialize,
+    ) -> Result<T, ClientError> {
+        let request = match method {
+            "PUT" => self.agent.put(url),
+            _ => self.agent.post(url),
+        };
+        let answer = self.exchange(url, self.authorize(request).send_json(body))?;
+        Self::required(url, answer)
+    }
+
+    /// `GET /v1/environments`: every environment's state, by name.
+    pub fn environments(&self) -> Result<Vec<EnvironmentState>, ClientError> {
+        let url = self.url(None, "")?;
+        Ok(self.get::<EnvironmentList>(&url)?.environments)
+    }
+
+    /// `GET /v1/environments/{name}`.
+    pub fn environment(&self, name: &str) -> Result<EnvironmentState, ClientError> {
+        let url = self.url(Some(name), "")?;
+        self.get(&url)
+    }
+
+    /// `PUT /v1/environments/{name}`: creates or replaces it from `spec` (a
+    /// [`EnvironmentSpec`](crate::spec::EnvironmentSpec) or its JSON) and trains its first model.
+    pub fn put_environment(
+        &self,
+        name: &str,
+        spec: &impl Serialize,
+    ) -> Result<EnvironmentState, ClientError> {
+        let url = self.url(Some(name), "")?;
+        self.send("PUT", &url, spec)
+    }
+
+    /// `DELETE /v1/environments/{name}`.
+    pub fn delete_environment(&self, name: &str) -> Result<(), ClientError> {
+        let url = self.url(Some(name), "")?;
+        let answer: Option<serde_json::Value> =
+            self.exchange(&url, self.authorize(self.agent.delete(&url)).call())?;
+        drop(answer);
+        Ok(())
+    }
+
+    /// `POST /v1/environments/{name}/query`, with the answer's lengths checked.
+    pub fn query(&self, name: &str, request: &QueryRequest) -> Result<QueryAnswer, ClientError> {
+        let url = self.url(Some(name), "/query")?;
+        let answer: QueryAnswer = self.send("POST", &url, request)?;
+        let n = request.configurations.len();
+        let columns = [
+            answer.distance.len(),
+            answer.std.len(),
+            answer.lower_bound.len(),
+            answer.source.len(),
+        ];
+        let gradients_ok = match (&answer.gradient, request.gradient) {
+            (Some(g), true) => g.len() == n,
+            (None, false) => true,
+            (Some(_), false) | (None, true) => false,
+        };
+        if columns.iter().any(|&c| c != n) || !gradients_ok {
+            return Err(ClientError::BadAnswer {
+                url,
+                reason: format!("the answer's columns do not hold {n} entries each"),
+            });
+        }
+        Ok(answer)
+    }
+
+    /// `POST /v1/environments/{name}/samples`: appends measured samples.
+    pub fn upload(
+        &self,
+        name: &str,
+        samples: &SamplesRequest,
+    ) -> Result<EnvironmentState, ClientError> {
+        let url = self.url(Some(name), "/samples")?;
+        self.send("POST", &url, samples)
+    }
+}
