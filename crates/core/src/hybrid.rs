@@ -190,6 +190,19 @@ pub fn oracle_answers(
     })
 }
 
+/// Noise-free answers for every configuration (`mode: "exact"`), where the oracle can give
+/// them; their std is 0 and their lower bound the distance itself.
+pub fn exact_answers(oracle: &dyn Oracle, configurations: &[Vec<f64>]) -> Result<Answers> {
+    let distance = oracle.exact(configurations)?;
+    let n = distance.len();
+    Ok(Answers {
+        lower_bound: distance.clone(),
+        distance,
+        std: vec![0.0; n],
+        source: vec![Source::Oracle; n],
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

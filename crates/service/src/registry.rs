@@ -25,6 +25,7 @@ use clearance_api::spec::SpecError;
 use clearance_api::state::EnvironmentState;
 use clearance_core::error::{CoreError, OracleError};
 use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::oracle::Oracle;
 use clearance_core::sampling::uniform_configurations;
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -326,7 +327,7 @@ impl Registry {
         let distances = if configurations.is_empty() {
             vec![]
         } else {
-            query::read_oracle(&runtime, &configurations, 1)?
+            query::MeteredOracle::new(&runtime).read(&configurations, 1)?
         };
         let model = train_initial(&runtime, configurations, distances, &self.options)?;
         let previous = self.get(&name);

@@ -9,30 +9,55 @@
 use super::{Environment, RegistryError, Result, Runtime};
 use clearance_api::query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
 use clearance_core::gp::GpModel;
-use clearance_core::hybrid::{self, Answers, HybridPolicy, Source};
-use clearance_core::CoreError;
+use clearance_core::hybrid::{self, HybridPolicy, Source};
+use clearance_core::oracle::Oracle;
+use clearance_core::{CoreError, OracleError};
 use rayon::prelude::*;
 
-/// Reads the environment's oracle (blocking), counting calls and failures.
-pub(crate) fn read_oracle(
-    runtime: &Runtime,
-    configurations: &[Vec<f64>],
-    repeats: usize,
-) -> Result<Vec<f64>> {
-    let kind = runtime.oracle_kind.as_str();
-    metrics::counter!("clearance_oracle_calls_total", "oracle" => kind).increment(1);
-    runtime.oracle.read(configurations, repeats).map_err(|e| {
-        let reason = match &e {
-            clearance_core::OracleError::Timeout(_) => "timeout",
-            clearance_core::OracleError::Unavailable(_) => "unavailable",
-            clearance_core::OracleError::BadResponse(_) => "bad_response",
-            clearance_core::OracleError::Unsupported(_) => "unsupported",
-        };
-        metrics::counter!("clearance_oracle_failures_total", "oracle" => kind, "reason" => reason)
-            .increment(1);
-        tracing::warn!(oracle = kind, error = %e, "oracle call failed");
-        e.into()
-    })
+/// The environment's sensor, counting calls and failures in the metrics and logging failures:
+/// the oracle every query mode and the training draw read through.
+pub(crate) struct MeteredOracle<'a> {
+    runtime: &'a Runtime,
+}
+
+impl<'a> MeteredOracle<'a> {
+    /// The metered sensor of `runtime`.
+    pub(crate) fn new(runtime: &'a Runtime) -> Self {
+        Self { runtime }
+    }
+}
+
+impl Oracle for MeteredOracle<'_> {
+    fn read(
+        &self,
+        configurations: &[Vec<f64>],
+        repeats: usize,
+    ) -> std::result::Result<Vec<f64>, OracleError> {
+        let kind = self.runtime.oracle_kind.as_str();
+        metrics::counter!("clearance_oracle_calls_total", "oracle" => kind).increment(1);
+        self.runtime
+            .oracle
+            .read(configurations, repeats)
+            .inspect_err(|e| {
+                let reason = match e {
+                    OracleError::Timeout(_) => "timeout",
+                    OracleError::Unavailable(_) => "unavailable",
+                    OracleError::BadResponse(_) => "bad_response",
+                    OracleError::Unsupported(_) => "unsupported",
+                };
+                metrics::counter!("clearance_oracle_failures_total", "oracle" => kind, "reason" => reason)
+                    .increment(1);
+                tracing::warn!(oracle = kind, error = %e, "oracle call failed");
+            })
+    }
+
+    fn noise_std(&self) -> Option<f64> {
+        self.runtime.oracle.noise_std()
+    }
+
+    fn exact(&self, configurations: &[Vec<f64>]) -> std::result::Result<Vec<f64>, OracleError> {
+        self.runtime.oracle.exact(configurations)
+    }
 }
 
 fn check_request(
@@ -85,93 +110,56 @@ fn query_error(e: CoreError) -> RegistryError {
     }
 }
 
-/// Gradients of oracle-answered distances: geometric for a simulated oracle, the model's mean
-/// gradient for a remote one.
-fn oracle_gradients(environment: &Environment, configurations: &[Vec<f64>]) -> Vec<Vec<f64>> {
-    match environment.runtime.oracle_kind {
-        super::OracleKind::Simulated => {
-            let scene = &environment.runtime.scene;
-            configurations
-                .par_iter()
-                .with_min_len(16)
-                .map(|q| scene.signed_distance_gradient(q).1)
-                .collect()
-        }
-        super::OracleKind::Http => environment.model.mean_gradients(configurations),
+/// Gradients of the answers: the model's mean gradient for model answers; for oracle answers
+/// the geometric gradient when the oracle is simulated, else the model's mean gradient (the
+/// best estimate available: a remote sensor gives none).
+fn gradients(environment: &Environment, qs: &[Vec<f64>], source: &[Source]) -> Vec<Vec<f64>> {
+    let geometric = environment.runtime.oracle_kind == super::OracleKind::Simulated;
+    let (by_geometry, by_model): (Vec<usize>, Vec<usize>) =
+        (0..qs.len()).partition(|&i| geometric && source[i] == Source::Oracle);
+    let mut out = vec![Vec::new(); qs.len()];
+    let model_qs: Vec<Vec<f64>> = by_model.iter().map(|&i| qs[i].clone()).collect();
+    for (i, g) in by_model
+        .into_iter()
+        .zip(environment.model.mean_gradients(&model_qs))
+    {
+        out[i] = g;
     }
+    let scene = &environment.runtime.scene;
+    let geometry: Vec<Vec<f64>> = by_geometry
+        .par_iter()
+        .with_min_len(16)
+        .map(|&i| scene.signed_distance_gradient(&qs[i]).1)
+        .collect();
+    for (i, g) in by_geometry.into_iter().zip(geometry) {
+        out[i] = g;
+    }
+    out
 }
 
-/// Answers `request` from `environment` (blocking; the maths runs on rayon).
+/// Answers `request` from `environment` (blocking; the maths runs on rayon). The model, the
+/// hybrid and the oracle answers all come from [`hybrid`]; gradients follow the source of each
+/// answer.
 pub fn answer(
     environment: &Environment,
     request: &QueryRequest,
     max_batch: usize,
 ) -> Result<QueryAnswer> {
     let model = &environment.model;
-    let runtime = &environment.runtime;
+    let oracle = MeteredOracle::new(&environment.runtime);
     let qs = &request.configurations;
     let (z, policy) = check_request(model, request, max_batch)?;
-    let (answers, gradient) = match request.mode {
-        QueryMode::Model => {
-            let answers = hybrid::model_answers(model.predict(qs), z);
-            let gradient = request.gradient.then(|| model.mean_gradients(qs));
-            (answers, gradient)
-        }
-        QueryMode::Hybrid => {
-            let prediction = model.predict(qs);
-            let fallbacks = hybrid::fallbacks(&prediction, z, policy.threshold);
-            let mut answers = hybrid::model_answers(prediction, z);
-            let fallback_qs: Vec<Vec<f64>> = fallbacks.iter().map(|&i| qs[i].clone()).collect();
-            if !fallback_qs.is_empty() {
-                let readings = read_oracle(runtime, &fallback_qs, policy.oracle_samples)?;
-                let s = hybrid::reading_std(runtime.oracle.as_ref(), policy.oracle_samples);
-                hybrid::merge_oracle(&mut answers, &fallbacks, &readings, s, z);
-            }
-            let gradient = request.gradient.then(|| {
-                let model_idx: Vec<usize> = (0..qs.len())
-                    .filter(|&i| answers.source[i] == Source::Model)
-                    .collect();
-                let model_qs: Vec<Vec<f64>> = model_idx.iter().map(|&i| qs[i].clone()).collect();
-                let mut gradient = vec![Vec::new(); qs.len()];
-                for (i, g) in model_idx.into_iter().zip(model.mean_gradients(&model_qs)) {
-                    gradient[i] = g;
-                }
-                for (&i, g) in fallbacks
-                    .iter()
-                    .zip(oracle_gradients(environment, &fallback_qs))
-                {
-                    gradient[i] = g;
-                }
-                gradient
-            });
-            (answers, gradient)
-        }
+    let answers = match request.mode {
+        QueryMode::Model => hybrid::model_answers(model.predict(qs), z),
+        QueryMode::Hybrid => hybrid::answer(model, &oracle, qs, &policy).map_err(query_error)?,
         QueryMode::Oracle => {
-            let readings = read_oracle(runtime, qs, policy.oracle_samples)?;
-            let s = hybrid::reading_std(runtime.oracle.as_ref(), policy.oracle_samples);
-            let n = readings.len();
-            let answers = Answers {
-                lower_bound: readings.iter().map(|r| r - z * s).collect(),
-                distance: readings,
-                std: vec![s; n],
-                source: vec![Source::Oracle; n],
-            };
-            let gradient = request.gradient.then(|| oracle_gradients(environment, qs));
-            (answers, gradient)
+            hybrid::oracle_answers(&oracle, qs, policy.oracle_samples, z).map_err(query_error)?
         }
-        QueryMode::Exact => {
-            let distance = runtime.oracle.exact(qs)?;
-            let n = distance.len();
-            let answers = Answers {
-                lower_bound: distance.clone(),
-                distance,
-                std: vec![0.0; n],
-                source: vec![Source::Oracle; n],
-            };
-            let gradient = request.gradient.then(|| oracle_gradients(environment, qs));
-            (answers, gradient)
-        }
+        QueryMode::Exact => hybrid::exact_answers(&oracle, qs).map_err(query_error)?,
     };
+    let gradient = request
+        .gradient
+        .then(|| gradients(environment, qs, &answers.source));
     let from_model = answers
         .source
         .iter()
