@@ -89,9 +89,15 @@ pub enum ServeError {
     /// The store could not be opened.
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
+    /// The stored environments could not be read back.
+    #[error("rebuilding the stored environments failed: {0}")]
+    Rebuild(#[source] crate::registry::RegistryError),
     /// Binding or serving failed.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),
+    /// A worker thread or task of the server panicked.
+    #[error("{0} panicked")]
+    Panicked(&'static str),
 }
 
 /// Shared state of the handlers.
@@ -141,10 +147,7 @@ impl AppState {
     /// Loads every stored environment (blocking), then marks the state ready.
     pub fn rebuild(&self) -> Result<(), ServeError> {
         let started = std::time::Instant::now();
-        let report = self
-            .registry()
-            .rebuild()
-            .map_err(|e| ServeError::Config(format!("rebuild failed: {e}")))?;
+        let report = self.registry().rebuild().map_err(ServeError::Rebuild)?;
         for (name, reason) in &report.failed {
             tracing::error!(environment = %name, %reason, "stored environment could not be rebuilt; not served");
         }
@@ -354,7 +357,7 @@ async fn serve(
     let open_args = args.clone();
     let state = tokio::task::spawn_blocking(move || AppState::open(&open_args))
         .await
-        .map_err(|e| ServeError::Config(format!("opening the store failed: {e}")))??;
+        .map_err(|_| ServeError::Panicked("opening the store"))??;
     serve_state(listener, state, shutdown, announce, address).await
 }
 
@@ -424,7 +427,7 @@ impl BackgroundServer {
         }
         match self.thread.take().map(|t| t.join()) {
             Some(Ok(result)) => result,
-            Some(Err(_)) => Err(ServeError::Config("server thread panicked".into())),
+            Some(Err(_)) => Err(ServeError::Panicked("the server thread")),
             None => Ok(()),
         }
     }
