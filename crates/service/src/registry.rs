@@ -153,26 +153,13 @@ impl Environment {
     }
 }
 
-/// Unix milliseconds as RFC 3339 in UTC with millisecond precision.
+/// Unix milliseconds as RFC 3339 in UTC with millisecond precision (times outside jiff's range,
+/// which no clock gives, print as the epoch).
 pub fn rfc3339(ms: i64) -> String {
-    let (secs, milli) = (ms.div_euclid(1000), ms.rem_euclid(1000));
-    let (days, rem) = (secs.div_euclid(86_400), secs.rem_euclid(86_400));
-    // civil date from days since 1970-01-01 (H. Hinnant's algorithm)
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{milli:03}Z",
-        rem / 3600,
-        rem / 60 % 60,
-        rem % 60
-    )
+    jiff::Timestamp::from_millisecond(ms)
+        .unwrap_or(jiff::Timestamp::UNIX_EPOCH)
+        .strftime("%Y-%m-%dT%H:%M:%S%.3fZ")
+        .to_string()
 }
 
 /// Tunables of the registry.
@@ -304,14 +291,14 @@ impl Registry {
 
     /// Creates (`true`) or replaces (`false`) `name` from its spec: draws and labels the
     /// training set, fits the first model, commits, then serves it.
-    /// `spec` is the JSON text as the client sent it; it is stored as is.
+    /// `spec` is the JSON the client sent; it is stored as given.
     pub async fn put(
         self: &Arc<Self>,
         name: String,
-        spec: String,
+        spec: serde_json::Value,
     ) -> Result<(Arc<Environment>, bool)> {
         validate_name(&name)?;
-        let runtime = Runtime::from_text(&spec)?;
+        let runtime = Runtime::from_value(spec)?;
         let guard = self.lock(&name).await;
         let this = self.clone();
         blocking(move || {

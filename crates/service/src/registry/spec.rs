@@ -93,6 +93,13 @@ impl Runtime {
         Self::build(&spec, Arc::new(value), Arc::from(text))
     }
 
+    /// Parses and validates the spec JSON a client sent, and builds its sensor.
+    pub fn from_value(value: serde_json::Value) -> Result<Runtime, RegistryError> {
+        let spec = EnvironmentSpec::parse(&value)?;
+        let text = value.to_string();
+        Self::build(&spec, Arc::new(value), Arc::from(text))
+    }
+
     /// The runtime of a parsed spec (validated here).
     pub fn build(
         spec: &EnvironmentSpec,

@@ -51,20 +51,14 @@ fn samples(n: usize, offset: f64) -> SamplesRequest {
 async fn put_replace_append_and_delete_bump_versions() {
     let dir = tempfile::tempdir().unwrap();
     let registry = open(dir.path());
-    let (env, created) = registry
-        .put("arm".into(), spec(40).to_string())
-        .await
-        .unwrap();
+    let (env, created) = registry.put("arm".into(), spec(40)).await.unwrap();
     assert!(created);
     assert_eq!((env.model_version, env.model.len()), (1, 40));
     let state = env.state();
     assert_eq!(state.dof, 2);
     assert_eq!(state.spec, spec(40));
     assert!(state.calibrated);
-    let (env, created) = registry
-        .put("arm".into(), spec(30).to_string())
-        .await
-        .unwrap();
+    let (env, created) = registry.put("arm".into(), spec(30)).await.unwrap();
     assert!(!created);
     assert_eq!((env.model_version, env.model.len()), (2, 30));
 
@@ -105,10 +99,7 @@ async fn put_replace_append_and_delete_bump_versions() {
         registry.delete("arm".into()).await,
         Err(RegistryError::NotFound(_))
     ));
-    let (env, created) = registry
-        .put("arm".into(), spec(0).to_string())
-        .await
-        .unwrap();
+    let (env, created) = registry.put("arm".into(), spec(0)).await.unwrap();
     assert!(created && env.model_version == 1 && env.model.is_empty());
 }
 
@@ -117,11 +108,8 @@ async fn a_restart_serves_the_same_versions_and_answers() {
     let dir = tempfile::tempdir().unwrap();
     let before = {
         let registry = open(dir.path());
-        registry
-            .put("a".into(), spec(40).to_string())
-            .await
-            .unwrap();
-        registry.put("b".into(), spec(2).to_string()).await.unwrap();
+        registry.put("a".into(), spec(40)).await.unwrap();
+        registry.put("b".into(), spec(2)).await.unwrap();
         registry.append("a".into(), samples(7, 0.5)).await.unwrap();
         let mut refit = samples(4, -1.0);
         refit.refit = true;
@@ -155,10 +143,7 @@ async fn a_restart_serves_the_same_versions_and_answers() {
 async fn bad_samples_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let registry = open(dir.path());
-    registry
-        .put("arm".into(), spec(20).to_string())
-        .await
-        .unwrap();
+    registry.put("arm".into(), spec(20)).await.unwrap();
     let mut bad = vec![
         samples(0, 0.0),
         samples(2, 0.0),
@@ -182,7 +167,7 @@ async fn bad_samples_change_nothing() {
         Err(RegistryError::NotFound(_))
     ));
     assert!(matches!(
-        registry.put("bad/name".into(), spec(1).to_string()).await,
+        registry.put("bad/name".into(), spec(1)).await,
         Err(RegistryError::InvalidName(_))
     ));
     let env = registry.get("arm").unwrap();
@@ -194,10 +179,7 @@ async fn bad_samples_change_nothing() {
 async fn hybrid_sends_uncertain_configurations_to_the_oracle() {
     let dir = tempfile::tempdir().unwrap();
     let registry = open(dir.path());
-    registry
-        .put("arm".into(), spec(40).to_string())
-        .await
-        .unwrap();
+    registry.put("arm".into(), spec(40)).await.unwrap();
     let env = registry.get("arm").unwrap();
     let model = query::answer(&env, &query(QueryMode::Model, 0.0), 100).unwrap();
     // a threshold between the lower bounds splits the batch exactly where the model says
@@ -268,14 +250,8 @@ fn names_and_timestamps() {
 async fn concurrent_writes_to_one_environment_are_serialised() {
     let dir = tempfile::tempdir().unwrap();
     let registry = open(dir.path());
-    registry
-        .put("a".into(), spec(10).to_string())
-        .await
-        .unwrap();
-    registry
-        .put("b".into(), spec(10).to_string())
-        .await
-        .unwrap();
+    registry.put("a".into(), spec(10)).await.unwrap();
+    registry.put("b".into(), spec(10)).await.unwrap();
     let mut tasks = vec![];
     for i in 0..12 {
         let registry = registry.clone();

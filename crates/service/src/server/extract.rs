@@ -1,16 +1,46 @@
 //! Request extractors whose rejections are [`ApiError`]s, so that every bad request gets a
 //! JSON error body (axum's own `Json` and `Path` answer in plain text).
+//!
+//! [`ApiJson`] is axum's [`Json`](axum::Json) (content type, body limit, syntax errors 400,
+//! shape errors 422) with two additions of the contract: the top level must be a JSON object
+//! (serde's derived structs would also take an array of the fields), and a refused content type
+//! drains the body first, so that a client still uploading gets the 415 and keeps its
+//! connection.
 
 use super::error::ApiError;
-use axum::body::Bytes;
+use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, FromRequestParts, Path, Request};
-use axum::http::{header, request::Parts, StatusCode};
-use serde::de::DeserializeOwned;
+use axum::http::{header, request::Parts};
+use serde::de::{DeserializeOwned, MapAccess, Visitor};
+use serde::{Deserialize, Deserializer};
+use std::marker::PhantomData;
 
-/// A JSON body: `Content-Type: application/json` (or `application/*+json`) required, syntax
-/// errors 400, shape errors (types, unknown or missing fields) 422, over the limit 413.
+/// A JSON object body: `Content-Type: application/json` (or `application/*+json`) required,
+/// syntax errors 400, shape errors (types, unknown or missing fields, not an object) 422, over
+/// the limit 413.
 #[derive(Debug, Clone)]
 pub struct ApiJson<T>(pub T);
+
+/// A `T` that only deserializes from a JSON object (a map), never from an array.
+struct Object<T>(T);
+
+impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct ObjectVisitor<T>(PhantomData<T>);
+        impl<'de, T: Deserialize<'de>> Visitor<'de> for ObjectVisitor<T> {
+            type Value = T;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a JSON object")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
+                T::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+            }
+        }
+        deserializer
+            .deserialize_map(ObjectVisitor(PhantomData))
+            .map(Object)
+    }
+}
 
 fn is_json(content_type: &str) -> bool {
     let essence = content_type
@@ -23,48 +53,17 @@ fn is_json(content_type: &str) -> bool {
         || (essence.starts_with("application/") && essence.ends_with("+json"))
 }
 
-/// Reads a JSON body: the content type, the size limit, and a JSON object at the top (every
-/// body of the API is an object; serde's derived structs would also take an array).
-async fn json_body<S: Send + Sync>(request: Request, state: &S) -> Result<Bytes, ApiError> {
-    let content_type = request
-        .headers()
-        .get(header::CONTENT_TYPE)
-        .map(|v| v.to_str().unwrap_or("?").to_string());
-    let refusal = match content_type {
-        Some(ct) if is_json(&ct) => None,
-        Some(ct) => Some(format!(", got {ct:?}")),
-        None => Some(", got no Content-Type".into()),
-    };
-    if let Some(got) = refusal {
-        discard_body(request).await;
-        return Err(ApiError::UnsupportedMediaType(got));
-    }
-    let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
-    let bytes = Bytes::from_request(request, state)
-        .await
-        .map_err(|rejection| {
-            if rejection.status() == StatusCode::PAYLOAD_TOO_LARGE {
-                ApiError::BodyTooLarge(limit)
-            } else {
-                ApiError::MalformedJson(rejection.body_text())
-            }
-        })?;
-    let first = bytes.iter().find(|b| !b.is_ascii_whitespace());
-    if first != Some(&b'{') {
-        // a syntax error is reported as such; valid JSON of another kind is the wrong type
-        serde_json::from_slice::<serde::de::IgnoredAny>(&bytes).map_err(json_error)?;
-        return Err(ApiError::InvalidBody(
-            "the body must be a JSON object".into(),
-        ));
-    }
-    Ok(bytes)
-}
-
-fn json_error(e: serde_json::Error) -> ApiError {
-    use serde_json::error::Category;
-    match e.classify() {
-        Category::Data => ApiError::InvalidBody(e.to_string()),
-        Category::Syntax | Category::Eof | Category::Io => ApiError::MalformedJson(e.to_string()),
+/// The error for a rejection of axum's JSON extractor; `limit` is the configured body limit.
+fn json_rejection(rejection: JsonRejection, limit: usize) -> ApiError {
+    match rejection {
+        JsonRejection::JsonDataError(e) => ApiError::InvalidBody(e.body_text()),
+        JsonRejection::JsonSyntaxError(e) => ApiError::MalformedJson(e.body_text()),
+        JsonRejection::MissingJsonContentType(e) => ApiError::UnsupportedMediaType(e.body_text()),
+        JsonRejection::BytesRejection(e) if e.status().as_u16() == 413 => {
+            ApiError::BodyTooLarge(limit)
+        }
+        // axum's rejection enum is non-exhaustive: anything else failed to read the body
+        other => ApiError::MalformedJson(other.body_text()),
     }
 }
 
@@ -76,27 +75,24 @@ where
     type Rejection = ApiError;
 
     async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
-        let bytes = json_body(request, state).await?;
-        serde_json::from_slice(&bytes)
-            .map(ApiJson)
-            .map_err(json_error)
-    }
-}
-
-/// A JSON object body kept as the client's text (checked for syntax), for what is stored as
-/// given.
-#[derive(Debug, Clone)]
-pub struct JsonText(pub String);
-
-impl<S: Send + Sync> FromRequest<S> for JsonText {
-    type Rejection = ApiError;
-
-    async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
-        let bytes = json_body(request, state).await?;
-        serde_json::from_slice::<serde::de::IgnoredAny>(&bytes).map_err(json_error)?;
-        String::from_utf8(bytes.to_vec())
-            .map(JsonText)
-            .map_err(|e| ApiError::MalformedJson(format!("the body is not UTF-8: {e}")))
+        let content_type = request
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .map(|v| v.to_str().unwrap_or("?").to_string());
+        let refusal = match content_type {
+            Some(ct) if is_json(&ct) => None,
+            Some(ct) => Some(format!(", got {ct:?}")),
+            None => Some(", got no Content-Type".into()),
+        };
+        if let Some(got) = refusal {
+            discard_body(request).await;
+            return Err(ApiError::UnsupportedMediaType(got));
+        }
+        let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
+        match axum::Json::<Object<T>>::from_request(request, state).await {
+            Ok(axum::Json(Object(value))) => Ok(ApiJson(value)),
+            Err(rejection) => Err(json_rejection(rejection, limit)),
+        }
     }
 }
 
@@ -131,7 +127,7 @@ impl<S: Send + Sync> FromRequestParts<S> for EnvName {
 
 #[cfg(test)]
 mod tests {
-    use super::is_json;
+    use super::*;
 
     #[test]
     fn json_content_types() {
@@ -140,5 +136,21 @@ mod tests {
         assert!(is_json("application/merge-patch+json"));
         assert!(!is_json("text/plain"));
         assert!(!is_json("application/jsonx"));
+    }
+
+    #[test]
+    fn objects_only() {
+        #[derive(Deserialize, Debug, PartialEq)]
+        struct Pair {
+            a: u8,
+            b: u8,
+        }
+        let ok: Object<Pair> = serde_json::from_str(r#"{"a": 1, "b": 2}"#).unwrap();
+        assert_eq!(ok.0, Pair { a: 1, b: 2 });
+        let e = serde_json::from_str::<Object<Pair>>("[1, 2]")
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("a JSON object"), "{e}");
+        assert!(e.is_data());
     }
 }

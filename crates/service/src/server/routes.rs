@@ -2,7 +2,7 @@
 //! encode.
 
 use super::error::ApiError;
-use super::extract::{ApiJson, EnvName, JsonText};
+use super::extract::{ApiJson, EnvName};
 use super::AppState;
 use axum::extract::State;
 use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
@@ -63,7 +63,7 @@ pub async fn get_environment(
 pub async fn put_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
-    JsonText(spec): JsonText,
+    ApiJson(spec): ApiJson<serde_json::Value>,
 ) -> Result<Response, ApiError> {
     let (environment, created) = state.registry().put(name, spec).await?;
     let status = if created {
