@@ -102,30 +102,10 @@ pub fn machine_line() -> String {
         })
         .unwrap_or_else(|| "unknown CPU".into());
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let secs = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_secs());
     format!(
         "Machine: {model}, {cores} cores; measured {} UTC.",
-        utc_date(secs)
+        jiff::Timestamp::now().strftime("%Y-%m-%d %H:%M")
     )
-}
-
-/// `YYYY-MM-DD HH:MM` for seconds since the Unix epoch.
-fn utc_date(secs: u64) -> String {
-    let days = (secs / 86_400) as i64;
-    let (h, m) = ((secs % 86_400) / 3600, (secs % 3600) / 60);
-    // civil-from-days (Howard Hinnant)
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z - era * 146_097;
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!("{year:04}-{month:02}-{d:02} {h:02}:{m:02}")
 }
 
 /// Writes `contents` to `dir/name`, creating `dir`.
@@ -140,9 +120,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn dates_and_numbers_format() {
-        assert_eq!(utc_date(0), "1970-01-01 00:00");
-        assert_eq!(utc_date(1_797_033_600 + 3_660), "2026-12-12 01:01");
+    fn numbers_format() {
         assert_eq!(sig(1234.5, 3), "1234");
         assert_eq!(sig(0.012345, 3), "0.0123");
         assert_eq!(sig(2.5, 3), "2.50");

@@ -15,7 +15,9 @@ use std::collections::BTreeSet;
 pub fn openapi() -> Value {
     let path = crate::support::repo_root().join("proto/openapi.yaml");
     let text = std::fs::read_to_string(&path).expect("proto/openapi.yaml");
-    serde_yaml::from_str(&text).expect("proto/openapi.yaml parses as YAML")
+    let mut docs = yaml_documents(&text, "proto/openapi.yaml");
+    assert_eq!(docs.len(), 1, "proto/openapi.yaml holds one document");
+    docs.remove(0)
 }
 
 /// The (METHOD, path) pairs the document describes.

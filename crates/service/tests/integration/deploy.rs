@@ -79,13 +79,12 @@ fn k8s_documents() -> Vec<Value> {
     assert!(!entries.is_empty(), "no manifests in deploy/k8s");
     for path in entries {
         let text = std::fs::read_to_string(&path).expect("manifest");
-        for doc in serde_yaml::Deserializer::from_str(&text) {
-            let value = <Value as serde::Deserialize>::deserialize(doc)
-                .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-            if !value.is_null() {
-                docs.push(value);
-            }
-        }
+        let what = path.display().to_string();
+        docs.extend(
+            crate::support::yaml_documents(&text, &what)
+                .into_iter()
+                .filter(|d| !d.is_null()),
+        );
     }
     docs
 }

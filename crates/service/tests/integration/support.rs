@@ -655,6 +655,40 @@ pub fn quick_spec(dof: usize, samples: usize) -> Value {
     small_spec(dof, samples, fixed_hyper())
 }
 
+/// Every document of a YAML text as JSON (mapping keys as strings; YAML's own parser,
+/// yaml-rust2). Panics with `what` on a syntax error.
+pub fn yaml_documents(text: &str, what: &str) -> Vec<Value> {
+    fn json(y: &yaml_rust2::Yaml) -> Value {
+        use yaml_rust2::Yaml;
+        match y {
+            Yaml::Real(r) => y
+                .as_f64()
+                .map_or_else(|| Value::String(r.clone()), |x| json!(x)),
+            Yaml::Integer(i) => json!(i),
+            Yaml::String(s) => json!(s),
+            Yaml::Boolean(b) => json!(b),
+            Yaml::Array(a) => Value::Array(a.iter().map(json).collect()),
+            Yaml::Hash(h) => Value::Object(
+                h.iter()
+                    .map(|(k, v)| {
+                        let key = match json(k) {
+                            Value::String(s) => s,
+                            other => other.to_string(),
+                        };
+                        (key, json(v))
+                    })
+                    .collect(),
+            ),
+            Yaml::Null | Yaml::Alias(_) | Yaml::BadValue => Value::Null,
+        }
+    }
+    yaml_rust2::YamlLoader::load_from_str(text)
+        .unwrap_or_else(|e| panic!("{what} does not parse as YAML: {e}"))
+        .iter()
+        .map(json)
+        .collect()
+}
+
 /// The repository's root (the workspace), where `examples/`, `proto/` and `deploy/` live.
 pub fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
