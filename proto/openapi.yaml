@@ -471,7 +471,7 @@ components:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
-          example: {"error": {"code": "environment_not_found", "message": "environment \"arm7\" does not exist"}}
+          example: {"error": {"code": "environment_not_found", "message": "environment \"arm7\" not found"}}
     MethodNotAllowed:
       description: The path exists, the method does not; `Allow` lists the methods.
       headers:

@@ -38,7 +38,7 @@ use thiserror::Error;
 #[derive(Debug, Error)]
 pub enum RegistryError {
     /// No environment of that name.
-    #[error("environment {0:?} does not exist")]
+    #[error("environment {0:?} not found")]
     NotFound(String),
     /// The name breaks the naming rule.
     #[error(transparent)]

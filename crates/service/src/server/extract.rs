@@ -11,7 +11,7 @@ use super::error::ApiError;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, FromRequestParts, Path, Request};
 use axum::http::{header, request::Parts};
-use serde::de::{DeserializeOwned, MapAccess, Visitor};
+use serde::de::{DeserializeOwned, IgnoredAny, MapAccess, SeqAccess, Unexpected, Visitor};
 use serde::{Deserialize, Deserializer};
 use std::marker::PhantomData;
 
@@ -35,9 +35,15 @@ impl<'de, T: Deserialize<'de>> Deserialize<'de> for Object<T> {
             fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<T, A::Error> {
                 T::deserialize(serde::de::value::MapAccessDeserializer::new(map))
             }
+            // read the array to its end first, so that a syntax error inside it is reported
+            // as malformed JSON rather than as the wrong type
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<T, A::Error> {
+                while seq.next_element::<IgnoredAny>()?.is_some() {}
+                Err(serde::de::Error::invalid_type(Unexpected::Seq, &self))
+            }
         }
         deserializer
-            .deserialize_map(ObjectVisitor(PhantomData))
+            .deserialize_any(ObjectVisitor(PhantomData))
             .map(Object)
     }
 }
