@@ -9,7 +9,9 @@
 //! - [`oracle`]: the [`Oracle`](oracle::Oracle) trait for distance sensors and the simulated
 //!   sensor; [`sampling`]: configurations drawn uniformly within the joint limits;
 //! - [`linalg`], [`kernel`], [`gp`], [`calibration`]: the exact Gaussian process with the FK
-//!   kernel and its calibrated lower bound; [`regression`]: the kernel-regression baseline;
+//!   kernel and its calibrated lower bound; [`model`]: every kind of trained model behind one
+//!   interface (mean, spread, calibrated lower bound, gradients, appends);
+//!   [`regression`]: the kernel-regression baseline;
 //! - [`hybrid`]: the model-or-oracle decision per configuration;
 //! - [`planning`]: RRT and a sequential convex optimiser over any
 //!   [`DistanceModel`](planning::DistanceModel);
@@ -49,6 +51,7 @@ pub mod gp;
 pub mod hybrid;
 pub mod kernel;
 pub mod linalg;
+pub mod model;
 pub mod oracle;
 pub mod planning;
 pub mod regression;

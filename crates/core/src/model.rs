@@ -1,0 +1,224 @@
+//! The trained distance model of an environment, whatever its kind, behind one interface: the
+//! calibrated answers the hybrid, the planners and the service use.
+//!
+//! Every kind answers a batch with a mean, a spread (`std`) and a **lower bound** at a given
+//! one-sided confidence; the lower bound is the number that is calibrated, and the hybrid
+//! decides on it alone. For the GP the bound is `mean - z std` with `z = Phi^-1(confidence)`;
+//! other kinds compute theirs their own way (a conformal quantile, say), so callers never
+//! rebuild it from `std`.
+
+use crate::error::Result;
+use crate::gp::GpModel;
+use crate::hybrid::z_for_confidence;
+use crate::robot::Arm;
+use rayon::prelude::*;
+use std::sync::Arc;
+
+/// Which family a model belongs to (`model.kind` in the API).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize, serde::Deserialize))]
+#[cfg_attr(feature = "serde", serde(rename_all = "snake_case"))]
+pub enum ModelKind {
+    /// An exact Gaussian process over configurations (the paper's model).
+    #[default]
+    Gp,
+}
+
+impl ModelKind {
+    /// The name used in the API and in metrics.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ModelKind::Gp => "gp",
+        }
+    }
+}
+
+/// Batched answers of a model at one confidence, one entry per configuration.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Estimates {
+    /// The distance estimate.
+    pub mean: Vec<f64>,
+    /// Its spread (for the GP: the calibrated predictive standard deviation).
+    pub std: Vec<f64>,
+    /// The calibrated lower bound at the asked confidence.
+    pub lower_bound: Vec<f64>,
+}
+
+/// A trained model of the distance to collision. Immutable; [`Model::append`] returns the next
+/// version.
+#[derive(Debug, Clone)]
+pub enum Model {
+    /// A GP over configurations.
+    Gp(GpModel),
+}
+
+impl From<GpModel> for Model {
+    fn from(gp: GpModel) -> Self {
+        Model::Gp(gp)
+    }
+}
+
+impl Model {
+    /// The model's family.
+    pub fn kind(&self) -> ModelKind {
+        match self {
+            Model::Gp(_) => ModelKind::Gp,
+        }
+    }
+
+    /// The arm it models.
+    pub fn arm(&self) -> &Arc<Arm> {
+        match self {
+            Model::Gp(gp) => gp.arm(),
+        }
+    }
+
+    /// Training-set size.
+    pub fn len(&self) -> usize {
+        match self {
+            Model::Gp(gp) => gp.len(),
+        }
+    }
+
+    /// Whether the training set is empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The training configurations, oldest first.
+    pub fn configurations(&self) -> &[Vec<f64>] {
+        match self {
+            Model::Gp(gp) => gp.configurations(),
+        }
+    }
+
+    /// The training labels, in the order of [`Model::configurations`].
+    pub fn distances(&self) -> &[f64] {
+        match self {
+            Model::Gp(gp) => gp.distances(),
+        }
+    }
+
+    /// Checks that every configuration has one finite angle per joint.
+    pub fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
+        match self {
+            Model::Gp(gp) => gp.check_configurations(configurations),
+        }
+    }
+
+    /// The distance estimates alone (cheaper than [`Model::predict`] for the GP).
+    pub fn predict_mean(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
+        match self {
+            Model::Gp(gp) => gp.predict_mean(configurations),
+        }
+    }
+
+    /// Mean, spread and the calibrated lower bound at `confidence` (in `(0, 1)`).
+    pub fn predict(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates> {
+        match self {
+            Model::Gp(gp) => {
+                let z = z_for_confidence(confidence)?;
+                let p = gp.predict(configurations);
+                let lower_bound = p.mean.iter().zip(&p.std).map(|(m, s)| m - z * s).collect();
+                Ok(Estimates {
+                    mean: p.mean,
+                    std: p.std,
+                    lower_bound,
+                })
+            }
+        }
+    }
+
+    /// The gradient of the mean with respect to the joint angles, per configuration.
+    pub fn mean_gradients(&self, configurations: &[Vec<f64>]) -> Vec<Vec<f64>> {
+        match self {
+            Model::Gp(gp) => gp.mean_gradients(configurations),
+        }
+    }
+
+    /// The lower bound at `confidence` and its gradient with respect to the joint angles, per
+    /// configuration.
+    pub fn lower_bounds_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+        confidence: f64,
+    ) -> Result<Vec<(f64, Vec<f64>)>> {
+        match self {
+            Model::Gp(gp) => {
+                let z = z_for_confidence(confidence)?;
+                Ok(configurations
+                    .par_iter()
+                    .map(|q| {
+                        let p = gp.predict_point(q);
+                        (p.lower_bound(z), p.lower_bound_gradient(z))
+                    })
+                    .collect())
+            }
+        }
+    }
+
+    /// The next version with `configurations` and `distances` appended, keeping the newest
+    /// `max_samples` when given (hyperparameters and calibration as now).
+    pub fn append(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        max_samples: Option<usize>,
+    ) -> Result<Model> {
+        match self {
+            Model::Gp(gp) => Ok(Model::Gp(gp.append(
+                configurations,
+                distances,
+                max_samples,
+            )?)),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Obstacle, Scene};
+    use crate::gp::Hyperparameters;
+    use crate::kernel::KernelKind;
+    use crate::sampling::uniform_configurations;
+
+    #[test]
+    fn the_gp_bound_is_mean_minus_z_std_and_its_gradient_matches_differences() {
+        let arm = Arc::new(Arm::uniform(2, 1.0, 0.2).unwrap());
+        let square = Obstacle::rectangle(0, [2.5, 0.0], [0.3, 0.3]).unwrap();
+        let scene = Scene::new((*arm).clone(), vec![square]);
+        let qs = uniform_configurations(&arm, 60, 3);
+        let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
+        let h = Hyperparameters {
+            gamma: 1.0,
+            amplitude: 1.0,
+            noise_std: 0.05,
+            mean: 1.0,
+        };
+        let model = Model::from(GpModel::fit(arm, KernelKind::Fk, h, qs, ys).unwrap());
+        let q = vec![vec![0.3, -0.4]];
+        let e = model.predict(&q, 0.95).unwrap();
+        assert!((e.lower_bound[0] - (e.mean[0] - 1.6448536269514722 * e.std[0])).abs() < 1e-12);
+        let (lb, g) = model
+            .lower_bounds_with_gradients(&q, 0.95)
+            .unwrap()
+            .remove(0);
+        assert!((lb - e.lower_bound[0]).abs() < 1e-9);
+        for j in 0..2 {
+            let (mut a, mut b) = (q[0].clone(), q[0].clone());
+            a[j] += 1e-6;
+            b[j] -= 1e-6;
+            let fa = model.predict(&[a], 0.95).unwrap().lower_bound[0];
+            let fb = model.predict(&[b], 0.95).unwrap().lower_bound[0];
+            let fd = (fa - fb) / 2e-6;
+            assert!(
+                (fd - g[j]).abs() < 1e-5 * (1.0 + fd.abs()),
+                "{j}: {fd} vs {}",
+                g[j]
+            );
+        }
+        assert!(model.predict(&q, 1.0).is_err());
+        assert_eq!(model.kind().as_str(), "gp");
+    }
+}
