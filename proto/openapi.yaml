@@ -200,6 +200,7 @@ paths:
                 dof: 1
                 model_version: 1
                 samples: 500
+                kind: gp
                 kernel: fk
                 hyperparameters: {"gamma": 1.3, "amplitude": 0.9, "noise_std": 0.05, "mean": 2.1}
                 oracle: simulated
@@ -711,10 +712,18 @@ components:
       enum: [fk, fk_stacked, gaussian]
       description: "`fk`: the paper's kernel, a sum over control points; `fk_stacked`: one kernel over the stacked control points; `gaussian`: on joint angles."
 
+    ModelKind:
+      type: string
+      enum: [gp]
+      description: "`gp`: an exact Gaussian process over configurations (the paper's model; the default)."
+
     Model:
       type: object
       additionalProperties: false
       properties:
+        kind:
+          $ref: "#/components/schemas/ModelKind"
+          default: gp
         kernel:
           $ref: "#/components/schemas/Kernel"
           default: fk
@@ -764,7 +773,7 @@ components:
     EnvironmentState:
       type: object
       additionalProperties: false
-      required: [name, dof, model_version, samples, kernel, hyperparameters, oracle, max_samples, calibrated, created_at, updated_at, spec]
+      required: [name, dof, model_version, samples, kind, kernel, hyperparameters, oracle, max_samples, calibrated, created_at, updated_at, spec]
       properties:
         name:
           type: string
@@ -781,6 +790,8 @@ components:
           description: The training-set size.
           type: integer
           minimum: 0
+        kind:
+          $ref: "#/components/schemas/ModelKind"
         kernel:
           $ref: "#/components/schemas/Kernel"
         hyperparameters:

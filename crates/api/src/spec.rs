@@ -10,6 +10,7 @@
 use clearance_core::geometry::Obstacle;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
+use clearance_core::model::ModelKind;
 use clearance_core::robot::{Arm, Link};
 use clearance_core::CoreError;
 use serde::{Deserialize, Serialize};
@@ -157,10 +158,13 @@ pub enum OracleSpec {
     },
 }
 
-/// `model`: kernel, hyperparameters and training-set cap.
+/// `model`: the kind of model, its settings and the training-set cap.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
+    /// The model family (default `gp`).
+    #[serde(default)]
+    pub kind: ModelKind,
     /// Kernel (default `fk`).
     #[serde(default)]
     pub kernel: KernelKind,
@@ -175,6 +179,7 @@ pub struct ModelSpec {
 impl Default for ModelSpec {
     fn default() -> Self {
         Self {
+            kind: ModelKind::default(),
             kernel: KernelKind::default(),
             hyperparameters: None,
             max_samples: DEFAULT_MAX_SAMPLES,

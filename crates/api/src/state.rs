@@ -2,6 +2,7 @@
 
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
+use clearance_core::model::ModelKind;
 use serde::{Deserialize, Serialize};
 
 /// The state of an environment.
@@ -15,6 +16,8 @@ pub struct EnvironmentState {
     pub model_version: u64,
     /// Training-set size.
     pub samples: usize,
+    /// The model family (`gp`).
+    pub kind: ModelKind,
     /// Kernel name.
     pub kernel: KernelKind,
     /// The four hyperparameters in use.

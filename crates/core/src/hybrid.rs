@@ -1,15 +1,17 @@
 //! The hybrid: answer from the model where its lower confidence bound is at least a threshold,
 //! from averaged oracle readings elsewhere.
 //!
-//! With `z = Phi^-1(P)`, a configuration is answered by the model when
-//! `mean - z * std >= threshold`; otherwise the mean of `oracle_samples` readings is used and
-//! its standard deviation is `noise_std / sqrt(oracle_samples)` when the sensor's noise is
-//! known. All fallbacks of one batch go to the oracle in one call.
+//! A configuration is answered by the model when the model's calibrated lower bound at the
+//! confidence `P` is at least the threshold (for the GP, `mean - z * std` with
+//! `z = Phi^-1(P)`); otherwise the mean of `oracle_samples` readings is used, its standard
+//! deviation is `noise_std / sqrt(oracle_samples)` when the sensor's noise is known and its
+//! lower bound `mean - z * std`. All fallbacks of one batch go to the oracle in one call.
+//! This module is the one place of that rule.
 
 use crate::error::{CoreError, Result};
-use crate::gp::{GpModel, Prediction};
+pub use crate::model::z_for_confidence;
+use crate::model::{Estimates, Estimator};
 use crate::oracle::Oracle;
-use statrs::distribution::{ContinuousCDF, Normal};
 
 /// Which source gave an answer.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -30,17 +32,6 @@ impl Source {
             Source::Oracle => "oracle",
         }
     }
-}
-
-/// `Phi^-1(confidence)` for a one-sided bound; `confidence` must lie in `(0, 1)`.
-pub fn z_for_confidence(confidence: f64) -> Result<f64> {
-    if !(confidence > 0.0 && confidence < 1.0) {
-        return Err(CoreError::InvalidArgument(format!(
-            "confidence must lie strictly between 0 and 1, got {confidence}"
-        )));
-    }
-    let normal = Normal::new(0.0, 1.0).expect("standard normal");
-    Ok(normal.inverse_cdf(confidence))
 }
 
 /// The rule that decides between the model and the oracle.
@@ -89,42 +80,32 @@ pub struct Answers {
     /// Its standard deviation (model: calibrated predictive; oracle: `noise / sqrt(N_d)`, 0 when
     /// the noise is unknown).
     pub std: Vec<f64>,
-    /// `distance - z * std`.
+    /// The calibrated lower bound (model answers: the model's own; oracle answers:
+    /// `distance - z * std`).
     pub lower_bound: Vec<f64>,
     /// Who answered.
     pub source: Vec<Source>,
 }
 
-/// Indices of the configurations whose model lower bound falls below the threshold.
-pub fn fallbacks(prediction: &Prediction, z: f64, threshold: f64) -> Vec<usize> {
-    prediction
-        .mean
+/// Indices of the configurations whose model lower bound falls below the threshold (a NaN
+/// bound is not trusted either).
+pub fn fallbacks(estimates: &Estimates, threshold: f64) -> Vec<usize> {
+    estimates
+        .lower_bound
         .iter()
-        .zip(&prediction.std)
         .enumerate()
-        // a NaN bound is not trusted either
-        .filter(|(_, (m, s))| {
-            (*m - z * *s)
-                .partial_cmp(&threshold)
-                .is_none_or(|o| o.is_lt())
-        })
+        .filter(|(_, lb)| lb.partial_cmp(&&threshold).is_none_or(|o| o.is_lt()))
         .map(|(i, _)| i)
         .collect()
 }
 
 /// Model answers for every configuration.
-pub fn model_answers(prediction: Prediction, z: f64) -> Answers {
-    let lower_bound = prediction
-        .mean
-        .iter()
-        .zip(&prediction.std)
-        .map(|(m, s)| m - z * s)
-        .collect();
+pub fn model_answers(estimates: Estimates) -> Answers {
     Answers {
-        source: vec![Source::Model; prediction.mean.len()],
-        distance: prediction.mean,
-        std: prediction.std,
-        lower_bound,
+        source: vec![Source::Model; estimates.mean.len()],
+        distance: estimates.mean,
+        std: estimates.std,
+        lower_bound: estimates.lower_bound,
     }
 }
 
@@ -152,17 +133,17 @@ pub fn reading_std(oracle: &dyn Oracle, n: usize) -> f64 {
 }
 
 /// The hybrid answer for a batch: one model prediction, one oracle call for all fallbacks.
-pub fn answer(
-    model: &GpModel,
+pub fn answer<E: Estimator + ?Sized>(
+    model: &E,
     oracle: &dyn Oracle,
     configurations: &[Vec<f64>],
     policy: &HybridPolicy,
 ) -> Result<Answers> {
     let z = policy.validate()?;
     model.check_configurations(configurations)?;
-    let prediction = model.predict(configurations);
-    let indices = fallbacks(&prediction, z, policy.threshold);
-    let mut answers = model_answers(prediction, z);
+    let estimates = model.estimate(configurations, policy.confidence)?;
+    let indices = fallbacks(&estimates, policy.threshold);
+    let mut answers = model_answers(estimates);
     if !indices.is_empty() {
         let qs: Vec<Vec<f64>> = indices.iter().map(|&i| configurations[i].clone()).collect();
         let readings = oracle.read(&qs, policy.oracle_samples)?;
@@ -207,7 +188,7 @@ pub fn exact_answers(oracle: &dyn Oracle, configurations: &[Vec<f64>]) -> Result
 mod tests {
     use super::*;
     use crate::geometry::{Obstacle, Scene};
-    use crate::gp::Hyperparameters;
+    use crate::gp::{GpModel, Hyperparameters};
     use crate::kernel::KernelKind;
     use crate::oracle::SimulatedOracle;
     use crate::robot::Arm;

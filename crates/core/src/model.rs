@@ -7,12 +7,24 @@
 //! other kinds compute theirs their own way (a conformal quantile, say), so callers never
 //! rebuild it from `std`.
 
+use crate::error::CoreError;
 use crate::error::Result;
 use crate::gp::GpModel;
-use crate::hybrid::z_for_confidence;
 use crate::robot::Arm;
 use rayon::prelude::*;
+use statrs::distribution::{ContinuousCDF, Normal};
 use std::sync::Arc;
+
+/// `Phi^-1(confidence)` for a one-sided bound; `confidence` must lie in `(0, 1)`.
+pub fn z_for_confidence(confidence: f64) -> Result<f64> {
+    if !(confidence > 0.0 && confidence < 1.0) {
+        return Err(CoreError::InvalidArgument(format!(
+            "confidence must lie strictly between 0 and 1, got {confidence}"
+        )));
+    }
+    let normal = Normal::new(0.0, 1.0).expect("standard normal");
+    Ok(normal.inverse_cdf(confidence))
+}
 
 /// Which family a model belongs to (`model.kind` in the API).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -42,6 +54,52 @@ pub struct Estimates {
     pub std: Vec<f64>,
     /// The calibrated lower bound at the asked confidence.
     pub lower_bound: Vec<f64>,
+}
+
+/// What the hybrid needs of a trained model: its calibrated answers for a batch.
+pub trait Estimator: Send + Sync {
+    /// Checks that every configuration has one finite angle per joint.
+    fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()>;
+
+    /// Mean, spread and the calibrated lower bound at `confidence` (in `(0, 1)`).
+    fn estimate(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates>;
+}
+
+impl Estimator for GpModel {
+    fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
+        GpModel::check_configurations(self, configurations)
+    }
+
+    fn estimate(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates> {
+        let z = z_for_confidence(confidence)?;
+        let p = self.predict(configurations);
+        let lower_bound = p.mean.iter().zip(&p.std).map(|(m, s)| m - z * s).collect();
+        Ok(Estimates {
+            mean: p.mean,
+            std: p.std,
+            lower_bound,
+        })
+    }
+}
+
+impl Estimator for Model {
+    fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
+        Model::check_configurations(self, configurations)
+    }
+
+    fn estimate(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates> {
+        self.predict(configurations, confidence)
+    }
+}
+
+impl<E: Estimator + ?Sized> Estimator for Arc<E> {
+    fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
+        (**self).check_configurations(configurations)
+    }
+
+    fn estimate(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates> {
+        (**self).estimate(configurations, confidence)
+    }
 }
 
 /// A trained model of the distance to collision. Immutable; [`Model::append`] returns the next
@@ -116,16 +174,7 @@ impl Model {
     /// Mean, spread and the calibrated lower bound at `confidence` (in `(0, 1)`).
     pub fn predict(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates> {
         match self {
-            Model::Gp(gp) => {
-                let z = z_for_confidence(confidence)?;
-                let p = gp.predict(configurations);
-                let lower_bound = p.mean.iter().zip(&p.std).map(|(m, s)| m - z * s).collect();
-                Ok(Estimates {
-                    mean: p.mean,
-                    std: p.std,
-                    lower_bound,
-                })
-            }
+            Model::Gp(gp) => gp.estimate(configurations, confidence),
         }
     }
 

@@ -14,6 +14,7 @@
 
 pub mod query;
 pub mod spec;
+mod training;
 
 pub use spec::{OracleKind, Runtime};
 
@@ -23,14 +24,14 @@ use clearance_api::names::{validate_name, InvalidName};
 use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
 use clearance_api::spec::SpecError;
 use clearance_api::state::EnvironmentState;
-use clearance_core::error::{CoreError, OracleError};
-use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::error::OracleError;
+use clearance_core::gp::FitOptions;
+use clearance_core::model::Model;
 use clearance_core::oracle::Oracle;
 use clearance_core::sampling::uniform_configurations;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
-use std::time::Instant;
 use thiserror::Error;
 
 /// Everything an operation on the registry can fail with. Variants up to `BatchTooLarge` are
@@ -93,23 +94,6 @@ impl From<OracleError> for RegistryError {
     }
 }
 
-/// Maps a core error raised while training on data that came from the client or its sensor.
-fn training_error(e: CoreError) -> RegistryError {
-    match e {
-        CoreError::NotPositiveDefinite { .. } => RegistryError::Numerical(e.to_string()),
-        CoreError::Oracle(o) => o.into(),
-        CoreError::InvalidTrainingData(m) | CoreError::InvalidConfiguration(m) => {
-            RegistryError::InvalidSamples(m)
-        }
-        CoreError::InvalidHyperparameters(_) => SpecError::Value(e.to_string()).into(),
-        CoreError::InvalidRobot(m) => SpecError::Robot(m).into(),
-        CoreError::InvalidObstacle { index, reason } => {
-            SpecError::Obstacle { index, reason }.into()
-        }
-        CoreError::InvalidArgument(m) => RegistryError::InvalidArgument(m),
-    }
-}
-
 /// One model version of a named environment. Immutable.
 #[derive(Debug)]
 pub struct Environment {
@@ -118,7 +102,7 @@ pub struct Environment {
     /// Validated spec: arm, scene, oracle.
     pub runtime: Arc<Runtime>,
     /// The model of this version.
-    pub model: Arc<GpModel>,
+    pub model: Arc<Model>,
     /// Starts at 1, +1 with every change of the model.
     pub model_version: u64,
     /// Creation time, unix ms.
@@ -130,16 +114,18 @@ pub struct Environment {
 impl Environment {
     /// The state shown by the API.
     pub fn state(&self) -> EnvironmentState {
+        let Model::Gp(gp) = &*self.model;
         EnvironmentState {
             name: self.name.clone(),
             dof: self.runtime.arm.dof(),
             model_version: self.model_version,
             samples: self.model.len(),
-            kernel: self.model.kernel_kind(),
-            hyperparameters: self.model.hyperparameters(),
+            kind: self.model.kind(),
+            kernel: gp.kernel_kind(),
+            hyperparameters: gp.hyperparameters(),
             oracle: self.runtime.oracle_kind.as_str().to_string(),
             max_samples: self.runtime.max_samples,
-            calibrated: !self.model.calibration().is_identity(),
+            calibrated: !gp.calibration().is_identity(),
             created_at: rfc3339(self.created_at_ms),
             updated_at: rfc3339(self.updated_at_ms),
             spec: (*self.runtime.spec_json).clone(),
@@ -184,7 +170,7 @@ type Slot = Arc<ArcSwap<Environment>>;
 
 /// Environments by name.
 pub struct Registry {
-    store: Arc<Store>,
+    store: Arc<dyn Store>,
     options: RegistryOptions,
     slots: RwLock<HashMap<String, Slot>>,
     write_locks: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
@@ -193,7 +179,7 @@ pub struct Registry {
 impl std::fmt::Debug for Registry {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Registry")
-            .field("store", &self.store.path())
+            .field("store", &self.store.location())
             .field("options", &self.options)
             .finish()
     }
@@ -217,7 +203,7 @@ async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'sta
 
 impl Registry {
     /// An empty registry over `store`; call [`Registry::rebuild`] to load what it holds.
-    pub fn new(store: Arc<Store>, options: RegistryOptions) -> Self {
+    pub fn new(store: Arc<dyn Store>, options: RegistryOptions) -> Self {
         Self {
             store,
             options,
@@ -274,7 +260,7 @@ impl Registry {
         let stored = self.store.load_all()?;
         let results: Vec<(String, Result<Environment>)> = stored
             .into_par_iter()
-            .map(|s| (s.record.name.clone(), rebuild_one(s)))
+            .map(|s| (s.record.name.clone(), training::rebuild(s)))
             .collect();
         let mut report = RebuildReport::default();
         for (name, result) in results {
@@ -316,7 +302,7 @@ impl Registry {
         } else {
             query::MeteredOracle::new(&runtime).read(&configurations, 1)?
         };
-        let model = train_initial(&runtime, configurations, distances, &self.options)?;
+        let model = training::initial(&runtime, configurations, distances, &self.options)?;
         let previous = self.get(&name);
         let now = store::now_ms();
         let environment = Environment {
@@ -368,30 +354,8 @@ impl Registry {
         let current = self
             .get(&name)
             .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
-        check_samples(&current, &request)?;
-        let runtime = &current.runtime;
-        let max = runtime.max_samples;
-        let drops = current.model.len() + request.configurations.len() > max;
-        let started = Instant::now();
-        let (model, how) = if request.refit {
-            let mut qs = current.model.configurations().to_vec();
-            let mut ys = current.model.distances().to_vec();
-            qs.extend(request.configurations.iter().cloned());
-            ys.extend(&request.distances);
-            let drop = qs.len().saturating_sub(max);
-            let (qs, ys) = (qs.split_off(drop), ys.split_off(drop));
-            (fit(runtime, qs, ys, &self.options, None), "refit")
-        } else {
-            let model = current.model.append(
-                request.configurations.clone(),
-                request.distances.clone(),
-                Some(max),
-            );
-            (model, "append")
-        };
-        let model = model.map_err(training_error)?;
-        metrics::histogram!("clearance_fit_duration_seconds", "kind" => how)
-            .record(started.elapsed().as_secs_f64());
+        training::check_samples(&current.runtime, &request)?;
+        let (model, refactorised) = training::append(&current, &request, &self.options)?;
         let environment = Environment {
             name: name.clone(),
             runtime: current.runtime.clone(),
@@ -404,13 +368,12 @@ impl Registry {
             &name,
             &request.configurations,
             &request.distances,
-            max,
+            current.runtime.max_samples,
             &ModelUpdate {
                 model_version: environment.model_version,
-                hyperparameters: environment.model.hyperparameters(),
-                calibration: environment.model.calibration().clone(),
+                state: training::state(&environment.model),
                 updated_at_ms: environment.updated_at_ms,
-                refactorised: request.refit || drops,
+                refactorised,
             },
         )?;
         let environment = Arc::new(environment);
@@ -457,127 +420,12 @@ fn record(e: &Environment) -> EnvironmentRecord {
     EnvironmentRecord {
         name: e.name.clone(),
         spec: e.runtime.spec_text.to_string(),
-        kernel: e.model.kernel_kind(),
-        hyperparameters: e.model.hyperparameters(),
-        calibration: e.model.calibration().clone(),
+        state: training::state(&e.model),
         model_version: e.model_version,
         max_samples: e.runtime.max_samples,
         created_at_ms: e.created_at_ms,
         updated_at_ms: e.updated_at_ms,
     }
-}
-
-fn check_samples(current: &Environment, request: &SamplesRequest) -> Result<()> {
-    let (n, m) = (request.configurations.len(), request.distances.len());
-    if n == 0 {
-        return Err(RegistryError::InvalidSamples(
-            "at least one sample is needed".into(),
-        ));
-    }
-    if n != m {
-        return Err(RegistryError::InvalidSamples(format!(
-            "{n} configurations but {m} distances"
-        )));
-    }
-    for (i, q) in request.configurations.iter().enumerate() {
-        current
-            .runtime
-            .arm
-            .check_configuration(q)
-            .map_err(|e| RegistryError::InvalidSamples(format!("configuration {i}: {e}")))?;
-    }
-    if let Some(i) = request.distances.iter().position(|d| !d.is_finite()) {
-        return Err(RegistryError::InvalidSamples(format!(
-            "distance {i} is not a finite number"
-        )));
-    }
-    Ok(())
-}
-
-/// The first model: a search when the spec has no hyperparameters and there are at least 3
-/// samples, otherwise the given or default hyperparameters; the prior without samples.
-fn train_initial(
-    runtime: &Runtime,
-    configurations: Vec<Vec<f64>>,
-    distances: Vec<f64>,
-    options: &RegistryOptions,
-) -> Result<GpModel> {
-    let started = Instant::now();
-    let (model, how) = if configurations.is_empty() {
-        let hyper = runtime.default_hyperparameters();
-        let model = GpModel::prior(runtime.arm.clone(), runtime.kernel, hyper);
-        (model, "prior")
-    } else {
-        let how = if runtime.hyperparameters.is_some() {
-            "fit"
-        } else {
-            "fit_auto"
-        };
-        let model = fit(
-            runtime,
-            configurations,
-            distances,
-            options,
-            runtime.hyperparameters,
-        );
-        (model, how)
-    };
-    let model = model.map_err(training_error)?;
-    metrics::histogram!("clearance_fit_duration_seconds", "kind" => how)
-        .record(started.elapsed().as_secs_f64());
-    Ok(model)
-}
-
-/// `fit` with `hyper`, else `fit_auto` when there are enough samples for a search, else `fit`
-/// with the defaults.
-fn fit(
-    runtime: &Runtime,
-    configurations: Vec<Vec<f64>>,
-    distances: Vec<f64>,
-    options: &RegistryOptions,
-    hyper: Option<clearance_core::gp::Hyperparameters>,
-) -> clearance_core::error::Result<GpModel> {
-    let (arm, kind) = (runtime.arm.clone(), runtime.kernel);
-    match hyper {
-        Some(h) => GpModel::fit(arm, kind, h, configurations, distances),
-        None if configurations.len() >= 3 => {
-            GpModel::fit_auto(arm, kind, configurations, distances, &options.fit_options)
-        }
-        None => GpModel::fit(
-            arm,
-            kind,
-            runtime.default_hyperparameters(),
-            configurations,
-            distances,
-        ),
-    }
-}
-
-fn rebuild_one(stored: store::StoredEnvironment) -> Result<Environment> {
-    let started = Instant::now();
-    let record = stored.record;
-    let runtime = Runtime::from_text(&record.spec)?;
-    let mut model = GpModel::prior(runtime.arm.clone(), record.kernel, record.hyperparameters)
-        .map_err(training_error)?;
-    // one append per stored segment, as the model was built: the same factor bit for bit
-    let mut configurations = stored.configurations.into_iter();
-    let mut distances = stored.distances.into_iter();
-    for length in stored.segments {
-        let qs: Vec<Vec<f64>> = configurations.by_ref().take(length).collect();
-        let ys: Vec<f64> = distances.by_ref().take(length).collect();
-        model = model.append(qs, ys, None).map_err(training_error)?;
-    }
-    let model = model.with_calibration(record.calibration);
-    metrics::histogram!("clearance_fit_duration_seconds", "kind" => "rebuild")
-        .record(started.elapsed().as_secs_f64());
-    Ok(Environment {
-        name: record.name,
-        runtime: Arc::new(runtime),
-        model: Arc::new(model),
-        model_version: record.model_version,
-        created_at_ms: record.created_at_ms,
-        updated_at_ms: record.updated_at_ms,
-    })
 }
 
 #[cfg(test)]

@@ -209,7 +209,7 @@ mod tests {
                     (200, out.to_string())
                 } else {
                     let out = serde_json::json!({"name": "e", "dof": 2, "model_version": 1,
-                        "samples": 0, "kernel": "fk", "hyperparameters": {"gamma": 1.0,
+                        "samples": 0, "kind": "gp", "kernel": "fk", "hyperparameters": {"gamma": 1.0,
                         "amplitude": 1.0, "noise_std": 0.1, "mean": 1.0}, "oracle": "simulated",
                         "max_samples": 10, "calibrated": false,
                         "created_at": "2026-01-01T00:00:00.000Z",

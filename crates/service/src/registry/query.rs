@@ -8,8 +8,8 @@
 
 use super::{Environment, RegistryError, Result, Runtime};
 use clearance_api::query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
-use clearance_core::gp::GpModel;
 use clearance_core::hybrid::{self, HybridPolicy, Source};
+use clearance_core::model::Model;
 use clearance_core::oracle::Oracle;
 use clearance_core::{CoreError, OracleError};
 use rayon::prelude::*;
@@ -61,7 +61,7 @@ impl Oracle for MeteredOracle<'_> {
 }
 
 fn check_request(
-    model: &GpModel,
+    model: &Model,
     request: &QueryRequest,
     max_batch: usize,
 ) -> Result<(f64, HybridPolicy)> {
@@ -150,7 +150,9 @@ pub fn answer(
     let qs = &request.configurations;
     let (z, policy) = check_request(model, request, max_batch)?;
     let answers = match request.mode {
-        QueryMode::Model => hybrid::model_answers(model.predict(qs), z),
+        QueryMode::Model => {
+            hybrid::model_answers(model.predict(qs, policy.confidence).map_err(query_error)?)
+        }
         QueryMode::Hybrid => hybrid::answer(model, &oracle, qs, &policy).map_err(query_error)?,
         QueryMode::Oracle => {
             hybrid::oracle_answers(&oracle, qs, policy.oracle_samples, z).map_err(query_error)?

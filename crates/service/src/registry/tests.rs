@@ -1,4 +1,5 @@
 use super::*;
+use crate::store::SqliteStore;
 use clearance_api::query::QueryMode;
 use clearance_core::hybrid::Source;
 use serde_json::json;
@@ -14,7 +15,7 @@ fn spec(samples: usize) -> serde_json::Value {
 }
 
 fn open(dir: &std::path::Path) -> Arc<Registry> {
-    let store = Arc::new(Store::open(dir).unwrap());
+    let store = Arc::new(SqliteStore::open(dir).unwrap());
     let registry = Arc::new(Registry::new(store, RegistryOptions::default()));
     registry.rebuild().unwrap();
     registry
@@ -68,7 +69,7 @@ async fn put_replace_append_and_delete_bump_versions() {
         .await
         .unwrap();
     assert_eq!((env.model_version, env.model.len()), (3, 35));
-    assert_eq!(env.model.hyperparameters(), old.model.hyperparameters());
+    assert_eq!(env.state().hyperparameters, old.state().hyperparameters);
     // a snapshot taken before the write still answers from its own version
     let a = query::answer(&old, &query(QueryMode::Model, 0.0), 100).unwrap();
     assert_eq!(a.model_version, 2);

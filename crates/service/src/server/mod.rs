@@ -21,7 +21,7 @@ pub mod routes;
 pub use error::ApiError;
 
 use crate::registry::{Registry, RegistryOptions};
-use crate::store::Store;
+use crate::store::SqliteStore;
 use axum::error_handling::HandleErrorLayer;
 use axum::extract::DefaultBodyLimit;
 use axum::routing::{delete, get, post, put, MethodRouter};
@@ -136,7 +136,7 @@ impl AppState {
                 "--max-batch, --concurrency-limit and --request-timeout-ms must be > 0".into(),
             ));
         }
-        let store = Arc::new(Store::open(&args.data_dir)?);
+        let store = Arc::new(SqliteStore::open(&args.data_dir)?);
         let options = RegistryOptions {
             max_batch: args.max_batch,
             ..RegistryOptions::default()

@@ -1,6 +1,7 @@
 //! The router driven with `oneshot`, stores in temporary directories.
 
 use super::*;
+use crate::store::Store;
 use axum::body::Body;
 use axum::http::{header, HeaderMap, Request, StatusCode};
 use serde_json::{json, Value};
@@ -528,7 +529,7 @@ async fn client_mistakes_get_json_4xx_and_change_nothing() {
     let after = call(&app, "GET", e, None).await.body;
     assert_eq!(after, before);
     assert_eq!(state.registry().list().len(), 1);
-    let stored = Store::open(dir.path()).unwrap();
+    let stored = SqliteStore::open(dir.path()).unwrap();
     assert_eq!(stored.sample_count("arm").unwrap(), 20);
     assert_eq!(stored.load("arm").unwrap().unwrap().record.model_version, 1);
 }

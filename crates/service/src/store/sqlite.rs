@@ -1,147 +1,54 @@
-//! Durable storage of environments and their training samples in one SQLite file.
+//! The embedded store: one SQLite file, `clearance.sqlite3`, in the data directory.
 //!
-//! The file `clearance.sqlite3` lives in the data directory. It runs in WAL mode with
-//! `synchronous = FULL`, so a write that returned `Ok` has been committed and survives a crash
-//! or a power loss. Every write is one transaction: either all of it is on disk or none.
+//! It runs in WAL mode with `synchronous = FULL`, so a write that returned `Ok` has been
+//! committed and survives a crash or a power loss. Every write is one transaction.
 //!
-//! Samples and hyperparameters are stored bit-exactly (`REAL` columns and little-endian `f64`
-//! blobs); the calibration is JSON whose floats are written as their bit patterns; the spec
-//! is the client's own text, parsed again on load by the same parser. So a model rebuilt from
-//! the store is the model that was served.
-//!
-//! Schema (version 1, kept in `PRAGMA user_version`):
-//! - `environments`: name, the spec JSON as the client gave it, kernel, the four
-//!   hyperparameters, the calibration (JSON), model version, `max_samples`, timestamps (unix ms).
+//! Schema (version 2, kept in `PRAGMA user_version`; older files are migrated at open):
+//! - `environments`: name, the spec JSON as given, the model state (MessagePack of
+//!   [`ModelState`]), model version, `max_samples`, timestamps (unix ms).
 //! - `samples`: environment, sequence number (increasing per environment, oldest first),
-//!   configuration (blob of `f64`), distance, and segment: the model version whose append
-//!   added the sample to the current factorisation. Every training sample, including those
+//!   configuration (blob of little-endian `f64`), distance, and segment: the model version whose
+//!   append added the sample to the current model. Every training sample, including those
 //!   drawn when the environment was created.
 //!
-//! Segments let a restart rebuild a model exactly as it was built: one `append` per segment,
-//! in order, gives the same Cholesky factor bit for bit as the incremental appends did. A
-//! write that refactorises the whole training set (dropping the oldest samples, a refit)
-//! makes all kept samples one segment.
+//! Version 1 kept the GP's kernel, hyperparameters and calibration in columns of their own;
+//! [`migrate`] turns them into the model state in one transaction.
 
+use super::{
+    check_lengths, decode_floats, encode_floats, EnvironmentRecord, ModelState, ModelUpdate,
+    Result, Store, StoreError, StoredEnvironment,
+};
 use clearance_core::calibration::Calibration;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use rusqlite::{params, Connection, OptionalExtension, Transaction};
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
-use std::time::{SystemTime, UNIX_EPOCH};
-use thiserror::Error;
 
 /// Name of the database file inside the data directory.
 pub const DATABASE_FILE: &str = "clearance.sqlite3";
 /// The schema version this code writes.
-pub const SCHEMA_VERSION: i64 = 1;
-
-/// A failure of the store.
-#[derive(Debug, Error)]
-pub enum StoreError {
-    /// The data directory could not be created.
-    #[error("cannot create data directory {path}: {source}")]
-    Directory {
-        /// The directory.
-        path: PathBuf,
-        /// Why.
-        source: std::io::Error,
-    },
-    /// SQLite refused an operation.
-    #[error("sqlite: {0}")]
-    Sqlite(#[from] rusqlite::Error),
-    /// The file holds something this version cannot read.
-    #[error("corrupt store: {0}")]
-    Corrupt(String),
-    /// The environment does not exist.
-    #[error("environment {0:?} is not in the store")]
-    NotFound(String),
-}
-
-/// Shorthand for store results.
-pub type Result<T, E = StoreError> = std::result::Result<T, E>;
-
-/// Everything about an environment except its samples.
-#[derive(Debug, Clone, PartialEq)]
-pub struct EnvironmentRecord {
-    /// Unique name.
-    pub name: String,
-    /// The spec JSON exactly as given by the client.
-    pub spec: String,
-    /// Kernel of the model.
-    pub kernel: KernelKind,
-    /// Hyperparameters of the current model.
-    pub hyperparameters: Hyperparameters,
-    /// Calibration of the current model.
-    pub calibration: Calibration,
-    /// Version of the current model (1 for a new environment).
-    pub model_version: u64,
-    /// The training set keeps at most this many (most recent) samples.
-    pub max_samples: usize,
-    /// Creation time, unix milliseconds.
-    pub created_at_ms: i64,
-    /// Time of the last change, unix milliseconds.
-    pub updated_at_ms: i64,
-}
-
-/// An environment with its training samples, oldest first.
-#[derive(Debug, Clone, PartialEq)]
-pub struct StoredEnvironment {
-    /// The environment.
-    pub record: EnvironmentRecord,
-    /// Training configurations, oldest first.
-    pub configurations: Vec<Vec<f64>>,
-    /// Training distances, one per configuration.
-    pub distances: Vec<f64>,
-    /// Lengths of the append segments, oldest first (they sum to the number of samples).
-    pub segments: Vec<usize>,
-}
-
-/// The model state written together with appended samples.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ModelUpdate {
-    /// The new model version.
-    pub model_version: u64,
-    /// Hyperparameters of the new model.
-    pub hyperparameters: Hyperparameters,
-    /// Calibration of the new model.
-    pub calibration: Calibration,
-    /// Time of the change, unix milliseconds.
-    pub updated_at_ms: i64,
-    /// The new model was factorised in one pass over all kept samples (oldest dropped, or a
-    /// refit) rather than by appending to the old factor.
-    pub refactorised: bool,
-}
-
-/// The current time in unix milliseconds.
-pub fn now_ms() -> i64 {
-    SystemTime::now()
-        .duration_since(UNIX_EPOCH)
-        .map_or(0, |d| d.as_millis() as i64)
-}
+pub const SCHEMA_VERSION: i64 = 2;
 
 /// The SQLite store. Methods block: call them from blocking threads, not async workers.
 #[derive(Debug)]
-pub struct Store {
+pub struct SqliteStore {
     connection: Mutex<Connection>,
     path: PathBuf,
 }
 
-const SCHEMA: &str = "
+const ENVIRONMENTS: &str = "
 CREATE TABLE environments (
     name TEXT PRIMARY KEY NOT NULL,
     spec TEXT NOT NULL,
-    kernel TEXT NOT NULL,
-    gamma REAL NOT NULL,
-    amplitude REAL NOT NULL,
-    noise_std REAL NOT NULL,
-    mean REAL NOT NULL,
-    calibration TEXT NOT NULL,
+    model_state BLOB NOT NULL,
     model_version INTEGER NOT NULL,
     max_samples INTEGER NOT NULL,
     created_at_ms INTEGER NOT NULL,
     updated_at_ms INTEGER NOT NULL
-);
+);";
+
+const SAMPLES: &str = "
 CREATE TABLE samples (
     environment TEXT NOT NULL REFERENCES environments(name) ON DELETE CASCADE,
     sequence INTEGER NOT NULL,
@@ -149,11 +56,11 @@ CREATE TABLE samples (
     distance REAL NOT NULL,
     segment INTEGER NOT NULL,
     PRIMARY KEY (environment, sequence)
-) WITHOUT ROWID;
-";
+) WITHOUT ROWID;";
 
-impl Store {
-    /// Opens (creating when needed) the store in `dir`, creating the directory too.
+impl SqliteStore {
+    /// Opens (creating when needed, migrating when older) the store in `dir`, creating the
+    /// directory too.
     pub fn open(dir: &Path) -> Result<Self> {
         std::fs::create_dir_all(dir).map_err(|source| StoreError::Directory {
             path: dir.to_path_buf(),
@@ -187,9 +94,10 @@ impl Store {
         let mut connection = self.connection.lock().unwrap_or_else(|p| p.into_inner());
         f(&mut connection)
     }
+}
 
-    /// Every stored environment with its samples, by name.
-    pub fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
+impl Store for SqliteStore {
+    fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
         self.with(|c| {
             let names: Vec<String> = c
                 .prepare("SELECT name FROM environments ORDER BY name")?
@@ -202,20 +110,18 @@ impl Store {
         })
     }
 
-    /// One environment with its samples.
-    pub fn load(&self, name: &str) -> Result<Option<StoredEnvironment>> {
+    fn load(&self, name: &str) -> Result<Option<StoredEnvironment>> {
         self.with(|c| load_one(c, name))
     }
 
-    /// Creates or replaces an environment: its record and its whole training set, in one
-    /// transaction. A replaced environment keeps its `created_at_ms` from the store.
-    pub fn put_environment(
+    fn put_environment(
         &self,
         record: &EnvironmentRecord,
         configurations: &[Vec<f64>],
         distances: &[f64],
     ) -> Result<()> {
         check_lengths(configurations, distances)?;
+        let state = record.state.encode()?;
         self.with(|c| {
             let tx = c.transaction()?;
             tx.execute(
@@ -230,18 +136,12 @@ impl Store {
                 )
                 .optional()?;
             tx.execute(
-                "INSERT OR REPLACE INTO environments (name, spec, kernel, gamma, amplitude,
-                 noise_std, mean, calibration, model_version, max_samples, created_at_ms,
-                 updated_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12)",
+                "INSERT OR REPLACE INTO environments (name, spec, model_state, model_version,
+                 max_samples, created_at_ms, updated_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
                 params![
                     record.name,
                     record.spec,
-                    record.kernel.as_str(),
-                    record.hyperparameters.gamma,
-                    record.hyperparameters.amplitude,
-                    record.hyperparameters.noise_std,
-                    record.hyperparameters.mean,
-                    encode_calibration(&record.calibration)?,
+                    state,
                     record.model_version as i64,
                     record.max_samples as i64,
                     created.unwrap_or(record.created_at_ms),
@@ -255,9 +155,7 @@ impl Store {
         })
     }
 
-    /// Appends samples, then drops the oldest so that at most `keep_at_most` remain, and
-    /// writes the new model state, all in one transaction.
-    pub fn append_samples(
+    fn append_samples(
         &self,
         name: &str,
         configurations: &[Vec<f64>],
@@ -266,20 +164,17 @@ impl Store {
         update: &ModelUpdate,
     ) -> Result<()> {
         check_lengths(configurations, distances)?;
+        let state = update.state.encode()?;
         self.with(|c| {
             let tx = c.transaction()?;
             let changed = tx.execute(
-                "UPDATE environments SET gamma = ?2, amplitude = ?3, noise_std = ?4, mean = ?5,
-                 calibration = ?6, model_version = ?7, updated_at_ms = ?8 WHERE name = ?1",
+                "UPDATE environments SET model_state = ?2, model_version = ?3, updated_at_ms = ?4
+                 WHERE name = ?1",
                 params![
                     name,
-                    update.hyperparameters.gamma,
-                    update.hyperparameters.amplitude,
-                    update.hyperparameters.noise_std,
-                    update.hyperparameters.mean,
-                    encode_calibration(&update.calibration)?,
+                    state,
                     update.model_version as i64,
-                    update.updated_at_ms,
+                    update.updated_at_ms
                 ],
             )?;
             if changed == 0 {
@@ -317,8 +212,7 @@ impl Store {
         })
     }
 
-    /// Removes an environment and all its samples; `false` when it did not exist.
-    pub fn delete_environment(&self, name: &str) -> Result<bool> {
+    fn delete_environment(&self, name: &str) -> Result<bool> {
         self.with(|c| {
             let tx = c.transaction()?;
             tx.execute("DELETE FROM samples WHERE environment = ?1", params![name])?;
@@ -328,8 +222,7 @@ impl Store {
         })
     }
 
-    /// Number of stored samples of an environment.
-    pub fn sample_count(&self, name: &str) -> Result<usize> {
+    fn sample_count(&self, name: &str) -> Result<usize> {
         self.with(|c| {
             let n: i64 = c.query_row(
                 "SELECT COUNT(*) FROM samples WHERE environment = ?1",
@@ -339,34 +232,129 @@ impl Store {
             Ok(n as usize)
         })
     }
+
+    fn location(&self) -> String {
+        self.path.display().to_string()
+    }
 }
 
+/// Brings the schema to [`SCHEMA_VERSION`], one version per transaction.
 fn migrate(connection: &mut Connection) -> Result<()> {
-    let version: i64 = connection.pragma_query_value(None, "user_version", |r| r.get(0))?;
-    match version {
-        0 => {
-            let tx = connection.transaction()?;
-            tx.execute_batch(SCHEMA)?;
-            tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
-            tx.commit()?;
-            Ok(())
+    loop {
+        let version: i64 = connection.pragma_query_value(None, "user_version", |r| r.get(0))?;
+        let tx = connection.transaction()?;
+        match version {
+            0 => {
+                tx.execute_batch(ENVIRONMENTS)?;
+                tx.execute_batch(SAMPLES)?;
+                tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
+            }
+            1 => {
+                migrate_v1(&tx)?;
+                tx.pragma_update(None, "user_version", 2)?;
+            }
+            SCHEMA_VERSION => return Ok(()),
+            v => {
+                return Err(StoreError::Corrupt(format!(
+                    "schema version {v} is not supported (this build reads versions up to \
+                     {SCHEMA_VERSION})"
+                )))
+            }
         }
-        SCHEMA_VERSION => Ok(()),
-        v => Err(StoreError::Corrupt(format!(
-            "schema version {v} is not supported (this build reads version {SCHEMA_VERSION})"
-        ))),
+        tx.commit()?;
     }
 }
 
-fn check_lengths(configurations: &[Vec<f64>], distances: &[f64]) -> Result<()> {
-    if configurations.len() != distances.len() {
-        return Err(StoreError::Corrupt(format!(
-            "{} configurations but {} distances",
-            configurations.len(),
-            distances.len()
-        )));
+/// Version 1 to 2: the GP's kernel, hyperparameters and calibration columns become the model
+/// state; samples stay as they are.
+fn migrate_v1(tx: &Transaction<'_>) -> Result<()> {
+    type V1Row = (
+        String,
+        String,
+        String,
+        Hyperparameters,
+        String,
+        i64,
+        i64,
+        i64,
+        i64,
+    );
+    let rows: Vec<V1Row> = tx
+        .prepare(
+            "SELECT name, spec, kernel, gamma, amplitude, noise_std, mean, calibration,
+             model_version, max_samples, created_at_ms, updated_at_ms FROM environments",
+        )?
+        .query_map([], |r| {
+            Ok((
+                r.get(0)?,
+                r.get(1)?,
+                r.get(2)?,
+                Hyperparameters {
+                    gamma: r.get(3)?,
+                    amplitude: r.get(4)?,
+                    noise_std: r.get(5)?,
+                    mean: r.get(6)?,
+                },
+                r.get(7)?,
+                r.get(8)?,
+                r.get(9)?,
+                r.get(10)?,
+                r.get(11)?,
+            ))
+        })?
+        .collect::<rusqlite::Result<_>>()?;
+    tx.execute_batch("ALTER TABLE environments RENAME TO environments_v1;")?;
+    tx.execute_batch(ENVIRONMENTS)?;
+    for (name, spec, kernel, hyperparameters, calibration, version, max, created, updated) in rows {
+        let kernel: KernelKind = serde_json::from_value(serde_json::Value::String(kernel.clone()))
+            .map_err(|_| StoreError::Corrupt(format!("{name}: unknown kernel {kernel:?}")))?;
+        let calibration = decode_v1_calibration(&calibration)
+            .ok_or_else(|| StoreError::Corrupt(format!("{name}: malformed calibration")))?;
+        let state = ModelState::Gp {
+            kernel,
+            hyperparameters,
+            calibration,
+        };
+        tx.execute(
+            "INSERT INTO environments (name, spec, model_state, model_version, max_samples,
+             created_at_ms, updated_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+            params![name, spec, state.encode()?, version, max, created, updated],
+        )?;
     }
+    // the samples' foreign key follows the renamed table: rebuild it against the new one
+    tx.execute_batch("ALTER TABLE samples RENAME TO samples_v1;")?;
+    tx.execute_batch(SAMPLES)?;
+    tx.execute_batch(
+        "INSERT INTO samples SELECT environment, sequence, configuration, distance, segment
+         FROM samples_v1; DROP TABLE samples_v1; DROP TABLE environments_v1;",
+    )?;
     Ok(())
+}
+
+/// Prefix of a float written as its bit pattern in version 1's calibration JSON.
+const FLOAT_BITS: &str = "f64:";
+
+/// Version 1's calibration: JSON whose floats are strings of their bit patterns.
+fn decode_v1_calibration(text: &str) -> Option<Calibration> {
+    fn restore(v: serde_json::Value) -> serde_json::Value {
+        use serde_json::Value;
+        match v {
+            Value::String(s) if s.starts_with(FLOAT_BITS) => {
+                u64::from_str_radix(&s[FLOAT_BITS.len()..], 16)
+                    .ok()
+                    .map(f64::from_bits)
+                    .and_then(serde_json::Number::from_f64)
+                    .map_or(Value::String(s), Value::Number)
+            }
+            Value::Array(a) => Value::Array(a.into_iter().map(restore).collect()),
+            Value::Object(o) => {
+                Value::Object(o.into_iter().map(|(k, v)| (k, restore(v))).collect())
+            }
+            v => v,
+        }
+    }
+    let value: serde_json::Value = serde_json::from_str(text).ok()?;
+    serde_json::from_value(restore(value)).ok()
 }
 
 fn insert_samples(
@@ -396,34 +384,26 @@ fn insert_samples(
 fn load_one(c: &Connection, name: &str) -> Result<Option<StoredEnvironment>> {
     let row = c
         .query_row(
-            "SELECT spec, kernel, gamma, amplitude, noise_std, mean, calibration, model_version,
-             max_samples, created_at_ms, updated_at_ms FROM environments WHERE name = ?1",
+            "SELECT spec, model_state, model_version, max_samples, created_at_ms, updated_at_ms
+             FROM environments WHERE name = ?1",
             params![name],
             |r| {
                 Ok((
                     r.get::<_, String>(0)?,
-                    r.get::<_, String>(1)?,
-                    Hyperparameters {
-                        gamma: r.get(2)?,
-                        amplitude: r.get(3)?,
-                        noise_std: r.get(4)?,
-                        mean: r.get(5)?,
-                    },
-                    r.get::<_, String>(6)?,
-                    r.get::<_, i64>(7)?,
-                    r.get::<_, i64>(8)?,
-                    r.get::<_, i64>(9)?,
-                    r.get::<_, i64>(10)?,
+                    r.get::<_, Vec<u8>>(1)?,
+                    r.get::<_, i64>(2)?,
+                    r.get::<_, i64>(3)?,
+                    r.get::<_, i64>(4)?,
+                    r.get::<_, i64>(5)?,
                 ))
             },
         )
         .optional()?;
-    let Some((spec, kernel, hyper, calibration, version, max_samples, created, updated)) = row
-    else {
+    let Some((spec, state, version, max_samples, created, updated)) = row else {
         return Ok(None);
     };
-    let kernel: KernelKind = serde_json::from_value(serde_json::Value::String(kernel.clone()))
-        .map_err(|_| StoreError::Corrupt(format!("{name}: unknown kernel {kernel:?}")))?;
+    let state =
+        ModelState::decode(&state).map_err(|e| StoreError::Corrupt(format!("{name}: {e}")))?;
     let mut statement = c.prepare_cached(
         "SELECT configuration, distance, segment FROM samples WHERE environment = ?1
          ORDER BY sequence",
@@ -450,10 +430,7 @@ fn load_one(c: &Connection, name: &str) -> Result<Option<StoredEnvironment>> {
         record: EnvironmentRecord {
             name: name.to_string(),
             spec,
-            kernel,
-            hyperparameters: hyper,
-            calibration: decode_calibration(&calibration)
-                .ok_or_else(|| StoreError::Corrupt(format!("{name}: malformed calibration")))?,
+            state,
             model_version: version as u64,
             max_samples: max_samples as usize,
             created_at_ms: created,
@@ -465,86 +442,40 @@ fn load_one(c: &Connection, name: &str) -> Result<Option<StoredEnvironment>> {
     }))
 }
 
-fn encode_floats(values: &[f64]) -> Vec<u8> {
-    values.iter().flat_map(|v| v.to_le_bytes()).collect()
-}
-
-fn decode_floats(blob: &[u8]) -> Option<Vec<f64>> {
-    if blob.len() % 8 != 0 {
-        return None;
-    }
-    Some(
-        blob.chunks_exact(8)
-            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])))
-            .collect(),
-    )
-}
-
-/// Prefix of a float written as its bit pattern.
-const FLOAT_BITS: &str = "f64:";
-
-/// The calibration as JSON (its fields belong to the core; serde defaults fill old rows), every
-/// float written as its bit pattern so that it reads back exactly.
-fn encode_calibration(c: &Calibration) -> Result<String> {
-    fn exact(v: serde_json::Value) -> serde_json::Value {
-        use serde_json::Value;
-        match v {
-            Value::Number(n) if n.is_f64() => {
-                let bits = n.as_f64().unwrap_or(0.0).to_bits();
-                Value::String(format!("{FLOAT_BITS}{bits:016x}"))
-            }
-            Value::Array(a) => Value::Array(a.into_iter().map(exact).collect()),
-            Value::Object(o) => Value::Object(o.into_iter().map(|(k, v)| (k, exact(v))).collect()),
-            v => v,
-        }
-    }
-    let value =
-        serde_json::to_value(c).map_err(|e| StoreError::Corrupt(format!("calibration: {e}")))?;
-    Ok(exact(value).to_string())
-}
-
-fn decode_calibration(text: &str) -> Option<Calibration> {
-    fn restore(v: serde_json::Value) -> serde_json::Value {
-        use serde_json::Value;
-        match v {
-            Value::String(s) if s.starts_with(FLOAT_BITS) => {
-                u64::from_str_radix(&s[FLOAT_BITS.len()..], 16)
-                    .ok()
-                    .map(f64::from_bits)
-                    .and_then(serde_json::Number::from_f64)
-                    .map_or(Value::String(s), Value::Number)
-            }
-            Value::Array(a) => Value::Array(a.into_iter().map(restore).collect()),
-            Value::Object(o) => {
-                Value::Object(o.into_iter().map(|(k, v)| (k, restore(v))).collect())
-            }
-            v => v,
-        }
-    }
-    let value: serde_json::Value = serde_json::from_str(text).ok()?;
-    serde_json::from_value(restore(value)).ok()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn hyper() -> Hyperparameters {
+        Hyperparameters {
+            gamma: 0.1 + 0.2,
+            amplitude: 1.0 / 3.0,
+            noise_std: 0.05,
+            mean: -1e-300,
+        }
+    }
+
+    fn gp_state(calibration: Calibration) -> ModelState {
+        ModelState::Gp {
+            kernel: KernelKind::FkStacked,
+            hyperparameters: hyper(),
+            calibration,
+        }
+    }
+
+    fn calibration() -> Calibration {
+        Calibration {
+            knots: vec![0.0, 0.1 + 0.2],
+            scales: vec![1.5, std::f64::consts::PI / 3.0],
+            ..Calibration::identity()
+        }
+    }
 
     fn record(name: &str, version: u64) -> EnvironmentRecord {
         EnvironmentRecord {
             name: name.into(),
             spec: r#"{"robot":{"links":[{"length":1.0,"width":0.2}]}}"#.into(),
-            kernel: KernelKind::FkStacked,
-            hyperparameters: Hyperparameters {
-                gamma: 0.1 + 0.2,
-                amplitude: 1.0 / 3.0,
-                noise_std: 0.05,
-                mean: -1e-300,
-            },
-            calibration: Calibration {
-                knots: vec![0.0, 0.1 + 0.2],
-                scales: vec![1.5, std::f64::consts::PI / 3.0],
-                ..Calibration::identity()
-            },
+            state: gp_state(calibration()),
             model_version: version,
             max_samples: 5,
             created_at_ms: 1000,
@@ -563,7 +494,7 @@ mod tests {
     #[test]
     fn round_trip_is_bit_exact() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Store::open(&dir.path().join("nested/data")).unwrap();
+        let store = SqliteStore::open(&dir.path().join("nested/data")).unwrap();
         let (qs, ys) = samples(4, 0.0);
         let r = record("arm.1", 1);
         store.put_environment(&r, &qs, &ys).unwrap();
@@ -579,14 +510,13 @@ mod tests {
     #[test]
     fn committed_writes_survive_an_unclean_stop() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Store::open(dir.path()).unwrap();
+        let store = SqliteStore::open(dir.path()).unwrap();
         let (qs, ys) = samples(3, 0.0);
         store.put_environment(&record("a", 1), &qs, &ys).unwrap();
         let (more, more_y) = samples(4, 10.0);
         let update = ModelUpdate {
             model_version: 2,
-            hyperparameters: record("a", 1).hyperparameters,
-            calibration: Calibration::identity(),
+            state: gp_state(Calibration::identity()),
             updated_at_ms: 3000,
             refactorised: false,
         };
@@ -595,11 +525,11 @@ mod tests {
             .unwrap();
         // no close, no checkpoint: the connection is leaked as in a crash
         std::mem::forget(store);
-        let reopened = Store::open(dir.path()).unwrap();
+        let reopened = SqliteStore::open(dir.path()).unwrap();
         let back = reopened.load("a").unwrap().unwrap();
         assert_eq!(back.record.model_version, 2);
         assert_eq!(back.record.updated_at_ms, 3000);
-        assert!(back.record.calibration.is_identity());
+        assert_eq!(back.record.state, gp_state(Calibration::identity()));
         // 3 + 4 samples, the two oldest dropped
         let mut expected_q = qs[2..].to_vec();
         expected_q.extend(more.clone());
@@ -636,12 +566,11 @@ mod tests {
     #[test]
     fn failed_writes_change_nothing() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Store::open(dir.path()).unwrap();
+        let store = SqliteStore::open(dir.path()).unwrap();
         let (qs, ys) = samples(2, 0.0);
         let update = ModelUpdate {
             model_version: 2,
-            hyperparameters: record("a", 1).hyperparameters,
-            calibration: Calibration::identity(),
+            state: gp_state(Calibration::identity()),
             updated_at_ms: 0,
             refactorised: false,
         };
@@ -659,7 +588,7 @@ mod tests {
     #[test]
     fn replace_keeps_creation_time_and_delete_removes_everything() {
         let dir = tempfile::tempdir().unwrap();
-        let store = Store::open(dir.path()).unwrap();
+        let store = SqliteStore::open(dir.path()).unwrap();
         let (qs, ys) = samples(3, 0.0);
         store.put_environment(&record("a", 1), &qs, &ys).unwrap();
         store.put_environment(&record("b", 1), &qs, &ys).unwrap();
@@ -680,14 +609,62 @@ mod tests {
     }
 
     #[test]
+    fn a_version_1_file_is_migrated_with_everything_in_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let c = Connection::open(dir.path().join(DATABASE_FILE)).unwrap();
+        c.execute_batch(
+            "CREATE TABLE environments (name TEXT PRIMARY KEY NOT NULL, spec TEXT NOT NULL,
+             kernel TEXT NOT NULL, gamma REAL NOT NULL, amplitude REAL NOT NULL,
+             noise_std REAL NOT NULL, mean REAL NOT NULL, calibration TEXT NOT NULL,
+             model_version INTEGER NOT NULL, max_samples INTEGER NOT NULL,
+             created_at_ms INTEGER NOT NULL, updated_at_ms INTEGER NOT NULL);
+             CREATE TABLE samples (environment TEXT NOT NULL REFERENCES environments(name)
+             ON DELETE CASCADE, sequence INTEGER NOT NULL, configuration BLOB NOT NULL,
+             distance REAL NOT NULL, segment INTEGER NOT NULL,
+             PRIMARY KEY (environment, sequence)) WITHOUT ROWID;
+             PRAGMA user_version = 1;",
+        )
+        .unwrap();
+        let h = hyper();
+        // the version-1 calibration: floats as bit patterns
+        let bits = |x: f64| format!("f64:{:016x}", x.to_bits());
+        let mut cal = serde_json::to_value(calibration()).unwrap();
+        cal["knots"] = serde_json::json!([bits(0.0), bits(0.1 + 0.2)]);
+        cal["scales"] = serde_json::json!([bits(1.5), bits(std::f64::consts::PI / 3.0)]);
+        c.execute(
+            "INSERT INTO environments VALUES ('a', '{}', 'fk_stacked', ?1, ?2, ?3, ?4, ?5, 3, 5,
+             1000, 2000)",
+            params![h.gamma, h.amplitude, h.noise_std, h.mean, cal.to_string()],
+        )
+        .unwrap();
+        let (qs, ys) = samples(3, 0.0);
+        for (i, (q, y)) in qs.iter().zip(&ys).enumerate() {
+            c.execute(
+                "INSERT INTO samples VALUES ('a', ?1, ?2, ?3, ?4)",
+                params![i as i64, encode_floats(q), y, 1 + (i as i64) / 2],
+            )
+            .unwrap();
+        }
+        drop(c);
+        let store = SqliteStore::open(dir.path()).unwrap();
+        let back = store.load("a").unwrap().unwrap();
+        assert_eq!(back.record.state, gp_state(calibration()));
+        assert_eq!(back.record.model_version, 3);
+        assert_eq!((back.configurations, back.distances), (qs, ys));
+        assert_eq!(back.segments, vec![2, 1]);
+        assert!(store.delete_environment("a").unwrap());
+        assert_eq!(store.sample_count("a").unwrap(), 0);
+    }
+
+    #[test]
     fn a_newer_schema_is_refused() {
         let dir = tempfile::tempdir().unwrap();
-        drop(Store::open(dir.path()).unwrap());
+        drop(SqliteStore::open(dir.path()).unwrap());
         let c = Connection::open(dir.path().join(DATABASE_FILE)).unwrap();
         c.pragma_update(None, "user_version", 7).unwrap();
         drop(c);
         assert!(matches!(
-            Store::open(dir.path()),
+            SqliteStore::open(dir.path()),
             Err(StoreError::Corrupt(_))
         ));
     }
