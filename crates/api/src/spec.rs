@@ -306,6 +306,12 @@ impl EnvironmentSpec {
                 }
             }
         }
+        if self.model.kind != ModelKind::Gp {
+            return Err(SpecError::Value(format!(
+                "model.kind {:?} is not served by this version (use \"gp\")",
+                self.model.kind.as_str()
+            )));
+        }
         if let Some(h) = &self.model.hyperparameters {
             h.validate().map_err(SpecError::from_core)?;
         }

@@ -12,6 +12,8 @@
 //!   kernel and its calibrated lower bound; [`model`]: every kind of trained model behind one
 //!   interface (mean, spread, calibrated lower bound, gradients, appends);
 //!   [`regression`]: the kernel-regression baseline;
+//! - [`field`]: the workspace field model, a learned distance field of the obstacles in the
+//!   plane evaluated over points on the links, with a cross-conformal lower bound;
 //! - [`hybrid`]: the model-or-oracle decision per configuration;
 //! - [`planning`]: RRT and a sequential convex optimiser over any
 //!   [`DistanceModel`](planning::DistanceModel);
@@ -46,6 +48,7 @@
 
 pub mod calibration;
 pub mod error;
+pub mod field;
 pub mod geometry;
 pub mod gp;
 pub mod hybrid;

@@ -4,11 +4,13 @@
 //! Every kind answers a batch with a mean, a spread (`std`) and a **lower bound** at a given
 //! one-sided confidence; the lower bound is the number that is calibrated, and the hybrid
 //! decides on it alone. For the GP the bound is `mean - z std` with `z = Phi^-1(confidence)`;
-//! other kinds compute theirs their own way (a conformal quantile, say), so callers never
-//! rebuild it from `std`.
+//! for the workspace field it is the mean minus a cross-conformal quantile of out-of-fold
+//! residuals, and its `std` is a descriptive spread; so callers never rebuild the bound from
+//! `std`.
 
 use crate::error::CoreError;
 use crate::error::Result;
+use crate::field::FieldModel;
 use crate::gp::GpModel;
 use crate::robot::Arm;
 use rayon::prelude::*;
@@ -34,6 +36,9 @@ pub enum ModelKind {
     /// An exact Gaussian process over configurations (the paper's model).
     #[default]
     Gp,
+    /// A workspace field: a learned distance field of the obstacles in the plane, evaluated
+    /// over points on the links (see [`crate::field`]).
+    Field,
 }
 
 impl ModelKind {
@@ -41,6 +46,7 @@ impl ModelKind {
     pub fn as_str(self) -> &'static str {
         match self {
             ModelKind::Gp => "gp",
+            ModelKind::Field => "field",
         }
     }
 }
@@ -108,6 +114,29 @@ impl<E: Estimator + ?Sized> Estimator for Arc<E> {
 pub enum Model {
     /// A GP over configurations.
     Gp(GpModel),
+    /// A workspace field with a cross-conformal lower bound.
+    Field(FieldModel),
+}
+
+impl From<FieldModel> for Model {
+    fn from(field: FieldModel) -> Self {
+        Model::Field(field)
+    }
+}
+
+impl Estimator for FieldModel {
+    fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
+        FieldModel::check_configurations(self, configurations)
+    }
+
+    fn estimate(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates> {
+        let p = self.predict(configurations, confidence)?;
+        Ok(Estimates {
+            mean: p.mean,
+            std: p.std,
+            lower_bound: p.lower_bound,
+        })
+    }
 }
 
 impl From<GpModel> for Model {
@@ -121,6 +150,7 @@ impl Model {
     pub fn kind(&self) -> ModelKind {
         match self {
             Model::Gp(_) => ModelKind::Gp,
+            Model::Field(_) => ModelKind::Field,
         }
     }
 
@@ -128,6 +158,7 @@ impl Model {
     pub fn arm(&self) -> &Arc<Arm> {
         match self {
             Model::Gp(gp) => gp.arm(),
+            Model::Field(field) => field.arm(),
         }
     }
 
@@ -135,6 +166,7 @@ impl Model {
     pub fn len(&self) -> usize {
         match self {
             Model::Gp(gp) => gp.len(),
+            Model::Field(field) => field.len(),
         }
     }
 
@@ -147,6 +179,7 @@ impl Model {
     pub fn configurations(&self) -> &[Vec<f64>] {
         match self {
             Model::Gp(gp) => gp.configurations(),
+            Model::Field(field) => field.configurations(),
         }
     }
 
@@ -154,6 +187,7 @@ impl Model {
     pub fn distances(&self) -> &[f64] {
         match self {
             Model::Gp(gp) => gp.distances(),
+            Model::Field(field) => field.distances(),
         }
     }
 
@@ -161,6 +195,7 @@ impl Model {
     pub fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
         match self {
             Model::Gp(gp) => gp.check_configurations(configurations),
+            Model::Field(field) => field.check_configurations(configurations),
         }
     }
 
@@ -168,6 +203,7 @@ impl Model {
     pub fn predict_mean(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
         match self {
             Model::Gp(gp) => gp.predict_mean(configurations),
+            Model::Field(field) => field.predict_mean(configurations),
         }
     }
 
@@ -175,6 +211,7 @@ impl Model {
     pub fn predict(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<Estimates> {
         match self {
             Model::Gp(gp) => gp.estimate(configurations, confidence),
+            Model::Field(field) => field.estimate(configurations, confidence),
         }
     }
 
@@ -182,6 +219,7 @@ impl Model {
     pub fn mean_gradients(&self, configurations: &[Vec<f64>]) -> Vec<Vec<f64>> {
         match self {
             Model::Gp(gp) => gp.mean_gradients(configurations),
+            Model::Field(field) => field.mean_gradients(configurations),
         }
     }
 
@@ -203,6 +241,11 @@ impl Model {
                     })
                     .collect())
             }
+            Model::Field(field) => {
+                let bounds = field.predict(configurations, confidence)?.lower_bound;
+                let gradients = field.lower_bound_gradients(configurations, confidence)?;
+                Ok(bounds.into_iter().zip(gradients).collect())
+            }
         }
     }
 
@@ -216,6 +259,11 @@ impl Model {
     ) -> Result<Model> {
         match self {
             Model::Gp(gp) => Ok(Model::Gp(gp.append(
+                configurations,
+                distances,
+                max_samples,
+            )?)),
+            Model::Field(field) => Ok(Model::Field(field.append(
                 configurations,
                 distances,
                 max_samples,

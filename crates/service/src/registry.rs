@@ -114,7 +114,10 @@ pub struct Environment {
 impl Environment {
     /// The state shown by the API.
     pub fn state(&self) -> EnvironmentState {
-        let Model::Gp(gp) = &*self.model;
+        let gp = match &*self.model {
+            Model::Gp(gp) => gp,
+            Model::Field(_) => unreachable!("the spec refuses field models (see SpecError)"),
+        };
         EnvironmentState {
             name: self.name.clone(),
             dof: self.runtime.arm.dof(),

@@ -7,6 +7,7 @@ use super::{Environment, RegistryError, RegistryOptions, Result, Runtime};
 use crate::store::{ModelState, StoredEnvironment};
 use clearance_api::query::SamplesRequest;
 use clearance_api::spec::SpecError;
+use clearance_core::field::FieldModel;
 use clearance_core::gp::{GpModel, Hyperparameters};
 use clearance_core::model::Model;
 use clearance_core::CoreError;
@@ -114,6 +115,9 @@ pub(super) fn append(
         let (qs, ys) = (qs.split_off(drop), ys.split_off(drop));
         let model = match &*current.model {
             Model::Gp(_) => fit_gp(runtime, qs, ys, options, None).map(Model::Gp),
+            Model::Field(field) => {
+                FieldModel::fit(runtime.arm.clone(), field.settings(), qs, ys).map(Model::Field)
+            }
         };
         (model, "refit")
     } else {
@@ -162,6 +166,9 @@ pub(super) fn state(model: &Model) -> ModelState {
             hyperparameters: gp.hyperparameters(),
             calibration: gp.calibration().clone(),
         },
+        Model::Field(field) => ModelState::Field {
+            snapshot: Box::new(field.snapshot()),
+        },
     }
 }
 
@@ -189,6 +196,15 @@ pub(super) fn rebuild(stored: StoredEnvironment) -> Result<Environment> {
             }
             Model::Gp(model.with_calibration(calibration))
         }
+        ModelState::Field { snapshot } => Model::Field(
+            FieldModel::from_snapshot(
+                runtime.arm.clone(),
+                *snapshot,
+                stored.configurations,
+                stored.distances,
+            )
+            .map_err(training_error)?,
+        ),
     };
     record_fit("rebuild", started);
     Ok(Environment {

@@ -8,13 +8,15 @@
 //! What a restart needs to serve exactly the model that was served is the spec, the samples in
 //! order with the append segment each belongs to, and the [`ModelState`]: for a GP the kernel,
 //! hyperparameters and calibration (the factor is rebuilt by replaying one append per segment,
-//! which gives the same Cholesky factor bit for bit); floats are stored bit-exactly.
+//! which gives the same Cholesky factor bit for bit); for a workspace field its snapshot
+//! (coefficients and calibration, restored without a fit). Floats are stored bit-exactly.
 
 mod sqlite;
 
 pub use sqlite::{SqliteStore, DATABASE_FILE, SCHEMA_VERSION};
 
 use clearance_core::calibration::Calibration;
+use clearance_core::field::FieldSnapshot;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use serde::{Deserialize, Serialize};
@@ -60,6 +62,12 @@ pub enum ModelState {
         hyperparameters: Hyperparameters,
         /// The calibration of the lower bound.
         calibration: Calibration,
+    },
+    /// A workspace field: its coefficients, settings and conformal calibration, restored
+    /// as they are (no fit).
+    Field {
+        /// Everything but the samples.
+        snapshot: Box<FieldSnapshot>,
     },
 }
 
