@@ -8,9 +8,7 @@
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
 COPY . .
-# .cargo/config.toml builds for the build host's CPU; an image must run on any x86-64-v2
-# machine, and RUSTFLAGS takes precedence over build.rustflags.
-ENV RUSTFLAGS="-C target-cpu=x86-64-v2"
+# The default build runs on any x86-64 CPU; the hot loops pick AVX2 or AVX-512 at run time.
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     --mount=type=cache,target=/src/target \
     cargo build --release --locked --bin clearance \
