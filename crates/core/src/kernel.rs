@@ -11,7 +11,7 @@
 //! - `fk_stacked`: `a * (1 + gamma/2 S)^-2`
 //! - `gaussian`:   `a * exp(-gamma |q - q'|^2)`
 
-use crate::linalg::{dot, fma};
+use crate::linalg::{dispatch, dot_in, Isa};
 use crate::robot::{Arm, MAX_LINKS};
 
 /// Which kernel a model uses.
@@ -193,44 +193,7 @@ impl Kernel {
 
     /// `out[i] = k(f, sample i)` for every sample of `train`.
     pub fn row(&self, train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
-        let n = train.len();
-        let out = &mut out[..n];
-        let c = self.gamma / 2.0;
-        match self.kind {
-            KernelKind::Fk => {
-                let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
-                for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
-                    *slot = &train.column(d)[..n];
-                }
-                let columns = &slots[..f.len()];
-                // Each term is 1 / t_m with t_m = (1 + c s_m)^2 <= t_max; a group of G terms is
-                // summed over one common denominator of G factors, which must stay finite.
-                let group = fk_group(train, f, c);
-                let mut start = 0;
-                while start < n {
-                    let len = LANES.min(n - start);
-                    let mut acc = [0.0; LANES];
-                    fk_block(columns, f, c, start, len, group, &mut acc);
-                    for (o, a) in out[start..start + len].iter_mut().zip(&acc) {
-                        *o = self.amplitude * a;
-                    }
-                    start += len;
-                }
-            }
-            KernelKind::FkStacked | KernelKind::Gaussian => {
-                squared_distances(train, f, out);
-                let a = self.amplitude;
-                if self.kind == KernelKind::Gaussian {
-                    out.iter_mut()
-                        .for_each(|s| *s = a * (-self.gamma * *s).exp());
-                } else {
-                    out.iter_mut().for_each(|s| {
-                        let r = 1.0 / (1.0 + c * *s);
-                        *s = a * r * r
-                    });
-                }
-            }
-        }
+        kernel_row(self, train, f, out)
     }
 
     /// `sum_i w_i k(f, sample i)`: the posterior mean's kernel sum. For the FK kernel the row is
@@ -243,34 +206,7 @@ impl Kernel {
         weights: &[f64],
         scratch: &mut Vec<f64>,
     ) -> f64 {
-        let n = train.len();
-        if self.kind != KernelKind::Fk {
-            scratch.resize(n, 0.0);
-            self.row(train, f, scratch);
-            return dot(scratch, &weights[..n]);
-        }
-        let c = self.gamma / 2.0;
-        let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
-        for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
-            *slot = &train.column(d)[..n];
-        }
-        let columns = &slots[..f.len()];
-        let group = fk_group(train, f, c);
-        let mut total = [0.0; LANES];
-        let mut start = 0;
-        while start < n {
-            let len = LANES.min(n - start);
-            let mut acc = [0.0; LANES];
-            fk_block(columns, f, c, start, len, group, &mut acc);
-            for (t, (a, w)) in total
-                .iter_mut()
-                .zip(acc.iter().zip(&weights[start..start + len]))
-            {
-                *t = fma(*a, *w, *t);
-            }
-            start += len;
-        }
-        self.amplitude * total.iter().sum::<f64>()
+        kernel_weighted_sum(self, train, f, weights, scratch)
     }
 
     /// `sum_i w_i * d k(f, sample i) / d f`, written into `out` (length `f.len()`).
@@ -281,50 +217,7 @@ impl Kernel {
         weights: &[f64],
         out: &mut [f64],
     ) {
-        let n = train.len();
-        let c = self.gamma / 2.0;
-        out.fill(0.0);
-        match self.kind {
-            KernelKind::Fk => {
-                // d/dq_m (1 + c s_m)^-2 = -4 c (q_m - x_m) (1 + c s_m)^-3
-                for m in 0..f.len() / 2 {
-                    let (xs, ys) = (train.column(2 * m), train.column(2 * m + 1));
-                    let (qx, qy) = (f[2 * m], f[2 * m + 1]);
-                    let (mut gx, mut gy) = (0.0, 0.0);
-                    for i in 0..n {
-                        let (dx, dy) = (qx - xs[i], qy - ys[i]);
-                        let r = 1.0 / (1.0 + c * (dx * dx + dy * dy));
-                        let w = weights[i] * r * r * r;
-                        gx += w * dx;
-                        gy += w * dy;
-                    }
-                    out[2 * m] = -4.0 * c * self.amplitude * gx;
-                    out[2 * m + 1] = -4.0 * c * self.amplitude * gy;
-                }
-            }
-            KernelKind::FkStacked | KernelKind::Gaussian => {
-                let mut s = vec![0.0; n];
-                squared_distances(train, f, &mut s);
-                // per-sample factor: dk/ds
-                let factor: Vec<f64> = s
-                    .iter()
-                    .zip(weights)
-                    .map(|(&s, &w)| match self.kind {
-                        KernelKind::Gaussian => -self.gamma * (-self.gamma * s).exp() * w,
-                        _ => {
-                            let r = 1.0 / (1.0 + c * s);
-                            -2.0 * c * r * r * r * w
-                        }
-                    })
-                    .collect();
-                for (d, o) in out.iter_mut().enumerate() {
-                    let col = train.column(d);
-                    let q = f[d];
-                    let g: f64 = factor.iter().zip(col).map(|(w, x)| w * (q - x)).sum();
-                    *o = 2.0 * self.amplitude * g;
-                }
-            }
-        }
+        kernel_weighted_feature_gradient(self, train, f, weights, out)
     }
 
     /// `d k(a, b) / d gamma` for two feature vectors (used by the marginal likelihood).
@@ -347,6 +240,168 @@ impl Kernel {
             .sum();
         self.amplitude * sum
     }
+}
+
+/// The body of [`Kernel::row`].
+#[inline(always)]
+fn row_in<I: Isa>(kernel: &Kernel, train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
+    let n = train.len();
+    let out = &mut out[..n];
+    let c = kernel.gamma / 2.0;
+    match kernel.kind {
+        KernelKind::Fk => {
+            let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
+            for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
+                *slot = &train.column(d)[..n];
+            }
+            let columns = &slots[..f.len()];
+            // Each term is 1 / t_m with t_m = (1 + c s_m)^2 <= t_max; a group of G terms is
+            // summed over one common denominator of G factors, which must stay finite.
+            let group = fk_group(train, f, c);
+            let mut start = 0;
+            while start < n {
+                let len = LANES.min(n - start);
+                let mut acc = [0.0; LANES];
+                fk_block::<I>(columns, f, c, start, len, group, &mut acc);
+                for (o, a) in out[start..start + len].iter_mut().zip(&acc) {
+                    *o = kernel.amplitude * a;
+                }
+                start += len;
+            }
+        }
+        KernelKind::FkStacked | KernelKind::Gaussian => {
+            squared_distances::<I>(train, f, out);
+            let a = kernel.amplitude;
+            if kernel.kind == KernelKind::Gaussian {
+                out.iter_mut()
+                    .for_each(|s| *s = a * (-kernel.gamma * *s).exp());
+            } else {
+                out.iter_mut().for_each(|s| {
+                    let r = 1.0 / (1.0 + c * *s);
+                    *s = a * r * r
+                });
+            }
+        }
+    }
+}
+
+/// The body of [`Kernel::weighted_sum`].
+#[inline(always)]
+fn weighted_sum_in<I: Isa>(
+    kernel: &Kernel,
+    train: &FeatureMatrix,
+    f: &[f64],
+    weights: &[f64],
+    scratch: &mut Vec<f64>,
+) -> f64 {
+    let n = train.len();
+    if kernel.kind != KernelKind::Fk {
+        scratch.resize(n, 0.0);
+        row_in::<I>(kernel, train, f, scratch);
+        return dot_in::<I>(scratch, &weights[..n]);
+    }
+    let c = kernel.gamma / 2.0;
+    let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
+    for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
+        *slot = &train.column(d)[..n];
+    }
+    let columns = &slots[..f.len()];
+    let group = fk_group(train, f, c);
+    let mut total = [0.0; LANES];
+    let mut start = 0;
+    while start < n {
+        let len = LANES.min(n - start);
+        let mut acc = [0.0; LANES];
+        fk_block::<I>(columns, f, c, start, len, group, &mut acc);
+        for (t, (a, w)) in total
+            .iter_mut()
+            .zip(acc.iter().zip(&weights[start..start + len]))
+        {
+            *t = I::mul_add(*a, *w, *t);
+        }
+        start += len;
+    }
+    kernel.amplitude * total.iter().sum::<f64>()
+}
+
+/// The body of [`Kernel::weighted_feature_gradient`]: the sums run over the samples in order,
+/// as they always did, so that the gradient does not change with the level.
+#[inline(always)]
+fn weighted_feature_gradient_in<I: Isa>(
+    kernel: &Kernel,
+    train: &FeatureMatrix,
+    f: &[f64],
+    weights: &[f64],
+    out: &mut [f64],
+) {
+    let n = train.len();
+    let c = kernel.gamma / 2.0;
+    out.fill(0.0);
+    match kernel.kind {
+        KernelKind::Fk => {
+            // d/dq_m (1 + c s_m)^-2 = -4 c (q_m - x_m) (1 + c s_m)^-3
+            for m in 0..f.len() / 2 {
+                let (xs, ys) = (train.column(2 * m), train.column(2 * m + 1));
+                let (qx, qy) = (f[2 * m], f[2 * m + 1]);
+                let (mut gx, mut gy) = (0.0, 0.0);
+                for i in 0..n {
+                    let (dx, dy) = (qx - xs[i], qy - ys[i]);
+                    let r = 1.0 / (1.0 + c * (dx * dx + dy * dy));
+                    let w = weights[i] * r * r * r;
+                    gx += w * dx;
+                    gy += w * dy;
+                }
+                out[2 * m] = -4.0 * c * kernel.amplitude * gx;
+                out[2 * m + 1] = -4.0 * c * kernel.amplitude * gy;
+            }
+        }
+        KernelKind::FkStacked | KernelKind::Gaussian => {
+            let mut s = vec![0.0; n];
+            squared_distances::<I>(train, f, &mut s);
+            // per-sample factor: dk/ds
+            let factor: Vec<f64> = s
+                .iter()
+                .zip(weights)
+                .map(|(&s, &w)| match kernel.kind {
+                    KernelKind::Gaussian => -kernel.gamma * (-kernel.gamma * s).exp() * w,
+                    _ => {
+                        let r = 1.0 / (1.0 + c * s);
+                        -2.0 * c * r * r * r * w
+                    }
+                })
+                .collect();
+            for (d, o) in out.iter_mut().enumerate() {
+                let col = train.column(d);
+                let q = f[d];
+                let g: f64 = factor.iter().zip(col).map(|(w, x)| w * (q - x)).sum();
+                *o = 2.0 * kernel.amplitude * g;
+            }
+        }
+    }
+}
+
+dispatch! {
+    fn kernel_row(kernel: &Kernel, train: &FeatureMatrix, f: &[f64], out: &mut [f64]) = row_in;
+}
+
+dispatch! {
+    fn kernel_weighted_sum(
+        kernel: &Kernel,
+        train: &FeatureMatrix,
+        f: &[f64],
+        weights: &[f64],
+        scratch: &mut Vec<f64>,
+    ) -> f64 = weighted_sum_in;
+}
+
+dispatch! {
+    fn kernel_weighted_feature_gradient(
+        kernel: &Kernel,
+        train: &FeatureMatrix,
+        f: &[f64],
+        weights: &[f64],
+        out: &mut [f64],
+    ) = weighted_feature_gradient_in;
 }
 
 /// The largest norm of a consecutive pair of `f` (a control point).
@@ -372,7 +427,8 @@ const LANES: usize = 16;
 /// of samples. Divisions dominate this loop, so the terms `1 / t_m` of a group are summed
 /// over one common denominator with the recurrence `a/b + 1/t = (a t + b) / (b t)`: one
 /// division per `group` terms.
-fn fk_block(
+#[inline(always)]
+fn fk_block<I: Isa>(
     columns: &[&[f64]],
     f: &[f64],
     c: f64,
@@ -409,9 +465,9 @@ fn fk_block(
             let (qx, qy) = (f[2 * p], f[2 * p + 1]);
             for l in 0..LANES {
                 let (dx, dy) = (xs[l] - qx, ys[l] - qy);
-                let u = fma(c, fma(dx, dx, dy * dy), 1.0);
+                let u = I::mul_add(c, I::mul_add(dx, dx, dy * dy), 1.0);
                 let t = u * u;
-                num[l] = fma(num[l], t, den[l]);
+                num[l] = I::mul_add(num[l], t, den[l]);
                 den[l] *= t;
             }
         }
@@ -423,12 +479,13 @@ fn fk_block(
 }
 
 /// `out[i] = |f - sample i|^2` over all features.
-fn squared_distances(train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
+#[inline(always)]
+fn squared_distances<I: Isa>(train: &FeatureMatrix, f: &[f64], out: &mut [f64]) {
     out.fill(0.0);
     for (d, &q) in f.iter().enumerate() {
         for (o, x) in out.iter_mut().zip(train.column(d)) {
             let t = x - q;
-            *o = fma(t, t, *o);
+            *o = I::mul_add(t, t, *o);
         }
     }
 }
@@ -448,6 +505,7 @@ pub fn pull_back(feature_gradient: &[f64], jacobian: &[f64], dof: usize) -> Vec<
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::linalg::{at_level, Level};
     use approx::assert_relative_eq;
 
     fn arm() -> Arm {
@@ -455,6 +513,72 @@ mod tests {
     }
 
     const KINDS: [KernelKind; 3] = [KernelKind::Fk, KernelKind::FkStacked, KernelKind::Gaussian];
+
+    /// `max |a - b| <= tol * max |b|` (norm-wise relative difference).
+    fn close(a: &[f64], b: &[f64], tol: f64) -> bool {
+        let scale = b.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= tol * scale)
+    }
+
+    #[test]
+    fn every_level_agrees_with_the_baseline() {
+        for (dof, n) in [
+            (1, 5),
+            (2, 16),
+            (4, 37),
+            (7, 500),
+            (7, 257),
+            (12, 100),
+            (32, 33),
+        ] {
+            let arm = Arm::uniform(dof, 0.8, 0.2).unwrap();
+            let train: Vec<Vec<f64>> = (0..n)
+                .map(|i| {
+                    (0..dof)
+                        .map(|j| ((i * 5 + j * 11) as f64).cos() * 2.5)
+                        .collect()
+                })
+                .collect();
+            let q: Vec<f64> = (0..dof).map(|j| (j as f64 * 0.7).sin()).collect();
+            let weights: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).cos()).collect();
+            for kind in KINDS {
+                let fm = FeatureMatrix::new(kind, &arm, &train);
+                let f = kind.features(&arm, &q);
+                for gamma in [0.05, 0.7, 1e4] {
+                    let k = Kernel {
+                        kind,
+                        gamma,
+                        amplitude: 1.3,
+                    };
+                    let run = || {
+                        let mut row = vec![0.0; n];
+                        k.row(&fm, &f, &mut row);
+                        let sum = k.weighted_sum(&fm, &f, &weights, &mut Vec::new());
+                        let mut grad = vec![0.0; f.len()];
+                        k.weighted_feature_gradient(&fm, &f, &weights, &mut grad);
+                        (row, sum, grad)
+                    };
+                    let (row, sum, grad) = at_level(Level::Baseline, run);
+                    let abs_sum: f64 = row.iter().zip(&weights).map(|(r, w)| (r * w).abs()).sum();
+                    let mut fused = None;
+                    for level in Level::supported() {
+                        let (r, s, g) = at_level(level, run);
+                        let what = format!("{kind:?}, dof {dof}, n {n}, gamma {gamma}, {level:?}");
+                        assert!(close(&r, &row, 1e-12), "row: {what}");
+                        assert!((s - sum).abs() <= 1e-12 * abs_sum, "sum: {what}");
+                        assert!(close(&g, &grad, 1e-12), "gradient: {what}");
+                        // the FMA levels do the same operations: the same bits
+                        if level >= Level::Avx2 {
+                            let bits =
+                                |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                            let now = (bits(&r), s.to_bits(), bits(&g));
+                            assert_eq!(fused.get_or_insert_with(|| now.clone()), &now, "{what}");
+                        }
+                    }
+                }
+            }
+        }
+    }
 
     #[test]
     fn fk_kernel_matches_the_papers_formula() {

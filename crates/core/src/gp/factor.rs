@@ -11,7 +11,7 @@
 //! `matrixmultiply`.
 
 use crate::error::{CoreError, Result};
-use crate::linalg::{dot, fma, gemm};
+use crate::linalg::{dispatch, dot_in, gemm, Isa};
 use std::sync::Arc;
 
 /// Rows per block when a batch is factorised from scratch.
@@ -194,29 +194,12 @@ impl CholeskyFactor {
     /// Solves `L v = b` for one vector in place, where `b[..from]` already holds the solution
     /// and `from` is the start of a block (as after an append).
     pub fn forward_from(&self, b: &mut [f64], from: usize) {
-        for block in self.blocks.iter().filter(|bl| bl.start >= from) {
-            let (s, rows, bw) = (block.start, block.rows, block.width());
-            for i in 0..rows {
-                let li = &block.data[i * bw..i * bw + s + i + 1];
-                let v = b[s + i] - dot(&li[..s + i], &b[..s + i]);
-                b[s + i] = v / li[s + i];
-            }
-        }
+        forward(&self.blocks, b, from);
     }
 
     /// Solves `L^T y = v` for one vector, in place.
     pub fn backward(&self, v: &mut [f64]) {
-        for block in self.blocks.iter().rev() {
-            let (s, b, bw) = (block.start, block.rows, block.width());
-            for i in (0..b).rev() {
-                let yi = v[s + i] / block.data[i * bw + s + i];
-                v[s + i] = yi;
-                let row = &block.data[i * bw..i * bw + s + i];
-                for (vj, l) in v[..s + i].iter_mut().zip(row) {
-                    *vj = fma(-l, yi, *vj);
-                }
-            }
-        }
+        backward(&self.blocks, v);
     }
 
     /// Solves `A x = b` in place.
@@ -279,6 +262,43 @@ impl CholeskyFactor {
         }
         l
     }
+}
+
+/// The body of [`CholeskyFactor::forward_from`]: row by row, one [`dot_in`] each.
+#[inline(always)]
+fn forward_in<I: Isa>(blocks: &[Arc<Block>], b: &mut [f64], from: usize) {
+    for block in blocks.iter().filter(|bl| bl.start >= from) {
+        let (s, rows, bw) = (block.start, block.rows, block.width());
+        for i in 0..rows {
+            let li = &block.data[i * bw..i * bw + s + i + 1];
+            let v = b[s + i] - dot_in::<I>(&li[..s + i], &b[..s + i]);
+            b[s + i] = v / li[s + i];
+        }
+    }
+}
+
+/// The body of [`CholeskyFactor::backward`]: column by column, an `axpy` each.
+#[inline(always)]
+fn backward_in<I: Isa>(blocks: &[Arc<Block>], v: &mut [f64]) {
+    for block in blocks.iter().rev() {
+        let (s, b, bw) = (block.start, block.rows, block.width());
+        for i in (0..b).rev() {
+            let yi = v[s + i] / block.data[i * bw + s + i];
+            v[s + i] = yi;
+            let row = &block.data[i * bw..i * bw + s + i];
+            for (vj, l) in v[..s + i].iter_mut().zip(row) {
+                *vj = I::mul_add(-l, yi, *vj);
+            }
+        }
+    }
+}
+
+dispatch! {
+    fn forward(blocks: &[Arc<Block>], b: &mut [f64], from: usize) = forward_in;
+}
+
+dispatch! {
+    fn backward(blocks: &[Arc<Block>], v: &mut [f64]) = backward_in;
 }
 
 /// Below this many right-hand sides, [`CholeskyFactor::solve_rows`] substitutes row by row
@@ -351,6 +371,7 @@ fn try_cholesky(a: &[f64], n: usize, jitter: f64) -> Option<Vec<f64>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::linalg::{at_level, Level};
     use approx::assert_relative_eq;
     use proptest::prelude::*;
 
@@ -402,6 +423,40 @@ mod tests {
         ));
         let nan = vec![f64::NAN, 0.0, 0.0, 1.0];
         assert!(CholeskyFactor::factorize(&nan, 2).is_err());
+    }
+
+    #[test]
+    fn every_level_agrees_with_the_baseline() {
+        let n = 300;
+        let a = spd(n, 4);
+        let b: Vec<f64> = (0..n).map(|i| (i as f64 * 0.3).cos()).collect();
+        let rows: Vec<f64> = (0..5 * n).map(|i| (i as f64 * 0.17).sin()).collect();
+        let run = || {
+            let f = CholeskyFactor::factorize(&a[..], n).unwrap();
+            let (mut fw, mut bw) = (b.clone(), b.clone());
+            f.forward(&mut fw);
+            f.backward(&mut bw);
+            let mut few = rows[..3 * n].to_vec();
+            f.solve_rows(&mut few, 3);
+            let mut many = rows.clone();
+            f.solve_rows(&mut many, 5);
+            (f.to_dense(), fw, bw, few, many)
+        };
+        let base = at_level(Level::Baseline, run);
+        let close = |x: &[f64], y: &[f64]| {
+            let scale = y.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            x.iter().zip(y).all(|(p, q)| (p - q).abs() <= 1e-12 * scale)
+        };
+        for level in Level::supported() {
+            let got = at_level(level, run);
+            assert!(close(&got.0, &base.0), "factor, {level:?}");
+            assert!(close(&got.1, &base.1), "forward, {level:?}");
+            assert!(close(&got.2, &base.2), "backward, {level:?}");
+            assert!(close(&got.3, &base.3), "few rows, {level:?}");
+            assert!(close(&got.4, &base.4), "many rows, {level:?}");
+            // the rows solved one by one agree with the batched products
+            assert!(close(&got.3, &got.4[..3 * n]), "batched, {level:?}");
+        }
     }
 
     proptest! {

@@ -212,3 +212,53 @@ fn duplicated_configurations_are_fine_with_noise() {
     let m = GpModel::fit_auto(arm, KernelKind::Fk, qs, ys, &FitOptions::default()).unwrap();
     assert!(m.predict(&[vec![0.0; 7]]).mean[0].is_finite());
 }
+
+#[test]
+fn every_level_predicts_as_the_baseline() {
+    use crate::linalg::{at_level, Level};
+    let (arm, qs, ys) = data(300, 5);
+    let test = uniform_configurations(&arm, 40, 78);
+    for kind in [KernelKind::Fk, KernelKind::FkStacked, KernelKind::Gaussian] {
+        let model = GpModel::fit(arm.clone(), kind, hyper(), qs.clone(), ys.clone()).unwrap();
+        let run = || {
+            let p = model.predict_serial(&test);
+            let mean = model.predict_mean_serial(&test);
+            let points: Vec<PointPrediction> =
+                test[..8].iter().map(|q| model.predict_point(q)).collect();
+            (p, mean, points)
+        };
+        let (base, base_mean, base_points) = at_level(Level::Baseline, run);
+        let close = |x: f64, y: f64, scale: f64| (x - y).abs() <= 1e-12 * scale.max(y.abs());
+        for level in Level::supported() {
+            let (p, mean, points) = at_level(level, run);
+            for i in 0..test.len() {
+                assert!(
+                    close(p.mean[i], base.mean[i], 1.0),
+                    "{kind:?} {level:?} mean {i}"
+                );
+                assert!(
+                    close(mean[i], base_mean[i], 1.0),
+                    "{kind:?} {level:?} mean only {i}"
+                );
+                // the latent std is a difference of two nearly equal numbers near the data:
+                // compare it on the scale of the prior's
+                assert!(
+                    close(p.latent_std[i], base.latent_std[i], 0.5),
+                    "{kind:?} {level:?} latent std {i}"
+                );
+                assert!(
+                    close(p.std[i], base.std[i], 0.5),
+                    "{kind:?} {level:?} std {i}"
+                );
+            }
+            for (a, b) in points.iter().zip(&base_points) {
+                assert!(close(a.mean, b.mean, 1.0) && close(a.std, b.std, 0.5));
+                let grad_scale = b.mean_gradient.iter().fold(1.0f64, |m, g| m.max(g.abs()));
+                for j in 0..a.mean_gradient.len() {
+                    assert!(close(a.mean_gradient[j], b.mean_gradient[j], grad_scale));
+                    assert!(close(a.std_gradient[j], b.std_gradient[j], grad_scale));
+                }
+            }
+        }
+    }
+}
