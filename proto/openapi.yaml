@@ -432,7 +432,7 @@ components:
       name: name
       in: path
       required: true
-      description: 1 to 64 of `[A-Za-z0-9_.-]`.
+      description: 1 to 64 of `[A-Za-z0-9_.-]`, not `.` or `..`.
       schema:
         type: string
         pattern: "^[A-Za-z0-9_.-]{1,64}$"
@@ -518,16 +518,18 @@ components:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
-          example: {"error": {"code": "oracle_unavailable", "message": "oracle unavailable: http://127.0.0.1:9000/distances answered HTTP 500"}}
+          example: {"error": {"code": "oracle_unavailable", "message": "oracle unavailable: the sensor answered HTTP 500"}}
     OracleTimeout:
       description: |
         The oracle did not answer within its `timeout_ms` (`oracle_timeout`), or the request
-        took longer than `--request-timeout-ms` (`request_timeout`).
+        took longer than `--request-timeout-ms` (`request_timeout`; a write that times out has
+        stored nothing). A body not sent within `--body-timeout-ms` is answered 408
+        `body_timeout`.
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
-          example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: http://127.0.0.1:9000/distances"}}
+          example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: the sensor did not answer"}}
     Internal:
       description: A failure of the service itself (store, bug); the message is generic and the details are in the server log.
       content:
@@ -567,7 +569,7 @@ components:
                 invalid_obstacle, invalid_configuration, invalid_samples, invalid_argument,
                 unsupported_by_oracle, numerical_failure, oracle_unavailable,
                 oracle_bad_response, oracle_timeout, overloaded, not_ready, request_timeout,
-                internal.
+                body_timeout, internal.
             message:
               type: string
               minLength: 1

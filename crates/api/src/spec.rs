@@ -7,6 +7,7 @@
 //! and joint limits, convex obstacles, hyperparameters, the oracle's and the model's ranges.
 //! The service then builds the sensor from a valid spec.
 
+use clearance_core::bounds::{MAX_OBSTACLES, NOISE_STD_RANGE};
 use clearance_core::geometry::Obstacle;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
@@ -59,6 +60,7 @@ impl SpecError {
             | CoreError::InvalidTrainingData(_)
             | CoreError::InvalidArgument(_)
             | CoreError::NotPositiveDefinite { .. }
+            | CoreError::Cancelled
             | CoreError::Oracle(_)) => SpecError::Value(e.to_string()),
         }
     }
@@ -254,6 +256,12 @@ impl EnvironmentSpec {
     /// Validates everything but the sensor's reachability: returns the arm and the obstacles.
     pub fn validate(&self) -> Result<(Arm, Vec<Obstacle>), SpecError> {
         let arm = self.robot.arm()?;
+        if self.obstacles.len() > MAX_OBSTACLES {
+            return Err(SpecError::Value(format!(
+                "at most {MAX_OBSTACLES} obstacles, got {}",
+                self.obstacles.len()
+            )));
+        }
         let obstacles = self
             .obstacles
             .iter()
@@ -261,7 +269,7 @@ impl EnvironmentSpec {
             .map(|(i, o)| Obstacle::new(i, o.polygon.clone()))
             .collect::<Result<Vec<_>, _>>()
             .map_err(SpecError::from_core)?;
-        let noise_ok = |s: f64| s.is_finite() && s >= 0.0;
+        let noise_ok = |s: f64| s.is_finite() && s >= 0.0 && s <= NOISE_STD_RANGE.1;
         match &self.oracle {
             OracleSpec::Simulated {
                 noise_std,
@@ -275,7 +283,8 @@ impl EnvironmentSpec {
                 }
                 if !noise_ok(*noise_std) {
                     return Err(SpecError::Value(format!(
-                        "oracle.noise_std must be finite and >= 0, got {noise_std}"
+                        "oracle.noise_std must lie in [0, {:e}], got {noise_std}",
+                        NOISE_STD_RANGE.1
                     )));
                 }
                 if *latency_ms > MAX_LATENCY_MS {
@@ -301,7 +310,8 @@ impl EnvironmentSpec {
                 }
                 if let Some(s) = noise_std.filter(|s| !noise_ok(*s)) {
                     return Err(SpecError::Value(format!(
-                        "oracle.noise_std must be finite and >= 0, got {s}"
+                        "oracle.noise_std must lie in [0, {:e}], got {s}",
+                        NOISE_STD_RANGE.1
                     )));
                 }
             }

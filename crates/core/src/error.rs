@@ -42,6 +42,9 @@ pub enum CoreError {
     /// The distance sensor failed.
     #[error(transparent)]
     Oracle(#[from] OracleError),
+    /// The caller cancelled the computation ([`Cancel`](crate::cancel::Cancel)).
+    #[error("cancelled")]
+    Cancelled,
 }
 
 /// A failure of a distance oracle (sensor).

@@ -4,6 +4,7 @@
 //! when apart and minus the penetration depth when overlapping, computed with parry2d-f64's
 //! GJK/EPA (`query::contact`, whose `dist` is negative on penetration).
 
+use crate::bounds::{MAX_COORDINATE, MAX_VERTICES};
 use crate::error::{CoreError, Result};
 use crate::robot::Arm;
 use parry2d_f64::math::{Pose, Vector};
@@ -30,8 +31,19 @@ impl Obstacle {
                 "a polygon needs at least 3 vertices, got {n}"
             )));
         }
-        if vertices.iter().flatten().any(|x| !x.is_finite()) {
-            return Err(fail("vertex coordinates must be finite".into()));
+        if n > MAX_VERTICES {
+            return Err(fail(format!(
+                "a polygon may have at most {MAX_VERTICES} vertices, got {n}"
+            )));
+        }
+        if vertices
+            .iter()
+            .flatten()
+            .any(|x| !(x.is_finite() && x.abs() <= MAX_COORDINATE))
+        {
+            return Err(fail(format!(
+                "vertex coordinates must be finite and within +-{MAX_COORDINATE:e}"
+            )));
         }
         let scale = vertices
             .iter()
@@ -141,6 +153,19 @@ impl Scene {
             obstacles,
             link_shapes,
         }
+    }
+
+    /// The largest absolute signed distance a reading of this scene can be
+    /// ([`bounds::max_label`](crate::bounds::max_label)): labels beyond it are refused.
+    pub fn max_label(&self) -> f64 {
+        let farthest = self
+            .obstacles
+            .iter()
+            .flat_map(|o| o.vertices())
+            .map(|v| v[0].hypot(v[1]))
+            .reduce(f64::max);
+        let widest = self.arm.links().iter().map(|l| l.width).fold(0.0, f64::max);
+        crate::bounds::max_label(self.arm.reach(), widest, farthest)
     }
 
     /// The arm.

@@ -4,6 +4,8 @@
 //! answer is: the modelling core of the `clearance` service, usable in-process by a planner.
 //! It has no HTTP, no storage and no command line in it.
 //!
+//! - [`bounds`]: the physical range of every numerical input; [`cancel`]: stopping a fit
+//!   whose caller has gone;
 //! - [`robot`], [`geometry`]: the planar arm (forward kinematics, control points, Jacobians)
 //!   and convex obstacles with their signed distance;
 //! - [`oracle`]: the [`Oracle`](oracle::Oracle) trait for distance sensors and the simulated
@@ -46,7 +48,9 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod bounds;
 pub mod calibration;
+pub mod cancel;
 pub mod error;
 pub mod field;
 pub mod geometry;

@@ -5,6 +5,7 @@
 //! absolute angle of link `i` is `q_0 + ... + q_i`. Every link is a rectangle of the given width
 //! centred on the segment from its proximal to its distal joint.
 
+use crate::bounds::{MAX_JOINT_ANGLE, MAX_JOINT_LIMIT, MAX_LINK_SIZE};
 use crate::error::{CoreError, Result};
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
@@ -41,10 +42,10 @@ impl Arm {
             )));
         }
         for (i, link) in links.iter().enumerate() {
-            let ok = |x: f64| x.is_finite() && x > 0.0;
+            let ok = |x: f64| x.is_finite() && x > 0.0 && x <= MAX_LINK_SIZE;
             if !ok(link.length) || !ok(link.width) {
                 return Err(CoreError::InvalidRobot(format!(
-                    "link {i}: length and width must be finite and > 0 (got {} and {})",
+                    "link {i}: length and width must be > 0 and at most {MAX_LINK_SIZE} (got {} and {})",
                     link.length, link.width
                 )));
             }
@@ -60,9 +61,11 @@ impl Arm {
                     )));
                 }
                 for (i, &(lo, hi)) in limits.iter().enumerate() {
-                    if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                    let within = |x: f64| x.is_finite() && x.abs() <= MAX_JOINT_LIMIT;
+                    if !(within(lo) && within(hi) && lo < hi) {
                         return Err(CoreError::InvalidRobot(format!(
-                            "joint {i}: limits must be finite with low < high (got [{lo}, {hi}])"
+                            "joint {i}: limits must lie in [-4 pi, 4 pi] with low < high \
+                             (got [{lo}, {hi}])"
                         )));
                     }
                 }
@@ -112,6 +115,12 @@ impl Arm {
         if let Some(i) = q.iter().position(|x| !x.is_finite()) {
             return Err(CoreError::InvalidConfiguration(format!(
                 "joint {i} is not a finite number"
+            )));
+        }
+        if let Some(i) = q.iter().position(|x| x.abs() > MAX_JOINT_ANGLE) {
+            return Err(CoreError::InvalidConfiguration(format!(
+                "joint {i}: angle {} is beyond +-{MAX_JOINT_ANGLE} rad",
+                q[i]
             )));
         }
         Ok(())

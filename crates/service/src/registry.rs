@@ -15,9 +15,11 @@
 pub mod query;
 pub mod spec;
 mod training;
+pub mod write;
 
 pub use spec::{OracleKind, Runtime};
 
+use crate::sensor::OracleAllowlist;
 use crate::store::{self, EnvironmentRecord, ModelUpdate, Store, StoreError};
 use arc_swap::ArcSwap;
 use clearance_api::names::{validate_name, InvalidName};
@@ -32,7 +34,9 @@ use clearance_core::sampling::uniform_configurations;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
+use std::time::Duration;
 use thiserror::Error;
+use write::WriteTicket;
 
 /// Everything an operation on the registry can fail with. Variants up to `BatchTooLarge` are
 /// the client's mistakes; `Oracle` is the sensor's failure; `Store` and `Internal` are ours.
@@ -77,6 +81,10 @@ pub enum RegistryError {
     /// The store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The write passed its deadline (or its caller went away) before it committed:
+    /// nothing was stored.
+    #[error("the request took longer than the server's timeout; nothing was stored")]
+    TimedOut,
     /// A bug or a crashed worker.
     #[error("internal error: {0}")]
     Internal(String),
@@ -158,6 +166,10 @@ pub struct RegistryOptions {
     pub max_batch: usize,
     /// Options of every hyperparameter search.
     pub fit_options: FitOptions,
+    /// The remote sensors an environment may name (`--oracle-allow`).
+    pub oracle_allow: Arc<OracleAllowlist>,
+    /// How long a write may take before it is abandoned (nothing stored) and answered 504.
+    pub write_timeout: Duration,
 }
 
 impl Default for RegistryOptions {
@@ -165,6 +177,8 @@ impl Default for RegistryOptions {
         Self {
             max_batch: 10_000,
             fit_options: FitOptions::default(),
+            oracle_allow: Arc::new(OracleAllowlist::default()),
+            write_timeout: Duration::from_secs(60),
         }
     }
 }
@@ -263,7 +277,7 @@ impl Registry {
         let stored = self.store.load_all()?;
         let results: Vec<(String, Result<Environment>)> = stored
             .into_par_iter()
-            .map(|s| (s.record.name.clone(), training::rebuild(s)))
+            .map(|s| (s.record.name.clone(), training::rebuild(s, &self.options)))
             .collect();
         let mut report = RebuildReport::default();
         for (name, result) in results {
@@ -286,18 +300,38 @@ impl Registry {
         name: String,
         spec: serde_json::Value,
     ) -> Result<(Arc<Environment>, bool)> {
+        let deadline = self.deadline();
         validate_name(&name)?;
-        let runtime = Runtime::from_value(spec)?;
-        let guard = self.lock(&name).await;
+        let runtime = Runtime::from_value(spec, &self.options.oracle_allow)?;
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
         let this = self.clone();
-        blocking(move || {
+        write::run(deadline, move |ticket| {
             let _guard = guard;
-            this.put_blocking(name, runtime)
+            this.put_blocking(name, runtime, ticket)
         })
         .await
     }
 
-    fn put_blocking(&self, name: String, runtime: Runtime) -> Result<(Arc<Environment>, bool)> {
+    /// When a write that starts now is abandoned.
+    fn deadline(&self) -> tokio::time::Instant {
+        tokio::time::Instant::now() + self.options.write_timeout
+    }
+
+    /// The options of one write's fits: the registry's, with the write's cancellation flag.
+    fn write_options(&self, ticket: &WriteTicket) -> RegistryOptions {
+        let mut options = self.options.clone();
+        options.fit_options.cancel = ticket.cancel().clone();
+        options
+    }
+
+    fn put_blocking(
+        &self,
+        name: String,
+        runtime: Runtime,
+        ticket: &WriteTicket,
+    ) -> Result<(Arc<Environment>, bool)> {
         let training = runtime.training;
         let configurations = uniform_configurations(&runtime.arm, training.samples, training.seed);
         let distances = if configurations.is_empty() {
@@ -305,7 +339,12 @@ impl Registry {
         } else {
             query::MeteredOracle::new(&runtime).read(&configurations, 1)?
         };
-        let model = training::initial(&runtime, configurations, distances, &self.options)?;
+        let model = training::initial(
+            &runtime,
+            configurations,
+            distances,
+            &self.write_options(ticket),
+        )?;
         let previous = self.get(&name);
         let now = store::now_ms();
         let environment = Environment {
@@ -316,6 +355,7 @@ impl Registry {
             runtime: Arc::new(runtime),
             model: Arc::new(model),
         };
+        ticket.begin_commit()?;
         self.store.put_environment(
             &record(&environment),
             environment.model.configurations(),
@@ -333,6 +373,7 @@ impl Registry {
         name: String,
         request: SamplesRequest,
     ) -> Result<Arc<Environment>> {
+        let deadline = self.deadline();
         validate_name(&name)?;
         let batch = request.configurations.len();
         if batch > self.options.max_batch {
@@ -344,21 +385,29 @@ impl Registry {
         if self.get(&name).is_none() {
             return Err(RegistryError::NotFound(name));
         }
-        let guard = self.lock(&name).await;
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
         let this = self.clone();
-        blocking(move || {
+        write::run(deadline, move |ticket| {
             let _guard = guard;
-            this.append_blocking(name, request)
+            this.append_blocking(name, request, ticket)
         })
         .await
     }
 
-    fn append_blocking(&self, name: String, request: SamplesRequest) -> Result<Arc<Environment>> {
+    fn append_blocking(
+        &self,
+        name: String,
+        request: SamplesRequest,
+        ticket: &WriteTicket,
+    ) -> Result<Arc<Environment>> {
         let current = self
             .get(&name)
             .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
         training::check_samples(&current.runtime, &request)?;
-        let (model, refactorised) = training::append(&current, &request, &self.options)?;
+        let (model, refactorised) =
+            training::append(&current, &request, &self.write_options(ticket))?;
         let environment = Environment {
             name: name.clone(),
             runtime: current.runtime.clone(),
@@ -367,6 +416,7 @@ impl Registry {
             updated_at_ms: store::now_ms(),
             model: Arc::new(model),
         };
+        ticket.begin_commit()?;
         self.store.append_samples(
             &name,
             &request.configurations,
@@ -386,11 +436,15 @@ impl Registry {
 
     /// Removes `name` and everything of it; `NotFound` when it does not exist.
     pub async fn delete(self: &Arc<Self>, name: String) -> Result<()> {
+        let deadline = self.deadline();
         validate_name(&name)?;
-        let guard = self.lock(&name).await;
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
         let this = self.clone();
-        blocking(move || {
+        write::run(deadline, move |ticket| {
             let _guard = guard;
+            ticket.begin_commit()?;
             let existed = this.store.delete_environment(&name)?;
             let removed = this
                 .slots

@@ -12,6 +12,7 @@
 
 use super::factor::CholeskyFactor;
 use super::Hyperparameters;
+use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::kernel::{FeatureMatrix, Kernel, KernelKind};
 use crate::robot::Arm;
@@ -27,6 +28,9 @@ pub struct FitOptions {
     /// The search uses at most this many samples (the most recent ones); the final posterior
     /// uses all of them.
     pub max_fit_samples: usize,
+    /// Checked between likelihood evaluations: the search stops with
+    /// [`CoreError::Cancelled`] once it is raised.
+    pub cancel: Cancel,
 }
 
 impl Default for FitOptions {
@@ -35,6 +39,7 @@ impl Default for FitOptions {
             starts: 3,
             max_iterations: 30,
             max_fit_samples: 1000,
+            cancel: Cancel::new(),
         }
     }
 }
@@ -149,7 +154,8 @@ fn refine(
     start: Evaluation,
     theta0: [f64; 2],
     iterations: usize,
-) -> (Evaluation, [f64; 2]) {
+    cancel: &Cancel,
+) -> Result<(Evaluation, [f64; 2])> {
     let mut theta = theta0;
     let mut best = start;
     // inverse Hessian approximation of the negated objective
@@ -163,6 +169,7 @@ fn refine(
         let mut step = 1.0;
         let mut accepted = None;
         while step > 1e-4 {
+            cancel.check()?;
             let cand = clamp([theta[0] + step * dir[0], theta[1] + step * dir[1]]);
             let moved = [cand[0] - theta[0], cand[1] - theta[1]];
             let gain = moved[0] * g[0] + moved[1] * g[1];
@@ -204,7 +211,7 @@ fn refine(
             break;
         }
     }
-    (best, theta)
+    Ok((best, theta))
 }
 
 /// Typical squared distance between the feature groups of different samples (median over a
@@ -283,6 +290,7 @@ pub fn fit_hyperparameters(
     for lg in [-2.5, -1.0, 0.5, 2.0] {
         for ll in [-7.0, -4.5, -2.0] {
             let theta = [lg, ll];
+            options.cancel.check()?;
             if let Ok(e) = problem.evaluate(theta) {
                 grid.push((e, theta));
             }
@@ -294,7 +302,7 @@ pub fn fit_hyperparameters(
     grid.sort_by(|a, b| b.0.value.total_cmp(&a.0.value));
     let mut best: Option<Evaluation> = None;
     for (e, theta) in grid.into_iter().take(options.starts.max(1)) {
-        let (e, _) = refine(&problem, e, theta, options.max_iterations);
+        let (e, _) = refine(&problem, e, theta, options.max_iterations, &options.cancel)?;
         if best.as_ref().is_none_or(|b| e.value > b.value) {
             best = Some(e);
         }

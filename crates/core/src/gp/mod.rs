@@ -52,19 +52,20 @@ pub struct Hyperparameters {
 }
 
 impl Hyperparameters {
-    /// Checks that gamma, amplitude and noise are finite and positive and the mean is finite.
+    /// Checks that gamma, amplitude, noise and mean lie in their ranges
+    /// ([`bounds::GAMMA_RANGE`](crate::bounds::GAMMA_RANGE) and the others).
     pub fn validate(&self) -> Result<()> {
-        let pos = |x: f64| x.is_finite() && x > 0.0;
-        if !pos(self.gamma) || !pos(self.amplitude) || !pos(self.noise_std) {
-            return Err(CoreError::InvalidHyperparameters(format!(
-                "gamma, amplitude and noise_std must be finite and > 0 (got {}, {}, {})",
-                self.gamma, self.amplitude, self.noise_std
-            )));
-        }
-        if !self.mean.is_finite() {
-            return Err(CoreError::InvalidHyperparameters(
-                "mean must be finite".into(),
-            ));
+        use crate::bounds::NOISE_STD_RANGE;
+        use crate::bounds::{check_range, AMPLITUDE_RANGE, GAMMA_RANGE, MAX_PRIOR_MEAN};
+        let checks = [
+            ("gamma", self.gamma, GAMMA_RANGE),
+            ("amplitude", self.amplitude, AMPLITUDE_RANGE),
+            ("noise_std", self.noise_std, NOISE_STD_RANGE),
+            ("mean", self.mean, (-MAX_PRIOR_MEAN, MAX_PRIOR_MEAN)),
+        ];
+        for (what, value, range) in checks {
+            check_range(what, value, range)
+                .map_err(|e| CoreError::InvalidHyperparameters(e.to_string()))?;
         }
         Ok(())
     }

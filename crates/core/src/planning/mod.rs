@@ -57,6 +57,7 @@ impl From<crate::CoreError> for PlanningError {
             | E::InvalidHyperparameters(_)
             | E::InvalidTrainingData(_)
             | E::NotPositiveDefinite { .. }
+            | E::Cancelled
             | E::Oracle(_)) => PlanningError::model(e),
         }
     }

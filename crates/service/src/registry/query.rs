@@ -102,6 +102,7 @@ fn query_error(e: CoreError) -> RegistryError {
         CoreError::InvalidArgument(m) => RegistryError::InvalidArgument(m),
         CoreError::Oracle(o) => o.into(),
         CoreError::NotPositiveDefinite { .. } => RegistryError::Numerical(e.to_string()),
+        CoreError::Cancelled => RegistryError::TimedOut,
         // a served model was validated when it was built: these are bugs, not client errors
         CoreError::InvalidRobot(_)
         | CoreError::InvalidObstacle { .. }

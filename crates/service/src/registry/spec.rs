@@ -6,8 +6,8 @@
 //! remote one over HTTP.
 
 use super::RegistryError;
-use crate::sensor::RemoteOracle;
-use clearance_api::spec::{EnvironmentSpec, OracleSpec, TrainingSpec};
+use crate::sensor::{OracleAllowlist, RemoteOracle};
+use clearance_api::spec::{EnvironmentSpec, OracleSpec, SpecError, TrainingSpec};
 use clearance_core::geometry::Scene;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
@@ -88,23 +88,35 @@ impl Runtime {
 
 impl Runtime {
     /// Parses and validates the spec text a client sent, and builds its sensor.
-    pub fn from_text(text: &str) -> Result<Runtime, RegistryError> {
+    pub fn from_text(text: &str, allow: &Arc<OracleAllowlist>) -> Result<Runtime, RegistryError> {
         let (spec, value) = EnvironmentSpec::parse_text(text)?;
-        Self::build(&spec, Arc::new(value), Arc::from(text))
+        Self::build(&spec, Arc::new(value), Arc::from(text), allow)
     }
 
-    /// Parses and validates the spec JSON a client sent, and builds its sensor.
-    pub fn from_value(value: serde_json::Value) -> Result<Runtime, RegistryError> {
+    /// Parses and validates the spec JSON a client sent, and builds its sensor; a remote
+    /// sensor must be on `allow` (a stored spec, read back by [`Runtime::from_text`], is
+    /// checked at each sensor call instead, so it still loads after the list changes).
+    pub fn from_value(
+        value: serde_json::Value,
+        allow: &Arc<OracleAllowlist>,
+    ) -> Result<Runtime, RegistryError> {
         let spec = EnvironmentSpec::parse(&value)?;
+        if let OracleSpec::Http { url, .. } = &spec.oracle {
+            allow
+                .check(url)
+                .map_err(|m| RegistryError::Spec(SpecError::Value(m)))?;
+        }
         let text = value.to_string();
-        Self::build(&spec, Arc::new(value), Arc::from(text))
+        Self::build(&spec, Arc::new(value), Arc::from(text), allow)
     }
 
-    /// The runtime of a parsed spec (validated here).
+    /// The runtime of a parsed spec (validated here); a remote sensor calls only while `allow`
+    /// permits it.
     pub fn build(
         spec: &EnvironmentSpec,
         spec_json: Arc<serde_json::Value>,
         spec_text: Arc<str>,
+        allow: &Arc<OracleAllowlist>,
     ) -> Result<Runtime, RegistryError> {
         let (arm, obstacles) = spec.validate()?;
         let scene = Arc::new(Scene::new(arm.clone(), obstacles));
@@ -120,9 +132,7 @@ impl Runtime {
                     *seed,
                     Duration::from_millis(*latency_ms),
                 )
-                .map_err(|e| {
-                    RegistryError::Spec(clearance_api::spec::SpecError::Value(e.to_string()))
-                })?;
+                .map_err(|e| RegistryError::Spec(SpecError::Value(e.to_string())))?;
                 (Arc::new(oracle), OracleKind::Simulated)
             }
             OracleSpec::Http {
@@ -130,8 +140,12 @@ impl Runtime {
                 timeout_ms,
                 noise_std,
             } => {
-                let oracle =
-                    RemoteOracle::new(url.clone(), Duration::from_millis(*timeout_ms), *noise_std);
+                let oracle = RemoteOracle::new(
+                    url.clone(),
+                    Duration::from_millis(*timeout_ms),
+                    *noise_std,
+                    allow.clone(),
+                );
                 (Arc::new(oracle), OracleKind::Http)
             }
         };
@@ -167,7 +181,7 @@ mod tests {
     }
 
     fn build(v: serde_json::Value) -> Result<Runtime, RegistryError> {
-        Runtime::from_text(&v.to_string())
+        Runtime::from_text(&v.to_string(), &Arc::new(OracleAllowlist::any()))
     }
 
     #[test]

@@ -28,11 +28,13 @@ pub(super) fn training_error(e: CoreError) -> RegistryError {
             SpecError::Obstacle { index, reason }.into()
         }
         CoreError::InvalidArgument(m) => RegistryError::InvalidArgument(m),
+        CoreError::Cancelled => RegistryError::TimedOut,
     }
 }
 
-/// Checks uploaded samples against the environment's arm: one finite distance per
-/// configuration, each configuration of the arm's length and finite.
+/// Checks uploaded samples against the environment's arm: one distance per configuration,
+/// within the scene's [`max_label`](clearance_core::geometry::Scene::max_label), each
+/// configuration of the arm's length with bounded angles.
 pub(super) fn check_samples(runtime: &Runtime, request: &SamplesRequest) -> Result<()> {
     let (n, m) = (request.configurations.len(), request.distances.len());
     if n == 0 {
@@ -54,6 +56,14 @@ pub(super) fn check_samples(runtime: &Runtime, request: &SamplesRequest) -> Resu
     if let Some(i) = request.distances.iter().position(|d| !d.is_finite()) {
         return Err(RegistryError::InvalidSamples(format!(
             "distance {i} is not a finite number"
+        )));
+    }
+    let bound = runtime.scene.max_label();
+    if let Some(i) = request.distances.iter().position(|d| d.abs() > bound) {
+        return Err(RegistryError::InvalidSamples(format!(
+            "distance {i} ({}) is beyond +-{bound:.6}, the largest distance this arm can have \
+             from these obstacles",
+            request.distances[i]
         )));
     }
     Ok(())
@@ -175,10 +185,10 @@ pub(super) fn state(model: &Model) -> ModelState {
 /// The served model of a stored environment, rebuilt exactly: for a GP, the stored
 /// hyperparameters, one append per stored segment (the same factor bit for bit as the
 /// incremental appends gave) and the stored calibration; no search.
-pub(super) fn rebuild(stored: StoredEnvironment) -> Result<Environment> {
+pub(super) fn rebuild(stored: StoredEnvironment, options: &RegistryOptions) -> Result<Environment> {
     let started = Instant::now();
     let record = stored.record;
-    let runtime = Runtime::from_text(&record.spec)?;
+    let runtime = Runtime::from_text(&record.spec, &options.oracle_allow)?;
     let model = match record.state {
         ModelState::Gp {
             kernel,

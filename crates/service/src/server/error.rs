@@ -12,6 +12,7 @@
 //! | unknown environment | 404 | `environment_not_found` |
 //! | unknown route | 404 | `not_found` |
 //! | wrong method | 405 | `method_not_allowed` |
+//! | body not sent within `--body-timeout-ms` | 408 | `body_timeout` |
 //! | body too large | 413 | `body_too_large` |
 //! | batch over `--max-batch` | 413 | `batch_too_large` |
 //! | wrong content type | 415 | `unsupported_media_type` |
@@ -26,7 +27,7 @@
 //! | oracle timeout | 504 | `oracle_timeout` |
 //! | overload (load shedding) | 503 + `Retry-After` | `overloaded` |
 //! | start-up rebuild not finished | 503 + `Retry-After` | `not_ready` |
-//! | request took longer than `--request-timeout-ms` | 504 | `request_timeout` |
+//! | request took longer than `--request-timeout-ms` (a write: nothing stored) | 504 | `request_timeout` |
 //! | anything else (store failure, panic) | 500 | `internal` |
 
 use crate::registry::RegistryError;
@@ -58,6 +59,9 @@ pub enum ApiError {
     /// The body is over the limit.
     #[error("request body too large (limit {0} bytes)")]
     BodyTooLarge(usize),
+    /// The client took longer than the body deadline (milliseconds) to send its body.
+    #[error("the request body did not arrive within {0} ms")]
+    BodyTimeout(u64),
     /// Missing or wrong bearer token.
     #[error("missing or invalid bearer token")]
     Unauthorized,
@@ -117,6 +121,7 @@ impl ApiError {
                 R::Oracle(OracleError::Unsupported(_)) => {
                     (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle")
                 }
+                R::TimedOut => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
                 R::Store(_) | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
             },
             ApiError::MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json"),
@@ -125,6 +130,7 @@ impl ApiError {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
             }
             ApiError::BodyTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "body_too_large"),
+            ApiError::BodyTimeout(_) => (StatusCode::REQUEST_TIMEOUT, "body_timeout"),
             ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized"),
             ApiError::RouteNotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
             ApiError::MethodNotAllowed(_) => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"),

@@ -25,7 +25,8 @@ pub async fn require_token(
                 .and_then(|v| v.to_str().ok())
                 .and_then(|v| {
                     let (scheme, token) = v.split_once(' ')?;
-                    scheme.eq_ignore_ascii_case("bearer").then(|| token.trim())
+                    // RFC 6750: the scheme, one space, the token; no other whitespace.
+                    scheme.eq_ignore_ascii_case("bearer").then_some(token)
                 })
                 .unwrap_or("");
             bool::from(given.as_bytes().ct_eq(expected.as_bytes()))
@@ -36,6 +37,24 @@ pub async fn require_token(
         }
     }
     next.run(request).await
+}
+
+/// Reads the whole request body, within `--body-limit` bytes and `--body-timeout-ms`, before
+/// the request takes a concurrency permit: a client dribbling its body holds a connection,
+/// not a share of the server. Past the deadline the answer is 408 `body_timeout`; past the
+/// limit 413 `body_too_large`.
+pub async fn read_body(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let limit = state.args().body_limit;
+    let deadline = std::time::Duration::from_millis(state.args().body_timeout_ms);
+    let (parts, body) = request.into_parts();
+    match tokio::time::timeout(deadline, axum::body::to_bytes(body, limit)).await {
+        Ok(Ok(bytes)) => {
+            let request = Request::from_parts(parts, axum::body::Body::from(bytes));
+            next.run(request).await
+        }
+        Ok(Err(_)) => ApiError::BodyTooLarge(limit).into_response(),
+        Err(_) => ApiError::BodyTimeout(state.args().body_timeout_ms).into_response(),
+    }
 }
 
 /// `/v1` answers 503 `not_ready` until the start-up rebuild has finished.

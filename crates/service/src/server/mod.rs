@@ -14,6 +14,7 @@
 
 pub mod error;
 pub mod extract;
+pub mod log_writer;
 pub mod metrics;
 pub mod middleware;
 pub mod routes;
@@ -21,6 +22,7 @@ pub mod routes;
 pub use error::ApiError;
 
 use crate::registry::{Registry, RegistryOptions};
+use crate::sensor::OracleAllowlist;
 use crate::store::SqliteStore;
 use axum::error_handling::HandleErrorLayer;
 use axum::extract::DefaultBodyLimit;
@@ -60,24 +62,41 @@ pub struct ServeArgs {
     /// Directory of the embedded store.
     #[arg(long, env = "CLEARANCE_DATA_DIR", default_value = "./clearance-data")]
     pub data_dir: PathBuf,
-    /// When set, every `/v1/...` request needs `Authorization: Bearer TOKEN`.
+    /// When set, every `/v1/...` request needs `Authorization: Bearer TOKEN`. Prefer
+    /// `CLEARANCE_API_TOKEN` or `--api-token-file`: a flag's value shows in the process list.
     #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true)]
     pub api_token: Option<String>,
+    /// A file holding the API token (surrounding whitespace ignored), e.g. a mounted secret.
+    #[arg(long, env = "CLEARANCE_API_TOKEN_FILE", conflicts_with = "api_token")]
+    pub api_token_file: Option<PathBuf>,
+    /// Remote sensors environments may name: comma-separated `host` or `host:port` entries,
+    /// or `*` for any. Default: none (only the simulated sensor).
+    #[arg(long, env = "CLEARANCE_ORACLE_ALLOW", default_value = "")]
+    pub oracle_allow: OracleAllowlist,
     /// Most configurations in one request.
     #[arg(long, env = "CLEARANCE_MAX_BATCH", default_value_t = 10_000)]
     pub max_batch: usize,
     /// Largest request body in bytes.
     #[arg(long, env = "CLEARANCE_BODY_LIMIT", default_value_t = 16 * 1024 * 1024)]
     pub body_limit: usize,
-    /// Per-request timeout in milliseconds.
+    /// Per-request timeout in milliseconds (a write that passes it is not stored).
     #[arg(long, env = "CLEARANCE_REQUEST_TIMEOUT_MS", default_value_t = 60_000)]
     pub request_timeout_ms: u64,
+    /// How long a client may take to send its request body, in milliseconds (408 after).
+    #[arg(long, env = "CLEARANCE_BODY_TIMEOUT_MS", default_value_t = 10_000)]
+    pub body_timeout_ms: u64,
     /// Requests handled at once; more are shed with 503 and `Retry-After`.
-    #[arg(long, env = "CLEARANCE_CONCURRENCY_LIMIT", default_value_t = 256)]
+    #[arg(long, env = "CLEARANCE_CONCURRENCY_LIMIT", default_value_t = default_concurrency())]
     pub concurrency_limit: usize,
     /// Log format: `text` or `json`.
     #[arg(long, env = "CLEARANCE_LOG_FORMAT", default_value = "text")]
     pub log_format: String,
+}
+
+/// The default concurrency limit: eight requests per core. The work is CPU-bound, so more in
+/// flight only adds latency; past the limit, requests are refused at once with 503.
+fn default_concurrency() -> usize {
+    8 * std::thread::available_parallelism().map_or(2, |n| n.get())
 }
 
 /// Errors that stop the server.
@@ -131,17 +150,39 @@ impl AppState {
 
     /// Opens the store in `args.data_dir` (blocking) and makes an empty registry over it.
     pub fn open(args: &ServeArgs) -> Result<Self, ServeError> {
-        if args.max_batch == 0 || args.concurrency_limit == 0 || args.request_timeout_ms == 0 {
+        if args.max_batch == 0
+            || args.concurrency_limit == 0
+            || args.request_timeout_ms == 0
+            || args.body_timeout_ms == 0
+        {
             return Err(ServeError::Config(
-                "--max-batch, --concurrency-limit and --request-timeout-ms must be > 0".into(),
+                "--max-batch, --concurrency-limit, --request-timeout-ms and --body-timeout-ms \
+                 must be > 0"
+                    .into(),
             ));
+        }
+        let mut args = args.clone();
+        if let Some(path) = &args.api_token_file {
+            let token = std::fs::read_to_string(path).map_err(|e| {
+                ServeError::Config(format!("--api-token-file {}: {e}", path.display()))
+            })?;
+            let token = token.trim();
+            if token.is_empty() {
+                return Err(ServeError::Config(format!(
+                    "--api-token-file {} is empty",
+                    path.display()
+                )));
+            }
+            args.api_token = Some(token.to_string());
         }
         let store = Arc::new(SqliteStore::open(&args.data_dir)?);
         let options = RegistryOptions {
             max_batch: args.max_batch,
+            oracle_allow: Arc::new(args.oracle_allow.clone()),
+            write_timeout: Duration::from_millis(args.request_timeout_ms),
             ..RegistryOptions::default()
         };
-        Ok(Self::new(Arc::new(Registry::new(store, options)), args))
+        Ok(Self::new(Arc::new(Registry::new(store, options)), &args))
     }
 
     /// Loads every stored environment (blocking), then marks the state ready.
@@ -187,6 +228,12 @@ impl AppState {
 
     /// The Prometheus text of every metric of the process.
     pub fn metrics_text(&self) -> String {
+        ::metrics::describe_counter!(
+            "clearance_log_lines_dropped_total",
+            "Log lines dropped because the log queue was full (nobody reading stderr)."
+        );
+        ::metrics::counter!("clearance_log_lines_dropped_total")
+            .absolute(log_writer::dropped_lines() as u64);
         self.inner.metrics.render()
     }
 }
@@ -206,19 +253,35 @@ fn method_router(method: &str, path: &str) -> MethodRouter<AppState> {
     }
 }
 
+/// How much longer than the request timeout a write's backstop timeout waits: enough for a
+/// commit that began before the registry's deadline to finish and be answered.
+const WRITE_COMMIT_GRACE: Duration = Duration::from_secs(30);
+
+/// Whether a route changes stored state (its timeout is decided by the registry).
+fn is_write(method: &str, path: &str) -> bool {
+    matches!(method, "PUT" | "DELETE") || path.ends_with("/samples")
+}
+
 /// The service's router over `state`.
 pub fn app(state: AppState) -> Router {
     let args = state.args().clone();
-    let mut api = Router::new();
+    let (mut reads, mut writes) = (Router::new(), Router::new());
     let mut operations = Router::new();
     for &(method, path) in ROUTES {
-        if path.starts_with("/v1/") {
-            api = api.route(path, method_router(method, path));
-        } else {
-            operations = operations.route(path, method_router(method, path));
+        let route = method_router(method, path);
+        match (path.starts_with("/v1/"), is_write(method, path)) {
+            (false, _) => operations = operations.route(path, route),
+            (true, false) => reads = reads.route(path, route),
+            (true, true) => writes = writes.route(path, route),
         }
     }
-    let api = api.route_layer(
+    // One concurrency limit for all of /v1. Bodies are read (under their own deadline) before
+    // a permit is taken, so slow uploads cannot hold the permits. Reads and queries end at
+    // the request timeout here; writes end at the same timeout inside the registry, where a
+    // write that times out is abandoned before it commits (`registry::write`); the layer's
+    // timeout for writes is only a backstop, later by the time a commit under way may take.
+    let permits = Arc::new(tokio::sync::Semaphore::new(args.concurrency_limit));
+    let layers = |timeout: Duration| {
         ServiceBuilder::new()
             .layer(axum::middleware::from_fn_with_state(
                 state.clone(),
@@ -228,13 +291,21 @@ pub fn app(state: AppState) -> Router {
                 state.clone(),
                 middleware::require_ready,
             ))
+            .layer(axum::middleware::from_fn_with_state(
+                state.clone(),
+                middleware::read_body,
+            ))
             .layer(HandleErrorLayer::new(middleware::middleware_error))
             .load_shed()
-            .layer(tower::limit::GlobalConcurrencyLimitLayer::new(
-                args.concurrency_limit,
+            .layer(tower::limit::GlobalConcurrencyLimitLayer::with_semaphore(
+                permits.clone(),
             ))
-            .timeout(Duration::from_millis(args.request_timeout_ms)),
-    );
+            .timeout(timeout)
+    };
+    let timeout = Duration::from_millis(args.request_timeout_ms);
+    let api = reads
+        .route_layer(layers(timeout))
+        .merge(writes.route_layer(layers(timeout + WRITE_COMMIT_GRACE)));
     api.merge(operations)
         .route_layer(axum::middleware::from_fn(middleware::track))
         .fallback(routes::not_found)
@@ -274,7 +345,7 @@ pub fn init_tracing(format: &str) -> Result<(), ServeError> {
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(log_writer::stderr())
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
     let _already_set = match format {
         "text" => builder.try_init(),
@@ -393,6 +464,7 @@ async fn serve_state(
         .await;
     upkeep_task.abort();
     tracing::info!("server stopped");
+    log_writer::flush();
     Ok(result?)
 }
 

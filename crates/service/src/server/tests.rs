@@ -12,9 +12,12 @@ fn args(dir: &std::path::Path) -> ServeArgs {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: dir.to_path_buf(),
         api_token: None,
+        api_token_file: None,
+        oracle_allow: OracleAllowlist::any(),
         max_batch: 100,
         body_limit: 64 * 1024,
         request_timeout_ms: 20_000,
+        body_timeout_ms: 10_000,
         concurrency_limit: 16,
         log_format: "text".into(),
     }

@@ -3,13 +3,14 @@
 //!
 //! Modules: `support` (the `TestApp` helper, specs, JSON helpers), `api` (every endpoint of
 //! the contract), `errors` (every bad-input class, state unchanged), `recovery` (restart and
-//! SIGKILL), `oracle_http` (a stub sensor over HTTP), `metrics`, `contract`
+//! SIGKILL), `attacks` (bounded work under hostile input), `oracle_http` (a stub sensor over HTTP), `metrics`, `contract`
 //! (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/ against the
 //! real flags of `clearance serve`), `examples` (examples/ are valid).
 
 mod support;
 
 mod api;
+mod attacks;
 mod contract;
 mod deploy;
 mod errors;

@@ -235,6 +235,13 @@ fn http_spec(dof: usize, url: &str, timeout_ms: u64, samples: usize) -> Value {
 }
 
 /// A URL on which nothing listens.
+/// A server that may call sensors on loopback (`--oracle-allow 127.0.0.1`).
+fn sensor_app() -> TestApp {
+    AppOptions::default()
+        .arg("--oracle-allow", "127.0.0.1")
+        .start()
+}
+
 fn dead_url() -> String {
     let l = TcpListener::bind("127.0.0.1:0").expect("bind");
     let addr = l.local_addr().expect("addr");
@@ -245,7 +252,7 @@ fn dead_url() -> String {
 #[test]
 fn training_and_oracle_mode_go_through_the_sensor() {
     let stub = StubSensor::start(2);
-    let app = TestApp::start();
+    let app = sensor_app();
     let state = app.create_env("remote", &http_spec(2, &stub.url(), 2000, 25));
     assert_eq!(state["samples"], json!(25));
     let (requests, configurations_seen) = stub.counts();
@@ -289,7 +296,7 @@ fn training_and_oracle_mode_go_through_the_sensor() {
 #[test]
 fn hybrid_calls_the_sensor_only_for_low_lower_bounds() {
     let stub = StubSensor::start(2);
-    let app = TestApp::start();
+    let app = sensor_app();
     app.create_env("remote", &http_spec(2, &stub.url(), 2000, 80));
     let qs = vec![vec![0.0, 0.0], vec![3.0, 0.2], vec![-2.8, -0.3]];
     let model = app.query_ok("remote", &json!({"configurations": qs}));
@@ -332,7 +339,7 @@ fn hybrid_calls_the_sensor_only_for_low_lower_bounds() {
 /// service keeps serving, and an honest sensor works again afterwards.
 fn failure_gives(behaviour: Behaviour, timeout_ms: u64, statuses: &[u16]) {
     let stub = StubSensor::start(2);
-    let app = TestApp::start();
+    let app = sensor_app();
     app.create_env("remote", &http_spec(2, &stub.url(), timeout_ms, 30));
     let before = app.get_env("remote").json();
     stub.set(behaviour);
@@ -371,7 +378,7 @@ fn a_garbage_answer_gives_502() {
 #[test]
 fn a_stopped_sensor_gives_502() {
     let stub = StubSensor::start(2);
-    let app = TestApp::start();
+    let app = sensor_app();
     app.create_env("remote", &http_spec(2, &stub.url(), 2000, 10));
     stub.shutdown();
     app.query(
@@ -385,7 +392,7 @@ fn a_stopped_sensor_gives_502() {
 
 #[test]
 fn training_against_a_dead_sensor_fails_and_stores_nothing() {
-    let app = TestApp::start();
+    let app = sensor_app();
     app.put_env("remote", &http_spec(2, &dead_url(), 1000, 10))
         .expect_error(&[502, 504]);
     app.get_env("remote").expect_error(&[404]);
@@ -396,7 +403,7 @@ fn training_against_a_dead_sensor_fails_and_stores_nothing() {
 #[test]
 fn exact_mode_with_an_http_oracle_is_a_client_error() {
     let stub = StubSensor::start(2);
-    let app = TestApp::start();
+    let app = sensor_app();
     app.create_env("remote", &http_spec(2, &stub.url(), 2000, 0));
     let (r0, _) = stub.counts();
     app.query(
@@ -409,7 +416,7 @@ fn exact_mode_with_an_http_oracle_is_a_client_error() {
 
 #[test]
 fn bad_http_oracle_specs_are_refused() {
-    let app = TestApp::start();
+    let app = sensor_app();
     for oracle in [
         json!({"kind": "http"}),
         json!({"kind": "http", "url": 5, "timeout_ms": 100}),
@@ -421,4 +428,66 @@ fn bad_http_oracle_specs_are_refused() {
         app.put_env("bad", &spec).expect_error(&[400, 422]);
     }
     app.get_env("bad").expect_error(&[404]);
+}
+
+#[test]
+fn sensors_off_the_allowlist_are_refused_and_never_called() {
+    let stub = StubSensor::start(2);
+    // the default allows no remote sensor at all
+    let closed = TestApp::start();
+    let r = closed.put_env("remote", &http_spec(2, &stub.url(), 2000, 3));
+    let message = r.expect_error_message(&[422]);
+    assert!(message.contains("--oracle-allow"), "{message}");
+    closed.get_env("remote").expect_error(&[404]);
+    // a list that names another host or port
+    let other = AppOptions::default()
+        .arg("--oracle-allow", "10.1.2.3,127.0.0.1:1")
+        .start();
+    other
+        .put_env("remote", &http_spec(2, &stub.url(), 2000, 3))
+        .expect_error(&[422]);
+    assert_eq!(stub.counts().0, 0, "a refused sensor must not be called");
+    // credentials in the URL are refused and never echoed
+    let open = sensor_app();
+    let with_secret = stub.url().replace("http://", "http://user:hunter2@");
+    let message = open
+        .put_env("remote", &http_spec(2, &with_secret, 2000, 0))
+        .expect_error_message(&[422]);
+    assert!(!message.contains("hunter2"), "{message}");
+}
+
+#[test]
+fn sensor_errors_do_not_tell_closed_ports_from_open_ones() {
+    let app = sensor_app();
+    let dead = app
+        .put_env("remote", &http_spec(2, &dead_url(), 1000, 3))
+        .expect_error_message(&[502, 504]);
+    assert!(
+        !dead.contains("127.0.0.1") && !dead.contains("refused"),
+        "{dead}"
+    );
+}
+
+#[test]
+fn redirects_from_the_sensor_are_not_followed() {
+    let target = StubSensor::start(2);
+    let redirector = TcpListener::bind("127.0.0.1:0").expect("bind");
+    let location = target.url();
+    let addr = redirector.local_addr().expect("addr");
+    std::thread::spawn(move || {
+        for stream in redirector.incoming().flatten() {
+            let mut stream = stream;
+            let mut buf = [0u8; 4096];
+            let _ = stream.read(&mut buf);
+            let answer = format!(
+                "HTTP/1.1 307 Temporary Redirect\r\nLocation: {location}\r\n\
+                 Content-Length: 0\r\nConnection: close\r\n\r\n"
+            );
+            let _ = stream.write_all(answer.as_bytes());
+        }
+    });
+    let app = sensor_app();
+    app.put_env("remote", &http_spec(2, &format!("http://{addr}/"), 1000, 3))
+        .expect_error(&[502]);
+    assert_eq!(target.counts().0, 0, "the redirect must not be followed");
 }

@@ -123,6 +123,16 @@ impl Reply {
         self
     }
 
+    /// Like [`Reply::expect_error`], returning the error's message.
+    #[track_caller]
+    pub fn expect_error_message(&self, statuses: &[u16]) -> String {
+        self.expect_error(statuses);
+        self.json()["error"]["message"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string()
+    }
+
     /// Asserts a JSON error body `{"error": {"code": snake_case, "message": non-empty}}` and
     /// a status in `statuses`; returns the error code.
     #[track_caller]
