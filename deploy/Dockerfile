@@ -1,9 +1,15 @@
 # syntax=docker/dockerfile:1
 # Multi-stage build of the clearance service (build context: the repository root).
-#   docker build -f deploy/Dockerfile -t clearance .
-#   docker run -p 8080:8080 -v clearance-data:/var/lib/clearance clearance
-# Set CLEARANCE_API_TOKEN in the container's environment to require a bearer token.
-# deploy/Dockerfile.dockerignore keeps target/ and .git out of the context.
+#   docker build -f deploy/Dockerfile --build-arg CLEARANCE_COMMIT=$(git rev-parse --short HEAD) \
+#     -t clearance:0.1.0 .
+#   docker run -p 8080:8080 -v clearance-data:/var/lib/clearance \
+#     -e CLEARANCE_API_TOKEN_FILE=/run/secrets/token -v "$PWD/token:/run/secrets/token:ro" \
+#     clearance:0.1.0
+# The image listens on 0.0.0.0 and so needs a token: CLEARANCE_API_TOKEN_FILE (a mounted
+# secret) or CLEARANCE_API_TOKEN; without one the server refuses to start (pass
+# --allow-unauthenticated, or CLEARANCE_ALLOW_UNAUTHENTICATED=true, to run open on purpose).
+# deploy/Dockerfile.dockerignore keeps target/ and .git out of the context, so the commit
+# reaches /metrics (clearance_build_info) only through the build argument.
 
 FROM rust:1.95-bookworm AS build
 WORKDIR /src
@@ -11,6 +17,8 @@ COPY . .
 # .cargo/config.toml builds for the build host's CPU; an image must run on any x86-64-v2
 # machine, and RUSTFLAGS takes precedence over build.rustflags.
 ENV RUSTFLAGS="-C target-cpu=x86-64-v2"
+ARG CLEARANCE_COMMIT=""
+ENV CLEARANCE_COMMIT=${CLEARANCE_COMMIT}
 RUN --mount=type=cache,target=/usr/local/cargo/registry \
     --mount=type=cache,target=/src/target \
     cargo build --release --locked --bin clearance \

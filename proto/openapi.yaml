@@ -10,9 +10,10 @@ info:
     Where that bound falls below a threshold (`mode: hybrid`) the answer comes from averaged
     oracle (sensor) readings instead.
 
-    This document is the machine-readable form of `notes/api.md` (contract v1); the project's
-    integration tests (`tests/integration/contract.rs`) keep it equal to the routes of the
-    server and check the server's real answers against these schemas.
+    This document is the HTTP contract (v1) of the service; the project's integration tests
+    (`crates/service/tests/integration/contract.rs`) keep it equal to the routes of the server
+    and check the server's real answers against these schemas. The README's "Operations"
+    section describes running it.
 
     Every error answer has the body `{"error": {"code": "snake_case_code", "message": "..."}}`.
     A client's mistake is a 4xx and never changes stored state.
@@ -55,6 +56,11 @@ paths:
       tags: [operations]
       operationId: ready
       summary: 200 once the store is open and every stored environment's model is loaded.
+      description: |
+        503 `not_ready` until the start-up rebuild is done, and 503 `draining` from the moment
+        a shutdown (SIGTERM) starts: the server still answers requests for `--drain-delay-ms`
+        and finishes those in flight, but a load balancer should send no new ones. Each
+        environment's own readiness is the `status` of its state.
       security: []
       responses:
         "200":
@@ -65,7 +71,7 @@ paths:
                 $ref: "#/components/schemas/Health"
               example: {"status": "ready"}
         "503":
-          description: Still loading (or shutting down).
+          description: Still loading (`not_ready`) or shutting down (`draining`).
           headers:
             Retry-After:
               $ref: "#/components/headers/RetryAfter"
@@ -82,9 +88,15 @@ paths:
       operationId: metrics
       summary: Prometheus text exposition.
       description: |
-        Request counts and latency histograms by route (the path template) and status,
-        configurations answered by source (`model`, `oracle`, `exact`), oracle calls and
-        failures, model version and training-set size per environment, fit durations.
+        Every family has `# HELP` and `# TYPE`; labels come from fixed sets. Request counts
+        and latency histograms by method (a fixed set, `other` for the rest), route (the path
+        template, `unmatched` for unknown paths) and status, requests in flight, requests
+        shed, configurations answered by source (`model`, `oracle`, `exact`), oracle calls
+        and failures, fit durations, build info and the standard `process_*` metrics. Per
+        environment (present exactly while it exists): model version, training-set size,
+        readiness, queries by mode and outcome, configurations answered, query latency, the
+        configurations-per-query histogram and writes. `crates/service/src/server/metrics.rs`
+        documents each family.
       security: []
       responses:
         "200":
@@ -94,6 +106,7 @@ paths:
               schema:
                 type: string
               example: |
+                # HELP clearance_model_version The model version an environment serves (starts at 1, +1 with every change of its model).
                 # TYPE clearance_model_version gauge
                 clearance_model_version{environment="arm7"} 3
         "405":
@@ -197,6 +210,7 @@ paths:
                 $ref: "#/components/schemas/EnvironmentState"
               example:
                 name: arm1
+                status: ready
                 dof: 1
                 model_version: 1
                 samples: 500
@@ -566,8 +580,8 @@ components:
                 batch_too_large, unsupported_media_type, invalid_body, invalid_spec,
                 invalid_obstacle, invalid_configuration, invalid_samples, invalid_argument,
                 unsupported_by_oracle, numerical_failure, oracle_unavailable,
-                oracle_bad_response, oracle_timeout, overloaded, not_ready, request_timeout,
-                internal.
+                oracle_bad_response, oracle_timeout, overloaded, not_ready, draining,
+                request_timeout, internal.
             message:
               type: string
               minLength: 1
@@ -773,11 +787,13 @@ components:
     EnvironmentState:
       type: object
       additionalProperties: false
-      required: [name, dof, model_version, samples, kind, kernel, hyperparameters, oracle, max_samples, calibrated, created_at, updated_at, spec]
+      required: [name, status, dof, model_version, samples, kind, kernel, hyperparameters, oracle, max_samples, calibrated, created_at, updated_at, spec]
       properties:
         name:
           type: string
           pattern: "^[A-Za-z0-9_.-]{1,64}$"
+        status:
+          $ref: "#/components/schemas/EnvironmentStatus"
         dof:
           type: integer
           minimum: 1
@@ -814,6 +830,15 @@ components:
           format: date-time
         spec:
           $ref: "#/components/schemas/EnvironmentSpec"
+
+    EnvironmentStatus:
+      description: |
+        The environment's readiness: `ready` when a model answers its queries (today every
+        listed environment, since a `PUT` answers once its first model serves). More values
+        will come (`training` and `failed` for an asynchronous `PUT`): a client must treat a
+        value it does not know as not ready.
+      type: string
+      enum: [ready]
 
     EnvironmentList:
       type: object

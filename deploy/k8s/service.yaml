@@ -4,6 +4,7 @@ apiVersion: v1
 kind: Service
 metadata:
   name: clearance-http
+  namespace: clearance
   labels:
     app.kubernetes.io/name: clearance
 spec:
@@ -20,6 +21,7 @@ apiVersion: v1
 kind: Service
 metadata:
   name: clearance
+  namespace: clearance
   labels:
     app.kubernetes.io/name: clearance
 spec:

@@ -10,6 +10,10 @@ use serde::{Deserialize, Serialize};
 pub struct EnvironmentState {
     /// The name.
     pub name: String,
+    /// Whether the environment answers queries (`ready`); see [`EnvironmentStatus`]. Absent
+    /// in the answers of servers before it existed, which served only ready environments.
+    #[serde(default)]
+    pub status: EnvironmentStatus,
     /// Number of joints.
     pub dof: usize,
     /// Current model version (starts at 1, +1 with every change of the model).
@@ -34,6 +38,33 @@ pub struct EnvironmentState {
     pub updated_at: String,
     /// The spec as given.
     pub spec: serde_json::Value,
+}
+
+/// The lifecycle state of an environment.
+///
+/// Today every environment the server lists is `ready`: a `PUT` answers only once the first
+/// model serves. The set is meant to grow (an asynchronous `PUT` will show `training` and
+/// `failed`), so a client should treat any value it does not know as "not ready".
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Hash, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum EnvironmentStatus {
+    /// A model serves queries.
+    #[default]
+    Ready,
+}
+
+impl EnvironmentStatus {
+    /// Whether queries are answered.
+    pub fn is_ready(self) -> bool {
+        matches!(self, EnvironmentStatus::Ready)
+    }
+
+    /// The name on the wire.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EnvironmentStatus::Ready => "ready",
+        }
+    }
 }
 
 /// `GET /v1/environments`.

@@ -8,7 +8,7 @@
 //! - `accuracy.json` with every environment's results and the aggregates,
 //! - `accuracy_errors.png`, histograms of the absolute test errors per method (Fig. 4).
 
-use super::measure::{machine_line, sig, write_output, Table};
+use super::measure::{machine_line, sig, write_output, Progress, Table};
 use super::plot::{histograms, Series};
 use super::protocol::{run_environment, EnvironmentResult, Method, ProtocolOptions};
 use super::BenchError;
@@ -22,7 +22,7 @@ pub struct AccuracyArgs {
     #[arg(long, default_value_t = 5)]
     pub seeds: u64,
     /// Directory for `accuracy.md`, `accuracy.json` and `accuracy_errors.png` (created).
-    #[arg(long, default_value = "bench-out/accuracy")]
+    #[arg(long, default_value = "bench-results/accuracy")]
     pub out: PathBuf,
     /// Training samples per environment.
     #[arg(long, default_value_t = 500)]
@@ -61,7 +61,7 @@ fn cell(xs: &[f64], digits: usize) -> String {
 }
 
 /// The aggregate tables of several environments' results.
-pub fn tables(results: &[EnvironmentResult]) -> (Table, Table) {
+pub fn tables(results: &[EnvironmentResult], train: usize) -> (Table, Table) {
     let methods: Vec<Method> = results
         .first()
         .map(|r| r.methods.iter().map(|m| m.method).collect())
@@ -79,7 +79,7 @@ pub fn tables(results: &[EnvironmentResult]) -> (Table, Table) {
             "TPMSE",
             "TNMSE",
             "query single (us)",
-            "query batch (us)",
+            "query batch (us per configuration)",
             "training (s)",
             "paper MSE / TPMSE / TNMSE",
             "paper query (us)",
@@ -106,10 +106,11 @@ pub fn tables(results: &[EnvironmentResult]) -> (Table, Table) {
     }
     let datasets: Vec<f64> = results.iter().map(|r| r.dataset_seconds).collect();
     main.notes.push(format!(
-        "Dataset creation (500 noisy oracle readings): {} s per environment (paper: 0.229 s). \
-         Paper training: 2.2 s (Gaussian), about 3.2 s (FK); paper times are MATLAB. Query single \
-         = one configuration per call on one thread; batch = the whole test set in one call (both \
-         cores). Training includes the hyperparameter search.",
+        "Dataset creation ({train} noisy oracle readings): {} s per environment (paper: 0.229 s \
+         for 500). Paper training: 2.2 s (Gaussian), about 3.2 s (FK); paper times are MATLAB. \
+         Query columns are microseconds per configuration: single = one configuration per call on \
+         one thread; batch = the whole test set in one call (both cores), divided by its size. \
+         Training includes the hyperparameter search.",
         cell(&datasets, 3)
     ));
     let mut coverage = Table::new(
@@ -169,15 +170,14 @@ pub fn run(args: AccuracyArgs) -> Result<(), BenchError> {
     };
     let started = Instant::now();
     let mut results = Vec::new();
+    let mut progress = Progress::new("accuracy", args.seeds);
     for seed in 0..args.seeds {
         let r = run_environment(seed, &options)?;
-        eprintln!(
-            "environment {seed}: done ({:.0} s so far)",
-            started.elapsed().as_secs_f64()
-        );
+        progress.advance(1, &format!("environment {seed}"));
         results.push(r);
     }
-    let (main, coverage) = tables(&results);
+    progress.finish();
+    let (main, coverage) = tables(&results, options.train);
     let md = format!(
         "## clearance bench accuracy\n\n{}\n{} environments (seeds 0..{}), {}-DOF arm, {} training \
          samples (eta {}), {} noise-free test configurations each.\n\n{}\n{}\nTotal run time {:.0} s.\n",
@@ -263,7 +263,8 @@ mod tests {
         let results: Vec<_> = (0..2)
             .map(|s| run_environment(s, &options).unwrap())
             .collect();
-        let (main, coverage) = tables(&results);
+        let (main, coverage) = tables(&results, 40);
+        assert!(main.notes[0].contains("(40 noisy oracle readings)"), "{:?}", main.notes);
         assert_eq!(main.rows.len(), 2);
         assert_eq!(main.rows[0][0], "GJK/EPA");
         assert_eq!(main.rows[0][1], "-");

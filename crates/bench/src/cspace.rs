@@ -11,7 +11,7 @@
 //! A table on stdout (and `cspace.md` in the output directory) counts, per model, the grid
 //! configurations declared free at 95% confidence that are in fact in collision.
 
-use super::measure::{machine_line, sig, write_output, Table};
+use super::measure::{machine_line, sig, write_output, Progress, Table};
 use super::plot::{heatmap, Grid, Heatmap, DIVERGING, VIRIDIS};
 use super::BenchError;
 use clearance_core::geometry::{Obstacle, Scene};
@@ -30,7 +30,7 @@ use std::time::Duration;
 #[derive(Debug, Clone, clap::Args)]
 pub struct CspaceArgs {
     /// Directory for the PNGs and `cspace.md` (created).
-    #[arg(long, default_value = "bench-out/cspace")]
+    #[arg(long, default_value = "bench-results/cspace")]
     pub out: PathBuf,
     /// Noisy training samples per model.
     #[arg(long, default_value_t = 200)]
@@ -108,6 +108,7 @@ pub fn run(args: CspaceArgs) -> Result<(), BenchError> {
         ],
     );
     let in_collision = truth.iter().filter(|d| **d < 0.0).count();
+    let mut progress = Progress::new("cspace", 2);
     for (kind, name, file) in [
         (
             KernelKind::Gaussian,
@@ -180,7 +181,9 @@ pub fn run(args: CspaceArgs) -> Result<(), BenchError> {
                 points: &points,
             },
         )?;
+        progress.advance(1, name);
     }
+    progress.finish();
     table.notes.push(format!(
         "Grid {n} x {n} over [-pi, pi]^2; square of side 0.6 centred at (1.0, 0.8); {} training \
          configurations, uniform, seed {}; std is the model's calibrated predictive std. \

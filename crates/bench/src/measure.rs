@@ -1,9 +1,92 @@
-//! Small tools shared by the measuring commands: a repeat-until-budget timer, markdown tables
-//! and the files a command writes into its `--out` directory.
+//! Small tools shared by the measuring commands: a repeat-until-budget timer, markdown tables,
+//! progress with an ETA, and the files a command writes into its `--out` directory.
 
 use super::BenchError;
+use std::io::IsTerminal;
 use std::path::Path;
 use std::time::{Duration, Instant};
+
+/// Progress of a long run, on stderr: a progress bar with the elapsed time and an ETA when
+/// stderr is a terminal (indicatif), one plain line per finished step otherwise (logs, CI).
+///
+/// Steps may weigh differently (`advance(units, ..)`): the ETA is the elapsed time per unit
+/// done times the units left.
+#[derive(Debug)]
+pub struct Progress {
+    label: String,
+    total: u64,
+    done: u64,
+    started: Instant,
+    bar: Option<indicatif::ProgressBar>,
+}
+
+impl Progress {
+    /// Progress of `label` over `total` units; a bar only when stderr is a terminal.
+    pub fn new(label: &str, total: u64) -> Self {
+        Self::with_bar(label, total, std::io::stderr().is_terminal())
+    }
+
+    fn with_bar(label: &str, total: u64, bar: bool) -> Self {
+        let bar = bar.then(|| {
+            let b = indicatif::ProgressBar::new(total.max(1));
+            if let Ok(style) = indicatif::ProgressStyle::with_template(
+                "{prefix} [{bar:30}] {percent:>3}% {elapsed} elapsed, ETA {eta} {msg}",
+            ) {
+                b.set_style(style.progress_chars("=> "));
+            }
+            b.set_prefix(label.to_string());
+            b
+        });
+        Self {
+            label: label.to_string(),
+            total: total.max(1),
+            done: 0,
+            started: Instant::now(),
+            bar,
+        }
+    }
+
+    /// Marks `units` more as done, saying what just finished.
+    pub fn advance(&mut self, units: u64, finished: &str) {
+        self.done = (self.done + units).min(self.total);
+        match &self.bar {
+            Some(bar) => {
+                bar.set_message(finished.to_string());
+                bar.set_position(self.done);
+            }
+            None => eprintln!("{}", self.line(finished)),
+        }
+    }
+
+    /// The plain line: `LABEL: 40% (WHAT done), 12 s elapsed, about 18 s left`.
+    fn line(&self, finished: &str) -> String {
+        let elapsed = self.started.elapsed().as_secs_f64();
+        let left = if self.done == 0 {
+            f64::NAN
+        } else {
+            elapsed / self.done as f64 * (self.total - self.done) as f64
+        };
+        let eta = if self.done >= self.total {
+            "finished".to_string()
+        } else if left.is_finite() {
+            format!("about {left:.0} s left")
+        } else {
+            "ETA unknown".to_string()
+        };
+        format!(
+            "{}: {:.0}% ({finished} done), {elapsed:.0} s elapsed, {eta}",
+            self.label,
+            100.0 * self.done as f64 / self.total as f64
+        )
+    }
+
+    /// Clears the bar (plain lines stay).
+    pub fn finish(self) {
+        if let Some(bar) = self.bar {
+            bar.finish_and_clear();
+        }
+    }
+}
 
 /// The shortest wall time of one call of `f`, repeated until `budget` is spent (at least once,
 /// at most `max_reps` times). One untimed warm-up call runs first unless the first call alone
@@ -132,6 +215,19 @@ mod tests {
         t.row(vec!["1".into(), "2".into()]);
         let md = t.to_markdown();
         assert!(md.contains("| a | b |\n|---|---|\n| 1 | 2 |"));
+    }
+
+    #[test]
+    fn progress_lines_say_the_share_and_an_eta() {
+        let mut p = Progress::with_bar("accuracy", 4, false);
+        assert!(p.line("x").contains("ETA unknown"), "{}", p.line("x"));
+        p.advance(1, "environment 0");
+        let line = p.line("environment 0");
+        assert!(line.starts_with("accuracy: 25% (environment 0 done), "), "{line}");
+        assert!(line.contains(" s left"), "{line}");
+        p.advance(9, "rest");
+        assert!(p.line("rest").ends_with("finished"), "{}", p.line("rest"));
+        p.finish();
     }
 
     #[test]

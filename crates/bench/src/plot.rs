@@ -166,26 +166,8 @@ pub fn heatmap(path: &Path, size: (u32, u32), h: &Heatmap) -> Result<(), BenchEr
         })
     }))?;
     if let Some(c) = h.contour {
-        let (cdx, cdy) = ((c.x.1 - c.x.0) / c.nx as f64, (c.y.1 - c.y.0) / c.ny as f64);
-        let mut segments = Vec::new();
-        for iy in 0..c.ny {
-            for ix in 0..c.nx {
-                let v = c.values[iy * c.nx + ix];
-                let (x, y) = (
-                    c.x.0 + (ix as f64 + 1.0) * cdx,
-                    c.y.0 + (iy as f64 + 1.0) * cdy,
-                );
-                // cell edges between cells of opposite sign
-                if ix + 1 < c.nx && (v >= 0.0) != (c.values[iy * c.nx + ix + 1] >= 0.0) {
-                    segments.push([(x, y - cdy), (x, y)]);
-                }
-                if iy + 1 < c.ny && (v >= 0.0) != (c.values[(iy + 1) * c.nx + ix] >= 0.0) {
-                    segments.push([(x - cdx, y), (x, y)]);
-                }
-            }
-        }
         chart.draw_series(
-            segments
+            zero_contour(c)
                 .into_iter()
                 .map(|s| PathElement::new(s.to_vec(), BLACK.stroke_width(2))),
         )?;
@@ -223,6 +205,58 @@ pub fn heatmap(path: &Path, size: (u32, u32), h: &Heatmap) -> Result<(), BenchEr
     }))?;
     root.present()?;
     Ok(())
+}
+
+/// The zero level set of `grid` as line segments: marching squares over the squares between
+/// four neighbouring cell centres, each crossing interpolated linearly along its edge (so the
+/// line follows the field between the samples instead of the cells' staircase). A saddle (the
+/// corners alternate in sign) is resolved by the sign of the mean of its four corners. A value
+/// `>= 0` is outside; squares with a non-finite corner are skipped.
+pub fn zero_contour(grid: &Grid) -> Vec<[(f64, f64); 2]> {
+    let (nx, ny) = (grid.nx, grid.ny);
+    if nx < 2 || ny < 2 || grid.values.len() < nx * ny {
+        return vec![];
+    }
+    let (dx, dy) = (
+        (grid.x.1 - grid.x.0) / nx as f64,
+        (grid.y.1 - grid.y.0) / ny as f64,
+    );
+    let at = |ix: usize, iy: usize| (grid.x.0 + (ix as f64 + 0.5) * dx, grid.y.0 + (iy as f64 + 0.5) * dy);
+    let mut segments = Vec::new();
+    for iy in 0..ny - 1 {
+        for ix in 0..nx - 1 {
+            // corners counter-clockwise from the bottom left; edge e joins corners e and e + 1
+            let corners = [(ix, iy), (ix + 1, iy), (ix + 1, iy + 1), (ix, iy + 1)];
+            let v = corners.map(|(i, j)| grid.values[j * nx + i]);
+            if v.iter().any(|x| !x.is_finite()) {
+                continue;
+            }
+            let p = corners.map(|(i, j)| at(i, j));
+            let outside = |k: usize| v[k % 4] >= 0.0;
+            let cross = |e: usize| {
+                let (a, b) = (e, (e + 1) % 4);
+                let t = v[a] / (v[a] - v[b]);
+                (p[a].0 + t * (p[b].0 - p[a].0), p[a].1 + t * (p[b].1 - p[a].1))
+            };
+            let edges: Vec<usize> = (0..4).filter(|&e| outside(e) != outside(e + 1)).collect();
+            match edges.len() {
+                2 => segments.push([cross(edges[0]), cross(edges[1])]),
+                4 => {
+                    let centre_outside = v.iter().sum::<f64>() / 4.0 >= 0.0;
+                    if centre_outside == outside(0) {
+                        // corners 0 and 2 joined through the centre: cut off corners 1 and 3
+                        segments.push([cross(0), cross(1)]);
+                        segments.push([cross(2), cross(3)]);
+                    } else {
+                        segments.push([cross(3), cross(0)]);
+                        segments.push([cross(1), cross(2)]);
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+    segments
 }
 
 /// One series of a histogram.
@@ -331,6 +365,87 @@ mod tests {
         assert_eq!(VIRIDIS.at(1.0), RGBColor(254, 232, 37));
         assert_eq!(VIRIDIS.at(7.0), VIRIDIS.at(1.0));
         assert_eq!(DIVERGING.at(0.5), RGBColor(247, 247, 247));
+    }
+
+    fn grid_of(n: usize, f: impl Fn(f64, f64) -> f64) -> Grid {
+        let range = (-1.0, 1.0);
+        Grid {
+            x: range,
+            y: range,
+            nx: n,
+            ny: n,
+            values: Grid::centres(range, range, n, n)
+                .into_iter()
+                .map(|(x, y)| f(x, y))
+                .collect(),
+        }
+    }
+
+    #[test]
+    fn the_contour_of_a_plane_lies_on_its_zero_line() {
+        let grid = grid_of(20, |x, y| x - y + 0.3);
+        let segments = zero_contour(&grid);
+        assert!(segments.len() >= 19, "{} segments", segments.len());
+        for s in &segments {
+            for &(x, y) in s {
+                assert!((x - y + 0.3).abs() < 1e-12, "({x}, {y}) is off the line");
+            }
+            // not a staircase: no segment is axis-parallel
+            assert!((s[0].0 - s[1].0).abs() > 1e-9 && (s[0].1 - s[1].1).abs() > 1e-9);
+        }
+    }
+
+    #[test]
+    fn the_contour_of_a_circle_is_close_and_closed() {
+        let n = 40;
+        let grid = grid_of(n, |x, y| (x * x + y * y).sqrt() - 0.6);
+        let segments = zero_contour(&grid);
+        let h = 2.0 / n as f64;
+        let mut length = 0.0;
+        for s in &segments {
+            for &(x, y) in s {
+                let r = (x * x + y * y).sqrt();
+                assert!((r - 0.6).abs() < h * h, "r = {r}");
+            }
+            length += ((s[0].0 - s[1].0).powi(2) + (s[0].1 - s[1].1).powi(2)).sqrt();
+        }
+        let circumference = 2.0 * std::f64::consts::PI * 0.6;
+        assert!((length - circumference).abs() < 0.01 * circumference, "{length}");
+        // closed: every end point is shared by exactly two segments
+        let key = |(x, y): (f64, f64)| ((x * 1e9).round() as i64, (y * 1e9).round() as i64);
+        let mut ends = std::collections::HashMap::new();
+        for s in &segments {
+            for &p in s {
+                *ends.entry(key(p)).or_insert(0) += 1;
+            }
+        }
+        assert!(ends.values().all(|&c| c == 2), "open contour");
+    }
+
+    #[test]
+    fn saddles_follow_the_centre_and_nothing_crosses_an_unsigned_square() {
+        // corners of one square: + - + - (bottom left, bottom right, top right, top left)
+        let saddle = |centre_high: bool| Grid {
+            x: (0.0, 2.0),
+            y: (0.0, 2.0),
+            nx: 2,
+            ny: 2,
+            values: if centre_high {
+                vec![1.0, -0.5, -0.5, 1.0]
+            } else {
+                vec![0.5, -1.0, -1.0, 0.5]
+            },
+        };
+        // values are row-major: [bl, br, tl, tr]; bl and tr positive in both
+        let high = zero_contour(&saddle(true));
+        let low = zero_contour(&saddle(false));
+        assert_eq!((high.len(), low.len()), (2, 2));
+        assert_ne!(high, low);
+        let all_positive = Grid {
+            values: vec![1.0; 4],
+            ..saddle(true)
+        };
+        assert!(zero_contour(&all_positive).is_empty());
     }
 
     #[test]

@@ -12,7 +12,7 @@
 //! Every table is measured in one run so that its ratios compare like with like; absolute times
 //! on shared machines drift.
 
-use super::measure::{best_time, machine_line, micros_per, sig, write_output, Table};
+use super::measure::{best_time, machine_line, micros_per, sig, write_output, Progress, Table};
 use super::BenchError;
 use clearance_core::geometry::{Obstacle, Scene};
 use clearance_core::gp::{fit_hyperparameters, FitOptions, GpModel, Hyperparameters};
@@ -194,6 +194,7 @@ fn obstacles_table(
             "geometry / GP mean+std",
         ],
     );
+    let mut progress = Progress::new("scaling: obstacles", counts.len() as u64);
     for &count in counts {
         let scene = Arc::new(boxes_scene(count, 11 + count as u64)?);
         let arm = Arc::new(scene.arm().clone());
@@ -226,7 +227,9 @@ fn obstacles_table(
             sig(g / m, 3),
             sig(g / f, 3),
         ]);
+        progress.advance(1, &format!("{count} obstacles"));
     }
+    progress.finish();
     t.notes.push(format!(
         "Boxes of half extents 0.05-0.15 at 0.25-0.95 of the reach; GP trained on 500 exact labels \
          of the same scene; batch {BATCH}, `predict_mean_serial` / `predict_serial`; geometry is \
@@ -259,6 +262,12 @@ fn samples_table(
     );
     let pool = two_threads()?;
     let kind = KernelKind::Fk;
+    // the training figures grow like N^3: weigh each size by it for the ETA
+    let weight = |n: usize| ((n as f64 / 250.0).powi(3).ceil() as u64).max(1);
+    let mut progress = Progress::new(
+        "scaling: samples",
+        sizes.iter().map(|&n| weight(n)).sum(),
+    );
     for &n in sizes {
         let (scene, mut qs, mut ys) = paper_samples(n + 100, 5)?;
         let arm = Arc::new(scene.arm().clone());
@@ -314,8 +323,9 @@ fn samples_table(
             sig(s(full1) / s(mean1), 3),
             sig(s(full1) / s(full2), 3),
         ]);
-        eprintln!("samples: N = {n} done");
+        progress.advance(weight(n), &format!("N = {n}"));
     }
+    progress.finish();
     t.notes.push(
         "fit = `GpModel::fit` (kernel matrix, Cholesky and the leave-one-out calibration on at \
          most 1500 samples, which needs an inverse); factorise = `GpModel::prior(..).append(all)` \

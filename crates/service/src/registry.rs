@@ -23,7 +23,7 @@ use arc_swap::ArcSwap;
 use clearance_api::names::{validate_name, InvalidName};
 use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
 use clearance_api::spec::SpecError;
-use clearance_api::state::EnvironmentState;
+use clearance_api::state::{EnvironmentState, EnvironmentStatus};
 use clearance_core::error::OracleError;
 use clearance_core::gp::FitOptions;
 use clearance_core::model::Model;
@@ -117,6 +117,7 @@ impl Environment {
         let Model::Gp(gp) = &*self.model;
         EnvironmentState {
             name: self.name.clone(),
+            status: self.status(),
             dof: self.runtime.arm.dof(),
             model_version: self.model_version,
             samples: self.model.len(),
@@ -132,10 +133,9 @@ impl Environment {
         }
     }
 
-    fn record_gauges(&self) {
-        let labels = [("environment", self.name.clone())];
-        metrics::gauge!("clearance_model_version", &labels).set(self.model_version as f64);
-        metrics::gauge!("clearance_training_samples", &labels).set(self.model.len() as f64);
+    /// Whether it answers queries: a served version always does.
+    pub fn status(&self) -> EnvironmentStatus {
+        EnvironmentStatus::Ready
     }
 }
 
@@ -194,9 +194,11 @@ pub struct RebuildReport {
     pub failed: Vec<(String, String)>,
 }
 
-/// Runs blocking work on tokio's blocking pool, turning a crashed worker into an error.
+/// Runs blocking work on tokio's blocking pool inside the caller's tracing span (so that what
+/// it logs carries the request's id), turning a crashed worker into an error.
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
-    tokio::task::spawn_blocking(f)
+    let span = tracing::Span::current();
+    tokio::task::spawn_blocking(move || span.in_scope(f))
         .await
         .map_err(|e| RegistryError::Internal(format!("worker failed: {e}")))?
 }
@@ -232,7 +234,6 @@ impl Registry {
     }
 
     fn install(&self, environment: Arc<Environment>) {
-        environment.record_gauges();
         let mut slots = self.slots.write().unwrap_or_else(|p| p.into_inner());
         match slots.get(&environment.name) {
             Some(slot) => slot.store(environment),
@@ -302,7 +303,10 @@ impl Registry {
         } else {
             query::MeteredOracle::new(&runtime).read(&configurations, 1)?
         };
+        let started = std::time::Instant::now();
+        let samples = configurations.len();
         let model = training::initial(&runtime, configurations, distances, &self.options)?;
+        let fit_seconds = started.elapsed().as_secs_f64();
         let previous = self.get(&name);
         let now = store::now_ms();
         let environment = Environment {
@@ -320,6 +324,7 @@ impl Registry {
         )?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
+        log_fit(&environment, "put", fit_seconds, samples);
         Ok((environment, previous.is_none()))
     }
 
@@ -355,7 +360,9 @@ impl Registry {
             .get(&name)
             .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
         training::check_samples(&current.runtime, &request)?;
+        let started = std::time::Instant::now();
         let (model, refactorised) = training::append(&current, &request, &self.options)?;
+        let fit_seconds = started.elapsed().as_secs_f64();
         let environment = Environment {
             name: name.clone(),
             runtime: current.runtime.clone(),
@@ -378,6 +385,8 @@ impl Registry {
         )?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
+        let how = if request.refit { "refit" } else { "append" };
+        log_fit(&environment, how, fit_seconds, request.configurations.len());
         Ok(environment)
     }
 
@@ -397,9 +406,6 @@ impl Registry {
             if !existed && removed.is_none() {
                 return Err(RegistryError::NotFound(name));
             }
-            let labels = [("environment", name)];
-            metrics::gauge!("clearance_model_version", &labels).set(0.0);
-            metrics::gauge!("clearance_training_samples", &labels).set(0.0);
             Ok(())
         })
         .await
@@ -413,6 +419,46 @@ impl Registry {
             .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
         let max_batch = self.options.max_batch;
         blocking(move || query::answer(&environment, &request, max_batch)).await
+    }
+}
+
+/// Logs a new model version: how it was built, in how many seconds, from how many samples,
+/// and the settings it serves with (`hyperparameters` as JSON). A `PUT` or a refit logs at
+/// INFO, an incremental append at DEBUG.
+fn log_fit(environment: &Environment, how: &'static str, seconds: f64, new_samples: usize) {
+    let state = environment.state();
+    let settings = serde_json::to_string(&state.hyperparameters).unwrap_or_default();
+    macro_rules! fit_event {
+        ($level:expr) => {
+            tracing::event!(
+                $level,
+                environment = %environment.name,
+                how,
+                model_version = environment.model_version,
+                kind = %wire_name(&state.kind),
+                kernel = %wire_name(&state.kernel),
+                fit_seconds = seconds,
+                new_samples = new_samples as u64,
+                samples = state.samples as u64,
+                calibrated = state.calibrated,
+                hyperparameters = %settings,
+                "model fitted"
+            )
+        };
+    }
+    if how == "append" {
+        fit_event!(tracing::Level::DEBUG);
+    } else {
+        fit_event!(tracing::Level::INFO);
+    }
+}
+
+/// A value's JSON form as log text (an enum's wire name without quotes).
+fn wire_name<T: serde::Serialize>(value: &T) -> String {
+    match serde_json::to_value(value) {
+        Ok(serde_json::Value::String(s)) => s,
+        Ok(other) => other.to_string(),
+        Err(_) => String::new(),
     }
 }
 

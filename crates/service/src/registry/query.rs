@@ -47,7 +47,7 @@ impl Oracle for MeteredOracle<'_> {
                 };
                 metrics::counter!("clearance_oracle_failures_total", "oracle" => kind, "reason" => reason)
                     .increment(1);
-                tracing::warn!(oracle = kind, error = %e, "oracle call failed");
+                tracing::debug!(oracle = kind, error = %e, "oracle call failed");
             })
     }
 

@@ -1,8 +1,8 @@
 //! The server's one error type and the one place that maps errors to HTTP statuses.
 //!
 //! Every error answer has the body `{"error": {"code": "snake_case", "message": "..."}}`.
-//! Client mistakes get 4xx; internal failures are logged in full and answered with a generic
-//! message.
+//! Client mistakes get 4xx; internal failures are answered with a generic message and logged
+//! in full, once, in the request's log line.
 //!
 //! | case | status | code |
 //! |---|---|---|
@@ -25,10 +25,12 @@
 //! | oracle unreachable / bad answer | 502 | `oracle_unavailable` / `oracle_bad_response` |
 //! | oracle timeout | 504 | `oracle_timeout` |
 //! | overload (load shedding) | 503 + `Retry-After` | `overloaded` |
-//! | start-up rebuild not finished | 503 + `Retry-After` | `not_ready` |
+//! | start-up rebuild not finished (`/v1`, `/readyz`) | 503 + `Retry-After` | `not_ready` |
+//! | shutting down (`/readyz` only; `/v1` is served until the listener closes) | 503 + `Retry-After` | `draining` |
 //! | request took longer than `--request-timeout-ms` | 504 | `request_timeout` |
 //! | anything else (store failure, panic) | 500 | `internal` |
 
+use super::middleware::ErrorFacts;
 use crate::registry::RegistryError;
 use crate::store::StoreError;
 use axum::http::{header, HeaderValue, StatusCode};
@@ -73,6 +75,9 @@ pub enum ApiError {
     /// Stored environments are still being loaded.
     #[error("the server is loading its environments; retry later")]
     NotReady,
+    /// The server is shutting down (answered by `/readyz` only).
+    #[error("the server is shutting down; in-flight requests are finishing")]
+    Draining,
     /// The request took longer than the per-request timeout.
     #[error("the request took longer than the server's timeout")]
     Timeout,
@@ -130,6 +135,7 @@ impl ApiError {
             ApiError::MethodNotAllowed(_) => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"),
             ApiError::Overloaded => (StatusCode::SERVICE_UNAVAILABLE, "overloaded"),
             ApiError::NotReady => (StatusCode::SERVICE_UNAVAILABLE, "not_ready"),
+            ApiError::Draining => (StatusCode::SERVICE_UNAVAILABLE, "draining"),
             ApiError::Timeout => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
             ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         }
@@ -160,15 +166,20 @@ pub fn error_response(status: StatusCode, code: &str, message: &str) -> Response
 }
 
 impl IntoResponse for ApiError {
+    /// The JSON error answer. Nothing is logged here: the code and the full message go into
+    /// the response's extensions ([`ErrorFacts`]) and the request's one log line shows them.
+    /// A 500 answers a generic message; its cause stays in the log.
     fn into_response(self) -> Response {
         let (status, code) = self.status_and_code();
-        if status.is_server_error() && status != StatusCode::SERVICE_UNAVAILABLE {
-            if status == StatusCode::INTERNAL_SERVER_ERROR {
-                tracing::error!(error = %self, "internal error");
-                return error_response(status, code, "internal error; see the server log");
-            }
-            tracing::warn!(error = %self, "request failed");
-        }
-        error_response(status, code, &self.to_string())
+        let detail = self.to_string();
+        let mut response = if status == StatusCode::INTERNAL_SERVER_ERROR {
+            error_response(status, code, "internal error; see the server log")
+        } else {
+            error_response(status, code, &detail)
+        };
+        response
+            .extensions_mut()
+            .insert(ErrorFacts { code, detail });
+        response
     }
 }

@@ -1,14 +1,18 @@
-//! Middleware: bearer-token check, readiness gate, per-route metrics, and the JSON answers for
-//! overload, timeouts and panics.
+//! Middleware: the request span, metrics and log line ([`observe`]), bearer-token check,
+//! readiness gate, and the JSON answers for overload, timeouts and panics.
 
 use super::error::{error_response, ApiError};
+use super::metrics::environments::{Operation, QueryRecord};
+use super::metrics::{method_label, route_label};
 use super::AppState;
-use axum::extract::{MatchedPath, Request, State};
+use axum::extract::{Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use std::time::Instant;
+use clearance_api::query::QueryMode;
 use subtle::ConstantTimeEq;
+use tracing::Instrument;
 
 /// Refuses `/v1` requests without `Authorization: Bearer TOKEN` when a token is configured.
 /// The comparison takes the same time wherever the tokens differ.
@@ -51,29 +55,168 @@ pub async fn require_ready(
     next.run(request).await
 }
 
-/// Counts requests and records their latency by matched route, method and status.
-pub async fn track(request: Request, next: Next) -> Response {
-    let route = request
-        .extensions()
-        .get::<MatchedPath>()
-        .map_or_else(|| "unmatched".to_string(), |p| p.as_str().to_string());
-    let method = request.method().to_string();
-    let started = Instant::now();
-    let response = next.run(request).await;
-    record(&method, route, response.status(), started);
-    response
+/// What a handler learned about its request, put in the response's extensions for
+/// [`observe`]: the request line shows it, and the per-environment metrics count it.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct RequestFacts {
+    /// The query mode asked for (queries whose body was read).
+    pub mode: Option<QueryMode>,
+    /// Configurations in the request (queries and uploads).
+    pub batch: Option<usize>,
+    /// The model version that answered or was made.
+    pub model_version: Option<u64>,
+    /// The write, for `PUT` and uploads whose body was read.
+    pub operation: Option<Operation>,
 }
 
-/// Records one request in the HTTP metrics.
-pub fn record(method: &str, route: String, status: StatusCode, started: Instant) {
-    let labels = [
-        ("method", method.to_string()),
-        ("route", route),
-        ("status", status.as_u16().to_string()),
-    ];
-    metrics::counter!("clearance_http_requests_total", &labels).increment(1);
-    metrics::histogram!("clearance_http_request_duration_seconds", &labels)
-        .record(started.elapsed().as_secs_f64());
+impl RequestFacts {
+    /// Puts the facts into `response`'s extensions.
+    pub fn attach(self, mut response: Response) -> Response {
+        response.extensions_mut().insert(self);
+        response
+    }
+}
+
+/// An error answer's code and, for a 5xx, the full internal message (never sent to the
+/// client), put in the response's extensions by [`ApiError`]'s `IntoResponse`, so that the
+/// one request line can say what failed.
+#[derive(Debug, Clone)]
+pub struct ErrorFacts {
+    /// The error code of the body.
+    pub code: &'static str,
+    /// What failed, for the log.
+    pub detail: String,
+}
+
+/// Routes whose request lines are DEBUG: probes and scrapes come every few seconds.
+const QUIET_ROUTES: &[&str] = &["/healthz", "/readyz", "/metrics"];
+
+/// Keeps the in-flight gauge right even when a request is cancelled (its future dropped).
+struct InFlight;
+
+impl InFlight {
+    fn enter() -> Self {
+        metrics::gauge!("clearance_http_requests_in_flight").increment(1.0);
+        InFlight
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        metrics::gauge!("clearance_http_requests_in_flight").decrement(1.0);
+    }
+}
+
+/// The environment segment of a `/v1/environments/{name}...` path.
+fn environment_of(route: &str, path: &str) -> Option<String> {
+    route
+        .starts_with("/v1/environments/{name}")
+        .then(|| path.split('/').nth(3).map(str::to_string))
+        .flatten()
+}
+
+/// Every request, outermost after the request id: a span `request{method, path,
+/// request_id}` that every line the request causes carries (the registry enters it on its
+/// blocking threads too), the in-flight gauge, the HTTP metrics (bounded labels: a fixed set
+/// of methods, the route table's templates), the per-environment metrics of
+/// [`super::metrics::environments`], and one log line when the answer is ready: DEBUG for
+/// probes and scrapes, INFO otherwise, WARN for a 5xx and ERROR for a 500, with `status`,
+/// `latency_us`, `route`, and where known `environment`, `mode`, `batch`, `model_version`,
+/// `error_code` and (5xx) `error`.
+pub async fn observe(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    let request_id = request
+        .headers()
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("-")
+        .to_string();
+    let path = request.uri().path().to_string();
+    // ERROR level, so that the span (and its request id) is there whatever the filter lets
+    // through
+    let span = tracing::error_span!(
+        "request",
+        method = %request.method(),
+        path = %path,
+        request_id = %request_id,
+    );
+    let method = method_label(request.method());
+    let route = route_label(&path);
+    async move {
+        let _in_flight = InFlight::enter();
+        let started = Instant::now();
+        let response = next.run(request).await;
+        let elapsed = started.elapsed();
+        let status = response.status();
+        let status_label = status.as_u16().to_string();
+        metrics::counter!(
+            "clearance_http_requests_total",
+            "method" => method,
+            "route" => route,
+            "status" => status_label.clone()
+        )
+        .increment(1);
+        metrics::histogram!(
+            "clearance_http_request_duration_seconds",
+            "method" => method,
+            "route" => route,
+            "status" => status_label
+        )
+        .record(elapsed.as_secs_f64());
+        let facts = response
+            .extensions()
+            .get::<RequestFacts>()
+            .copied()
+            .unwrap_or_default();
+        let environment = environment_of(route, &path);
+        if let Some(env) = environment.as_deref().and_then(|n| state.registry().get(n)) {
+            let env_metrics = state.environment_metrics();
+            if let (Some(mode), Some(batch)) = (facts.mode, facts.batch) {
+                env_metrics.record_query(
+                    &env,
+                    QueryRecord {
+                        mode,
+                        batch,
+                        status,
+                        seconds: elapsed.as_secs_f64(),
+                    },
+                );
+            }
+            if let Some(operation) = facts.operation {
+                env_metrics.record_write(&env, operation, status);
+            }
+        }
+        let error = response.extensions().get::<ErrorFacts>();
+        let latency_us = u64::try_from(elapsed.as_micros()).unwrap_or(u64::MAX);
+        macro_rules! request_line {
+            ($level:expr) => {
+                tracing::event!(
+                    $level,
+                    status = status.as_u16(),
+                    latency_us,
+                    route,
+                    environment = environment.as_deref(),
+                    mode = facts.mode.map(QueryMode::as_str),
+                    batch = facts.batch.map(|b| b as u64),
+                    model_version = facts.model_version,
+                    error_code = error.map(|e| e.code),
+                    error = error.filter(|_| status.is_server_error()).map(|e| e.detail.as_str()),
+                    "request"
+                )
+            };
+        }
+        if status == StatusCode::INTERNAL_SERVER_ERROR {
+            request_line!(tracing::Level::ERROR);
+        } else if status.is_server_error() && !QUIET_ROUTES.contains(&route) {
+            request_line!(tracing::Level::WARN);
+        } else if QUIET_ROUTES.contains(&route) {
+            request_line!(tracing::Level::DEBUG);
+        } else {
+            request_line!(tracing::Level::INFO);
+        }
+        response
+    }
+    .instrument(span)
+    .await
 }
 
 /// Turns the errors of tower's load shedding and timeout into JSON answers.
@@ -88,17 +231,22 @@ pub async fn middleware_error(error: tower::BoxError) -> ApiError {
     }
 }
 
-/// The answer when a handler panics: JSON 500 (the panic is logged).
+/// The answer when a handler panics: JSON 500 (the panic is logged in the request line).
 pub fn panic_response(panic: Box<dyn std::any::Any + Send + 'static>) -> Response {
     let message = panic
         .downcast_ref::<String>()
         .map(String::as_str)
         .or_else(|| panic.downcast_ref::<&str>().copied())
         .unwrap_or("unknown panic");
-    tracing::error!(panic = message, "a request handler panicked");
-    error_response(
+    // logged once, in the request line
+    let mut response = error_response(
         StatusCode::INTERNAL_SERVER_ERROR,
         "internal",
         "internal error; see the server log",
-    )
+    );
+    response.extensions_mut().insert(ErrorFacts {
+        code: "internal",
+        detail: format!("a request handler panicked: {message}"),
+    });
+    response
 }

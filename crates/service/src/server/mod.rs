@@ -7,10 +7,15 @@
 //! serves until SIGTERM or ctrl-c, letting in-flight requests finish. [`serve_on`] and
 //! [`spawn`] run the same server in-process, for benchmarks and tests.
 //!
+//! On SIGTERM or ctrl-c the server drains: `/readyz` answers 503 `draining` at once, requests
+//! are still accepted for `--drain-delay-ms` (so that load balancers see the 503 and stop
+//! sending), then the listener closes and in-flight requests finish.
+//!
 //! Layers, outermost first: request id (`x-request-id`, generated when absent, echoed in the
-//! answer), tracing span per request, panic -> JSON 500, body limit; then per route: metrics,
-//! and on `/v1` routes the bearer token, the readiness gate, load shedding over a global
-//! concurrency limit (JSON 503 with `Retry-After`) and the per-request timeout (JSON 504).
+//! answer), [`middleware::observe`] (the request's span, metrics and one log line), panic ->
+//! JSON 500, body limit; then on `/v1` routes the bearer token, the readiness gate, load
+//! shedding over a global concurrency limit (JSON 503 with `Retry-After`) and the per-request
+//! timeout (JSON 504).
 
 pub mod error;
 pub mod extract;
@@ -36,7 +41,6 @@ use std::time::Duration;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
 /// Every route as `(method, path template)`; the router is built from this list.
 pub const ROUTES: &[(&str, &str)] = &[
@@ -54,15 +58,24 @@ pub const ROUTES: &[(&str, &str)] = &[
 /// Flags of `clearance serve`; every flag can also come from the environment.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ServeArgs {
-    /// Address to listen on (`127.0.0.1:0` picks a free port).
-    #[arg(long, env = "CLEARANCE_LISTEN", default_value = "127.0.0.1:8080")]
+    /// Address to listen on: `IP:PORT` or `HOST:PORT` (`localhost:8080`; `127.0.0.1:0` picks a
+    /// free port). Any address but a loopback one needs a token or `--allow-unauthenticated`.
+    #[arg(long, env = "CLEARANCE_LISTEN", default_value = "127.0.0.1:8080", value_parser = parse_listen)]
     pub listen: SocketAddr,
     /// Directory of the embedded store.
     #[arg(long, env = "CLEARANCE_DATA_DIR", default_value = "./clearance-data")]
     pub data_dir: PathBuf,
     /// When set, every `/v1/...` request needs `Authorization: Bearer TOKEN`.
-    #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true)]
+    #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true, conflicts_with = "api_token_file")]
     pub api_token: Option<String>,
+    /// Reads the token from this file (its first line; a Kubernetes secret volume, a
+    /// systemd credential), so that it is neither on the command line nor in the environment.
+    #[arg(long, env = "CLEARANCE_API_TOKEN_FILE")]
+    pub api_token_file: Option<PathBuf>,
+    /// Serves `/v1` without a token on a non-loopback address (logged as a warning). Without
+    /// it, such a server refuses to start without a token.
+    #[arg(long, env = "CLEARANCE_ALLOW_UNAUTHENTICATED")]
+    pub allow_unauthenticated: bool,
     /// Most configurations in one request.
     #[arg(long, env = "CLEARANCE_MAX_BATCH", default_value_t = 10_000)]
     pub max_batch: usize,
@@ -75,9 +88,50 @@ pub struct ServeArgs {
     /// Requests handled at once; more are shed with 503 and `Retry-After`.
     #[arg(long, env = "CLEARANCE_CONCURRENCY_LIMIT", default_value_t = 256)]
     pub concurrency_limit: usize,
-    /// Log format: `text` or `json`.
-    #[arg(long, env = "CLEARANCE_LOG_FORMAT", default_value = "text")]
-    pub log_format: String,
+    /// After SIGTERM, how long to keep accepting requests while `/readyz` answers 503
+    /// `draining` (so that load balancers stop sending), before finishing in-flight requests
+    /// and exiting.
+    #[arg(long, env = "CLEARANCE_DRAIN_DELAY_MS", default_value_t = 0)]
+    pub drain_delay_ms: u64,
+    /// Log format (`RUST_LOG` sets the level; default `info`).
+    #[arg(long, env = "CLEARANCE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// How log lines are written to stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line (fields as JSON numbers and strings).
+    Json,
+}
+
+/// `--listen`: an `IP:PORT` literal, or `HOST:PORT` resolved now (a loopback address first
+/// when the name has one, so `localhost` is 127.0.0.1 or ::1).
+pub fn parse_listen(text: &str) -> Result<SocketAddr, String> {
+    if let Ok(address) = text.parse::<SocketAddr>() {
+        return Ok(address);
+    }
+    let Some((host, port)) = text.rsplit_once(':') else {
+        return Err(format!("{text:?} is not HOST:PORT (e.g. 127.0.0.1:8080, localhost:8080)"));
+    };
+    if port.parse::<u16>().is_err() {
+        return Err(format!("{port:?} in {text:?} is not a port number"));
+    }
+    if host.is_empty() {
+        return Err(format!("{text:?} has no host (use 0.0.0.0:{port} for every interface)"));
+    }
+    let addresses: Vec<SocketAddr> = std::net::ToSocketAddrs::to_socket_addrs(text)
+        .map_err(|e| format!("cannot resolve {host:?}: {e}"))?
+        .collect();
+    addresses
+        .iter()
+        .find(|a| a.ip().is_loopback() && a.is_ipv4())
+        .or_else(|| addresses.iter().find(|a| a.ip().is_loopback()))
+        .or_else(|| addresses.first())
+        .copied()
+        .ok_or_else(|| format!("{host:?} resolves to no address"))
 }
 
 /// Errors that stop the server.
@@ -92,7 +146,16 @@ pub enum ServeError {
     /// The stored environments could not be read back.
     #[error("rebuilding the stored environments failed: {0}")]
     Rebuild(#[source] crate::registry::RegistryError),
-    /// Binding or serving failed.
+    /// The listening address could not be bound.
+    #[error("cannot listen on {address}: {source}")]
+    Bind {
+        /// The address of `--listen`.
+        address: SocketAddr,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Serving failed.
     #[error("i/o: {0}")]
     Io(#[from] std::io::Error),
     /// A worker thread or task of the server panicked.
@@ -110,9 +173,11 @@ pub struct AppState {
 struct Inner {
     registry: Arc<Registry>,
     ready: AtomicBool,
+    draining: AtomicBool,
     api_token: Option<String>,
     args: ServeArgs,
     metrics: metrics_exporter_prometheus::PrometheusHandle,
+    environment_metrics: metrics::environments::EnvironmentMetrics,
 }
 
 impl AppState {
@@ -122,20 +187,20 @@ impl AppState {
             inner: Arc::new(Inner {
                 registry,
                 ready: AtomicBool::new(false),
+                draining: AtomicBool::new(false),
                 api_token: args.api_token.clone().filter(|t| !t.is_empty()),
                 args: args.clone(),
                 metrics: metrics::install(),
+                environment_metrics: Default::default(),
             }),
         }
     }
 
-    /// Opens the store in `args.data_dir` (blocking) and makes an empty registry over it.
+    /// Opens the store in `args.data_dir` (blocking) and makes an empty registry over it,
+    /// after checking the flags: the token file is read, and a non-loopback `--listen` without
+    /// a token is refused unless `--allow-unauthenticated` is given.
     pub fn open(args: &ServeArgs) -> Result<Self, ServeError> {
-        if args.max_batch == 0 || args.concurrency_limit == 0 || args.request_timeout_ms == 0 {
-            return Err(ServeError::Config(
-                "--max-batch, --concurrency-limit and --request-timeout-ms must be > 0".into(),
-            ));
-        }
+        let args = &checked(args)?;
         let store = Arc::new(SqliteStore::open(&args.data_dir)?);
         let options = RegistryOptions {
             max_batch: args.max_batch,
@@ -175,6 +240,21 @@ impl AppState {
         self.inner.ready.load(Ordering::Acquire)
     }
 
+    /// Marks the start of a drain: `/readyz` answers 503 `draining` from now on.
+    pub fn start_draining(&self) {
+        self.inner.draining.store(true, Ordering::Release);
+    }
+
+    /// Whether a drain has started.
+    pub fn is_draining(&self) -> bool {
+        self.inner.draining.load(Ordering::Acquire)
+    }
+
+    /// The per-environment series of `/metrics`.
+    pub fn environment_metrics(&self) -> &metrics::environments::EnvironmentMetrics {
+        &self.inner.environment_metrics
+    }
+
     /// The configured bearer token.
     pub fn api_token(&self) -> Option<&str> {
         self.inner.api_token.as_deref()
@@ -185,10 +265,61 @@ impl AppState {
         &self.inner.args
     }
 
-    /// The Prometheus text of every metric of the process.
+    /// The Prometheus text of `/metrics`: the recorder's families (with the process
+    /// metrics) and the registry's state and per-environment series.
     pub fn metrics_text(&self) -> String {
-        self.inner.metrics.render()
+        let mut out = metrics::render_recorder(&self.inner.metrics);
+        let environments = self.registry().list();
+        metrics::environments::render_server(
+            &mut out,
+            environments.len(),
+            self.is_ready(),
+            self.is_draining(),
+        );
+        self.inner.environment_metrics.render(&environments, &mut out);
+        out
     }
+}
+
+/// `args` checked before anything is bound or opened: the limits are positive, the token of
+/// `--api-token-file` is read into `api_token`, and a non-loopback `--listen` without a token
+/// is refused unless `--allow-unauthenticated` is given.
+pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
+    if args.max_batch == 0 || args.concurrency_limit == 0 || args.request_timeout_ms == 0 {
+        return Err(ServeError::Config(
+            "--max-batch, --concurrency-limit and --request-timeout-ms must be > 0".into(),
+        ));
+    }
+    let args = resolve_token(args)?;
+    if args.api_token.is_none() && !args.listen.ip().is_loopback() && !args.allow_unauthenticated {
+        return Err(ServeError::Config(format!(
+            "refusing to serve /v1 without an API token on the non-loopback address {}: set \
+             --api-token-file FILE, CLEARANCE_API_TOKEN or --api-token, or pass \
+             --allow-unauthenticated to accept writes from anyone who can reach it",
+            args.listen
+        )));
+    }
+    Ok(args)
+}
+
+/// `args` with the token of `--api-token-file` (its first line, trimmed) in `api_token`.
+fn resolve_token(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
+    let mut args = args.clone();
+    args.api_token = args.api_token.filter(|t| !t.is_empty());
+    if let Some(path) = &args.api_token_file {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ServeError::Config(format!("cannot read --api-token-file {}: {e}", path.display()))
+        })?;
+        let token = text.lines().next().unwrap_or("").trim().to_string();
+        if token.is_empty() {
+            return Err(ServeError::Config(format!(
+                "--api-token-file {} holds no token",
+                path.display()
+            )));
+        }
+        args.api_token = Some(token);
+    }
+    Ok(args)
 }
 
 fn method_router(method: &str, path: &str) -> MethodRouter<AppState> {
@@ -236,29 +367,15 @@ pub fn app(state: AppState) -> Router {
             .timeout(Duration::from_millis(args.request_timeout_ms)),
     );
     api.merge(operations)
-        .route_layer(axum::middleware::from_fn(middleware::track))
         .fallback(routes::not_found)
         .method_not_allowed_fallback(routes::method_not_allowed)
         .layer(
             ServiceBuilder::new()
                 .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
-                .layer(
-                    TraceLayer::new_for_http()
-                        .make_span_with(|request: &axum::http::Request<_>| {
-                            let id = request
-                                .headers()
-                                .get("x-request-id")
-                                .and_then(|v| v.to_str().ok())
-                                .unwrap_or("-");
-                            tracing::info_span!(
-                                "request",
-                                method = %request.method(),
-                                path = %request.uri().path(),
-                                request_id = %id,
-                            )
-                        })
-                        .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
-                )
+                .layer(axum::middleware::from_fn_with_state(
+                    state.clone(),
+                    middleware::observe,
+                ))
                 .layer(PropagateRequestIdLayer::x_request_id())
                 .layer(CatchPanicLayer::custom(middleware::panic_response))
                 .layer(axum::Extension(extract::BodyLimit(args.body_limit)))
@@ -269,7 +386,7 @@ pub fn app(state: AppState) -> Router {
 
 /// Logs to stderr, as text or JSON, filtered by `RUST_LOG` (default `info`). A second call
 /// keeps the first subscriber.
-pub fn init_tracing(format: &str) -> Result<(), ServeError> {
+pub fn init_tracing(format: LogFormat) {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()
@@ -277,15 +394,9 @@ pub fn init_tracing(format: &str) -> Result<(), ServeError> {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
     let _already_set = match format {
-        "text" => builder.try_init(),
-        "json" => builder.json().try_init(),
-        other => {
-            return Err(ServeError::Config(format!(
-                "--log-format must be text or json, got {other:?}"
-            )))
-        }
+        LogFormat::Text => builder.try_init(),
+        LogFormat::Json => builder.json().try_init(),
     };
-    Ok(())
 }
 
 /// Resolves on ctrl-c or SIGTERM.
@@ -315,13 +426,17 @@ pub async fn shutdown_signal() {
 
 /// Runs the service until SIGTERM or ctrl-c (the `clearance serve` command).
 pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    init_tracing(&args.log_format)?;
+    init_tracing(args.log_format);
+    let args = checked(&args)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("clearance-worker")
         .build()?;
     let result = runtime.block_on(async {
-        let listener = tokio::net::TcpListener::bind(args.listen).await?;
+        let address = args.listen;
+        let listener = tokio::net::TcpListener::bind(address)
+            .await
+            .map_err(|source| ServeError::Bind { address, source })?;
         serve(listener, args, shutdown_signal(), true).await
     });
     // lets blocking work that was started (a write being committed) finish
@@ -368,7 +483,26 @@ async fn serve_state(
     announce: bool,
     address: SocketAddr,
 ) -> Result<(), ServeError> {
-    tracing::info!(%address, data_dir = %state.args().data_dir.display(), "serving");
+    tracing::info!(
+        %address,
+        data_dir = %state.args().data_dir.display(),
+        version = env!("CARGO_PKG_VERSION"),
+        "serving"
+    );
+    if state.api_token().is_none() {
+        if address.ip().is_loopback() {
+            tracing::warn!(
+                %address,
+                "no API token: /v1 (including writes) accepts any request from this host"
+            );
+        } else {
+            tracing::warn!(
+                %address,
+                "no API token and --allow-unauthenticated: /v1 (including writes) accepts any \
+                 request from anyone who can reach this address"
+            );
+        }
+    }
     if announce {
         let mut stdout = std::io::stdout().lock();
         writeln!(stdout, "listening on {address}")?;
@@ -388,8 +522,20 @@ async fn serve_state(
             upkeep.run_upkeep();
         }
     });
+    let drain_delay = Duration::from_millis(state.args().drain_delay_ms);
+    let drain_state = state.clone();
+    let drain = async move {
+        shutdown.await;
+        drain_state.start_draining();
+        tracing::info!(
+            drain_delay_ms = drain_delay.as_millis() as u64,
+            "draining: /readyz answers 503; still accepting requests for the drain delay, then \
+             finishing those in flight"
+        );
+        tokio::time::sleep(drain_delay).await;
+    };
     let result = axum::serve(listener, app(state))
-        .with_graceful_shutdown(shutdown)
+        .with_graceful_shutdown(drain)
         .await;
     upkeep_task.abort();
     tracing::info!("server stopped");
@@ -442,7 +588,12 @@ impl Drop for BackgroundServer {
 /// Starts a server on `args.listen` in a background thread and returns once its models are
 /// rebuilt and it is ready.
 pub fn spawn(args: ServeArgs) -> Result<BackgroundServer, ServeError> {
-    let listener = std::net::TcpListener::bind(args.listen)?;
+    let args = checked(&args)?;
+    let listener =
+        std::net::TcpListener::bind(args.listen).map_err(|source| ServeError::Bind {
+            address: args.listen,
+            source,
+        })?;
     listener.set_nonblocking(true)?;
     let address = listener.local_addr()?;
     let state = AppState::open(&args)?;

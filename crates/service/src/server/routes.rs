@@ -3,21 +3,27 @@
 
 use super::error::ApiError;
 use super::extract::{ApiJson, EnvName};
+use super::metrics::environments::Operation;
+use super::middleware::RequestFacts;
 use super::AppState;
 use axum::extract::State;
 use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
-use clearance_api::state::{EnvironmentList, EnvironmentState};
+use clearance_api::query::{QueryRequest, SamplesRequest};
+use clearance_api::state::EnvironmentList;
 
 /// `GET /healthz`: 200 while the process runs.
 pub async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "ok"}))
 }
 
-/// `GET /readyz`: 200 once every stored environment is loaded, 503 before.
+/// `GET /readyz`: 200 once every stored environment is loaded; 503 `not_ready` before, and
+/// 503 `draining` from the shutdown signal on.
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+    if state.is_draining() {
+        return Err(ApiError::Draining);
+    }
     if !state.is_ready() {
         return Err(ApiError::NotReady);
     }
@@ -50,13 +56,17 @@ pub async fn list_environments(State(state): State<AppState>) -> Json<Environmen
 pub async fn get_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
-) -> Result<Json<EnvironmentState>, ApiError> {
+) -> Result<Response, ApiError> {
     clearance_api::names::validate_name(&name).map_err(crate::registry::RegistryError::from)?;
     let environment = state
         .registry()
         .get(&name)
         .ok_or(crate::registry::RegistryError::NotFound(name))?;
-    Ok(Json(environment.state()))
+    let facts = RequestFacts {
+        model_version: Some(environment.model_version),
+        ..RequestFacts::default()
+    };
+    Ok(facts.attach(Json(environment.state()).into_response()))
 }
 
 /// `PUT /v1/environments/{name}`: 201 when created, 200 when replaced.
@@ -64,8 +74,16 @@ pub async fn put_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
     ApiJson(spec): ApiJson<serde_json::Value>,
-) -> Result<Response, ApiError> {
-    let (environment, created) = state.registry().put(name, spec).await?;
+) -> Response {
+    let mut facts = RequestFacts {
+        operation: Some(Operation::Put),
+        ..RequestFacts::default()
+    };
+    let (environment, created) = match state.registry().put(name, spec).await {
+        Ok(x) => x,
+        Err(e) => return facts.attach(ApiError::from(e).into_response()),
+    };
+    facts.model_version = Some(environment.model_version);
     let status = if created {
         StatusCode::CREATED
     } else {
@@ -79,15 +97,16 @@ pub async fn put_environment(
             response.headers_mut().insert(header::LOCATION, location);
         }
     }
-    Ok(response)
+    facts.attach(response)
 }
 
-/// `DELETE /v1/environments/{name}`: 204.
+/// `DELETE /v1/environments/{name}`: 204; the environment's metrics go with it.
 pub async fn delete_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
 ) -> Result<StatusCode, ApiError> {
-    state.registry().delete(name).await?;
+    state.registry().delete(name.clone()).await?;
+    state.environment_metrics().remove(&name);
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -96,8 +115,19 @@ pub async fn query(
     State(state): State<AppState>,
     EnvName(name): EnvName,
     ApiJson(request): ApiJson<QueryRequest>,
-) -> Result<Json<QueryAnswer>, ApiError> {
-    Ok(Json(state.registry().query(&name, request).await?))
+) -> Response {
+    let mut facts = RequestFacts {
+        mode: Some(request.mode),
+        batch: Some(request.configurations.len()),
+        ..RequestFacts::default()
+    };
+    match state.registry().query(&name, request).await {
+        Ok(answer) => {
+            facts.model_version = Some(answer.model_version);
+            facts.attach(Json(answer).into_response())
+        }
+        Err(e) => facts.attach(ApiError::from(e).into_response()),
+    }
 }
 
 /// `POST /v1/environments/{name}/samples`.
@@ -105,22 +135,24 @@ pub async fn samples(
     State(state): State<AppState>,
     EnvName(name): EnvName,
     ApiJson(request): ApiJson<SamplesRequest>,
-) -> Result<Json<EnvironmentState>, ApiError> {
-    let environment = state.registry().append(name, request).await?;
-    Ok(Json(environment.state()))
+) -> Response {
+    let mut facts = RequestFacts {
+        batch: Some(request.configurations.len()),
+        operation: Some(Operation::Samples),
+        ..RequestFacts::default()
+    };
+    match state.registry().append(name, request).await {
+        Ok(environment) => {
+            facts.model_version = Some(environment.model_version);
+            facts.attach(Json(environment.state()).into_response())
+        }
+        Err(e) => facts.attach(ApiError::from(e).into_response()),
+    }
 }
 
-/// Unknown routes: JSON 404.
+/// Unknown routes: JSON 404 (counted as route `unmatched` by the metrics middleware).
 pub async fn not_found(method: Method, uri: Uri) -> ApiError {
-    let started = std::time::Instant::now();
-    let error = ApiError::RouteNotFound(format!("{method} {}", uri.path()));
-    super::middleware::record(
-        method.as_str(),
-        "unmatched".into(),
-        StatusCode::NOT_FOUND,
-        started,
-    );
-    error
+    ApiError::RouteNotFound(format!("{method} {}", uri.path()))
 }
 
 /// Known routes with another method: JSON 405.

@@ -12,11 +12,14 @@ fn args(dir: &std::path::Path) -> ServeArgs {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: dir.to_path_buf(),
         api_token: None,
+        api_token_file: None,
+        allow_unauthenticated: false,
         max_batch: 100,
         body_limit: 64 * 1024,
         request_timeout_ms: 20_000,
         concurrency_limit: 16,
-        log_format: "text".into(),
+        drain_delay_ms: 0,
+        log_format: LogFormat::Text,
     }
 }
 
@@ -874,4 +877,117 @@ fn background_server_serves_and_stops() {
     let address = server.address();
     server.stop().unwrap();
     assert!(std::net::TcpStream::connect(address).is_err());
+}
+
+#[test]
+fn a_public_address_needs_a_token_or_the_explicit_flag() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut a = args(dir.path());
+    a.listen = "0.0.0.0:0".parse().unwrap();
+    match AppState::open(&a) {
+        Err(ServeError::Config(m)) => {
+            assert!(m.contains("0.0.0.0:0") && m.contains("--allow-unauthenticated"), "{m}")
+        }
+        other => panic!("opened without a token: {other:?}"),
+    }
+    a.api_token = Some(String::new());
+    assert!(AppState::open(&a).is_err(), "an empty token is no token");
+    a.api_token = Some("t".into());
+    assert_eq!(AppState::open(&a).unwrap().api_token(), Some("t"));
+    a.api_token = None;
+    a.allow_unauthenticated = true;
+    assert_eq!(AppState::open(&a).unwrap().api_token(), None);
+    // a token file: its first line
+    let file = dir.path().join("token");
+    std::fs::write(&file, "  from-file \nignored\n").unwrap();
+    a.allow_unauthenticated = false;
+    a.api_token_file = Some(file.clone());
+    assert_eq!(AppState::open(&a).unwrap().api_token(), Some("from-file"));
+    std::fs::write(&file, "\n").unwrap();
+    assert!(AppState::open(&a).is_err(), "an empty token file");
+}
+
+#[test]
+fn listen_addresses_parse_with_host_names() {
+    assert_eq!(
+        parse_listen("0.0.0.0:8080").unwrap(),
+        "0.0.0.0:8080".parse::<SocketAddr>().unwrap()
+    );
+    assert_eq!(parse_listen("[::1]:9").unwrap().port(), 9);
+    let local = parse_listen("localhost:8080").unwrap();
+    assert!(local.ip().is_loopback() && local.port() == 8080, "{local}");
+    for bad in ["nowhere", "localhost:", "localhost:http", ":80", "localhost:70000"] {
+        assert!(parse_listen(bad).is_err(), "{bad}");
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn readyz_answers_draining_from_the_start_of_a_drain() {
+    let dir = tempfile::tempdir().unwrap();
+    let (app, state) = ready_app(&args(dir.path()));
+    assert_eq!(call(&app, "GET", "/readyz", None).await.status, StatusCode::OK);
+    state.start_draining();
+    let answer = call(&app, "GET", "/readyz", None).await;
+    assert_error(&answer, StatusCode::SERVICE_UNAVAILABLE, "draining");
+    assert!(answer.headers.contains_key(header::RETRY_AFTER));
+    // /v1 is still served while draining
+    assert_eq!(
+        call(&app, "GET", "/v1/environments", None).await.status,
+        StatusCode::OK
+    );
+}
+
+/// The cost of the per-environment series: `cargo test -p clearance --lib scrape_cost --
+/// --ignored --nocapture` (a measurement, not a check).
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "a measurement: run with --ignored --nocapture"]
+async fn scrape_cost() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_app, state) = ready_app(&args(dir.path()));
+    let mut empty = spec(0);
+    empty["model"]["hyperparameters"] =
+        json!({"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.05, "mean": 1.0});
+    for i in 0..100 {
+        state
+            .registry()
+            .put(format!("env{i}"), empty.clone())
+            .await
+            .unwrap();
+    }
+    let environments = state.registry().list();
+    let metrics = state.environment_metrics();
+    let record = metrics::environments::QueryRecord {
+        mode: clearance_api::query::QueryMode::Model,
+        batch: 64,
+        status: StatusCode::OK,
+        seconds: 0.001,
+    };
+    let n = 200_000;
+    let started = std::time::Instant::now();
+    for i in 0..n {
+        metrics.record_query(&environments[i % environments.len()], record);
+    }
+    let per_record = started.elapsed().as_secs_f64() / n as f64;
+    let _ = state.metrics_text();
+    let reps = 50;
+    let started = std::time::Instant::now();
+    let mut lines = 0;
+    for _ in 0..reps {
+        let mut out = String::new();
+        metrics.render(&environments, &mut out);
+        lines = out.lines().count();
+    }
+    let per_render = started.elapsed().as_secs_f64() / reps as f64;
+    let started = std::time::Instant::now();
+    for _ in 0..reps {
+        std::hint::black_box(state.metrics_text());
+    }
+    let per_scrape = started.elapsed().as_secs_f64() / reps as f64;
+    println!(
+        "100 environments: record one query {:.3} us; render their {lines} lines {:.3} ms; \
+         whole /metrics page {:.3} ms",
+        per_record * 1e6,
+        per_render * 1e3,
+        per_scrape * 1e3
+    );
 }

@@ -1,7 +1,9 @@
 //! `deploy/` against the code: every command line in the systemd unit, the Dockerfile and the
 //! Kubernetes manifests parses with the real flags of `clearance serve` (clap itself parses
 //! them), every `CLEARANCE_*` variable set is one clap reads, the probes use `/readyz` and
-//! `/healthz` on the listening port, and the data directory is the persistent volume.
+//! `/healthz` on the listening port, the data directory is the persistent volume, the token
+//! is required everywhere (and the image's own command refuses to start without one), and the
+//! Grafana dashboard queries only metrics that a real `/metrics` has.
 
 use clap::{Args, FromArgMatches};
 use clearance::server::ServeArgs;
@@ -168,16 +170,85 @@ fn kubernetes_statefulset_runs_the_real_flags_with_probes_and_a_volume() {
             .is_some_and(|ps| ps.iter().any(|p| p["containerPort"] == port)),
         "containerPort {port} not declared"
     );
-    // probes
+    // probes: the startup probe waits for the models (/healthz is 200 at once, so a startup
+    // probe on it would hold nothing back)
     let readiness = &c["readinessProbe"]["httpGet"];
     let liveness = &c["livenessProbe"]["httpGet"];
+    let startup = &c["startupProbe"]["httpGet"];
     assert_eq!(readiness["path"], "/readyz");
     assert_eq!(liveness["path"], "/healthz");
+    assert_eq!(startup["path"], "/readyz", "startupProbe must wait for /readyz");
     assert_eq!(port_number(&readiness["port"], c), port);
     assert_eq!(port_number(&liveness["port"], c), port);
-    if c.get("startupProbe").is_some() {
-        assert_eq!(port_number(&c["startupProbe"]["httpGet"]["port"], c), port);
+    assert_eq!(port_number(&startup["port"], c), port);
+    assert!(
+        c["lifecycle"]["preStop"].is_object(),
+        "no preStop: the pod must leave the endpoints before SIGTERM"
+    );
+    // the token is required: a file from a non-optional secret volume (or a non-optional
+    // secretKeyRef)
+    let spec = &pod["spec"];
+    let token_file = args
+        .api_token_file
+        .as_ref()
+        .expect("k8s must pass --api-token-file");
+    let token_mount = c["volumeMounts"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|m| token_file.starts_with(m["mountPath"].as_str().unwrap_or("?")))
+        .unwrap_or_else(|| panic!("{} is on no volume mount", token_file.display()));
+    let token_volume = spec["volumes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|v| v["name"] == token_mount["name"])
+        .expect("the token's volume");
+    assert!(token_volume["secret"].is_object(), "the token must come from a Secret");
+    assert_ne!(
+        token_volume["secret"]["optional"], true,
+        "an optional token secret silently gives an unauthenticated API"
+    );
+    for e in c["env"].as_array().into_iter().flatten() {
+        assert_ne!(e["valueFrom"]["secretKeyRef"]["optional"], true, "optional secret {e}");
     }
+    // Pod Security "restricted"
+    assert_eq!(spec["securityContext"]["seccompProfile"]["type"], "RuntimeDefault");
+    assert_eq!(spec["securityContext"]["runAsNonRoot"], true);
+    assert_eq!(spec["automountServiceAccountToken"], false);
+    assert_eq!(c["securityContext"]["allowPrivilegeEscalation"], false);
+    assert_eq!(c["securityContext"]["capabilities"]["drop"], serde_json::json!(["ALL"]));
+    let image = c["image"].as_str().expect("image");
+    assert!(
+        image.contains('@') || image.rsplit_once(':').is_some_and(|(_, tag)| tag != "latest"),
+        "image {image} must have a fixed tag"
+    );
+    assert_eq!(c["imagePullPolicy"], "Always");
+    // every object in one namespace, which enforces the restricted profile
+    let namespaces = of_kind(&docs, "Namespace");
+    assert_eq!(namespaces.len(), 1);
+    let ns = &namespaces[0]["metadata"];
+    assert_eq!(ns["labels"]["pod-security.kubernetes.io/enforce"], "restricted");
+    for d in docs.iter().filter(|d| d["kind"] != "Namespace") {
+        assert_eq!(d["metadata"]["namespace"], ns["name"], "{} not in the namespace", d["kind"]);
+    }
+    // a NetworkPolicy selects the pods and lets the port in
+    let policies = of_kind(&docs, "NetworkPolicy");
+    assert!(!policies.is_empty(), "no NetworkPolicy");
+    let selects = |p: &Value| {
+        p["spec"]["podSelector"]["matchLabels"]
+            .as_object()
+            .is_some_and(|m| m.iter().all(|(k, v)| pod["metadata"]["labels"][k] == *v))
+    };
+    assert!(
+        policies.iter().any(|p| selects(p)
+            && p["spec"]["ingress"].as_array().into_iter().flatten().any(|rule| rule["ports"]
+                .as_array()
+                .into_iter()
+                .flatten()
+                .any(|pp| pp["port"] == port || port_number(&pp["port"], c) == port))),
+        "no NetworkPolicy admits port {port} to the pods"
+    );
     // the data directory is the volume claim
     let mounts = c["volumeMounts"].as_array().expect("volumeMounts");
     let data_mount = mounts
@@ -251,9 +322,53 @@ fn systemd_unit_runs_the_real_flags() {
         .expect("StateDirectory=");
     assert_eq!(args.data_dir, Path::new("/var/lib").join(state_dir.trim()));
     assert!(
-        !words.iter().any(|w| w.starts_with("--api-token")),
+        !words.iter().any(|w| w.starts_with("--api-token") && !w.starts_with("--api-token-file")),
         "the token must not be on the command line"
     );
+    // the token is required: a credential the unit cannot start without
+    let token_file = args
+        .api_token_file
+        .as_ref()
+        .expect("the unit must pass --api-token-file");
+    let credential = unit
+        .lines()
+        .find_map(|l| l.trim().strip_prefix("LoadCredential="))
+        .expect("LoadCredential= for the token");
+    let (name, _source) = credential.split_once(':').expect("LoadCredential=NAME:PATH");
+    assert_eq!(token_file, Path::new(&format!("%d/{name}")), "--api-token-file is not the credential");
+    for l in unit.lines().map(str::trim).filter(|l| l.starts_with("EnvironmentFile=")) {
+        assert!(l.starts_with("EnvironmentFile=-"), "optional overrides only: {l}");
+    }
+    // hardening that the operator's tools ask for
+    for directive in [
+        "CapabilityBoundingSet=",
+        "SystemCallFilter=@system-service",
+        "ProtectClock=yes",
+        "ProtectKernelLogs=yes",
+        "ProtectHostname=yes",
+        "ProtectProc=invisible",
+        "ProcSubset=pid",
+        "RestrictRealtime=yes",
+        "PrivateUsers=yes",
+        "UMask=0077",
+    ] {
+        assert!(unit.lines().any(|l| l.trim() == directive), "no {directive}");
+    }
+    // documentation the project has
+    for doc in unit
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("Documentation="))
+        .flat_map(str::split_whitespace)
+    {
+        let file = doc
+            .strip_prefix("file:///usr/share/doc/clearance/")
+            .unwrap_or_else(|| panic!("Documentation={doc} is not an installed project file"));
+        let root = crate::support::repo_root();
+        assert!(
+            root.join(file).exists() || root.join("proto").join(file).exists(),
+            "Documentation= names {file}, which the project does not have"
+        );
+    }
     for line in unit
         .lines()
         .filter_map(|l| l.trim().strip_prefix("Environment="))
@@ -290,10 +405,21 @@ fn dockerfile_runs_the_real_flags() {
     );
     let mut words = dockerfile_array(&dockerfile, "ENTRYPOINT");
     words.extend(dockerfile_array(&dockerfile, "CMD"));
-    let args = parse_serve(
-        &after_serve(&words, "Dockerfile"),
-        "Dockerfile ENTRYPOINT+CMD",
-    );
+    let serve = after_serve(&words, "Dockerfile");
+    let args = parse_serve(&serve, "Dockerfile ENTRYPOINT+CMD");
+    assert!(args.api_token.is_none() && !args.allow_unauthenticated);
+    // the image's command, as is, with no token: the real binary refuses to start
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_clearance"))
+        .arg("serve")
+        .args(&serve)
+        .env_remove("CLEARANCE_API_TOKEN")
+        .env_remove("CLEARANCE_API_TOKEN_FILE")
+        .env_remove("CLEARANCE_ALLOW_UNAUTHENTICATED")
+        .output()
+        .expect("run the image's command");
+    assert!(!out.status.success(), "the image serves without a token");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("refusing"), "{stderr}");
     assert!(
         args.listen.ip().is_unspecified(),
         "a container must listen on 0.0.0.0"
@@ -329,4 +455,168 @@ fn dockerfile_runs_the_real_flags() {
     let k8s = parse_serve(&after_serve(&k8s, "k8s"), "k8s");
     assert_eq!(k8s.listen, args.listen);
     assert_eq!(k8s.data_dir, args.data_dir);
+}
+
+/// The metric names (`clearance_*`, `process_*`) in a PromQL expression.
+fn metric_names(expr: &str) -> Vec<String> {
+    let bytes = expr.as_bytes();
+    let mut out = vec![];
+    let mut i = 0;
+    while i < bytes.len() {
+        let starts = (expr[i..].starts_with("clearance_") || expr[i..].starts_with("process_"))
+            && (i == 0 || !(bytes[i - 1].is_ascii_alphanumeric() || bytes[i - 1] == b'_'));
+        if starts {
+            let end = expr[i..]
+                .find(|c: char| !(c.is_ascii_alphanumeric() || c == '_' || c == ':'))
+                .map_or(expr.len(), |n| i + n);
+            out.push(expr[i..end].to_string());
+            i = end;
+        } else {
+            i += 1;
+        }
+    }
+    out
+}
+
+/// `(metric, label)` pairs of the label matchers right after each metric name.
+fn matcher_labels(expr: &str) -> Vec<(String, String)> {
+    let mut out = vec![];
+    for name in metric_names(expr) {
+        let mut rest = expr;
+        while let Some(at) = rest.find(&name) {
+            rest = &rest[at + name.len()..];
+            if let Some(body) = rest.strip_prefix('{') {
+                let inner = &body[..body.find('}').unwrap_or(body.len())];
+                for matcher in inner.split(',') {
+                    let label: String = matcher
+                        .trim()
+                        .chars()
+                        .take_while(|c| c.is_ascii_alphanumeric() || *c == '_')
+                        .collect();
+                    if !label.is_empty() {
+                        out.push((name.clone(), label));
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `(labels, inner expression)` of every `by (labels) (inner)` aggregation.
+fn groupings(expr: &str) -> Vec<(Vec<String>, String)> {
+    let mut out = vec![];
+    let mut rest = expr;
+    while let Some(at) = rest.find("by (") {
+        rest = &rest[at + 4..];
+        let close = rest.find(')').unwrap_or(rest.len());
+        let labels = rest[..close].split(',').map(|l| l.trim().to_string()).collect();
+        let after = rest[close..].trim_start_matches(')').trim_start();
+        let mut depth = 0;
+        let mut end = after.len();
+        for (i, c) in after.char_indices() {
+            match c {
+                '(' => depth += 1,
+                ')' => {
+                    depth -= 1;
+                    if depth == 0 {
+                        end = i;
+                        break;
+                    }
+                }
+                _ => {}
+            }
+        }
+        out.push((labels, after.get(1..end).unwrap_or("").to_string()));
+    }
+    out
+}
+
+#[test]
+fn the_grafana_dashboard_queries_metrics_that_exist() {
+    let text = std::fs::read_to_string(deploy_dir().join("grafana/clearance.json"))
+        .expect("deploy/grafana/clearance.json");
+    let dashboard: Value = serde_json::from_str(&text).expect("the dashboard is JSON");
+    assert!(dashboard["title"].is_string() && dashboard["uid"].is_string());
+    assert!(dashboard["schemaVersion"].as_u64().is_some());
+    // every query: panel targets (rows included) and template variables
+    fn collect(panels: &Value, exprs: &mut Vec<String>, count: &mut usize) {
+        for p in panels.as_array().into_iter().flatten() {
+            collect(&p["panels"], exprs, count);
+            if p["type"] == "row" {
+                continue;
+            }
+            *count += 1;
+            let targets = p["targets"].as_array().expect("a panel without targets");
+            assert!(!targets.is_empty(), "panel {} has no query", p["title"]);
+            for t in targets {
+                let expr = t["expr"].as_str().expect("expr");
+                assert!(!expr.trim().is_empty(), "empty query in {}", p["title"]);
+                exprs.push(expr.to_string());
+            }
+        }
+    }
+    let mut exprs = vec![];
+    let mut count = 0;
+    collect(&dashboard["panels"], &mut exprs, &mut count);
+    assert!(count >= 10, "{count} panels");
+    for v in dashboard["templating"]["list"].as_array().into_iter().flatten() {
+        if let Some(d) = v["definition"].as_str() {
+            exprs.push(d.to_string());
+        }
+    }
+
+    // a real scrape, with an environment and traffic so that every family has its series
+    let app = crate::support::TestApp::start();
+    app.create_env("dash", &crate::support::quick_spec(2, 10));
+    app.query_ok(
+        "dash",
+        &serde_json::json!({"configurations": [[0.0, 0.0]], "mode": "hybrid", "threshold": 100.0}),
+    );
+    let page = crate::metrics::scrape(&app);
+    let names = page.sample_names();
+    let labels_of = |metric: &str| -> std::collections::BTreeSet<String> {
+        page.samples()
+            .filter(|s| s.name == metric)
+            .flat_map(|s| s.labels.iter().map(|(k, _)| k.clone()))
+            .collect()
+    };
+    // labels a Prometheus server adds to every scraped series
+    let target_labels = ["instance", "job"];
+    for expr in &exprs {
+        let metrics = metric_names(expr);
+        assert!(!metrics.is_empty(), "no clearance or process metric in {expr}");
+        for m in &metrics {
+            assert!(names.contains(m), "{m} (in {expr}) is not in /metrics");
+        }
+        for (m, label) in matcher_labels(expr) {
+            assert!(
+                target_labels.contains(&label.as_str()) || labels_of(&m).contains(&label),
+                "{m} has no label {label} (in {expr})"
+            );
+        }
+        for (labels, inner) in groupings(expr) {
+            for m in metric_names(&inner) {
+                for label in &labels {
+                    assert!(
+                        target_labels.contains(&label.as_str()) || labels_of(&m).contains(label),
+                        "{m} has no label {label} to aggregate by (in {expr})"
+                    );
+                }
+            }
+        }
+    }
+    // the parsers above find what they should
+    assert_eq!(
+        metric_names("sum by (le) (rate(clearance_a_bucket{x=\"1\"}[5m])) / process_b"),
+        ["clearance_a_bucket", "process_b"]
+    );
+    assert_eq!(
+        matcher_labels("clearance_a{x=~\"1\", y!=\"2\"}"),
+        [("clearance_a".to_string(), "x".to_string()), ("clearance_a".into(), "y".into())]
+    );
+    assert_eq!(
+        groupings("sum by (a, b) (rate(clearance_c[1m]))"),
+        [(vec!["a".to_string(), "b".to_string()], "rate(clearance_c[1m])".to_string())]
+    );
 }

@@ -3,9 +3,11 @@
 //!
 //! Modules: `support` (the `TestApp` helper, specs, JSON helpers), `api` (every endpoint of
 //! the contract), `errors` (every bad-input class, state unchanged), `recovery` (restart and
-//! SIGKILL), `oracle_http` (a stub sensor over HTTP), `metrics`, `contract`
-//! (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/ against the
-//! real flags of `clearance serve`), `examples` (examples/ are valid).
+//! SIGKILL), `oracle_http` (a stub sensor over HTTP), `metrics` (with `exposition`, a strict
+//! parser of the Prometheus text format), `logs` (an operator's view: request lines, drain,
+//! start-up checks), `contract` (proto/openapi.yaml against the code and the real answers),
+//! `deploy` (deploy/ against the real flags of `clearance serve`, and the Grafana dashboard
+//! against a real scrape), `examples` (examples/ are valid).
 
 mod support;
 
@@ -14,6 +16,8 @@ mod contract;
 mod deploy;
 mod errors;
 mod examples;
+mod exposition;
+mod logs;
 mod metrics;
 mod oracle_http;
 mod plan;

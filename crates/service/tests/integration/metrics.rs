@@ -217,3 +217,266 @@ fn metrics_and_health_need_no_token() {
         r.header("content-type")
     );
 }
+
+// ---------------------------------------------------------------------------------------------
+// The exposition itself, parsed strictly (`crate::exposition`)
+
+/// The page of `/metrics`, parsed strictly; panics with the error and the text.
+#[track_caller]
+pub fn scrape(app: &TestApp) -> crate::exposition::Exposition {
+    let text = app.metrics();
+    crate::exposition::parse(&text).unwrap_or_else(|e| panic!("{e}\n{text}"))
+}
+
+#[test]
+fn a_fresh_server_has_every_family_with_help_and_zero_counters() {
+    let app = TestApp::start();
+    let page = scrape(&app);
+    // counters of known labels exist before their first event
+    assert_eq!(page.value("clearance_requests_shed_total", &[]), Some(0.0));
+    for oracle in ["simulated", "http"] {
+        assert_eq!(
+            page.value("clearance_oracle_calls_total", &[("oracle", oracle)]),
+            Some(0.0)
+        );
+        for reason in ["timeout", "unavailable", "bad_response", "unsupported"] {
+            assert_eq!(
+                page.value(
+                    "clearance_oracle_failures_total",
+                    &[("oracle", oracle), ("reason", reason)]
+                ),
+                Some(0.0),
+                "{oracle} {reason}"
+            );
+        }
+    }
+    for source in ["model", "oracle", "exact"] {
+        assert_eq!(
+            page.value(
+                "clearance_configurations_answered_total",
+                &[("source", source)]
+            ),
+            Some(0.0)
+        );
+    }
+    assert_eq!(
+        page.value("clearance_fit_duration_seconds_count", &[("kind", "fit_auto")]),
+        Some(0.0)
+    );
+    // the scrape itself is in flight while it renders
+    assert!(page.value("clearance_http_requests_in_flight", &[]) >= Some(1.0));
+    // build info and the server's state
+    let info = page.families["clearance_build_info"].samples[0].clone();
+    assert_eq!(info.value, 1.0);
+    assert_eq!(info.label("version"), Some(env!("CARGO_PKG_VERSION")));
+    assert_eq!(page.value("clearance_ready", &[]), Some(1.0));
+    assert_eq!(page.value("clearance_draining", &[]), Some(0.0));
+    assert_eq!(page.value("clearance_environments", &[]), Some(0.0));
+    // the standard process metrics
+    for name in [
+        "process_cpu_seconds_total",
+        "process_resident_memory_bytes",
+        "process_virtual_memory_bytes",
+        "process_open_fds",
+        "process_max_fds",
+        "process_start_time_seconds",
+        "process_threads",
+    ] {
+        let value = page
+            .value(name, &[])
+            .unwrap_or_else(|| panic!("no {name}"));
+        assert!(value >= 0.0, "{name} = {value}");
+    }
+    assert!(page.value("process_resident_memory_bytes", &[]) > Some(1e6));
+    assert!(page.value("process_open_fds", &[]) >= Some(3.0));
+}
+
+#[test]
+fn environments_get_series_per_mode_that_go_with_them() {
+    let app = TestApp::start();
+    app.create_env("per", &quick_spec(2, 20));
+    app.create_env("other", &quick_spec(2, 0));
+    let qs = |n: usize| configurations(2, n, 3);
+    app.query_ok("per", &json!({"configurations": qs(3)}));
+    app.query_ok("per", &json!({"configurations": qs(40)}));
+    app.query_ok("per", &json!({"configurations": qs(5), "mode": "hybrid", "threshold": 100.0}));
+    app.query("per", &json!({"configurations": [[1.0]], "mode": "oracle"}))
+        .expect_error(&[422]);
+    app.query("per", &json!({"configurations": "x"}))
+        .expect_error(&[422]);
+    let ys: Vec<f64> = qs(4).iter().map(|q| small_scene_distance(2, q)).collect();
+    app.upload("per", &json!({"configurations": qs(4), "distances": ys}))
+        .expect(200);
+    let page = scrape(&app);
+    let per = |name: &str, labels: &[(&str, &str)]| {
+        let mut all = vec![("environment", "per")];
+        all.extend_from_slice(labels);
+        page.value(name, &all)
+            .unwrap_or_else(|| panic!("no {name} {all:?}"))
+    };
+    let queries = "clearance_environment_queries_total";
+    assert_eq!(per(queries, &[("mode", "model"), ("outcome", "success")]), 2.0);
+    assert_eq!(per(queries, &[("mode", "hybrid"), ("outcome", "success")]), 1.0);
+    assert_eq!(per(queries, &[("mode", "oracle"), ("outcome", "client_error")]), 1.0);
+    assert_eq!(per(queries, &[("mode", "exact"), ("outcome", "server_error")]), 0.0);
+    let configurations = "clearance_environment_configurations_total";
+    assert_eq!(per(configurations, &[("mode", "model")]), 43.0);
+    assert_eq!(per(configurations, &[("mode", "hybrid")]), 5.0);
+    assert_eq!(per(configurations, &[("mode", "oracle")]), 0.0);
+    // the batch-size histogram: 3, 40, 5 and the refused 1
+    let batch = "clearance_environment_query_batch_size";
+    assert_eq!(per(&format!("{batch}_count"), &[]), 4.0);
+    assert_eq!(per(&format!("{batch}_sum"), &[]), 49.0);
+    assert_eq!(per(&format!("{batch}_bucket"), &[("le", "5")]), 3.0);
+    assert_eq!(per(&format!("{batch}_bucket"), &[("le", "20")]), 3.0);
+    assert_eq!(per(&format!("{batch}_bucket"), &[("le", "50")]), 4.0);
+    let latency = "clearance_environment_query_duration_seconds_count";
+    assert_eq!(per(latency, &[("mode", "model")]), 2.0);
+    let writes = "clearance_environment_writes_total";
+    assert_eq!(per(writes, &[("operation", "put"), ("outcome", "success")]), 1.0);
+    assert_eq!(per(writes, &[("operation", "samples"), ("outcome", "success")]), 1.0);
+    assert_eq!(per("clearance_model_version", &[]), 2.0);
+    assert_eq!(per("clearance_training_samples", &[]), 24.0);
+    assert_eq!(per("clearance_environment_ready", &[]), 1.0);
+    assert_eq!(page.value("clearance_environments", &[]), Some(2.0));
+    // an environment with no traffic has its zero series
+    assert_eq!(
+        page.value(queries, &[("environment", "other"), ("mode", "exact"), ("outcome", "success")]),
+        Some(0.0)
+    );
+
+    // deleted: every series labelled with it is gone, the others stay
+    app.delete_env("per").expect(204);
+    let page = scrape(&app);
+    let left: Vec<String> = page
+        .samples()
+        .filter(|s| s.label("environment") == Some("per"))
+        .map(|s| s.series())
+        .collect();
+    assert!(left.is_empty(), "series of a deleted environment: {left:?}");
+    assert!(page.value("clearance_model_version", &[("environment", "other")]).is_some());
+    assert_eq!(page.value("clearance_environments", &[]), Some(1.0));
+
+    // re-created under the same name: it starts from zero
+    app.create_env("per", &quick_spec(2, 0));
+    let page = scrape(&app);
+    assert_eq!(
+        page.value(queries, &[("environment", "per"), ("mode", "model"), ("outcome", "success")]),
+        Some(0.0)
+    );
+    assert_eq!(page.value("clearance_model_version", &[("environment", "per")]), Some(1.0));
+}
+
+#[test]
+fn unknown_environments_methods_and_405s_are_counted_with_bounded_labels() {
+    let app = TestApp::start();
+    app.get_env("ghost").expect_error(&[404]);
+    app.query("ghost", &json!({"configurations": [[0.0]]}))
+        .expect_error(&[404]);
+    app.call("DELETE", "/healthz").send().expect_error(&[405]);
+    app.call("BREW", "/v1/environments").send().expect_error(&[405]);
+    app.call("BREW", "/no/such/path").send().expect_error(&[404]);
+    let page = scrape(&app);
+    let requests = |labels: &[(&str, &str)]| page.value("clearance_http_requests_total", labels);
+    assert_eq!(
+        requests(&[("method", "DELETE"), ("route", "/healthz"), ("status", "405")]),
+        Some(1.0)
+    );
+    assert_eq!(
+        requests(&[("method", "other"), ("route", "/v1/environments"), ("status", "405")]),
+        Some(1.0)
+    );
+    assert_eq!(
+        requests(&[("method", "other"), ("route", "unmatched"), ("status", "404")]),
+        Some(1.0)
+    );
+    assert_eq!(
+        requests(&[("method", "POST"), ("route", "/v1/environments/{name}/query"), ("status", "404")]),
+        Some(1.0)
+    );
+    assert!(
+        page.samples().all(|s| s.label("environment") != Some("ghost")),
+        "an unknown environment got series"
+    );
+    assert!(
+        page.samples().all(|s| s.label("method") != Some("BREW")),
+        "a made-up method became a label"
+    );
+}
+
+/// A small deterministic generator (xorshift), so that the test is reproducible.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        self.0
+    }
+
+    fn pick<'a>(&mut self, options: &[&'a str]) -> &'a str {
+        options[(self.next() % options.len() as u64) as usize]
+    }
+
+    fn word(&mut self, alphabet: &[u8], len: usize) -> String {
+        (0..len)
+            .map(|_| alphabet[(self.next() % alphabet.len() as u64) as usize] as char)
+            .collect()
+    }
+}
+
+/// Every (method, route) shape the random requests below can take, each sent once: after
+/// this, random methods and paths may only add to existing series.
+fn warm_up(app: &TestApp) {
+    let paths = [
+        "/healthz",
+        "/readyz",
+        "/v1/environments",
+        "/v1/environments/warm",
+        "/v1/environments/warm/query",
+        "/v1/environments/warm/samples",
+        "/not/a/route",
+    ];
+    for method in ["GET", "PUT", "POST", "DELETE", "PATCH", "OPTIONS", "XYZZY"] {
+        for path in paths {
+            let _ = app.call(method, path).no_retry().try_send();
+        }
+    }
+}
+
+#[test]
+fn random_methods_and_paths_add_no_series() {
+    let app = TestApp::start();
+    warm_up(&app);
+    let before = scrape(&app).series();
+    let mut rng = Rng(0x9E37_79B9_7F4A_7C15);
+    let methods = ["GET", "PUT", "POST", "DELETE", "PATCH", "OPTIONS"];
+    let token = b"ABCDEFGHIJKLMNOPQRSTUVWXYZ";
+    let segment = b"abcdefghijklmnopqrstuvwxyz0123456789_.-";
+    for _ in 0..100 {
+        let method = if rng.next() % 2 == 0 {
+            rng.pick(&methods).to_string()
+        } else {
+            let n = 3 + (rng.next() % 6) as usize;
+            rng.word(token, n)
+        };
+        let name = {
+            let n = 1 + (rng.next() % 12) as usize;
+            rng.word(segment, n)
+        };
+        let path = match rng.next() % 6 {
+            0 => format!("/v1/environments/{name}"),
+            1 => format!("/v1/environments/{name}/query"),
+            2 => format!("/v1/environments/{name}/samples"),
+            3 => format!("/{name}"),
+            4 => format!("/v1/{name}/{}", rng.word(segment, 5)),
+            _ => rng.pick(&["/healthz", "/readyz", "/v1/environments"]).to_string(),
+        };
+        let _ = app.call(&method, &path).no_retry().try_send();
+    }
+    let after = scrape(&app).series();
+    let added: Vec<&String> = after.difference(&before).collect();
+    assert!(added.is_empty(), "{} new series: {added:?}", added.len());
+    assert_eq!(before.len(), after.len());
+}

@@ -36,6 +36,8 @@ pub struct AppOptions {
     /// request; `errors::early_rejections_close_cleanly_or_keep_the_connection` turns it on
     /// to test exactly that.
     pub keep_alive: bool,
+    /// Environment variables of the server process (`RUST_LOG`, ...).
+    pub env: Vec<(String, String)>,
 }
 
 impl AppOptions {
@@ -49,6 +51,12 @@ impl AppOptions {
     /// Sets the API token.
     pub fn token(mut self, token: &str) -> Self {
         self.token = Some(token.to_string());
+        self
+    }
+
+    /// Sets an environment variable of the server process.
+    pub fn env(mut self, key: &str, value: &str) -> Self {
+        self.env.push((key.to_string(), value.to_string()));
         self
     }
 
@@ -372,9 +380,12 @@ impl TestApp {
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
         for (key, _) in std::env::vars() {
-            if key.starts_with("CLEARANCE_") {
+            if key.starts_with("CLEARANCE_") || key == "RUST_LOG" {
                 command.env_remove(key);
             }
+        }
+        for (key, value) in &self.options.env {
+            command.env(key, value);
         }
         if let Some(t) = &self.options.token {
             command.arg("--api-token").arg(t);
@@ -590,6 +601,33 @@ impl TestApp {
                     );
                 }
             }
+        }
+    }
+
+    /// Sends SIGTERM and returns at once (the server starts draining).
+    pub fn terminate(&self) {
+        if let Some(child) = &self.child {
+            let _ = Command::new("kill")
+                .arg("-TERM")
+                .arg(child.id().to_string())
+                .status();
+        }
+    }
+
+    /// Waits until what the server wrote to stderr satisfies `done` (bounded by `timeout`);
+    /// returns the whole text so far, whether or not it did.
+    pub fn wait_for_stderr(&self, timeout: Duration, done: impl Fn(&str) -> bool) -> String {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let text = self
+                .stderr
+                .lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .clone();
+            if done(&text) || Instant::now() >= deadline {
+                return text;
+            }
+            std::thread::sleep(Duration::from_millis(20));
         }
     }
 
