@@ -36,8 +36,9 @@ pub struct PlanArgs {
         required = true
     )]
     pub goal: Vec<f64>,
+    /// The path formulation, not the service's answers (that is `--query-mode`):
     /// `clearance`: shortest EE path with d >= d_min; `maximize`: min exp(-min d) L.
-    #[arg(long, default_value = "clearance")]
+    #[arg(long, default_value = "clearance", value_name = "FORMULATION")]
     pub mode: Formulation,
     /// Bearer token of the service.
     #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true)]
@@ -54,8 +55,9 @@ pub struct PlanArgs {
     /// Seed of the RRT.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
-    /// Which answers the service gives (`model`, `hybrid`, `oracle`, `exact`).
-    #[arg(long, default_value = "model")]
+    /// Which answers the service gives (`model`, `hybrid`, `oracle`, `exact`); the query
+    /// mode of every distance request, independent of the path formulation `--mode`.
+    #[arg(long, default_value = "model", value_name = "QUERY_MODE")]
     pub query_mode: QueryMode,
     /// Plan with the service's lower bound `mean - z std` instead of its distance.
     #[arg(long)]

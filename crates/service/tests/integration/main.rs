@@ -4,10 +4,11 @@
 //! Modules: `support` (the `TestApp` helper, specs, JSON helpers), `api` (every endpoint of
 //! the contract), `errors` (every bad-input class, state unchanged), `recovery` (restart and
 //! SIGKILL), `oracle_http` (a stub sensor over HTTP), `metrics` (with `exposition`, a strict
-//! parser of the Prometheus text format), `logs` (an operator's view: request lines, drain,
-//! start-up checks), `contract` (proto/openapi.yaml against the code and the real answers),
-//! `deploy` (deploy/ against the real flags of `clearance serve`, and the Grafana dashboard
-//! against a real scrape), `examples` (examples/ are valid).
+//! parser of the Prometheus text format, and `scrape`, the page read by prometheus-parse),
+//! `logs` (an operator's view: request lines, drain, start-up checks), `contract`
+//! (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/ against the
+//! real flags of `clearance serve`, and the Grafana dashboard against a real scrape),
+//! `examples` (examples/ are valid).
 
 mod support;
 
@@ -22,3 +23,4 @@ mod metrics;
 mod oracle_http;
 mod plan;
 mod recovery;
+mod scrape;

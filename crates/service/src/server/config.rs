@@ -1,0 +1,155 @@
+//! The flags of `clearance serve` and their checks before anything is bound: `--listen`
+//! takes `HOST:PORT`, the token of `--api-token-file` is read, and a non-loopback address
+//! without a token is refused unless `--allow-unauthenticated` is given.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+
+/// Flags of `clearance serve`; every flag can also come from the environment.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ServeArgs {
+    /// Address to listen on: `IP:PORT` or `HOST:PORT` (`localhost:8080`; `127.0.0.1:0` picks a
+    /// free port). Any address but a loopback one needs a token or `--allow-unauthenticated`.
+    #[arg(long, env = "CLEARANCE_LISTEN", default_value = "127.0.0.1:8080", value_parser = parse_listen)]
+    pub listen: SocketAddr,
+    /// Directory of the embedded store.
+    #[arg(long, env = "CLEARANCE_DATA_DIR", default_value = "./clearance-data")]
+    pub data_dir: PathBuf,
+    /// When set, every `/v1/...` request needs `Authorization: Bearer TOKEN`.
+    #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true, conflicts_with = "api_token_file")]
+    pub api_token: Option<String>,
+    /// Reads the token from this file (its first line; a Kubernetes secret volume, a
+    /// systemd credential), so that it is neither on the command line nor in the environment.
+    #[arg(long, env = "CLEARANCE_API_TOKEN_FILE")]
+    pub api_token_file: Option<PathBuf>,
+    /// Serves `/v1` without a token on a non-loopback address (logged as a warning). Without
+    /// it, such a server refuses to start without a token.
+    #[arg(long, env = "CLEARANCE_ALLOW_UNAUTHENTICATED")]
+    pub allow_unauthenticated: bool,
+    /// Most configurations in one request.
+    #[arg(long, env = "CLEARANCE_MAX_BATCH", default_value_t = 10_000)]
+    pub max_batch: usize,
+    /// Largest request body in bytes.
+    #[arg(long, env = "CLEARANCE_BODY_LIMIT", default_value_t = 16 * 1024 * 1024)]
+    pub body_limit: usize,
+    /// Per-request timeout in milliseconds.
+    #[arg(long, env = "CLEARANCE_REQUEST_TIMEOUT_MS", default_value_t = 60_000)]
+    pub request_timeout_ms: u64,
+    /// Requests handled at once; more are shed with 503 and `Retry-After`.
+    #[arg(long, env = "CLEARANCE_CONCURRENCY_LIMIT", default_value_t = 256)]
+    pub concurrency_limit: usize,
+    /// After SIGTERM, how long to keep accepting requests while `/readyz` answers 503
+    /// `draining` (so that load balancers stop sending), before finishing in-flight requests
+    /// and exiting.
+    #[arg(long, env = "CLEARANCE_DRAIN_DELAY_MS", default_value_t = 0)]
+    pub drain_delay_ms: u64,
+    /// Log format (`RUST_LOG` sets the level; default `info`).
+    #[arg(long, env = "CLEARANCE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
+    pub log_format: LogFormat,
+}
+
+/// How log lines are written to stderr.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum LogFormat {
+    /// Human-readable lines.
+    Text,
+    /// One JSON object per line (fields as JSON numbers and strings).
+    Json,
+}
+
+/// `--listen`: an `IP:PORT` literal, or `HOST:PORT` resolved now (a loopback address first
+/// when the name has one, so `localhost` is 127.0.0.1 or ::1).
+pub fn parse_listen(text: &str) -> Result<SocketAddr, String> {
+    if let Ok(address) = text.parse::<SocketAddr>() {
+        return Ok(address);
+    }
+    let Some((host, port)) = text.rsplit_once(':') else {
+        return Err(format!("{text:?} is not HOST:PORT (e.g. 127.0.0.1:8080, localhost:8080)"));
+    };
+    if port.parse::<u16>().is_err() {
+        return Err(format!("{port:?} in {text:?} is not a port number"));
+    }
+    if host.is_empty() {
+        return Err(format!("{text:?} has no host (use 0.0.0.0:{port} for every interface)"));
+    }
+    let addresses: Vec<SocketAddr> = std::net::ToSocketAddrs::to_socket_addrs(text)
+        .map_err(|e| format!("cannot resolve {host:?}: {e}"))?
+        .collect();
+    addresses
+        .iter()
+        .find(|a| a.ip().is_loopback() && a.is_ipv4())
+        .or_else(|| addresses.iter().find(|a| a.ip().is_loopback()))
+        .or_else(|| addresses.first())
+        .copied()
+        .ok_or_else(|| format!("{host:?} resolves to no address"))
+}
+
+/// Errors that stop the server.
+#[derive(Debug, thiserror::Error)]
+pub enum ServeError {
+    /// Bad flags.
+    #[error("invalid configuration: {0}")]
+    Config(String),
+    /// The store could not be opened.
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    /// The stored environments could not be read back.
+    #[error("rebuilding the stored environments failed: {0}")]
+    Rebuild(#[source] crate::registry::RegistryError),
+    /// The listening address could not be bound.
+    #[error("cannot listen on {address}: {source}")]
+    Bind {
+        /// The address of `--listen`.
+        address: SocketAddr,
+        /// Why.
+        #[source]
+        source: std::io::Error,
+    },
+    /// Serving failed.
+    #[error("i/o: {0}")]
+    Io(#[from] std::io::Error),
+    /// A worker thread or task of the server panicked.
+    #[error("{0} panicked")]
+    Panicked(&'static str),
+}
+
+/// `args` checked before anything is bound or opened: the limits are positive, the token of
+/// `--api-token-file` is read into `api_token`, and a non-loopback `--listen` without a token
+/// is refused unless `--allow-unauthenticated` is given.
+pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
+    if args.max_batch == 0 || args.concurrency_limit == 0 || args.request_timeout_ms == 0 {
+        return Err(ServeError::Config(
+            "--max-batch, --concurrency-limit and --request-timeout-ms must be > 0".into(),
+        ));
+    }
+    let args = resolve_token(args)?;
+    if args.api_token.is_none() && !args.listen.ip().is_loopback() && !args.allow_unauthenticated {
+        return Err(ServeError::Config(format!(
+            "refusing to serve /v1 without an API token on the non-loopback address {}: set \
+             --api-token-file FILE, CLEARANCE_API_TOKEN or --api-token, or pass \
+             --allow-unauthenticated to accept writes from anyone who can reach it",
+            args.listen
+        )));
+    }
+    Ok(args)
+}
+
+/// `args` with the token of `--api-token-file` (its first line, trimmed) in `api_token`.
+fn resolve_token(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
+    let mut args = args.clone();
+    args.api_token = args.api_token.filter(|t| !t.is_empty());
+    if let Some(path) = &args.api_token_file {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ServeError::Config(format!("cannot read --api-token-file {}: {e}", path.display()))
+        })?;
+        let token = text.lines().next().unwrap_or("").trim().to_string();
+        if token.is_empty() {
+            return Err(ServeError::Config(format!(
+                "--api-token-file {} holds no token",
+                path.display()
+            )));
+        }
+        args.api_token = Some(token);
+    }
+    Ok(args)
+}
