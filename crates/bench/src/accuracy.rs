@@ -264,7 +264,11 @@ mod tests {
             .map(|s| run_environment(s, &options).unwrap())
             .collect();
         let (main, coverage) = tables(&results, 40);
-        assert!(main.notes[0].contains("(40 noisy oracle readings)"), "{:?}", main.notes);
+        assert!(
+            main.notes[0].contains("(40 noisy oracle readings)"),
+            "{:?}",
+            main.notes
+        );
         assert_eq!(main.rows.len(), 2);
         assert_eq!(main.rows[0][0], "GJK/EPA");
         assert_eq!(main.rows[0][1], "-");

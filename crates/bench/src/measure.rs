@@ -223,7 +223,10 @@ mod tests {
         assert!(p.line("x").contains("ETA unknown"), "{}", p.line("x"));
         p.advance(1, "environment 0");
         let line = p.line("environment 0");
-        assert!(line.starts_with("accuracy: 25% (environment 0 done), "), "{line}");
+        assert!(
+            line.starts_with("accuracy: 25% (environment 0 done), "),
+            "{line}"
+        );
         assert!(line.contains(" s left"), "{line}");
         p.advance(9, "rest");
         assert!(p.line("rest").ends_with("finished"), "{}", p.line("rest"));

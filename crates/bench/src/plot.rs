@@ -221,7 +221,12 @@ pub fn zero_contour(grid: &Grid) -> Vec<[(f64, f64); 2]> {
         (grid.x.1 - grid.x.0) / nx as f64,
         (grid.y.1 - grid.y.0) / ny as f64,
     );
-    let at = |ix: usize, iy: usize| (grid.x.0 + (ix as f64 + 0.5) * dx, grid.y.0 + (iy as f64 + 0.5) * dy);
+    let at = |ix: usize, iy: usize| {
+        (
+            grid.x.0 + (ix as f64 + 0.5) * dx,
+            grid.y.0 + (iy as f64 + 0.5) * dy,
+        )
+    };
     let mut segments = Vec::new();
     for iy in 0..ny - 1 {
         for ix in 0..nx - 1 {
@@ -236,7 +241,10 @@ pub fn zero_contour(grid: &Grid) -> Vec<[(f64, f64); 2]> {
             let cross = |e: usize| {
                 let (a, b) = (e, (e + 1) % 4);
                 let t = v[a] / (v[a] - v[b]);
-                (p[a].0 + t * (p[b].0 - p[a].0), p[a].1 + t * (p[b].1 - p[a].1))
+                (
+                    p[a].0 + t * (p[b].0 - p[a].0),
+                    p[a].1 + t * (p[b].1 - p[a].1),
+                )
             };
             let edges: Vec<usize> = (0..4).filter(|&e| outside(e) != outside(e + 1)).collect();
             match edges.len() {
@@ -410,7 +418,10 @@ mod tests {
             length += ((s[0].0 - s[1].0).powi(2) + (s[0].1 - s[1].1).powi(2)).sqrt();
         }
         let circumference = 2.0 * std::f64::consts::PI * 0.6;
-        assert!((length - circumference).abs() < 0.01 * circumference, "{length}");
+        assert!(
+            (length - circumference).abs() < 0.01 * circumference,
+            "{length}"
+        );
         // closed: every end point is shared by exactly two segments
         let key = |(x, y): (f64, f64)| ((x * 1e9).round() as i64, (y * 1e9).round() as i64);
         let mut ends = std::collections::HashMap::new();

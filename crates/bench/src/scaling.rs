@@ -264,10 +264,7 @@ fn samples_table(
     let kind = KernelKind::Fk;
     // the training figures grow like N^3: weigh each size by it for the ETA
     let weight = |n: usize| ((n as f64 / 250.0).powi(3).ceil() as u64).max(1);
-    let mut progress = Progress::new(
-        "scaling: samples",
-        sizes.iter().map(|&n| weight(n)).sum(),
-    );
+    let mut progress = Progress::new("scaling: samples", sizes.iter().map(|&n| weight(n)).sum());
     for &n in sizes {
         let (scene, mut qs, mut ys) = paper_samples(n + 100, 5)?;
         let arm = Arc::new(scene.arm().clone());

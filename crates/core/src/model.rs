@@ -110,6 +110,10 @@ impl<E: Estimator + ?Sized> Estimator for Arc<E> {
 
 /// A trained model of the distance to collision. Immutable; [`Model::append`] returns the next
 /// version.
+///
+/// The variants differ in size; a model is held behind an `Arc` and built once per version, so
+/// boxing the larger one would only add an indirection to every query.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Model {
     /// A GP over configurations.

@@ -51,11 +51,10 @@ impl Drop for BackgroundServer {
 /// rebuilt and it is ready.
 pub fn spawn(args: ServeArgs) -> Result<BackgroundServer, ServeError> {
     let args = checked(&args)?;
-    let listener =
-        std::net::TcpListener::bind(args.listen).map_err(|source| ServeError::Bind {
-            address: args.listen,
-            source,
-        })?;
+    let listener = std::net::TcpListener::bind(args.listen).map_err(|source| ServeError::Bind {
+        address: args.listen,
+        source,
+    })?;
     listener.set_nonblocking(true)?;
     let address = listener.local_addr()?;
     let state = AppState::open(&args)?;

@@ -16,7 +16,12 @@ pub struct ServeArgs {
     #[arg(long, env = "CLEARANCE_DATA_DIR", default_value = "./clearance-data")]
     pub data_dir: PathBuf,
     /// When set, every `/v1/...` request needs `Authorization: Bearer TOKEN`.
-    #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true, conflicts_with = "api_token_file")]
+    #[arg(
+        long,
+        env = "CLEARANCE_API_TOKEN",
+        hide_env_values = true,
+        conflicts_with = "api_token_file"
+    )]
     pub api_token: Option<String>,
     /// Reads the token from this file (its first line; a Kubernetes secret volume, a
     /// systemd credential), so that it is neither on the command line nor in the environment.
@@ -64,13 +69,17 @@ pub fn parse_listen(text: &str) -> Result<SocketAddr, String> {
         return Ok(address);
     }
     let Some((host, port)) = text.rsplit_once(':') else {
-        return Err(format!("{text:?} is not HOST:PORT (e.g. 127.0.0.1:8080, localhost:8080)"));
+        return Err(format!(
+            "{text:?} is not HOST:PORT (e.g. 127.0.0.1:8080, localhost:8080)"
+        ));
     };
     if port.parse::<u16>().is_err() {
         return Err(format!("{port:?} in {text:?} is not a port number"));
     }
     if host.is_empty() {
-        return Err(format!("{text:?} has no host (use 0.0.0.0:{port} for every interface)"));
+        return Err(format!(
+            "{text:?} has no host (use 0.0.0.0:{port} for every interface)"
+        ));
     }
     let addresses: Vec<SocketAddr> = std::net::ToSocketAddrs::to_socket_addrs(text)
         .map_err(|e| format!("cannot resolve {host:?}: {e}"))?
@@ -140,7 +149,10 @@ fn resolve_token(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
     args.api_token = args.api_token.filter(|t| !t.is_empty());
     if let Some(path) = &args.api_token_file {
         let text = std::fs::read_to_string(path).map_err(|e| {
-            ServeError::Config(format!("cannot read --api-token-file {}: {e}", path.display()))
+            ServeError::Config(format!(
+                "cannot read --api-token-file {}: {e}",
+                path.display()
+            ))
         })?;
         let token = text.lines().next().unwrap_or("").trim().to_string();
         if token.is_empty() {

@@ -241,7 +241,10 @@ mod tests {
     fn routes_come_from_the_route_table() {
         assert_eq!(route_label("/healthz"), "/healthz");
         assert_eq!(route_label("/v1/environments"), "/v1/environments");
-        assert_eq!(route_label("/v1/environments/a.b"), "/v1/environments/{name}");
+        assert_eq!(
+            route_label("/v1/environments/a.b"),
+            "/v1/environments/{name}"
+        );
         assert_eq!(
             route_label("/v1/environments/x/query"),
             "/v1/environments/{name}/query"
@@ -262,6 +265,9 @@ mod tests {
     #[test]
     fn build_info_has_the_version() {
         let labels = build_labels();
-        assert_eq!(labels[0], ("version", env!("CARGO_PKG_VERSION").to_string()));
+        assert_eq!(
+            labels[0],
+            ("version", env!("CARGO_PKG_VERSION").to_string())
+        );
     }
 }

@@ -9,8 +9,8 @@ use axum::extract::{Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
-use std::time::Instant;
 use clearance_api::query::QueryMode;
+use std::time::Instant;
 use subtle::ConstantTimeEq;
 use tracing::Instrument;
 
@@ -199,7 +199,9 @@ pub async fn observe(State(state): State<AppState>, request: Request, next: Next
                     batch = facts.batch.map(|b| b as u64),
                     model_version = facts.model_version,
                     error_code = error.map(|e| e.code),
-                    error = error.filter(|_| status.is_server_error()).map(|e| e.detail.as_str()),
+                    error = error
+                        .filter(|_| status.is_server_error())
+                        .map(|e| e.detail.as_str()),
                     "request"
                 )
             };

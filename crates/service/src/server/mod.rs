@@ -38,7 +38,6 @@ use axum::Router;
 use std::future::Future;
 use std::io::Write;
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -58,7 +57,6 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/v1/environments/{name}/query"),
     ("POST", "/v1/environments/{name}/samples"),
 ];
-
 
 /// Shared state of the handlers.
 #[derive(Clone, Debug)]
@@ -173,11 +171,12 @@ impl AppState {
             self.is_ready(),
             self.is_draining(),
         );
-        self.inner.environment_metrics.render(&environments, &mut out);
+        self.inner
+            .environment_metrics
+            .render(&environments, &mut out);
         out
     }
 }
-
 
 fn method_router(method: &str, path: &str) -> MethodRouter<AppState> {
     match (method, path) {
@@ -398,7 +397,6 @@ async fn serve_state(
     tracing::info!("server stopped");
     Ok(result?)
 }
-
 
 #[cfg(test)]
 mod tests;

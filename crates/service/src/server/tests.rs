@@ -886,7 +886,10 @@ fn a_public_address_needs_a_token_or_the_explicit_flag() {
     a.listen = "0.0.0.0:0".parse().unwrap();
     match AppState::open(&a) {
         Err(ServeError::Config(m)) => {
-            assert!(m.contains("0.0.0.0:0") && m.contains("--allow-unauthenticated"), "{m}")
+            assert!(
+                m.contains("0.0.0.0:0") && m.contains("--allow-unauthenticated"),
+                "{m}"
+            )
         }
         other => panic!("opened without a token: {other:?}"),
     }
@@ -916,7 +919,13 @@ fn listen_addresses_parse_with_host_names() {
     assert_eq!(parse_listen("[::1]:9").unwrap().port(), 9);
     let local = parse_listen("localhost:8080").unwrap();
     assert!(local.ip().is_loopback() && local.port() == 8080, "{local}");
-    for bad in ["nowhere", "localhost:", "localhost:http", ":80", "localhost:70000"] {
+    for bad in [
+        "nowhere",
+        "localhost:",
+        "localhost:http",
+        ":80",
+        "localhost:70000",
+    ] {
         assert!(parse_listen(bad).is_err(), "{bad}");
     }
 }
@@ -925,7 +934,10 @@ fn listen_addresses_parse_with_host_names() {
 async fn readyz_answers_draining_from_the_start_of_a_drain() {
     let dir = tempfile::tempdir().unwrap();
     let (app, state) = ready_app(&args(dir.path()));
-    assert_eq!(call(&app, "GET", "/readyz", None).await.status, StatusCode::OK);
+    assert_eq!(
+        call(&app, "GET", "/readyz", None).await.status,
+        StatusCode::OK
+    );
     state.start_draining();
     let answer = call(&app, "GET", "/readyz", None).await;
     assert_error(&answer, StatusCode::SERVICE_UNAVAILABLE, "draining");

@@ -177,7 +177,10 @@ fn kubernetes_statefulset_runs_the_real_flags_with_probes_and_a_volume() {
     let startup = &c["startupProbe"]["httpGet"];
     assert_eq!(readiness["path"], "/readyz");
     assert_eq!(liveness["path"], "/healthz");
-    assert_eq!(startup["path"], "/readyz", "startupProbe must wait for /readyz");
+    assert_eq!(
+        startup["path"], "/readyz",
+        "startupProbe must wait for /readyz"
+    );
     assert_eq!(port_number(&readiness["port"], c), port);
     assert_eq!(port_number(&liveness["port"], c), port);
     assert_eq!(port_number(&startup["port"], c), port);
@@ -204,23 +207,38 @@ fn kubernetes_statefulset_runs_the_real_flags_with_probes_and_a_volume() {
         .flatten()
         .find(|v| v["name"] == token_mount["name"])
         .expect("the token's volume");
-    assert!(token_volume["secret"].is_object(), "the token must come from a Secret");
+    assert!(
+        token_volume["secret"].is_object(),
+        "the token must come from a Secret"
+    );
     assert_ne!(
         token_volume["secret"]["optional"], true,
         "an optional token secret silently gives an unauthenticated API"
     );
     for e in c["env"].as_array().into_iter().flatten() {
-        assert_ne!(e["valueFrom"]["secretKeyRef"]["optional"], true, "optional secret {e}");
+        assert_ne!(
+            e["valueFrom"]["secretKeyRef"]["optional"], true,
+            "optional secret {e}"
+        );
     }
     // Pod Security "restricted"
-    assert_eq!(spec["securityContext"]["seccompProfile"]["type"], "RuntimeDefault");
+    assert_eq!(
+        spec["securityContext"]["seccompProfile"]["type"],
+        "RuntimeDefault"
+    );
     assert_eq!(spec["securityContext"]["runAsNonRoot"], true);
     assert_eq!(spec["automountServiceAccountToken"], false);
     assert_eq!(c["securityContext"]["allowPrivilegeEscalation"], false);
-    assert_eq!(c["securityContext"]["capabilities"]["drop"], serde_json::json!(["ALL"]));
+    assert_eq!(
+        c["securityContext"]["capabilities"]["drop"],
+        serde_json::json!(["ALL"])
+    );
     let image = c["image"].as_str().expect("image");
     assert!(
-        image.contains('@') || image.rsplit_once(':').is_some_and(|(_, tag)| tag != "latest"),
+        image.contains('@')
+            || image
+                .rsplit_once(':')
+                .is_some_and(|(_, tag)| tag != "latest"),
         "image {image} must have a fixed tag"
     );
     assert_eq!(c["imagePullPolicy"], "Always");
@@ -228,9 +246,16 @@ fn kubernetes_statefulset_runs_the_real_flags_with_probes_and_a_volume() {
     let namespaces = of_kind(&docs, "Namespace");
     assert_eq!(namespaces.len(), 1);
     let ns = &namespaces[0]["metadata"];
-    assert_eq!(ns["labels"]["pod-security.kubernetes.io/enforce"], "restricted");
+    assert_eq!(
+        ns["labels"]["pod-security.kubernetes.io/enforce"],
+        "restricted"
+    );
     for d in docs.iter().filter(|d| d["kind"] != "Namespace") {
-        assert_eq!(d["metadata"]["namespace"], ns["name"], "{} not in the namespace", d["kind"]);
+        assert_eq!(
+            d["metadata"]["namespace"], ns["name"],
+            "{} not in the namespace",
+            d["kind"]
+        );
     }
     // a NetworkPolicy selects the pods and lets the port in
     let policies = of_kind(&docs, "NetworkPolicy");
@@ -242,11 +267,15 @@ fn kubernetes_statefulset_runs_the_real_flags_with_probes_and_a_volume() {
     };
     assert!(
         policies.iter().any(|p| selects(p)
-            && p["spec"]["ingress"].as_array().into_iter().flatten().any(|rule| rule["ports"]
+            && p["spec"]["ingress"]
                 .as_array()
                 .into_iter()
                 .flatten()
-                .any(|pp| pp["port"] == port || port_number(&pp["port"], c) == port))),
+                .any(|rule| rule["ports"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .any(|pp| pp["port"] == port || port_number(&pp["port"], c) == port))),
         "no NetworkPolicy admits port {port} to the pods"
     );
     // the data directory is the volume claim
@@ -322,7 +351,9 @@ fn systemd_unit_runs_the_real_flags() {
         .expect("StateDirectory=");
     assert_eq!(args.data_dir, Path::new("/var/lib").join(state_dir.trim()));
     assert!(
-        !words.iter().any(|w| w.starts_with("--api-token") && !w.starts_with("--api-token-file")),
+        !words
+            .iter()
+            .any(|w| w.starts_with("--api-token") && !w.starts_with("--api-token-file")),
         "the token must not be on the command line"
     );
     // the token is required: a credential the unit cannot start without
@@ -334,10 +365,23 @@ fn systemd_unit_runs_the_real_flags() {
         .lines()
         .find_map(|l| l.trim().strip_prefix("LoadCredential="))
         .expect("LoadCredential= for the token");
-    let (name, _source) = credential.split_once(':').expect("LoadCredential=NAME:PATH");
-    assert_eq!(token_file, Path::new(&format!("%d/{name}")), "--api-token-file is not the credential");
-    for l in unit.lines().map(str::trim).filter(|l| l.starts_with("EnvironmentFile=")) {
-        assert!(l.starts_with("EnvironmentFile=-"), "optional overrides only: {l}");
+    let (name, _source) = credential
+        .split_once(':')
+        .expect("LoadCredential=NAME:PATH");
+    assert_eq!(
+        token_file,
+        Path::new(&format!("%d/{name}")),
+        "--api-token-file is not the credential"
+    );
+    for l in unit
+        .lines()
+        .map(str::trim)
+        .filter(|l| l.starts_with("EnvironmentFile="))
+    {
+        assert!(
+            l.starts_with("EnvironmentFile=-"),
+            "optional overrides only: {l}"
+        );
     }
     // hardening that the operator's tools ask for
     for directive in [
@@ -352,7 +396,10 @@ fn systemd_unit_runs_the_real_flags() {
         "PrivateUsers=yes",
         "UMask=0077",
     ] {
-        assert!(unit.lines().any(|l| l.trim() == directive), "no {directive}");
+        assert!(
+            unit.lines().any(|l| l.trim() == directive),
+            "no {directive}"
+        );
     }
     // documentation the project has
     for doc in unit
@@ -510,7 +557,10 @@ fn groupings(expr: &str) -> Vec<(Vec<String>, String)> {
     while let Some(at) = rest.find("by (") {
         rest = &rest[at + 4..];
         let close = rest.find(')').unwrap_or(rest.len());
-        let labels = rest[..close].split(',').map(|l| l.trim().to_string()).collect();
+        let labels = rest[..close]
+            .split(',')
+            .map(|l| l.trim().to_string())
+            .collect();
         let after = rest[close..].trim_start_matches(')').trim_start();
         let mut depth = 0;
         let mut end = after.len();
@@ -560,7 +610,11 @@ fn the_grafana_dashboard_queries_metrics_that_exist() {
     let mut count = 0;
     collect(&dashboard["panels"], &mut exprs, &mut count);
     assert!(count >= 10, "{count} panels");
-    for v in dashboard["templating"]["list"].as_array().into_iter().flatten() {
+    for v in dashboard["templating"]["list"]
+        .as_array()
+        .into_iter()
+        .flatten()
+    {
         if let Some(d) = v["definition"].as_str() {
             exprs.push(d.to_string());
         }
@@ -585,7 +639,10 @@ fn the_grafana_dashboard_queries_metrics_that_exist() {
     let target_labels = ["instance", "job"];
     for expr in &exprs {
         let metrics = metric_names(expr);
-        assert!(!metrics.is_empty(), "no clearance or process metric in {expr}");
+        assert!(
+            !metrics.is_empty(),
+            "no clearance or process metric in {expr}"
+        );
         for m in &metrics {
             assert!(names.contains(m), "{m} (in {expr}) is not in /metrics");
         }
@@ -613,10 +670,16 @@ fn the_grafana_dashboard_queries_metrics_that_exist() {
     );
     assert_eq!(
         matcher_labels("clearance_a{x=~\"1\", y!=\"2\"}"),
-        [("clearance_a".to_string(), "x".to_string()), ("clearance_a".into(), "y".into())]
+        [
+            ("clearance_a".to_string(), "x".to_string()),
+            ("clearance_a".into(), "y".into())
+        ]
     );
     assert_eq!(
         groupings("sum by (a, b) (rate(clearance_c[1m]))"),
-        [(vec!["a".to_string(), "b".to_string()], "rate(clearance_c[1m])".to_string())]
+        [(
+            vec!["a".to_string(), "b".to_string()],
+            "rate(clearance_c[1m])".to_string()
+        )]
     );
 }

@@ -115,11 +115,15 @@ fn parse_value(s: &str) -> Result<f64, String> {
         && body
             .chars()
             .all(|c| c.is_ascii_digit() || matches!(c, '.' | 'e' | 'E' | '+' | '-'))
-        && body.chars().next().is_some_and(|c| c.is_ascii_digit() || c == '.');
+        && body
+            .chars()
+            .next()
+            .is_some_and(|c| c.is_ascii_digit() || c == '.');
     if !ok {
         return Err(format!("bad number {s:?}"));
     }
-    s.parse::<f64>().map_err(|e| format!("bad number {s:?}: {e}"))
+    s.parse::<f64>()
+        .map_err(|e| format!("bad number {s:?}: {e}"))
 }
 
 fn unescape(s: &str, quotes: bool, what: &str) -> Result<String, String> {
@@ -140,10 +144,13 @@ fn unescape(s: &str, quotes: bool, what: &str) -> Result<String, String> {
     Ok(out)
 }
 
+/// Label pairs in page order.
+type Labels = Vec<(String, String)>;
+
 /// `{a="x",b="y"}` (the braces included) at the start of `s`: the labels and the rest.
-fn parse_labels(s: &str) -> Result<(Vec<(String, String)>, &str), String> {
+fn parse_labels(s: &str) -> Result<(Labels, &str), String> {
     let mut rest = s.strip_prefix('{').ok_or("expected {")?;
-    let mut labels: Vec<(String, String)> = vec![];
+    let mut labels: Labels = vec![];
     loop {
         rest = rest.trim_start_matches([' ', '\t']);
         if let Some(after) = rest.strip_prefix('}') {
@@ -236,8 +243,8 @@ pub fn parse(text: &str) -> Result<Exposition, String> {
                     if family.help.is_some() {
                         return Err(at(format!("second HELP for {name}")));
                     }
-                    let help = unescape(words.get(2).copied().unwrap_or(""), false, "HELP")
-                        .map_err(at)?;
+                    let help =
+                        unescape(words.get(2).copied().unwrap_or(""), false, "HELP").map_err(at)?;
                     family.help = Some(help);
                 }
                 Some("TYPE") => {
@@ -265,7 +272,7 @@ pub fn parse(text: &str) -> Result<Exposition, String> {
             continue;
         }
         let name_end = line
-            .find(|c: char| c == '{' || c == ' ' || c == '\t')
+            .find(['{', ' ', '\t'])
             .ok_or_else(|| at("a sample without a value".into()))?;
         let name = &line[..name_end];
         if !is_metric_name(name) {
@@ -298,10 +305,14 @@ pub fn parse(text: &str) -> Result<Exposition, String> {
             "histogram" => {
                 let is_bucket = name.ends_with("_bucket");
                 if is_bucket != labels.iter().any(|(k, _)| k == "le") {
-                    return Err(at("a histogram bucket needs le, and only buckets have it".into()));
+                    return Err(at(
+                        "a histogram bucket needs le, and only buckets have it".into()
+                    ));
                 }
                 if name == family {
-                    return Err(at("a histogram sample must be _bucket, _sum or _count".into()));
+                    return Err(at(
+                        "a histogram sample must be _bucket, _sum or _count".into()
+                    ));
                 }
             }
             "summary" if name == family && !labels.iter().any(|(k, _)| k == "quantile") => {
@@ -342,10 +353,16 @@ pub fn parse(text: &str) -> Result<Exposition, String> {
 
 /// Buckets cumulative in `le` order, a `+Inf` bucket, and `_count` equal to it, per label set.
 fn check_histogram(name: &str, family: &Family) -> Result<(), String> {
-    let mut groups: BTreeMap<String, (Vec<(f64, f64)>, Option<f64>, bool)> = BTreeMap::new();
+    // per label set: the (le, count) buckets, `_count`, whether `_sum` was seen
+    type Group = (Vec<(f64, f64)>, Option<f64>, bool);
+    let mut groups: BTreeMap<String, Group> = BTreeMap::new();
     for s in &family.samples {
-        let mut key: Vec<(String, String)> =
-            s.labels.iter().filter(|(k, _)| k != "le").cloned().collect();
+        let mut key: Vec<(String, String)> = s
+            .labels
+            .iter()
+            .filter(|(k, _)| k != "le")
+            .cloned()
+            .collect();
         key.sort();
         let group = groups.entry(format!("{key:?}")).or_default();
         if s.name.ends_with("_bucket") {

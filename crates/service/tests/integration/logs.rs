@@ -62,7 +62,8 @@ fn request_lines_are_one_json_line_per_request_with_numbers_and_ids() {
         .header("x-request-id", "it-scrape")
         .send()
         .expect(200);
-    let q = json!({"configurations": configurations(2, 3, 1), "mode": "hybrid", "threshold": 100.0});
+    let q =
+        json!({"configurations": configurations(2, 3, 1), "mode": "hybrid", "threshold": 100.0});
     app.call("POST", "/v1/environments/logs/query")
         .header("x-request-id", "it-query")
         .json(&q)
@@ -137,7 +138,11 @@ fn a_server_error_is_one_line_and_blocking_work_keeps_the_request_id() {
     let lines = json_lines(&text);
     let failed = lines_of(&lines, "it-5xx");
     let loud: Vec<&&Value> = failed.iter().filter(|l| l["level"] != "DEBUG").collect();
-    assert_eq!(loud.len(), 1, "a 5xx must log one line at INFO or above: {failed:?}");
+    assert_eq!(
+        loud.len(),
+        1,
+        "a 5xx must log one line at INFO or above: {failed:?}"
+    );
     let f = &loud[0]["fields"];
     assert_eq!(loud[0]["level"], "WARN");
     assert_eq!(f["status"], 502);
@@ -180,7 +185,10 @@ fn sigterm_turns_readyz_to_503_while_requests_are_still_served() {
     let page = crate::metrics::scrape(&app);
     assert_eq!(page.value("clearance_draining", &[]), Some(1.0));
     assert_eq!(page.value("clearance_ready", &[]), Some(0.0));
-    assert!(app.stop(), "the server did not exit cleanly after the drain");
+    assert!(
+        app.stop(),
+        "the server did not exit cleanly after the drain"
+    );
 }
 
 /// Runs `clearance serve ARGS` expecting it to exit by itself; its status and stderr.
@@ -223,7 +231,12 @@ fn a_public_address_without_a_token_is_refused_before_binding() {
         stderr.contains("refusing") && stderr.contains("--allow-unauthenticated"),
         "{stderr}"
     );
-    let (status, stderr) = serve_exits(&["--listen", "[::]:0", "--api-token-file", "/nonexistent/token"]);
+    let (status, stderr) = serve_exits(&[
+        "--listen",
+        "[::]:0",
+        "--api-token-file",
+        "/nonexistent/token",
+    ]);
     assert!(!status.success());
     assert!(stderr.contains("/nonexistent/token"), "{stderr}");
 }
@@ -243,7 +256,10 @@ fn listen_takes_host_names_and_a_busy_address_is_named() {
     );
     let (status, stderr) = serve_exits(&["--log-format", "xml"]);
     assert!(!status.success());
-    assert!(stderr.contains("text") && stderr.contains("json"), "{stderr}");
+    assert!(
+        stderr.contains("text") && stderr.contains("json"),
+        "{stderr}"
+    );
 }
 
 #[test]

@@ -260,7 +260,10 @@ fn a_fresh_server_has_every_family_with_help_and_zero_counters() {
         );
     }
     assert_eq!(
-        page.value("clearance_fit_duration_seconds_count", &[("kind", "fit_auto")]),
+        page.value(
+            "clearance_fit_duration_seconds_count",
+            &[("kind", "fit_auto")]
+        ),
         Some(0.0)
     );
     // the scrape itself is in flight while it renders
@@ -282,9 +285,7 @@ fn a_fresh_server_has_every_family_with_help_and_zero_counters() {
         "process_start_time_seconds",
         "process_threads",
     ] {
-        let value = page
-            .value(name, &[])
-            .unwrap_or_else(|| panic!("no {name}"));
+        let value = page.value(name, &[]).unwrap_or_else(|| panic!("no {name}"));
         assert!(value >= 0.0, "{name} = {value}");
     }
     assert!(page.value("process_resident_memory_bytes", &[]) > Some(1e6));
@@ -299,7 +300,10 @@ fn environments_get_series_per_mode_that_go_with_them() {
     let qs = |n: usize| configurations(2, n, 3);
     app.query_ok("per", &json!({"configurations": qs(3)}));
     app.query_ok("per", &json!({"configurations": qs(40)}));
-    app.query_ok("per", &json!({"configurations": qs(5), "mode": "hybrid", "threshold": 100.0}));
+    app.query_ok(
+        "per",
+        &json!({"configurations": qs(5), "mode": "hybrid", "threshold": 100.0}),
+    );
     app.query("per", &json!({"configurations": [[1.0]], "mode": "oracle"}))
         .expect_error(&[422]);
     app.query("per", &json!({"configurations": "x"}))
@@ -315,10 +319,22 @@ fn environments_get_series_per_mode_that_go_with_them() {
             .unwrap_or_else(|| panic!("no {name} {all:?}"))
     };
     let queries = "clearance_environment_queries_total";
-    assert_eq!(per(queries, &[("mode", "model"), ("outcome", "success")]), 2.0);
-    assert_eq!(per(queries, &[("mode", "hybrid"), ("outcome", "success")]), 1.0);
-    assert_eq!(per(queries, &[("mode", "oracle"), ("outcome", "client_error")]), 1.0);
-    assert_eq!(per(queries, &[("mode", "exact"), ("outcome", "server_error")]), 0.0);
+    assert_eq!(
+        per(queries, &[("mode", "model"), ("outcome", "success")]),
+        2.0
+    );
+    assert_eq!(
+        per(queries, &[("mode", "hybrid"), ("outcome", "success")]),
+        1.0
+    );
+    assert_eq!(
+        per(queries, &[("mode", "oracle"), ("outcome", "client_error")]),
+        1.0
+    );
+    assert_eq!(
+        per(queries, &[("mode", "exact"), ("outcome", "server_error")]),
+        0.0
+    );
     let configurations = "clearance_environment_configurations_total";
     assert_eq!(per(configurations, &[("mode", "model")]), 43.0);
     assert_eq!(per(configurations, &[("mode", "hybrid")]), 5.0);
@@ -333,15 +349,28 @@ fn environments_get_series_per_mode_that_go_with_them() {
     let latency = "clearance_environment_query_duration_seconds_count";
     assert_eq!(per(latency, &[("mode", "model")]), 2.0);
     let writes = "clearance_environment_writes_total";
-    assert_eq!(per(writes, &[("operation", "put"), ("outcome", "success")]), 1.0);
-    assert_eq!(per(writes, &[("operation", "samples"), ("outcome", "success")]), 1.0);
+    assert_eq!(
+        per(writes, &[("operation", "put"), ("outcome", "success")]),
+        1.0
+    );
+    assert_eq!(
+        per(writes, &[("operation", "samples"), ("outcome", "success")]),
+        1.0
+    );
     assert_eq!(per("clearance_model_version", &[]), 2.0);
     assert_eq!(per("clearance_training_samples", &[]), 24.0);
     assert_eq!(per("clearance_environment_ready", &[]), 1.0);
     assert_eq!(page.value("clearance_environments", &[]), Some(2.0));
     // an environment with no traffic has its zero series
     assert_eq!(
-        page.value(queries, &[("environment", "other"), ("mode", "exact"), ("outcome", "success")]),
+        page.value(
+            queries,
+            &[
+                ("environment", "other"),
+                ("mode", "exact"),
+                ("outcome", "success")
+            ]
+        ),
         Some(0.0)
     );
 
@@ -354,17 +383,29 @@ fn environments_get_series_per_mode_that_go_with_them() {
         .map(|s| s.series())
         .collect();
     assert!(left.is_empty(), "series of a deleted environment: {left:?}");
-    assert!(page.value("clearance_model_version", &[("environment", "other")]).is_some());
+    assert!(page
+        .value("clearance_model_version", &[("environment", "other")])
+        .is_some());
     assert_eq!(page.value("clearance_environments", &[]), Some(1.0));
 
     // re-created under the same name: it starts from zero
     app.create_env("per", &quick_spec(2, 0));
     let page = scrape(&app);
     assert_eq!(
-        page.value(queries, &[("environment", "per"), ("mode", "model"), ("outcome", "success")]),
+        page.value(
+            queries,
+            &[
+                ("environment", "per"),
+                ("mode", "model"),
+                ("outcome", "success")
+            ]
+        ),
         Some(0.0)
     );
-    assert_eq!(page.value("clearance_model_version", &[("environment", "per")]), Some(1.0));
+    assert_eq!(
+        page.value("clearance_model_version", &[("environment", "per")]),
+        Some(1.0)
+    );
 }
 
 #[test]
@@ -374,28 +415,49 @@ fn unknown_environments_methods_and_405s_are_counted_with_bounded_labels() {
     app.query("ghost", &json!({"configurations": [[0.0]]}))
         .expect_error(&[404]);
     app.call("DELETE", "/healthz").send().expect_error(&[405]);
-    app.call("BREW", "/v1/environments").send().expect_error(&[405]);
-    app.call("BREW", "/no/such/path").send().expect_error(&[404]);
+    app.call("BREW", "/v1/environments")
+        .send()
+        .expect_error(&[405]);
+    app.call("BREW", "/no/such/path")
+        .send()
+        .expect_error(&[404]);
     let page = scrape(&app);
     let requests = |labels: &[(&str, &str)]| page.value("clearance_http_requests_total", labels);
     assert_eq!(
-        requests(&[("method", "DELETE"), ("route", "/healthz"), ("status", "405")]),
+        requests(&[
+            ("method", "DELETE"),
+            ("route", "/healthz"),
+            ("status", "405")
+        ]),
         Some(1.0)
     );
     assert_eq!(
-        requests(&[("method", "other"), ("route", "/v1/environments"), ("status", "405")]),
+        requests(&[
+            ("method", "other"),
+            ("route", "/v1/environments"),
+            ("status", "405")
+        ]),
         Some(1.0)
     );
     assert_eq!(
-        requests(&[("method", "other"), ("route", "unmatched"), ("status", "404")]),
+        requests(&[
+            ("method", "other"),
+            ("route", "unmatched"),
+            ("status", "404")
+        ]),
         Some(1.0)
     );
     assert_eq!(
-        requests(&[("method", "POST"), ("route", "/v1/environments/{name}/query"), ("status", "404")]),
+        requests(&[
+            ("method", "POST"),
+            ("route", "/v1/environments/{name}/query"),
+            ("status", "404")
+        ]),
         Some(1.0)
     );
     assert!(
-        page.samples().all(|s| s.label("environment") != Some("ghost")),
+        page.samples()
+            .all(|s| s.label("environment") != Some("ghost")),
         "an unknown environment got series"
     );
     assert!(
@@ -471,7 +533,9 @@ fn random_methods_and_paths_add_no_series() {
             2 => format!("/v1/environments/{name}/samples"),
             3 => format!("/{name}"),
             4 => format!("/v1/{name}/{}", rng.word(segment, 5)),
-            _ => rng.pick(&["/healthz", "/readyz", "/v1/environments"]).to_string(),
+            _ => rng
+                .pick(&["/healthz", "/readyz", "/v1/environments"])
+                .to_string(),
         };
         let _ = app.call(&method, &path).no_retry().try_send();
     }

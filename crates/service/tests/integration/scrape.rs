@@ -35,8 +35,13 @@ fn a_busy_page_parses_with_prometheus_parse_and_every_family_has_help_and_type()
     );
     app.query("kept", &json!({"configurations": "x"}))
         .expect_error(&[422]);
-    let _ = app.call("BREW", "/v1/environments/kept").no_retry().try_send();
-    app.call("DELETE", "/v1/environments/gone").send().expect(204);
+    let _ = app
+        .call("BREW", "/v1/environments/kept")
+        .no_retry()
+        .try_send();
+    app.call("DELETE", "/v1/environments/gone")
+        .send()
+        .expect(204);
     let text = app.metrics();
     let page = parse(&text);
     let types = declared_types(&text);
@@ -92,5 +97,8 @@ fn a_busy_page_parses_with_prometheus_parse_and_every_family_has_help_and_type()
         .iter()
         .filter_map(|s| s.labels.get("method"))
         .collect();
-    assert!(methods.contains("other") && !methods.contains("BREW"), "{methods:?}");
+    assert!(
+        methods.contains("other") && !methods.contains("BREW"),
+        "{methods:?}"
+    );
 }

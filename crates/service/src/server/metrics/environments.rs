@@ -218,7 +218,12 @@ impl EnvironmentMetrics {
     }
 
     /// Counts a write to `environment`.
-    pub fn record_write(&self, environment: &Environment, operation: Operation, status: StatusCode) {
+    pub fn record_write(
+        &self,
+        environment: &Environment,
+        operation: Operation,
+        status: StatusCode,
+    ) {
         let s = self.of(environment);
         s.writes[operation as usize][Outcome::of(status).index()].fetch_add(1, Ordering::Relaxed);
     }
@@ -246,16 +251,40 @@ impl EnvironmentMetrics {
 
         header(out, "clearance_model_version", "gauge", "The model version an environment serves (starts at 1, +1 with every change of its model).");
         for (e, _) in &series {
-            let _ = writeln!(out, "clearance_model_version{{{}}} {}", env_label(e), e.model_version);
+            let _ = writeln!(
+                out,
+                "clearance_model_version{{{}}} {}",
+                env_label(e),
+                e.model_version
+            );
         }
-        header(out, "clearance_training_samples", "gauge", "The training-set size of an environment's current model.");
+        header(
+            out,
+            "clearance_training_samples",
+            "gauge",
+            "The training-set size of an environment's current model.",
+        );
         for (e, _) in &series {
-            let _ = writeln!(out, "clearance_training_samples{{{}}} {}", env_label(e), e.model.len());
+            let _ = writeln!(
+                out,
+                "clearance_training_samples{{{}}} {}",
+                env_label(e),
+                e.model.len()
+            );
         }
-        header(out, "clearance_environment_ready", "gauge", "1 while an environment's status is ready (it answers queries), else 0.");
+        header(
+            out,
+            "clearance_environment_ready",
+            "gauge",
+            "1 while an environment's status is ready (it answers queries), else 0.",
+        );
         for (e, _) in &series {
             let ready = u8::from(e.status().is_ready());
-            let _ = writeln!(out, "clearance_environment_ready{{{}}} {ready}", env_label(e));
+            let _ = writeln!(
+                out,
+                "clearance_environment_ready{{{}}} {ready}",
+                env_label(e)
+            );
         }
         header(out, "clearance_environment_queries_total", "counter", "Queries of an environment whose body was read, by mode and outcome (success, client_error, server_error).");
         for (e, s) in &series {
@@ -272,7 +301,12 @@ impl EnvironmentMetrics {
                 }
             }
         }
-        header(out, "clearance_environment_configurations_total", "counter", "Configurations answered by an environment's successful queries, by mode.");
+        header(
+            out,
+            "clearance_environment_configurations_total",
+            "counter",
+            "Configurations answered by an environment's successful queries, by mode.",
+        );
         for (e, s) in &series {
             for (m, mode) in QueryMode::ALL.iter().enumerate() {
                 let n = s.configurations[m].load(Ordering::Relaxed);
@@ -284,16 +318,31 @@ impl EnvironmentMetrics {
                 );
             }
         }
-        header(out, "clearance_environment_query_duration_seconds", "histogram", "Time to answer a query of an environment, by mode.");
+        header(
+            out,
+            "clearance_environment_query_duration_seconds",
+            "histogram",
+            "Time to answer a query of an environment, by mode.",
+        );
         for (e, s) in &series {
             for (m, mode) in QueryMode::ALL.iter().enumerate() {
                 let labels = format!("{},mode=\"{}\"", env_label(e), mode.as_str());
-                s.query_seconds[m].render(out, "clearance_environment_query_duration_seconds", &labels);
+                s.query_seconds[m].render(
+                    out,
+                    "clearance_environment_query_duration_seconds",
+                    &labels,
+                );
             }
         }
-        header(out, "clearance_environment_query_batch_size", "histogram", "Configurations per query of an environment.");
+        header(
+            out,
+            "clearance_environment_query_batch_size",
+            "histogram",
+            "Configurations per query of an environment.",
+        );
         for (e, s) in &series {
-            s.batch.render(out, "clearance_environment_query_batch_size", &env_label(e));
+            s.batch
+                .render(out, "clearance_environment_query_batch_size", &env_label(e));
         }
         header(out, "clearance_environment_writes_total", "counter", "Writes to an environment whose body was read, by operation (put, samples) and outcome.");
         for (e, s) in &series {
@@ -315,16 +364,35 @@ impl EnvironmentMetrics {
 
 /// Writes the server-wide gauges of the registry's state.
 pub fn render_server(out: &mut String, environments: usize, ready: bool, draining: bool) {
-    header(out, "clearance_environments", "gauge", "Environments served.");
+    header(
+        out,
+        "clearance_environments",
+        "gauge",
+        "Environments served.",
+    );
     let _ = writeln!(out, "clearance_environments {environments}");
-    header(out, "clearance_ready", "gauge", "1 while /readyz answers 200 (stored models loaded, not draining), else 0.");
+    header(
+        out,
+        "clearance_ready",
+        "gauge",
+        "1 while /readyz answers 200 (stored models loaded, not draining), else 0.",
+    );
     let _ = writeln!(out, "clearance_ready {}", u8::from(ready && !draining));
-    header(out, "clearance_draining", "gauge", "1 from the shutdown signal on (in-flight requests finishing), else 0.");
+    header(
+        out,
+        "clearance_draining",
+        "gauge",
+        "1 from the shutdown signal on (in-flight requests finishing), else 0.",
+    );
     let _ = writeln!(out, "clearance_draining {}", u8::from(draining));
 }
 
 fn header(out: &mut String, name: &str, kind: &str, help: &str) {
-    let _ = writeln!(out, "# HELP {name} {}", help.replace('\\', "\\\\").replace('\n', "\\n"));
+    let _ = writeln!(
+        out,
+        "# HELP {name} {}",
+        help.replace('\\', "\\\\").replace('\n', "\\n")
+    );
     let _ = writeln!(out, "# TYPE {name} {kind}");
 }
 
