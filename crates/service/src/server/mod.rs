@@ -104,7 +104,7 @@ impl AppState {
             write_timeout: Duration::from_millis(args.request_timeout_ms),
             ..RegistryOptions::default()
         };
-        Ok(Self::new(Arc::new(Registry::new(store, options)), &args))
+        Ok(Self::new(Arc::new(Registry::new(store, options)), args))
     }
 
     /// Loads every stored environment (blocking), then marks the state ready.
