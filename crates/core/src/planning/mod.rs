@@ -1,22 +1,34 @@
-//! Path planning over a distance model: an RRT seed in configuration space and a TrajOpt-style
-//! sequential convex optimiser (the paper's Tables II and III).
+//! Path planning over a distance model, with a certificate for the whole path: an RRT-Connect
+//! seed in configuration space, a TrajOpt-style sequential convex optimiser (the paper's
+//! Tables II and III), and a Lipschitz certification of the polyline between the waypoints
+//! with repairs where it fails.
 //!
-//! Everything plans against a [`DistanceModel`], a batched source of distances and their
-//! gradients with respect to the joint angles. The in-process models ([`model`]) wrap the
-//! geometry, a noisy sensor, kernel regression, a GP (mean or calibrated lower bound) and the
-//! hybrid; a running `clearance serve` is one too (`clearance-api`'s `HttpDistanceModel`). The
-//! planner ([`rrt`], [`sco`]) never knows which one it has.
+//! [`plan`] is the whole pipeline ([`pipeline`]): it is what `clearance plan` and
+//! `clearance-bench planning` run. It plans against a [`DistanceModel`], a batched source of
+//! distances and their gradients with respect to the joint angles, and certifies against a
+//! [`Certifier`], a batched source of lower bounds (a model's and a sensor's). The in-process
+//! models ([`model`]) wrap the geometry, a noisy sensor, kernel regression, any trained
+//! [`Model`](crate::model::Model) (mean or calibrated lower bound) and the hybrid; a running
+//! `clearance serve` is both (`clearance-api`'s `HttpDistanceModel` and `HttpCertifier`). The
+//! planner never knows which one it has.
 
+pub mod certify;
 pub mod model;
+pub mod pipeline;
 pub mod rrt;
 pub mod sco;
 
+pub use certify::{
+    certify, point_confidence, Certificate, Certifier, CertifyOptions, ExactCertifier,
+    Lipschitz, ModelCertifier, SensorBound,
+};
 pub use model::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
-    OracleModel,
+    LearnedModel, OracleModel,
 };
-pub use rrt::{resample, rrt, shortcut, RrtOptions};
-pub use sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
+pub use pipeline::{plan, plan_with_progress, PlanEvent, PlanOptions, PlannedPath};
+pub use rrt::{resample, rrt, shortcut, RrtOptions, RrtStats};
+pub use sco::{optimize, optimize_with, ExtraConstraint, Formulation, OptimizedPath, OptimizerOptions};
 
 use crate::geometry::Scene;
 use crate::robot::Arm;
@@ -32,7 +44,8 @@ pub enum PlanningError {
     /// distance service. The source error is kept.
     #[error("distance model failed: {0}")]
     Model(#[source] Box<dyn std::error::Error + Send + Sync>),
-    /// No collision-free path was found (RRT budget spent, start or goal in collision).
+    /// No collision-free path was found (RRT budget spent, start or goal in collision or
+    /// closer than the clearance).
     #[error("no path: {0}")]
     NoPath(String),
     /// The convex subproblem solver failed.

@@ -6,6 +6,7 @@
 //! | [`OracleModel`] | mean of `repeats` sensor readings | central differences of readings |
 //! | [`KernelRegressionModel`] | Nadaraya-Watson estimate | its analytic gradient |
 //! | [`GpDistanceModel`] | posterior mean, or `mean - z std` | analytic, of the same quantity |
+//! | [`LearnedModel`] | any trained [`Model`] kind: its mean, or its calibrated lower bound | analytic, of the same quantity |
 //! | [`HybridDistanceModel`] | GP where `mean - z std >= threshold`, else sensor mean | GP mean, or geometry for sensor answers |
 //!
 //! A sensor gives no gradient. [`OracleModel`] differentiates its own readings (a step of
@@ -18,6 +19,7 @@ use super::PlanningError;
 use crate::geometry::Scene;
 use crate::gp::GpModel;
 use crate::hybrid::{self, Answers, HybridPolicy, Source};
+use crate::model::Model;
 use crate::oracle::Oracle;
 use crate::regression::KernelRegression;
 use rayon::prelude::*;
@@ -250,6 +252,64 @@ impl DistanceModel for GpDistanceModel {
     }
 }
 
+/// Any trained [`Model`] (whatever its kind) as the distance model: its mean, or its
+/// calibrated lower bound at a confidence, each with the gradient of the same quantity
+/// ([`Model::mean_gradients`], [`Model::lower_bounds_with_gradients`]).
+#[derive(Debug, Clone)]
+pub struct LearnedModel {
+    model: Arc<Model>,
+    confidence: Option<f64>,
+}
+
+impl LearnedModel {
+    /// The model's mean.
+    pub fn mean(model: Arc<Model>) -> Self {
+        Self {
+            model,
+            confidence: None,
+        }
+    }
+
+    /// The model's calibrated lower bound at `confidence` (in `(0, 1)`).
+    pub fn lower_bound(model: Arc<Model>, confidence: f64) -> Result<Self, PlanningError> {
+        crate::hybrid::z_for_confidence(confidence)?;
+        Ok(Self {
+            model,
+            confidence: Some(confidence),
+        })
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Arc<Model> {
+        &self.model
+    }
+}
+
+impl DistanceModel for LearnedModel {
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+        self.model.check_configurations(configurations)?;
+        match self.confidence {
+            None => Ok(self.model.predict_mean(configurations)),
+            Some(p) => Ok(self.model.predict(configurations, p)?.lower_bound),
+        }
+    }
+
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+        self.model.check_configurations(configurations)?;
+        match self.confidence {
+            None => {
+                let mean = self.model.predict_mean(configurations);
+                let grads = self.model.mean_gradients(configurations);
+                Ok(mean.into_iter().zip(grads).collect())
+            }
+            Some(p) => Ok(self.model.lower_bounds_with_gradients(configurations, p)?),
+        }
+    }
+}
+
 /// The hybrid: the GP mean where its lower bound is at least the policy's threshold, the mean of
 /// `oracle_samples` sensor readings elsewhere; gradients from the GP mean (or, for oracle
 /// answers, from the geometry: [`HybridDistanceModel::with_geometric_gradient`]). Counts who
@@ -377,8 +437,14 @@ mod tests {
         let gp =
             Arc::new(GpModel::fit(arm, KernelKind::Fk, hyper, qs.clone(), ys.clone()).unwrap());
         let kr = Arc::new(KernelRegression::new(1.0, qs, ys).unwrap());
+        let learned = Arc::new(Model::from((*gp).clone()));
         let models: Vec<(&str, Box<dyn DistanceModel>)> = vec![
             ("exact", Box::new(ExactModel::new(scene.clone()))),
+            ("learned mean", Box::new(LearnedModel::mean(learned.clone()))),
+            (
+                "learned bound",
+                Box::new(LearnedModel::lower_bound(learned, 0.9).unwrap()),
+            ),
             ("kr", Box::new(KernelRegressionModel::new(kr, 3))),
             ("gp mean", Box::new(GpDistanceModel::mean(gp.clone()))),
             (

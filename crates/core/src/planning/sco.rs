@@ -154,15 +154,36 @@ pub struct OptimizedPath {
     pub seconds: f64,
 }
 
-/// Where the constraint points sit: waypoint `t` with weight 1, or a point inside segment `t`.
+/// A constraint point of its own: `d >= required` at `(1 - fraction) q_t + fraction q_{t+1}`,
+/// `t = segment`. A repair adds these where a path could not be certified.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct ExtraConstraint {
+    /// The segment, between waypoints `segment` and `segment + 1`.
+    pub segment: usize,
+    /// The position inside it, in `[0, 1]`.
+    pub fraction: f64,
+    /// The model's distance required there.
+    pub required: f64,
+}
+
+/// Where the constraint points sit: waypoint `t` with weight 1, or a point inside segment `t`;
+/// and what each requires.
 struct Layout {
     waypoints: usize,
     dof: usize,
     points: Vec<Vec<(usize, f64)>>,
+    required: Vec<f64>,
 }
 
 impl Layout {
-    fn new(waypoints: usize, dof: usize, segment_points: usize) -> Self {
+    fn new(
+        waypoints: usize,
+        dof: usize,
+        segment_points: usize,
+        d_min: f64,
+        extra: &[ExtraConstraint],
+    ) -> Self {
         let mut points: Vec<Vec<(usize, f64)>> =
             (1..waypoints - 1).map(|t| vec![(t, 1.0)]).collect();
         for t in 0..waypoints - 1 {
@@ -171,10 +192,17 @@ impl Layout {
                 points.push(vec![(t, 1.0 - s), (t + 1, s)]);
             }
         }
+        let mut required = vec![d_min; points.len()];
+        for c in extra {
+            let s = c.fraction.clamp(0.0, 1.0);
+            points.push(vec![(c.segment, 1.0 - s), (c.segment + 1, s)]);
+            required.push(c.required);
+        }
         Self {
             waypoints,
             dof,
             points,
+            required,
         }
     }
 
@@ -267,8 +295,37 @@ impl Problem<'_> {
     }
 
     fn evaluate(&mut self, path: &[Vec<f64>]) -> Result<Evaluation, PlanningError> {
-        let points = self.layout.configurations(path);
-        let answers = self.model.distances_with_gradients(&points)?;
+        self.evaluate_inner(path, false)
+    }
+
+    /// [`Problem::evaluate`], also setting `ends` from the same model call.
+    fn evaluate_with_ends(&mut self, path: &[Vec<f64>]) -> Result<Evaluation, PlanningError> {
+        self.evaluate_inner(path, true)
+    }
+
+    fn evaluate_inner(
+        &mut self,
+        path: &[Vec<f64>],
+        with_ends: bool,
+    ) -> Result<Evaluation, PlanningError> {
+        let mut points = self.layout.configurations(path);
+        if with_ends {
+            points.push(path[0].clone());
+            points.push(path[path.len() - 1].clone());
+        }
+        let mut answers = self.model.distances_with_gradients(&points)?;
+        if answers.len() != points.len() {
+            return Err(PlanningError::model(crate::CoreError::InvalidArgument(format!(
+                "the model answered {} of {} configurations",
+                answers.len(),
+                points.len()
+            ))));
+        }
+        if with_ends {
+            let goal = answers.pop().map_or(f64::INFINITY, |a| a.0);
+            let start = answers.pop().map_or(f64::INFINITY, |a| a.0);
+            self.ends = start.min(goal);
+        }
         self.evaluations += 1;
         let ee: Vec<[f64; 2]> = path.iter().map(|q| self.arm.end_effector(q)).collect();
         let energy = self.energy(path, &ee);
@@ -281,13 +338,26 @@ impl Problem<'_> {
         })
     }
 
-    fn violation(&self, d: f64) -> f64 {
-        (self.options.d_min - d).max(0.0)
+    fn violation(&self, k: usize, d: f64) -> f64 {
+        (self.layout.required[k] - d).max(0.0)
+    }
+
+    fn max_violation(&self, distances: &[f64]) -> f64 {
+        distances
+            .iter()
+            .enumerate()
+            .map(|(k, &d)| self.violation(k, d))
+            .fold(0.0, f64::max)
     }
 
     /// The merit of a path given the (true or linearised) distances and path cost.
     fn merit(&self, distances: &[f64], energy: f64, reference: f64, mu: f64) -> f64 {
-        let penalty: f64 = distances.iter().map(|&d| self.violation(d)).sum::<f64>() * mu;
+        let penalty: f64 = distances
+            .iter()
+            .enumerate()
+            .map(|(k, &d)| self.violation(k, d))
+            .sum::<f64>()
+            * mu;
         match self.options.formulation {
             Formulation::Clearance => energy / (2.0 * self.energy0) + penalty,
             Formulation::Maximize => {
@@ -429,7 +499,7 @@ impl Problem<'_> {
         for (i, row) in rows.iter().enumerate() {
             let mut entries: Vec<(usize, f64)> = row.iter().map(|&(v, g)| (v, -g)).collect();
             entries.push((nd + i, -1.0));
-            push(&entries, e.distances[i] - self.options.d_min, &mut b);
+            push(&entries, e.distances[i] - layout.required[i], &mut b);
             push(&[(nd + i, -1.0)], 0.0, &mut b);
             if maximize {
                 let mut entries: Vec<(usize, f64)> = row.iter().map(|&(v, g)| (v, -g)).collect();
@@ -478,6 +548,21 @@ impl Problem<'_> {
     }
 }
 
+/// One optimiser iteration, for progress reports.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IterationProgress {
+    /// QPs solved so far.
+    pub iteration: usize,
+    /// The current path's end-effector length.
+    pub length: f64,
+    /// The current path's largest constraint violation (model).
+    pub violation: f64,
+    /// The penalty weight.
+    pub mu: f64,
+    /// The trust-region radius.
+    pub radius: f64,
+}
+
 /// Optimises `seed` (start and goal are its first and last waypoints, kept exactly) against
 /// `model`. The seed must lie within the joint limits with steps of at most `options.dq`.
 pub fn optimize(
@@ -485,6 +570,19 @@ pub fn optimize(
     arm: &Arm,
     seed: &[Vec<f64>],
     options: &OptimizerOptions,
+) -> Result<OptimizedPath, PlanningError> {
+    optimize_with(model, arm, seed, options, &[], &mut |_| {})
+}
+
+/// [`optimize`] with constraint points of their own (`extra`, e.g. from a repair) and a
+/// report after every QP. Every iteration asks the model once, for all constraint points.
+pub fn optimize_with(
+    model: &dyn DistanceModel,
+    arm: &Arm,
+    seed: &[Vec<f64>],
+    options: &OptimizerOptions,
+    extra: &[ExtraConstraint],
+    progress: &mut dyn FnMut(IterationProgress),
 ) -> Result<OptimizedPath, PlanningError> {
     let started = Instant::now();
     let dof = arm.dof();
@@ -514,18 +612,26 @@ pub fn optimize(
             options.dq
         )));
     }
-    let ends = model.distances(&[seed[0].clone(), seed[seed.len() - 1].clone()])?;
+    if let Some(c) = extra.iter().find(|c| {
+        c.segment + 1 >= seed.len() || !c.required.is_finite() || !c.fraction.is_finite()
+    }) {
+        return Err(PlanningError::InvalidArgument(format!(
+            "extra constraint {c:?} does not fit a path of {} waypoints",
+            seed.len()
+        )));
+    }
     let mut problem = Problem {
         arm,
         model,
         options,
-        layout: Layout::new(seed.len(), dof, options.segment_points),
-        ends: ends[0].min(ends[1]),
+        layout: Layout::new(seed.len(), dof, options.segment_points, options.d_min, extra),
+        ends: f64::INFINITY,
         energy0: 1.0,
-        evaluations: 1,
+        evaluations: 0,
     };
     let mut path = seed.to_vec();
-    let mut current = problem.evaluate(&path)?;
+    // the first evaluation also asks for start and goal (the ends of (b)'s epigraph)
+    let mut current = problem.evaluate_with_ends(&path)?;
     problem.energy0 = current.energy.max(1e-12);
     let mut mu = options.penalty_initial;
     let mut radius = options.trust_initial;
@@ -578,15 +684,18 @@ pub fn optimize(
             } else {
                 radius *= 0.5;
             }
+            progress(IterationProgress {
+                iteration: iterations,
+                length: end_effector_length(arm, &path),
+                violation: problem.max_violation(&current.distances),
+                mu,
+                radius,
+            });
             if radius < options.trust_min {
                 break;
             }
         }
-        let violation = current
-            .distances
-            .iter()
-            .map(|&d| problem.violation(d))
-            .fold(0.0, f64::max);
+        let violation = problem.max_violation(&current.distances);
         if violation <= options.tolerance || mu >= options.penalty_max {
             break;
         }
@@ -597,11 +706,7 @@ pub fn optimize(
         .distances
         .iter()
         .fold(problem.ends, |a, &d| a.min(d));
-    let max_violation = current
-        .distances
-        .iter()
-        .map(|&d| problem.violation(d))
-        .fold(0.0, f64::max);
+    let max_violation = problem.max_violation(&current.distances);
     Ok(OptimizedPath {
         length: end_effector_length(arm, &path),
         path,
@@ -633,10 +738,10 @@ mod tests {
             margin: 0.25,
             ..RrtOptions::default()
         };
-        let limits = scene.arm().joint_limits().to_vec();
-        let path = rrt(&model, &limits, &start, &goal, &options).unwrap();
-        let path = shortcut(&model, path, &options).unwrap();
-        (scene, resample(&path, 30, 0.2).unwrap())
+        let (path, _) = rrt(&model, scene.arm(), &start, &goal, &options).unwrap();
+        let path = shortcut(&model, scene.arm(), path, &options).unwrap();
+        let waypoints = crate::planning::rrt::waypoints_needed(&path, 0.2).max(30);
+        (scene, resample(&path, waypoints, 0.2).unwrap())
     }
 
     #[test]
