@@ -341,6 +341,7 @@ paths:
                 lower_bound: [1.1745807]
                 source: [model]
                 gradient: [[0.11, -0.3, 0.02, 0.4, -0.05, 0.0, 0.01]]
+                lower_bound_gradient: [[0.09, -0.27, 0.03, 0.35, -0.06, 0.01, 0.01]]
         "400":
           $ref: "#/components/responses/BadRequest"
         "401":
@@ -846,6 +847,7 @@ components:
           maximum: 1000
           default: 5
         gradient:
+          description: "Add `gradient` and `lower_bound_gradient` to the answer."
           type: boolean
           default: false
 
@@ -881,6 +883,13 @@ components:
             enum: [model, oracle]
         gradient:
           description: "Only with `gradient: true`; per configuration the derivative of `distance` with respect to each joint angle."
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+        lower_bound_gradient:
+          description: "v1.1. Only with `gradient: true`; per configuration the derivative of `lower_bound` with respect to each joint angle. For `oracle` and `exact` answers (their lower bound is the distance minus a constant) it equals `gradient`."
           type: array
           items:
             type: array

@@ -77,7 +77,7 @@ pub struct QueryRequest {
     /// Readings averaged per oracle answer (default 5).
     #[serde(default = "default_oracle_samples")]
     pub oracle_samples: usize,
-    /// Add the gradient of `distance` per configuration.
+    /// Add the gradients of `distance` and of `lower_bound` per configuration.
     #[serde(default)]
     pub gradient: bool,
 }
@@ -150,6 +150,11 @@ pub struct QueryAnswer {
     /// Gradient of `distance` with respect to the joint angles, when asked for.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub gradient: Option<Vec<Vec<f64>>>,
+    /// Gradient of `lower_bound` with respect to the joint angles, when asked for (API v1.1).
+    /// For oracle and exact answers it equals `gradient`: their lower bound is the distance
+    /// minus a constant.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub lower_bound_gradient: Option<Vec<Vec<f64>>>,
 }
 
 /// `POST .../samples`: measured samples to append.
@@ -177,6 +182,32 @@ mod tests {
         assert_eq!(r.oracle_samples, 5);
         let bad = serde_json::from_str::<QueryRequest>(r#"{"configurations": [], "x": 1}"#);
         assert!(bad.unwrap_err().to_string().contains("unknown field"));
+    }
+
+    #[test]
+    fn gradients_are_serialized_only_when_present() {
+        let mut a = QueryAnswer {
+            model_version: 1,
+            distance: vec![1.0],
+            std: vec![0.1],
+            lower_bound: vec![0.8],
+            source: vec![Source::Model],
+            gradient: None,
+            lower_bound_gradient: None,
+        };
+        let v = serde_json::to_value(&a).unwrap();
+        assert!(v.get("gradient").is_none() && v.get("lower_bound_gradient").is_none());
+        a.gradient = Some(vec![vec![0.5]]);
+        a.lower_bound_gradient = Some(vec![vec![0.25]]);
+        let v = serde_json::to_value(&a).unwrap();
+        assert_eq!(v["lower_bound_gradient"], serde_json::json!([[0.25]]));
+        let back: QueryAnswer = serde_json::from_value(v).unwrap();
+        assert_eq!(back, a);
+        // a v1 answer (no lower_bound_gradient) still reads
+        let old = r#"{"model_version": 1, "distance": [1.0], "std": [0.1],
+            "lower_bound": [0.8], "source": ["model"], "gradient": [[0.5]]}"#;
+        let old: QueryAnswer = serde_json::from_str(old).unwrap();
+        assert_eq!(old.lower_bound_gradient, None);
     }
 
     #[test]

@@ -30,7 +30,9 @@ impl Drop for ServerProcess {
     }
 }
 
-fn start_server() -> Result<(ServerProcess, String), BenchError> {
+/// Starts this executable's hidden `serve` on a free port of 127.0.0.1 with a temporary data
+/// directory; the process is killed (and the directory removed) when the handle drops.
+pub fn start_server() -> Result<(ServerProcess, String), BenchError> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();

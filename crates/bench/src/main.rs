@@ -10,6 +10,7 @@ pub mod cspace;
 pub mod http;
 pub mod measure;
 pub mod planning;
+pub mod planning_http;
 pub mod plot;
 pub mod protocol;
 pub mod scaling;

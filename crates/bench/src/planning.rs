@@ -1,31 +1,39 @@
-//! `clearance bench planning`: the paper's path optimisation experiments (Tables II and III)
-//! and the narrow passage (Fig. 5).
+//! `clearance-bench planning`: the paper's path optimisation experiments (Tables II and III),
+//! every path certified, and the narrow passage (Fig. 5).
 //!
-//! Every problem is a fresh paper scene (`paper_scene`, 7 DOF) with 500 noisy training samples
-//! (eta = 0.05). Start and goal are collision-free configurations whose end effectors lie on
-//! either side of the obstacle's angular position, chosen so that the straight joint-space line
-//! between them violates the clearance. One RRT seed (planned on the exact geometry with the
-//! clearance as margin, shortcut and resampled) is shared by every model; then each model runs
-//! both formulations from it. Every path is judged on the TRUE geometry, densely: waypoints
-//! and the segments between them at 0.01 rad per joint.
+//! Every problem is a fresh paper scene (`paper_scene`, 7 DOF) with `--samples` noisy training
+//! samples (eta = `--noise`). Start and goal are collision-free configurations whose end
+//! effectors lie on either side of the obstacle's bearing, chosen so that the straight
+//! joint-space line between them violates the clearance. Every row runs the whole planner,
+//! [`clearance_core::planning::plan`] (the function `clearance plan` runs): its own RRT seed
+//! on its own model, shortcuts, the optimiser, the certification and its repairs, with the
+//! planner flags shared with `clearance plan` ([`PlannerFlags`]). Every path is then judged on
+//! the TRUE geometry, densely: waypoints and the segments between them at 0.01 rad per joint.
+//!
+//! **Rows** ([`ROWS`]): each is a planning model and a certifier built from the problem's
+//! trained models and sensor ([`Fitted`]). To add a row (the workspace field model, say), add
+//! its trained model to [`Fitted`] and one [`Row`] to [`ROWS`].
 
 mod narrow;
 
 use super::BenchError;
+use clearance::cli::PlannerFlags;
 use clearance_core::geometry::Scene;
 use clearance_core::gp::{FitOptions, GpModel};
-use clearance_core::hybrid::z_for_confidence;
 use clearance_core::hybrid::HybridPolicy;
 use clearance_core::kernel::KernelKind;
+use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::planning::model::{
-    DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
+    DistanceModel, ExactModel, HybridDistanceModel, KernelRegressionModel, LearnedModel,
     OracleModel,
 };
-use clearance_core::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
-use clearance_core::planning::sco::{optimize, Formulation, OptimizerOptions};
-use clearance_core::planning::{dense_min_distance, edge_points, end_effector_length};
+use clearance_core::planning::{
+    dense_min_distance, edge_points, plan, Certifier, ExactCertifier, Formulation,
+    ModelCertifier, PlanOptions, PlannedPath, PlanningError,
+};
 use clearance_core::regression::KernelRegression;
+use clearance_core::robot::Arm;
 use clearance_core::sampling::uniform_configurations;
 use clearance_core::scenario::paper_scene;
 use rand::SeedableRng;
@@ -35,7 +43,7 @@ use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-/// Flags of `clearance bench planning`.
+/// Flags of `clearance-bench planning`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct PlanningArgs {
     /// Number of random problems (each with its own scene and training set).
@@ -44,7 +52,7 @@ pub struct PlanningArgs {
     /// Where the tables (markdown and JSON) and the figure go.
     #[arg(long, default_value = "bench-results/planning")]
     pub out: PathBuf,
-    /// Seed of the first problem.
+    /// Scene seed of the first problem.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Noisy training samples per problem.
@@ -53,27 +61,19 @@ pub struct PlanningArgs {
     /// Sensor noise standard deviation.
     #[arg(long, default_value_t = 0.05)]
     pub noise: f64,
-    /// Fewest waypoints (more when the seed needs them at `dq`).
-    #[arg(long, default_value_t = 40)]
-    pub waypoints: usize,
-    /// Largest joint step between waypoints (radians, max-norm).
-    #[arg(long, default_value_t = 0.2)]
-    pub dq: f64,
-    /// Required clearance.
-    #[arg(long, default_value_t = 0.2)]
-    pub d_min: f64,
-    /// Confidence of the GP lower bound the "lower bound" rows plan with.
-    #[arg(long, default_value_t = 0.95)]
-    pub confidence: f64,
-    /// Extra clearance every model plans with (`d_min + margin`); paths are judged on `d_min`.
-    #[arg(long, default_value_t = 0.03)]
-    pub margin: f64,
-    /// Constraint points inside every segment between waypoints (besides the waypoints).
-    #[arg(long, default_value_t = 3)]
-    pub segment_points: usize,
+    /// Only these rows (comma separated keys, see the report); all by default.
+    #[arg(long, value_delimiter = ',')]
+    pub rows: Vec<String>,
     /// Skip the narrow passage.
     #[arg(long)]
     pub skip_narrow: bool,
+    /// Also plan the README example and variants through a local `clearance serve` (this
+    /// executable's hidden `serve`) and in-process on the same model, side by side.
+    #[arg(long)]
+    pub http: bool,
+    /// The planner's settings (shared with `clearance plan`).
+    #[command(flatten)]
+    pub planner: PlannerFlags,
 }
 
 /// The paper's (MATLAB) numbers: time (s), L, min d - d_min (Table II) or min d (Table III).
@@ -85,33 +85,230 @@ const PAPER: [(&str, [f64; 3], [f64; 3]); 5] = [
     ("GP (FK)", [106.8, 13.7, 0.06], [51.0, 4.9, 1.24]),
 ];
 
-/// One optimised path, judged on the true geometry.
+/// One problem's trained models and sensors: what the rows are built from.
+pub struct Fitted {
+    /// The true scene.
+    pub scene: Arc<Scene>,
+    /// The arm.
+    pub arm: Arc<Arm>,
+    /// GP with the Gaussian kernel on joint angles.
+    pub gaussian: Arc<Model>,
+    /// GP with the paper's FK kernel.
+    pub fk: Arc<Model>,
+    /// GP with the stacked FK kernel.
+    pub stacked: Arc<Model>,
+    /// The GP(FK) itself (the hybrid needs the GP).
+    pub fk_gp: Arc<GpModel>,
+    /// Kernel regression.
+    pub kr: Arc<KernelRegression>,
+    /// Sensor noise.
+    pub noise: f64,
+    /// The problem's seed, for the sensors' seeds.
+    pub seed: u64,
+    /// Readings averaged per sensor answer.
+    pub oracle_samples: usize,
+    /// The planner's confidence and clearance (the hybrid's policy).
+    pub confidence: f64,
+    /// `d_min + margin`: the hybrid's threshold.
+    pub threshold: f64,
+}
+
+impl Fitted {
+    /// A fresh simulated sensor of the scene (`salt` makes each row's readings its own).
+    pub fn sensor(&self, salt: u64) -> Result<Arc<dyn Oracle>, PlanningError> {
+        Ok(Arc::new(SimulatedOracle::new(
+            self.scene.clone(),
+            self.noise,
+            self.seed ^ salt,
+            Duration::ZERO,
+        )?))
+    }
+
+    /// A certifier of `model`'s bounds (none: the sensor alone) and a sensor.
+    pub fn certifier(
+        &self,
+        model: Option<&Arc<Model>>,
+        salt: u64,
+    ) -> Result<Box<dyn Certifier>, PlanningError> {
+        Ok(Box::new(ModelCertifier::new(
+            self.arm.clone(),
+            model.cloned(),
+            Some((self.sensor(salt)?, self.oracle_samples)),
+        )?))
+    }
+}
+
+/// A planning model and its certifier.
+pub type Built = (Box<dyn DistanceModel>, Box<dyn Certifier>);
+
+/// One row of the tables.
+pub struct Row {
+    /// The key for `--rows`.
+    pub key: &'static str,
+    /// The label in the tables (the paper's name where it has one).
+    pub label: &'static str,
+    /// What it plans on and certifies with, in words.
+    pub about: &'static str,
+    /// Builds the row for a problem.
+    pub build: fn(&Fitted) -> Result<Built, PlanningError>,
+}
+
+/// Every row, in table order. A field-model row is one more entry here (and its model in
+/// [`Fitted`]).
+pub const ROWS: &[Row] = &[
+    Row {
+        key: "exact",
+        label: "GJK/EPA",
+        about: "plans on and certifies with the exact geometry",
+        build: |f| {
+            Ok((
+                Box::new(ExactModel::new(f.scene.clone())),
+                Box::new(ExactCertifier::new(f.scene.clone())),
+            ))
+        },
+    },
+    Row {
+        key: "noisy",
+        label: "GJK/EPA noisy",
+        about: "plans on single sensor readings (gradient by differences of readings), \
+                certifies with the sensor",
+        build: |f| {
+            Ok((
+                Box::new(OracleModel::new(f.sensor(0xB015E)?, f.arm.dof(), 1, 0.1)?),
+                f.certifier(None, 0xC0)?,
+            ))
+        },
+    },
+    Row {
+        key: "kr",
+        label: "KR",
+        about: "plans on kernel regression (no bound), certifies with the sensor",
+        build: |f| {
+            Ok((
+                Box::new(KernelRegressionModel::new(f.kr.clone(), f.arm.dof())),
+                f.certifier(None, 0xC1)?,
+            ))
+        },
+    },
+    Row {
+        key: "gp-gaussian",
+        label: "GP (Gaussian)",
+        about: "plans on the mean, certifies with its bound and the sensor",
+        build: |f| {
+            Ok((
+                Box::new(LearnedModel::mean(f.gaussian.clone())),
+                f.certifier(Some(&f.gaussian), 0xC2)?,
+            ))
+        },
+    },
+    Row {
+        key: "gp-fk",
+        label: "GP (FK)",
+        about: "plans on the mean, certifies with its bound and the sensor",
+        build: |f| {
+            Ok((
+                Box::new(LearnedModel::mean(f.fk.clone())),
+                f.certifier(Some(&f.fk), 0xC3)?,
+            ))
+        },
+    },
+    Row {
+        key: "gp-fk-lb",
+        label: "GP (FK), lower bound",
+        about: "plans on the lower bound at --confidence, certifies with its bound and the \
+                sensor",
+        build: |f| {
+            Ok((
+                Box::new(LearnedModel::lower_bound(f.fk.clone(), f.confidence)?),
+                f.certifier(Some(&f.fk), 0xC4)?,
+            ))
+        },
+    },
+    Row {
+        key: "stacked",
+        label: "GP (FK stacked)",
+        about: "plans on the mean, certifies with its bound and the sensor",
+        build: |f| {
+            Ok((
+                Box::new(LearnedModel::mean(f.stacked.clone())),
+                f.certifier(Some(&f.stacked), 0xC5)?,
+            ))
+        },
+    },
+    Row {
+        key: "stacked-lb",
+        label: "GP (FK stacked), lower bound",
+        about: "plans on the lower bound at --confidence, certifies with its bound and the \
+                sensor",
+        build: |f| {
+            Ok((
+                Box::new(LearnedModel::lower_bound(
+                    f.stacked.clone(),
+                    f.confidence,
+                )?),
+                f.certifier(Some(&f.stacked), 0xC6)?,
+            ))
+        },
+    },
+    Row {
+        key: "hybrid",
+        label: "Hybrid GP (FK) + sensor",
+        about: "plans on the hybrid (GP (FK) mean where its bound at --confidence clears \
+                d_min + margin, 5 sensor readings elsewhere, geometric gradient for sensor \
+                answers), certifies with the GP (FK) bound and the sensor",
+        build: |f| {
+            let policy = HybridPolicy {
+                confidence: f.confidence,
+                threshold: f.threshold,
+                oracle_samples: f.oracle_samples,
+            };
+            let hybrid = HybridDistanceModel::new(f.fk_gp.clone(), f.sensor(0x2EF1)?, policy)?
+                .with_geometric_gradient(f.scene.clone());
+            Ok((Box::new(hybrid), f.certifier(Some(&f.fk), 0xC7)?))
+        },
+    },
+];
+
+/// One planned path, judged on the true geometry.
 #[derive(Debug, Clone, Serialize)]
 pub struct Record {
     /// Problem number.
     pub problem: usize,
-    /// Which formulation.
-    pub formulation: Formulation,
-    /// Which distance model.
-    pub method: String,
-    /// Optimisation wall time (the shared seed excluded).
-    pub seconds: f64,
-    /// True end-effector path length.
-    pub length: f64,
-    /// Length of the exact model's path on the same problem and formulation.
-    pub exact_length: f64,
-    /// True minimum distance along the path (dense).
+    /// Which objective.
+    pub objective: Formulation,
+    /// The row's key.
+    pub row: String,
+    /// Whether the planner returned a path (`false`: `error` says why).
+    pub planned: bool,
+    /// The planner's error, if any.
+    pub error: Option<String>,
+    /// Whether it was certified.
+    pub certified: bool,
+    /// The certificate's lower bound of the smallest distance along the path.
+    pub min_lower_bound: f64,
+    /// The true smallest distance along the path (dense, 0.01 rad).
     pub true_min_distance: f64,
-    /// The model's own minimum over waypoints and midpoints.
-    pub model_min_distance: f64,
-    /// QPs solved.
-    pub iterations: usize,
-    /// Whether the true minimum distance is at least `d_min`.
+    /// Whether the true smallest distance is at least d_min.
     pub meets_clearance: bool,
-    /// Whether the true minimum distance is positive.
-    pub collision_free: bool,
-    /// Sensor readings the method took while planning (beyond its training set).
-    pub readings: usize,
+    /// True end-effector length.
+    pub length: f64,
+    /// Wall time of the whole planner call (seed, optimisation, certification, repairs).
+    pub seconds: f64,
+    /// Sensor answers (certification, repairs, ends).
+    pub oracle_calls: usize,
+    /// Check points of the last certificate.
+    pub check_points: usize,
+    /// Repairs.
+    pub repairs: usize,
+    /// QPs.
+    pub iterations: usize,
+    /// Calls of the planning model.
+    pub model_calls: usize,
+    /// Calls of the certifier.
+    pub certifier_calls: usize,
+    /// The planner's full answer.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub answer: Option<PlannedPath>,
 }
 
 /// One problem's setup.
@@ -121,23 +318,18 @@ pub struct ProblemInfo {
     pub problem: usize,
     /// The scene's seed (`paper_scene(seed, 7)`).
     pub seed: u64,
-    /// Number of waypoints.
-    pub waypoints: usize,
-    /// RRT + shortcut + resampling time.
-    pub seed_seconds: f64,
-    /// The seed's EE length.
-    pub seed_length: f64,
-    /// The seed's true min distance.
-    pub seed_min_distance: f64,
-    /// Hyperparameter fit + posterior time for GP(Gaussian), GP(FK) and GP(FK stacked), and
-    /// the KR fit (in that order).
+    /// Start and goal.
+    pub start: Vec<f64>,
+    /// Goal.
+    pub goal: Vec<f64>,
+    /// Fit times (s): GP (Gaussian), GP (FK), GP (FK stacked), KR.
     pub fit_seconds: [f64; 4],
 }
 
 /// Picks start and goal: free by `clear` on the truth, end effectors at least 2 from the base
 /// and 0.4 to 1.5 rad either side of the obstacle's direction, the straight line between them
 /// violating `d_min`.
-fn start_and_goal(scene: &Scene, rng: &mut ChaCha8Rng, d_min: f64) -> (Vec<f64>, Vec<f64>) {
+pub(crate) fn start_and_goal(scene: &Scene, rng: &mut ChaCha8Rng, d_min: f64) -> (Vec<f64>, Vec<f64>) {
     let arm = scene.arm();
     let vertices = scene.obstacles()[0].vertices();
     let cx = vertices.iter().map(|v| v[0]).sum::<f64>() / vertices.len() as f64;
@@ -179,85 +371,247 @@ fn start_and_goal(scene: &Scene, rng: &mut ChaCha8Rng, d_min: f64) -> (Vec<f64>,
     fallback.expect("200 draws")
 }
 
+fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 4]), BenchError> {
+    let scene = Arc::new(paper_scene(seed, 7)?);
+    let arm = Arc::new(scene.arm().clone());
+    let sensor = SimulatedOracle::new(scene.clone(), args.noise, seed ^ 0x5E75, Duration::ZERO)?;
+    let qs = uniform_configurations(&arm, args.samples, seed ^ 0x7A1);
+    let ys = sensor.read(&qs, 1)?;
+    let fit = |kind| -> Result<(GpModel, f64), BenchError> {
+        let timer = Instant::now();
+        let model = GpModel::fit_auto(
+            arm.clone(),
+            kind,
+            qs.clone(),
+            ys.clone(),
+            &FitOptions::default(),
+        )?;
+        Ok((model, timer.elapsed().as_secs_f64()))
+    };
+    let (gaussian, t_gaussian) = fit(KernelKind::Gaussian)?;
+    let (fk, t_fk) = fit(KernelKind::Fk)?;
+    let (stacked, t_stacked) = fit(KernelKind::FkStacked)?;
+    let timer = Instant::now();
+    let kr = Arc::new(KernelRegression::fit(qs, ys)?);
+    let t_kr = timer.elapsed().as_secs_f64();
+    let fitted = Fitted {
+        scene,
+        arm,
+        gaussian: Arc::new(Model::from(gaussian)),
+        fk: Arc::new(Model::from(fk.clone())),
+        stacked: Arc::new(Model::from(stacked)),
+        fk_gp: Arc::new(fk),
+        kr,
+        noise: args.noise,
+        seed,
+        oracle_samples: args.planner.oracle_samples,
+        confidence: args.planner.confidence,
+        threshold: args.planner.d_min + args.planner.margin,
+    };
+    Ok((fitted, [t_gaussian, t_fk, t_stacked, t_kr]))
+}
+
+fn selected(args: &PlanningArgs) -> Result<Vec<&'static Row>, BenchError> {
+    if args.rows.is_empty() {
+        return Ok(ROWS.iter().collect());
+    }
+    args.rows
+        .iter()
+        .map(|k| {
+            ROWS.iter().find(|r| r.key == k).ok_or_else(|| {
+                let keys: Vec<&str> = ROWS.iter().map(|r| r.key).collect();
+                BenchError::from(format!("unknown row {k:?}: use one of {keys:?}"))
+            })
+        })
+        .collect()
+}
+
+/// Plans one problem with one row and judges the path on the truth.
+fn run_row(
+    row: &Row,
+    fitted: &Fitted,
+    problem: usize,
+    start: &[f64],
+    goal: &[f64],
+    options: &PlanOptions,
+) -> Result<Record, BenchError> {
+    let (model, certifier) = (row.build)(fitted)?;
+    let timer = Instant::now();
+    let result = plan(
+        model.as_ref(),
+        certifier.as_ref(),
+        &fitted.arm,
+        start,
+        goal,
+        options,
+    );
+    let seconds = timer.elapsed().as_secs_f64();
+    let mut record = Record {
+        problem,
+        objective: options.objective,
+        row: row.key.to_string(),
+        planned: false,
+        error: None,
+        certified: false,
+        min_lower_bound: f64::NEG_INFINITY,
+        true_min_distance: f64::NAN,
+        meets_clearance: false,
+        length: f64::NAN,
+        seconds,
+        oracle_calls: 0,
+        check_points: 0,
+        repairs: 0,
+        iterations: 0,
+        model_calls: 0,
+        certifier_calls: 0,
+        answer: None,
+    };
+    match result {
+        Ok(out) => {
+            let truth = dense_min_distance(&fitted.scene, &out.path, 0.01).0;
+            record.planned = true;
+            record.certified = out.certified;
+            record.min_lower_bound = out.min_lower_bound;
+            record.true_min_distance = truth;
+            record.meets_clearance = truth >= options.d_min;
+            record.length = out.length;
+            record.oracle_calls = out.oracle_calls;
+            record.check_points = out.check_points;
+            record.repairs = out.repairs;
+            record.iterations = out.iterations;
+            record.model_calls = out.model_calls;
+            record.certifier_calls = out.certifier_calls;
+            record.answer = Some(out);
+        }
+        // a planner that finds no path (or whose model fails) is a result of the row
+        Err(e @ (PlanningError::NoPath(_) | PlanningError::Solver(_) | PlanningError::Model(_))) => {
+            record.error = Some(e.to_string());
+        }
+        Err(e @ PlanningError::InvalidArgument(_)) => return Err(e.into()),
+    }
+    Ok(record)
+}
+
 /// Runs the experiment.
 pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
-    if args.problems == 0 || args.waypoints < 3 || args.dq.is_nan() || args.dq <= 0.0 {
-        return Err("need --problems >= 1, --waypoints >= 3 and --dq > 0".into());
+    if args.problems == 0 {
+        return Err("need --problems >= 1".into());
+    }
+    let rows = selected(&args)?;
+    let objectives = args.planner.objectives(&Formulation::ALL);
+    for objective in &objectives {
+        args.planner.options(*objective).validate()?;
     }
     std::fs::create_dir_all(&args.out)?;
-    let z = z_for_confidence(args.confidence)?;
+    let started = Instant::now();
     let mut records = vec![];
     let mut problems = vec![];
-    // a scene whose start and goal the RRT cannot connect (5 draws) is replaced by the next
-    let mut skipped = vec![];
-    let mut next_seed = args.seed;
     for problem in 0..args.problems {
-        let (info, mut rows) = loop {
-            let seed = next_seed;
-            next_seed += 1;
-            match run_problem(&args, problem, seed, z)? {
-                Some(done) => break done,
-                None if skipped.len() >= args.problems => {
-                    return Err("too many scenes without an RRT seed".into())
-                }
-                None => skipped.push(seed),
-            }
-        };
-        eprintln!(
-            "problem {problem}: T = {}, seed L = {:.2}; {}",
-            info.waypoints,
-            info.seed_length,
-            rows.iter()
-                .filter(|r| r.formulation == Formulation::Clearance)
-                .map(|r| format!(
-                    "{} {:.2}s L {:.2} d {:.3} m {:.3} it {}",
-                    r.method,
+        let seed = args.seed + problem as u64;
+        let (fitted, fit_seconds) = fit(&args, seed)?;
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x97A1);
+        let (start, goal) = start_and_goal(&fitted.scene, &mut rng, args.planner.d_min);
+        let mut line = vec![];
+        for objective in &objectives {
+            let options = args.planner.options(*objective);
+            for row in &rows {
+                let r = run_row(row, &fitted, problem, &start, &goal, &options)?;
+                line.push(format!(
+                    "{}/{} {}{:.2}s L {:.2} d {:.3} lb {:.3} o {} r {}",
+                    row.key,
+                    &objective.as_str()[..3],
+                    if r.certified {
+                        "C "
+                    } else if r.planned {
+                        "- "
+                    } else {
+                        "X "
+                    },
                     r.seconds,
                     r.length,
                     r.true_min_distance,
-                    r.model_min_distance,
-                    r.iterations
-                ))
-                .collect::<Vec<_>>()
-                .join("; ")
-        );
-        problems.push(info);
-        records.append(&mut rows);
+                    r.min_lower_bound,
+                    r.oracle_calls,
+                    r.repairs
+                ));
+                records.push(r);
+            }
+        }
+        eprintln!("problem {problem} (scene {seed}): {}", line.join("; "));
+        problems.push(ProblemInfo {
+            problem,
+            seed,
+            start,
+            goal,
+            fit_seconds,
+        });
     }
     let mut report = String::new();
+    let p = &args.planner;
     report.push_str(&format!(
-        "# Path optimisation ({} problems, 7 DOF, d_min = {}, dq = {} rad max-norm, {} noisy \
-         samples at eta = {})\n\n",
-        args.problems, args.d_min, args.dq, args.samples, args.noise
+        "# Path planning ({} problems, 7 DOF, d_min = {}, dq = {} rad max-norm, {} noisy \
+         samples at eta = {}, scenes {}..{})\n\n",
+        args.problems,
+        p.d_min,
+        p.dq,
+        args.samples,
+        args.noise,
+        args.seed,
+        args.seed + args.problems as u64 - 1
     ));
+    let point = p.options(Formulation::Clearance).point_confidence()?;
     report.push_str(&format!(
-        "Every model plans with d >= d_min + {} at the waypoints and {} evenly spaced points \
-         inside every segment (the margin covers the stretches between them). The lower-bound rows plan with `mu - z sigma`, z = {z:.3} (P = {}); the \
-         others with the model's mean. The hybrid answers with the GP (FK) mean where its \
-         lower bound is >= d_min + margin and with the mean of 5 sensor readings elsewhere \
-         (gradient: GP mean for model answers, the simulated sensor's geometry for sensor \
-         answers); its sensor readings per path: {}. \
-         \"true\" columns: the geometric distance checked densely (0.01 rad) along the path. \
-         Times: this machine; paper: MATLAB fmincon.\n\n",
-        args.margin,
-        args.segment_points,
-        args.confidence,
-        readings_note(&records),
+        "Every row runs the whole planner (`clearance_core::planning::plan`, as `clearance \
+         plan` does): RRT-Connect seed on its own model, shortcuts, the optimiser with d >= \
+         d_min + {} at the waypoints and {} points inside every segment, then the Lipschitz \
+         certification of the whole polyline at path confidence P = {} (every bound at \
+         {point:.8}: Bonferroni over {} check points x {} certificates) with at most {} \
+         repairs; sensor answers average {} readings. \"truly meets\": the geometric distance \
+         checked densely (0.01 rad) along the path; \"certified, truly violating\" must be 0. \
+         Times: the whole planner call per problem (training excluded), this machine; \
+         paper: MATLAB fmincon, optimisation only.\n\n",
+        p.margin,
+        p.segment_points,
+        p.confidence,
+        p.check_points,
+        p.repairs + 1,
+        p.repairs,
+        p.oracle_samples,
     ));
-    report.push_str(&table(&records, Formulation::Clearance, args.d_min));
-    report.push('\n');
-    report.push_str(&table(&records, Formulation::Maximize, args.d_min));
-    let mut seeds = summary_line(&problems);
-    if !skipped.is_empty() {
-        seeds.push_str(&format!(
-            " Scenes skipped because the RRT found no seed for 5 start/goal draws: {skipped:?}."
-        ));
+    report.push_str("Rows:\n\n");
+    for row in &rows {
+        report.push_str(&format!("- `{}` {}: {}\n", row.key, row.label, row.about));
     }
-    report.push_str(&format!("\n{seeds}\n"));
+    report.push('\n');
+    for objective in &objectives {
+        report.push_str(&table(&records, &rows, *objective, p.d_min));
+        report.push('\n');
+    }
+    let n = problems.len() as f64;
+    let fits: Vec<f64> = (0..4)
+        .map(|k| problems.iter().map(|p| p.fit_seconds[k]).sum::<f64>() / n)
+        .collect();
+    report.push_str(&format!(
+        "Training per problem (not in the times): GP (Gaussian) {:.2} s, GP (FK) {:.2} s, \
+         GP (FK stacked) {:.2} s, KR {:.2} s. Whole run: {:.0} s.\n",
+        fits[0],
+        fits[1],
+        fits[2],
+        fits[3],
+        started.elapsed().as_secs_f64()
+    ));
+    let http = if args.http {
+        let h = crate::planning_http::run(&args)?;
+        report.push('\n');
+        report.push_str(&h.markdown);
+        Some(h.json)
+    } else {
+        None
+    };
     let narrow = if args.skip_narrow {
         None
     } else {
-        let n = narrow::run(&args, z)?;
+        let n = narrow::run(&args)?;
         report.push('\n');
         report.push_str(&n.markdown);
         Some(n.json)
@@ -267,10 +621,10 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
     let json = serde_json::json!({
         "problems": problems,
         "records": records,
+        "http": http,
         "narrow_passage": narrow,
-        "settings": {"d_min": args.d_min, "dq": args.dq, "samples": args.samples,
-                     "noise": args.noise, "confidence": args.confidence, "z": z,
-                     "margin": args.margin, "segment_points": args.segment_points},
+        "settings": {"planner": format!("{:?}", args.planner), "samples": args.samples,
+                     "noise": args.noise, "point_confidence": point},
     });
     std::fs::write(
         args.out.join("planning.json"),
@@ -280,257 +634,102 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
     Ok(())
 }
 
-fn readings_note(records: &[Record]) -> String {
-    let refined: Vec<usize> = records
-        .iter()
-        .filter(|r| r.readings > 0)
-        .map(|r| r.readings)
-        .collect();
-    if refined.is_empty() {
-        return "none".into();
+/// The `q`-quantile (nearest rank) of `values`.
+pub fn quantile(values: &[f64], q: f64) -> f64 {
+    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
+    if v.is_empty() {
+        return f64::NAN;
     }
-    format!(
-        "mean {:.0}",
-        refined.iter().sum::<usize>() as f64 / refined.len() as f64
-    )
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    v[rank - 1]
 }
 
-fn summary_line(problems: &[ProblemInfo]) -> String {
-    let n = problems.len() as f64;
-    let mean = |f: &dyn Fn(&ProblemInfo) -> f64| problems.iter().map(f).sum::<f64>() / n;
-    format!(
-        "Seeds: {:.1} waypoints, RRT+shortcut {:.3} s, L {:.2}, true min d {:.3} (means). \
-         Training per problem: KR {:.2} s, GP (Gaussian) {:.2} s, GP (FK) {:.2} s, \
-         GP (FK stacked) {:.2} s (hyperparameters by marginal likelihood + posterior).",
-        mean(&|p| p.waypoints as f64),
-        mean(&|p| p.seed_seconds),
-        mean(&|p| p.seed_length),
-        mean(&|p| p.seed_min_distance),
-        mean(&|p| p.fit_seconds[3]),
-        mean(&|p| p.fit_seconds[0]),
-        mean(&|p| p.fit_seconds[1]),
-        mean(&|p| p.fit_seconds[2]),
-    )
-}
-
-fn run_problem(
-    args: &PlanningArgs,
-    problem: usize,
-    seed: u64,
-    z: f64,
-) -> Result<Option<(ProblemInfo, Vec<Record>)>, BenchError> {
-    let scene = Arc::new(paper_scene(seed, 7)?);
-    let arm = Arc::new(scene.arm().clone());
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x97A1);
-    // training data: uniform configurations, one noisy reading each
-    let sensor = SimulatedOracle::new(scene.clone(), args.noise, seed ^ 0x5E75, Duration::ZERO)?;
-    let qs = uniform_configurations(&arm, args.samples, seed ^ 0x7A1);
-    let ys = sensor.read(&qs, 1)?;
-    let fit = |kind| -> Result<(Arc<GpModel>, f64), BenchError> {
-        let timer = Instant::now();
-        let model = GpModel::fit_auto(
-            arm.clone(),
-            kind,
-            qs.clone(),
-            ys.clone(),
-            &FitOptions::default(),
-        )?;
-        Ok((Arc::new(model), timer.elapsed().as_secs_f64()))
-    };
-    let (gaussian, t_gaussian) = fit(KernelKind::Gaussian)?;
-    let (fk, t_fk) = fit(KernelKind::Fk)?;
-    let (stacked, t_stacked) = fit(KernelKind::FkStacked)?;
-    let timer = Instant::now();
-    let kr = Arc::new(KernelRegression::fit(qs, ys)?);
-    let t_kr = timer.elapsed().as_secs_f64();
-    // the shared seed
-    let exact = ExactModel::new(scene.clone());
-    let timer = Instant::now();
-    let rrt_options = RrtOptions {
-        margin: args.d_min,
-        seed,
-        max_nodes: 10_000,
-        ..RrtOptions::default()
-    };
-    // a problem whose start and goal the RRT cannot connect is drawn again
-    let mut attempts = 0;
-    let path = loop {
-        let (start, goal) = start_and_goal(&scene, &mut rng, args.d_min);
-        match rrt(&exact, arm.joint_limits(), &start, &goal, &rrt_options) {
-            Ok(path) => break path,
-            Err(_) if attempts >= 5 => return Ok(None),
-            Err(_) => attempts += 1,
-        }
-    };
-    let path = shortcut(&exact, path, &rrt_options)?;
-    let needed = (inf_length(&path) / args.dq).ceil() as usize + 1;
-    let waypoints = args.waypoints.max(needed);
-    let seed_path = resample(&path, waypoints, args.dq)?;
-    let seed_seconds = timer.elapsed().as_secs_f64();
-    let info = ProblemInfo {
-        problem,
-        seed,
-        waypoints,
-        seed_seconds,
-        seed_length: end_effector_length(&arm, &seed_path),
-        seed_min_distance: dense_min_distance(&scene, &seed_path, 0.01).0,
-        fit_seconds: [t_gaussian, t_fk, t_stacked, t_kr],
-    };
-    let noisy_sensor: Arc<dyn Oracle> = Arc::new(SimulatedOracle::new(
-        scene.clone(),
-        args.noise,
-        seed ^ 0xB015E,
-        Duration::ZERO,
-    )?);
-    let hybrid_sensor: Arc<dyn Oracle> = Arc::new(SimulatedOracle::new(
-        scene.clone(),
-        args.noise,
-        seed ^ 0x2EF1,
-        Duration::ZERO,
-    )?);
-    let models: Vec<(&str, Box<dyn DistanceModel>)> = vec![
-        ("GJK/EPA", Box::new(exact)),
-        (
-            "GJK/EPA noisy",
-            Box::new(OracleModel::new(noisy_sensor, 7, 1, 0.1)?),
-        ),
-        ("KR", Box::new(KernelRegressionModel::new(kr, 7))),
-        (
-            "GP (Gaussian)",
-            Box::new(GpDistanceModel::mean(gaussian.clone())),
-        ),
-        ("GP (FK)", Box::new(GpDistanceModel::mean(fk.clone()))),
-        (
-            "GP (FK), lower bound",
-            Box::new(GpDistanceModel::lower_bound(fk.clone(), z)?),
-        ),
-        (
-            "GP (FK stacked)",
-            Box::new(GpDistanceModel::mean(stacked.clone())),
-        ),
-        (
-            "GP (FK stacked), lower bound",
-            Box::new(GpDistanceModel::lower_bound(stacked.clone(), z)?),
-        ),
-    ];
-    let mut records = vec![];
-    for formulation in [Formulation::Clearance, Formulation::Maximize] {
-        let options = OptimizerOptions {
-            formulation,
-            d_min: args.d_min + args.margin,
-            dq: args.dq,
-            segment_points: args.segment_points,
-            ..OptimizerOptions::default()
-        };
-        let mut exact_length = f64::NAN;
-        for (method, model) in &models {
-            let out = optimize(model.as_ref(), &arm, &seed_path, &options)?;
-            let (truth, _) = dense_min_distance(&scene, &out.path, 0.01);
-            if *method == "GJK/EPA" {
-                exact_length = out.length;
-            }
-            records.push(Record {
-                problem,
-                formulation,
-                method: method.to_string(),
-                seconds: out.seconds,
-                length: out.length,
-                exact_length,
-                true_min_distance: truth,
-                model_min_distance: out.min_distance,
-                iterations: out.iterations,
-                meets_clearance: truth >= args.d_min,
-                collision_free: truth > 0.0,
-                readings: 0,
-            });
-        }
-        // the hybrid: GP (FK) where its lower bound clears the planning clearance, the mean
-        // of 5 sensor readings elsewhere (a fresh one per formulation, for its counts)
-        let policy = HybridPolicy {
-            confidence: args.confidence,
-            threshold: options.d_min,
-            oracle_samples: 5,
-        };
-        let hybrid = HybridDistanceModel::new(fk.clone(), hybrid_sensor.clone(), policy)?
-            .with_geometric_gradient(scene.clone());
-        let out = optimize(&hybrid, &arm, &seed_path, &options)?;
-        let (_, oracle_answers) = hybrid.counts();
-        let (truth, _) = dense_min_distance(&scene, &out.path, 0.01);
-        records.push(Record {
-            problem,
-            formulation,
-            method: format!(
-                "Hybrid GP (FK) + sensor (P = {:.0}%, N_d = 5)",
-                100.0 * args.confidence
-            ),
-            seconds: out.seconds,
-            length: out.length,
-            exact_length,
-            true_min_distance: truth,
-            model_min_distance: out.min_distance,
-            iterations: out.iterations,
-            meets_clearance: truth >= args.d_min,
-            collision_free: truth > 0.0,
-            readings: oracle_answers * policy.oracle_samples,
-        });
-    }
-    Ok(Some((info, records)))
-}
-
-fn table(records: &[Record], formulation: Formulation, d_min: f64) -> String {
-    let clearance = formulation == Formulation::Clearance;
+fn table(records: &[Record], rows: &[&Row], objective: Formulation, d_min: f64) -> String {
+    let clearance = objective == Formulation::Clearance;
     let mut out = String::new();
     if clearance {
         out.push_str("## Clearance constraint (Table II): min L s.t. d >= d_min\n\n");
-        out.push_str(
-            "| Method | time (s) | L | L / L(GJK/EPA) | true min d - d_min | meets d_min | \
-             collision-free | QPs | paper time (s) | paper L | paper min d - d_min |\n",
-        );
     } else {
         out.push_str("## Clearance maximisation (Table III): min exp(-min d) L\n\n");
-        out.push_str(
-            "| Method | time (s) | L | L / L(GJK/EPA) | true min d | meets d_min | \
-             collision-free | QPs | paper time (s) | paper L | paper min d |\n",
-        );
     }
-    out.push_str("|---|---|---|---|---|---|---|---|---|---|---|\n");
-    let mut methods: Vec<&str> = vec![];
-    for r in records {
-        if !methods.contains(&r.method.as_str()) {
-            methods.push(&r.method);
-        }
-    }
-    for method in methods {
-        let rows: Vec<&Record> = records
+    out.push_str(
+        "| Method | certified | truly meets d_min | certified, truly violating | no path | L | \
+         L / L(GJK/EPA) | true min d | oracle calls / problem | oracle calls / certified | \
+         repairs | time median (s) | p95 | max | paper time (s) | paper L |\n",
+    );
+    out.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let exact_length = |problem: usize| {
+        records
             .iter()
-            .filter(|r| r.formulation == formulation && r.method == method)
+            .find(|r| r.problem == problem && r.objective == objective && r.row == "exact")
+            .map_or(f64::NAN, |r| r.length)
+    };
+    for row in rows {
+        let rs: Vec<&Record> = records
+            .iter()
+            .filter(|r| r.objective == objective && r.row == row.key)
             .collect();
-        if rows.is_empty() {
+        if rs.is_empty() {
             continue;
         }
-        let n = rows.len() as f64;
-        let mean = |f: &dyn Fn(&Record) -> f64| rows.iter().map(|r| f(r)).sum::<f64>() / n;
-        let share = |f: &dyn Fn(&Record) -> bool| {
-            let k = rows.iter().filter(|r| f(r)).count();
-            format!("{k}/{} ({:.0}%)", rows.len(), 100.0 * k as f64 / n)
+        let n = rs.len();
+        let share = |k: usize| format!("{k}/{n} ({:.0}%)", 100.0 * k as f64 / n as f64);
+        let planned: Vec<&&Record> = rs.iter().filter(|r| r.planned).collect();
+        let mean = |f: &dyn Fn(&Record) -> f64| {
+            let v: Vec<f64> = planned.iter().map(|r| f(r)).filter(|x| x.is_finite()).collect();
+            v.iter().sum::<f64>() / v.len().max(1) as f64
         };
-        let offset = if clearance { d_min } else { 0.0 };
-        let paper = PAPER.iter().find(|p| p.0 == method).map(|p| {
+        let certified = rs.iter().filter(|r| r.certified).count();
+        let wrong = rs
+            .iter()
+            .filter(|r| r.certified && !r.meets_clearance)
+            .count();
+        let meets = rs.iter().filter(|r| r.meets_clearance).count();
+        let times: Vec<f64> = rs.iter().map(|r| r.seconds).collect();
+        let certified_oracle: Vec<f64> = rs
+            .iter()
+            .filter(|r| r.certified)
+            .map(|r| r.oracle_calls as f64)
+            .collect();
+        let paper = PAPER.iter().find(|p| p.0 == row.label).map(|p| {
             let v = if clearance { p.1 } else { p.2 };
-            format!("{:.1} | {:.1} | {:.2}", v[0], v[1], v[2])
+            format!("{:.1} | {:.1}", v[0], v[1])
         });
         out.push_str(&format!(
-            "| {method} | {:.3} | {:.2} | {:.3} | {:+.3} | {} | {} | {:.0} | {} |\n",
-            mean(&|r| r.seconds),
+            "| {} | {} | {} | {wrong} | {} | {:.2} | {:.3} | {:+.3} | {:.0} | {} | {:.2} | {:.3} | \
+             {:.3} | {:.3} | {} |\n",
+            row.label,
+            share(certified),
+            share(meets),
+            n - planned.len(),
             mean(&|r| r.length),
-            mean(&|r| r.length / r.exact_length),
-            mean(&|r| r.true_min_distance - offset),
-            share(&|r| r.meets_clearance),
-            share(&|r| r.collision_free),
-            mean(&|r| r.iterations as f64),
-            paper.unwrap_or_else(|| "- | - | -".into()),
+            mean(&|r| r.length / exact_length(r.problem)),
+            mean(&|r| r.true_min_distance) - if clearance { d_min } else { 0.0 },
+            mean(&|r| r.oracle_calls as f64),
+            if certified_oracle.is_empty() {
+                "-".to_string()
+            } else {
+                format!(
+                    "{:.0}",
+                    certified_oracle.iter().sum::<f64>() / certified_oracle.len() as f64
+                )
+            },
+            mean(&|r| r.repairs as f64),
+            quantile(&times, 0.5),
+            quantile(&times, 0.95),
+            quantile(&times, 1.0),
+            paper.unwrap_or_else(|| "- | -".into()),
         ));
     }
+    out.push_str(&format!(
+        "\n\"true min d\" is {}; L and the clearance are means over the problems with a path.\n",
+        if clearance {
+            "min d - d_min"
+        } else {
+            "min d"
+        }
+    ));
     out
 }
 
@@ -558,5 +757,34 @@ mod tests {
         ];
         let cross = |p: [f64; 2]| c[0] * p[1] - c[1] * p[0];
         assert!(cross(a) * cross(b) < 0.0);
+    }
+
+    #[test]
+    fn quantiles_by_nearest_rank() {
+        let v = [3.0, 1.0, 2.0, 4.0, f64::NAN];
+        assert_eq!(quantile(&v, 0.5), 2.0);
+        assert_eq!(quantile(&v, 0.95), 4.0);
+        assert_eq!(quantile(&v, 1.0), 4.0);
+        assert!(quantile(&[], 0.5).is_nan());
+    }
+
+    #[test]
+    fn row_keys_are_unique_and_selectable() {
+        let mut keys: Vec<&str> = ROWS.iter().map(|r| r.key).collect();
+        keys.sort();
+        keys.dedup();
+        assert_eq!(keys.len(), ROWS.len());
+        let args = PlanningArgs {
+            problems: 1,
+            out: PathBuf::from("x"),
+            seed: 0,
+            samples: 10,
+            noise: 0.05,
+            rows: vec!["exact".into(), "nope".into()],
+            skip_narrow: true,
+            http: false,
+            planner: PlannerFlags::default(),
+        };
+        assert!(selected(&args).is_err());
     }
 }

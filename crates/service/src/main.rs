@@ -19,7 +19,7 @@ struct Cli {
 enum Command {
     /// Run the HTTP service.
     Serve(clearance::server::ServeArgs),
-    /// Plan a path with a running service as the distance model.
+    /// Plan a path with a running service as the distance model and certify it.
     Plan(clearance::plan_cli::PlanArgs),
 }
 
@@ -27,7 +27,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => clearance::server::run(args),
-        Command::Plan(args) => clearance::plan_cli::run(args),
+        Command::Plan(args) => return clearance::plan_cli::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

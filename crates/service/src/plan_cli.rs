@@ -1,18 +1,58 @@
-//! `clearance plan`: plans a path with a running service as the distance model and prints one
-//! JSON line `{"path", "length", "min_distance", "iterations", "seconds"}`.
+//! `clearance plan`: plans a path with a running service as the distance model and as the
+//! certifier, and prints one JSON line with the path and what was proven about it.
 //!
-//! The arm (links and joint limits) comes from `GET /v1/environments/{name}`; the RRT seed and
-//! every optimiser iteration ask the service in one batched query each.
+//! The planner is [`clearance_core::planning::plan`] (the same function `clearance-bench
+//! planning` runs), on [`HttpDistanceModel`] and [`HttpCertifier`]: the arm comes from
+//! `GET /v1/environments/{name}`; every RRT round, optimiser iteration and certification
+//! round asks the service in one batched query. Progress goes to stderr once the run takes
+//! longer than a second.
 
-use clearance_api::client::{Client, HttpDistanceModel};
+use crate::cli::PlannerFlags;
+use clearance_api::client::{arm_of, Client, ClientError, HttpCertifier, HttpDistanceModel};
 use clearance_api::query::QueryMode;
-use clearance_core::planning::rrt::{inf_length, resample, rrt, shortcut, RrtOptions};
-use clearance_core::planning::sco::{optimize, Formulation, OptimizerOptions};
-use clearance_core::planning::{DistanceModel, PlanningError};
-use std::time::Instant;
+use clearance_core::planning::{plan_with_progress, Formulation, PlanEvent, PlanningError};
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+/// What `clearance plan` exits with.
+pub mod exit {
+    /// A certified path was printed.
+    pub const CERTIFIED: u8 = 0;
+    /// Anything else that went wrong (the optimiser's QP solver failed, an internal error).
+    pub const OTHER: u8 = 1;
+    /// Bad input: flags, start or goal (length, limits, not finite), an unknown environment or
+    /// a request the service refused (4xx).
+    pub const BAD_INPUT: u8 = 2;
+    /// The service is unreachable, failed (5xx) or answered something unreadable.
+    pub const SERVICE: u8 = 3;
+    /// No path: start or goal in collision or closer than --d-min, or the RRT budget spent.
+    pub const NO_PATH: u8 = 4;
+    /// A path was found and printed, but it could not be certified.
+    pub const NOT_CERTIFIED: u8 = 5;
+}
+
+/// The exit codes, for `clearance plan --help`.
+pub const EXIT_CODES: &str = "Exit codes:
+  0  a certified path was printed
+  1  another failure (the optimiser's QP solver, an internal error)
+  2  bad input: flags, start or goal (length, joint limits), unknown environment, a request
+     the service refused (4xx)
+  3  the service is unreachable, failed (5xx) or answered something unreadable
+  4  no path: start or goal in collision or closer than --d-min, or the RRT budget spent
+  5  a path was found and printed (\"certified\": false) but could not be certified";
+
+/// Which value of the service the optimiser plans on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum PlanOn {
+    /// The calibrated lower bound at --confidence, with its gradient (`lower_bound_gradient`).
+    LowerBound,
+    /// The distance estimate (`distance`, `gradient`).
+    Mean,
+}
 
 /// Flags of `clearance plan`.
 #[derive(Debug, Clone, clap::Args)]
+#[command(after_help = EXIT_CODES)]
 pub struct PlanArgs {
     /// Base URL of the service, e.g. `http://127.0.0.1:8080`.
     #[arg(long)]
@@ -36,129 +76,264 @@ pub struct PlanArgs {
         required = true
     )]
     pub goal: Vec<f64>,
-    /// `clearance`: shortest EE path with d >= d_min; `maximize`: min exp(-min d) L.
-    #[arg(long, default_value = "clearance")]
-    pub mode: Formulation,
     /// Bearer token of the service.
     #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
-    /// Number of waypoints, start and goal included.
-    #[arg(long, default_value_t = 40)]
-    pub waypoints: usize,
-    /// Largest joint step between waypoints (radians, per joint).
-    #[arg(long, default_value_t = 0.2)]
-    pub dq: f64,
-    /// Required clearance.
-    #[arg(long, default_value_t = 0.2)]
-    pub d_min: f64,
-    /// Seed of the RRT.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Which answers the service gives (`model`, `hybrid`, `oracle`, `exact`).
+    /// Which answers the service gives while planning and certifying: `model` or `hybrid`
+    /// (the model's lower bound certifies, the sensor where it does not suffice), `oracle`
+    /// (the sensor alone), `exact` (the noise-free geometry; simulated sensors only).
     #[arg(long, default_value = "model")]
     pub query_mode: QueryMode,
-    /// Plan with the service's lower bound `mean - z std` instead of its distance.
+    /// What the optimiser plans on.
+    #[arg(long, value_enum, default_value = "lower-bound")]
+    pub plan_on: PlanOn,
+    /// No progress on stderr.
     #[arg(long)]
-    pub lower_bound: bool,
-    /// Confidence of the lower bound (and of the hybrid's decision).
-    #[arg(long, default_value_t = 0.95)]
+    pub quiet: bool,
+    /// The planner's settings.
+    #[command(flatten)]
+    pub planner: PlannerFlags,
+}
+
+/// The JSON line on stdout.
+#[derive(Debug, serde::Serialize)]
+pub struct PlanOutput {
+    /// The waypoints (start and goal exactly as given); the path is the polyline through them.
+    pub path: Vec<Vec<f64>>,
+    /// End-effector path length.
+    pub length: f64,
+    /// Whether d >= d_min is proven along the whole polyline at `confidence`.
+    pub certified: bool,
+    /// A lower bound of the smallest distance along the whole path (last certificate).
+    pub min_lower_bound: f64,
+    /// Check points of the last certificate.
+    pub check_points: usize,
+    /// Configurations the sensor answered (each the mean of --oracle-samples readings).
+    pub oracle_calls: usize,
+    /// Repairs made.
+    pub repairs: usize,
+    /// The path's confidence.
     pub confidence: f64,
+    /// The confidence of every single bound.
+    pub point_confidence: f64,
+    /// Why it is not certified (absent when it is).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub reason: Option<String>,
+    /// The planning model's smallest value over the optimiser's constraint points.
+    pub min_distance: f64,
+    /// QPs solved.
+    pub iterations: usize,
+    /// Queries sent to the service (the environment's GET excluded).
+    pub requests: usize,
+    /// Waypoints.
+    pub waypoints: usize,
+    /// Wall time.
+    pub seconds: f64,
 }
 
-#[derive(serde::Serialize)]
-struct PlanOutput {
-    path: Vec<Vec<f64>>,
-    length: f64,
-    min_distance: f64,
-    iterations: usize,
-    seconds: f64,
+/// Why `clearance plan` stopped without a path.
+#[derive(Debug)]
+pub struct PlanFailure {
+    /// The exit code.
+    pub code: u8,
+    /// What to print.
+    pub message: String,
 }
 
-/// Plans a path through a running service and prints the JSON line on stdout.
-pub fn run(args: PlanArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    let out = plan(&args)?;
-    println!("{}", serde_json::to_string(&out)?);
-    Ok(())
+fn failure(e: PlanningError) -> PlanFailure {
+    let code = match &e {
+        PlanningError::InvalidArgument(_) => exit::BAD_INPUT,
+        PlanningError::NoPath(_) => exit::NO_PATH,
+        PlanningError::Solver(_) => exit::OTHER,
+        PlanningError::Model(source) => match source.downcast_ref::<ClientError>() {
+            Some(ClientError::InvalidArgument(_)) => exit::BAD_INPUT,
+            Some(ClientError::Api { status, .. }) if (400..500).contains(status) => {
+                exit::BAD_INPUT
+            }
+            _ => exit::SERVICE,
+        },
+    };
+    PlanFailure {
+        code,
+        message: e.to_string(),
+    }
 }
 
-fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanningError> {
+/// Progress lines on stderr: none during the first second, then at most two a second.
+struct Reporter {
+    started: Instant,
+    last: Option<Instant>,
+    quiet: bool,
+}
+
+impl Reporter {
+    fn line(&mut self, text: impl FnOnce() -> String, force: bool) {
+        if self.quiet || self.started.elapsed() < Duration::from_secs(1) {
+            return;
+        }
+        if !force && self.last.is_some_and(|t| t.elapsed() < Duration::from_millis(500)) {
+            return;
+        }
+        self.last = Some(Instant::now());
+        eprintln!(
+            "plan [{:5.1} s] {}",
+            self.started.elapsed().as_secs_f64(),
+            text()
+        );
+    }
+
+    fn event(&mut self, event: PlanEvent<'_>) {
+        match event {
+            PlanEvent::Ends { .. } => {}
+            PlanEvent::Rrt(s) => self.line(
+                || {
+                    format!(
+                        "seed: RRT round {}, {} nodes, {} queries",
+                        s.rounds, s.nodes, s.batches
+                    )
+                },
+                false,
+            ),
+            PlanEvent::Seed { waypoints, length } => self.line(
+                || format!("seed: {waypoints} waypoints, end-effector length {length:.2}"),
+                true,
+            ),
+            PlanEvent::Iteration { attempt, progress } => self.line(
+                || {
+                    format!(
+                        "{}: iteration {}, length {:.3}, constraint violation {:.4}",
+                        if attempt == 0 { "optimise" } else { "repair" },
+                        progress.iteration,
+                        progress.length,
+                        progress.violation
+                    )
+                },
+                false,
+            ),
+            PlanEvent::Certify { progress, .. } => self.line(
+                || {
+                    format!(
+                        "certify: round {}, {} check points, certified so far {:.0}%, {} sensor \
+                         answers",
+                        progress.round,
+                        progress.check_points,
+                        100.0 * progress.certified_share,
+                        progress.oracle_calls
+                    )
+                },
+                false,
+            ),
+            PlanEvent::Certified { certificate, .. } => self.line(
+                || {
+                    if certificate.certified {
+                        format!(
+                            "certified: {} check points, min lower bound {:.3}",
+                            certificate.check_points, certificate.min_lower_bound
+                        )
+                    } else {
+                        format!("not certified: {}", certificate.reason)
+                    }
+                },
+                true,
+            ),
+            PlanEvent::Repair {
+                repair,
+                constraints,
+            } => self.line(
+                || format!("repair {repair}: {constraints} constraint points of their own"),
+                true,
+            ),
+        }
+    }
+}
+
+/// Plans through the service; the output and whether it is certified, or why not.
+pub fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanFailure> {
     let started = Instant::now();
-    if args.waypoints < 2 {
-        return Err(PlanningError::InvalidArgument(
-            "--waypoints must be at least 2".into(),
-        ));
-    }
-    if !(args.dq.is_finite() && args.dq > 0.0 && args.d_min.is_finite()) {
-        return Err(PlanningError::InvalidArgument(
-            "--dq must be > 0 and --d-min finite".into(),
-        ));
-    }
-    if !(args.confidence > 0.0 && args.confidence < 1.0) {
-        return Err(PlanningError::InvalidArgument(
-            "--confidence must lie strictly between 0 and 1".into(),
-        ));
-    }
-    let client =
-        Client::new(args.server.clone(), args.token.clone()).map_err(PlanningError::model)?;
-    let mut model = HttpDistanceModel::new(client, args.env.clone(), args.query_mode)?;
-    model.confidence = args.confidence;
-    model.threshold = args.d_min;
-    model.use_lower_bound = args.lower_bound;
-    let arm = model.arm()?;
+    let flags = &args.planner;
+    let options = flags.options(Formulation::Clearance);
+    options.validate().map_err(failure)?;
+    let client = Client::new(args.server.clone(), args.token.clone())
+        .map_err(|e| failure(PlanningError::model(e)))?;
+    let mut model =
+        HttpDistanceModel::new(client.clone(), args.env.clone(), args.query_mode).map_err(failure)?;
+    model.confidence = flags.confidence;
+    model.threshold = flags.d_min + flags.margin;
+    model.oracle_samples = flags.oracle_samples;
+    model.use_lower_bound = args.plan_on == PlanOn::LowerBound;
+    let state = model.state().map_err(failure)?;
+    let arm = arm_of(&client, &state).map_err(failure)?;
     for (name, q) in [("--start", &args.start), ("--goal", &args.goal)] {
         if q.len() != arm.dof() {
-            return Err(PlanningError::InvalidArgument(format!(
+            return Err(failure(PlanningError::InvalidArgument(format!(
                 "{name} has {} joint angles; environment {:?} has {} joints",
                 q.len(),
                 args.env,
                 arm.dof()
-            )));
+            ))));
         }
     }
-    // The seed only has to be collision-free by the model: the optimiser then pushes every
-    // waypoint out to d_min. Asking the seed for the full clearance makes the tree fail
-    // wherever start or goal sit closer than d_min, or the free space is narrow.
-    let rrt_options = RrtOptions {
-        margin: 0.0,
-        seed: args.seed,
-        ..RrtOptions::default()
+    let certifier = HttpCertifier::new(client, &state, args.query_mode, flags.oracle_samples)
+        .map_err(failure)?;
+    let mut reporter = Reporter {
+        started,
+        last: None,
+        quiet: args.quiet,
     };
-    let ends = model.distances(&[args.start.clone(), args.goal.clone()])?;
-    for (name, d) in ["start", "goal"].iter().zip(&ends) {
-        if *d < rrt_options.margin {
-            return Err(PlanningError::NoPath(format!(
-                "the {name} is in collision according to the model (distance {d:.3})"
-            )));
-        }
-    }
-    let limits = arm.joint_limits().to_vec();
-    let path = rrt(&model, &limits, &args.start, &args.goal, &rrt_options)?;
-    let path = shortcut(&model, path, &rrt_options)?;
-    let needed = (inf_length(&path) / args.dq).ceil() as usize + 1;
-    if needed > args.waypoints {
-        return Err(PlanningError::InvalidArgument(format!(
-            "the seed path is {:.2} rad long: at --dq {} it needs --waypoints {needed} or more",
-            inf_length(&path),
-            args.dq
-        )));
-    }
-    let seed = resample(&path, args.waypoints, args.dq)?;
-    let options = OptimizerOptions {
-        formulation: args.mode,
-        d_min: args.d_min,
-        dq: args.dq,
-        ..OptimizerOptions::default()
-    };
-    let mut out = optimize(&model, &arm, &seed, &options)?;
-    // the optimiser keeps them, but make the contract explicit
-    let last = out.path.len() - 1;
-    out.path[0] = args.start.clone();
-    out.path[last] = args.goal.clone();
+    let out = plan_with_progress(
+        &model,
+        &certifier,
+        &arm,
+        &args.start,
+        &args.goal,
+        &options,
+        &mut |e| reporter.event(e),
+    )
+    .map_err(failure)?;
     Ok(PlanOutput {
-        length: out.length,
-        min_distance: out.min_distance,
+        certified: out.certified,
+        min_lower_bound: out.min_lower_bound,
+        check_points: out.check_points,
+        oracle_calls: out.oracle_calls,
+        repairs: out.repairs,
+        confidence: out.confidence,
+        point_confidence: out.point_confidence,
+        reason: (!out.certified).then(|| out.certificate.reason.clone()),
+        min_distance: out.model_min_distance,
         iterations: out.iterations,
-        seconds: started.elapsed().as_secs_f64(),
+        requests: model.requests() + certifier.requests(),
+        waypoints: out.waypoints,
+        length: out.length,
         path: out.path,
+        seconds: started.elapsed().as_secs_f64(),
     })
+}
+
+/// Runs `clearance plan`: the JSON line on stdout (also for an uncertified path), messages on
+/// stderr, and the exit code of [`exit`].
+pub fn run(args: PlanArgs) -> ExitCode {
+    match plan(&args) {
+        Ok(out) => {
+            match serde_json::to_string(&out) {
+                Ok(line) => println!("{line}"),
+                Err(e) => {
+                    eprintln!("clearance plan: cannot encode the answer: {e}");
+                    return ExitCode::from(exit::OTHER);
+                }
+            }
+            if out.certified {
+                ExitCode::from(exit::CERTIFIED)
+            } else {
+                eprintln!(
+                    "clearance plan: the path is NOT certified: {}",
+                    out.reason.as_deref().unwrap_or("unknown")
+                );
+                ExitCode::from(exit::NOT_CERTIFIED)
+            }
+        }
+        Err(f) => {
+            eprintln!("clearance plan: {}", f.message);
+            ExitCode::from(f.code)
+        }
+    }
 }

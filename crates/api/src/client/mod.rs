@@ -17,7 +17,7 @@
 
 mod planning;
 
-pub use planning::HttpDistanceModel;
+pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, DEFAULT_MAX_BATCH};
 
 use crate::error::ErrorBody;
 use crate::names::validate_name;
@@ -253,7 +253,12 @@ impl Client {
             (None, false) => true,
             (Some(_), false) | (None, true) => false,
         };
-        if columns.iter().any(|&c| c != n) || !gradients_ok {
+        // a v1 service gives no lower_bound_gradient; when given, it must fit
+        let bound_gradients_ok = answer
+            .lower_bound_gradient
+            .as_ref()
+            .is_none_or(|g| request.gradient && g.len() == n);
+        if columns.iter().any(|&c| c != n) || !gradients_ok || !bound_gradients_ok {
             return Err(ClientError::BadAnswer {
                 url,
                 reason: format!("the answer's columns do not hold {n} entries each"),

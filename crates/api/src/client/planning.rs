@@ -1,17 +1,106 @@
-//! A running `clearance serve` as a planning distance model: every batch is one
-//! `POST /v1/environments/{name}/query` with `"gradient": true`.
+//! A running `clearance serve` as a planning distance model and as a certifier: every batch
+//! is one `POST /v1/environments/{name}/query` (batches larger than `max_batch`
+//! configurations, which the planner does not make with its defaults, are split).
+//!
+//! - [`HttpDistanceModel`]: `distance` (or `lower_bound`) with `"gradient": true`; on the
+//!   lower bound it uses the answer's `lower_bound_gradient` (API v1.1).
+//! - [`HttpCertifier`]: the model's `lower_bound` (`mode: model`; `mode: exact` for the
+//!   noise-free geometry) at the certificate's per-point confidence, and the sensor
+//!   (`mode: oracle`, `oracle_samples` readings averaged; its `lower_bound` is the mean minus
+//!   `z noise_std / sqrt(oracle_samples)`).
 
 use super::{Client, ClientError};
 use crate::names::validate_name;
 use crate::query::{QueryAnswer, QueryMode, QueryRequest};
-use clearance_core::planning::{DistanceModel, PlanningError};
+use crate::state::EnvironmentState;
+use clearance_core::planning::{Certifier, DistanceModel, PlanningError, SensorBound};
 use clearance_core::robot::Arm;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+
+/// The most configurations one request carries (the service's default `--max-batch`).
+pub const DEFAULT_MAX_BATCH: usize = 10_000;
+
+/// One environment of a service, and a count of the queries sent to it.
+#[derive(Debug, Clone)]
+struct Endpoint {
+    client: Client,
+    env: String,
+    max_batch: usize,
+    requests: Arc<AtomicUsize>,
+}
+
+impl Endpoint {
+    fn new(client: Client, env: String) -> Result<Self, PlanningError> {
+        validate_name(&env).map_err(|e| PlanningError::InvalidArgument(e.to_string()))?;
+        Ok(Self {
+            client,
+            env,
+            max_batch: DEFAULT_MAX_BATCH,
+            requests: Arc::new(AtomicUsize::new(0)),
+        })
+    }
+
+    /// `request` over `configurations`, split into requests of at most `max_batch`, answers
+    /// concatenated.
+    fn query(
+        &self,
+        configurations: &[Vec<f64>],
+        request: impl Fn(Vec<Vec<f64>>) -> QueryRequest,
+    ) -> Result<QueryAnswer, PlanningError> {
+        let mut out: Option<QueryAnswer> = None;
+        for chunk in configurations.chunks(self.max_batch.max(1)) {
+            self.requests.fetch_add(1, Ordering::Relaxed);
+            let answer = self
+                .client
+                .query(&self.env, &request(chunk.to_vec()))
+                .map_err(PlanningError::model)?;
+            match &mut out {
+                None => out = Some(answer),
+                Some(all) => {
+                    all.distance.extend(answer.distance);
+                    all.std.extend(answer.std);
+                    all.lower_bound.extend(answer.lower_bound);
+                    all.source.extend(answer.source);
+                    if let (Some(a), Some(b)) = (&mut all.gradient, answer.gradient) {
+                        a.extend(b);
+                    }
+                    match (&mut all.lower_bound_gradient, answer.lower_bound_gradient) {
+                        (Some(a), Some(b)) => a.extend(b),
+                        _ => all.lower_bound_gradient = None,
+                    }
+                }
+            }
+        }
+        out.ok_or_else(|| PlanningError::InvalidArgument("an empty batch".into()))
+    }
+
+    fn bad_answer(&self, reason: String) -> PlanningError {
+        PlanningError::model(ClientError::BadAnswer {
+            url: format!("{}/v1/environments/{}/query", self.client.base_url(), self.env),
+            reason,
+        })
+    }
+}
+
+/// The arm (links and joint limits) of an environment's state.
+pub fn arm_of(client: &Client, state: &EnvironmentState) -> Result<Arm, PlanningError> {
+    let bad = |reason: String| {
+        PlanningError::model(ClientError::BadAnswer {
+            url: format!("{}/v1/environments/{}", client.base_url(), state.name),
+            reason,
+        })
+    };
+    let robot = state.spec.get("robot").cloned().unwrap_or_default();
+    let spec: crate::spec::RobotSpec =
+        serde_json::from_value(robot).map_err(|e| bad(format!("the spec's robot: {e}")))?;
+    spec.arm().map_err(|e| bad(format!("unusable robot: {e}")))
+}
 
 /// A distance model served over HTTP.
 #[derive(Debug, Clone)]
 pub struct HttpDistanceModel {
-    client: Client,
-    env: String,
+    endpoint: Endpoint,
     /// The query mode.
     pub mode: QueryMode,
     /// The one-sided confidence of the lower bound (`confidence` in the API).
@@ -20,8 +109,8 @@ pub struct HttpDistanceModel {
     pub threshold: f64,
     /// Readings averaged per oracle answer.
     pub oracle_samples: usize,
-    /// Plan with `lower_bound` instead of `distance` (the gradient stays that of `distance`,
-    /// the only one the API gives).
+    /// Plan with `lower_bound` and its gradient `lower_bound_gradient` instead of `distance`
+    /// and `gradient`.
     pub use_lower_bound: bool,
 }
 
@@ -33,11 +122,8 @@ impl HttpDistanceModel {
         env: impl Into<String>,
         mode: QueryMode,
     ) -> Result<Self, PlanningError> {
-        let env = env.into();
-        validate_name(&env).map_err(|e| PlanningError::InvalidArgument(e.to_string()))?;
         Ok(Self {
-            client,
-            env,
+            endpoint: Endpoint::new(client, env.into())?,
             mode,
             confidence: 0.95,
             threshold: 0.0,
@@ -48,49 +134,68 @@ impl HttpDistanceModel {
 
     /// The environment's name.
     pub fn env(&self) -> &str {
-        &self.env
+        &self.endpoint.env
+    }
+
+    /// The most configurations per request (default [`DEFAULT_MAX_BATCH`]).
+    pub fn set_max_batch(&mut self, max_batch: usize) {
+        self.endpoint.max_batch = max_batch.max(1);
+    }
+
+    /// Queries sent so far.
+    pub fn requests(&self) -> usize {
+        self.endpoint.requests.load(Ordering::Relaxed)
+    }
+
+    /// The environment's state, from `GET /v1/environments/{name}`.
+    pub fn state(&self) -> Result<EnvironmentState, PlanningError> {
+        self.endpoint
+            .client
+            .environment(&self.endpoint.env)
+            .map_err(PlanningError::model)
     }
 
     /// The environment's arm (links and joint limits), from `GET /v1/environments/{name}`.
     pub fn arm(&self) -> Result<Arm, PlanningError> {
-        let state = self
-            .client
-            .environment(&self.env)
-            .map_err(PlanningError::model)?;
-        let robot = state.spec.get("robot").cloned().unwrap_or_default();
-        let spec: crate::spec::RobotSpec = serde_json::from_value(robot)
-            .map_err(|e| bad_answer(&self.client, &self.env, format!("the spec's robot: {e}")))?;
-        spec.arm()
-            .map_err(|e| bad_answer(&self.client, &self.env, format!("unusable robot: {e}")))
+        arm_of(&self.endpoint.client, &self.state()?)
     }
 
-    fn query(&self, configurations: &[Vec<f64>]) -> Result<QueryAnswer, PlanningError> {
-        let request = QueryRequest::new(configurations.to_vec())
+    fn request(&self, configurations: Vec<Vec<f64>>, gradient: bool) -> QueryRequest {
+        QueryRequest::new(configurations)
             .mode(self.mode)
             .confidence(self.confidence)
             .threshold(self.threshold)
             .oracle_samples(self.oracle_samples)
-            .gradient(true);
-        self.client
-            .query(&self.env, &request)
-            .map_err(PlanningError::model)
+            .gradient(gradient)
+    }
+
+    fn values(&self, answer: &mut QueryAnswer) -> Vec<f64> {
+        if self.use_lower_bound {
+            std::mem::take(&mut answer.lower_bound)
+        } else {
+            std::mem::take(&mut answer.distance)
+        }
     }
 }
 
-fn bad_answer(client: &Client, env: &str, reason: String) -> PlanningError {
-    PlanningError::model(ClientError::BadAnswer {
-        url: format!("{}/v1/environments/{env}", client.base_url()),
-        reason,
-    })
+fn finite(endpoint: &Endpoint, values: &[f64]) -> Result<(), PlanningError> {
+    if values.iter().any(|x| !x.is_finite()) {
+        return Err(endpoint.bad_answer("the service answered a non-finite number".into()));
+    }
+    Ok(())
 }
 
 impl DistanceModel for HttpDistanceModel {
     fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
-        Ok(self
-            .distances_with_gradients(configurations)?
-            .into_iter()
-            .map(|(d, _)| d)
-            .collect())
+        if configurations.is_empty() {
+            return Ok(vec![]);
+        }
+        let mut answer = self
+            .endpoint
+            .query(configurations, |c| self.request(c, false))?;
+        let values = self.values(&mut answer);
+        finite(&self.endpoint, &values)?;
+        Ok(values)
     }
 
     fn distances_with_gradients(
@@ -100,33 +205,152 @@ impl DistanceModel for HttpDistanceModel {
         if configurations.is_empty() {
             return Ok(vec![]);
         }
-        let answer = self.query(configurations)?;
-        let gradients = answer.gradient.unwrap_or_default();
-        let dof = configurations[0].len();
-        if gradients.iter().any(|g| g.len() != dof) {
-            return Err(bad_answer(
-                &self.client,
-                &self.env,
-                "the gradients do not match the configurations".into(),
-            ));
-        }
-        let values = if self.use_lower_bound {
-            answer.lower_bound
+        let mut answer = self
+            .endpoint
+            .query(configurations, |c| self.request(c, true))?;
+        let gradients = if self.use_lower_bound {
+            answer.lower_bound_gradient.take().ok_or_else(|| {
+                self.endpoint.bad_answer(
+                    "no lower_bound_gradient in the answer: planning on the lower bound needs                      a service with API v1.1"
+                        .into(),
+                )
+            })?
         } else {
-            answer.distance
+            answer.gradient.take().unwrap_or_default()
         };
-        if values
-            .iter()
-            .chain(gradients.iter().flatten())
-            .any(|x| !x.is_finite())
-        {
-            return Err(bad_answer(
-                &self.client,
-                &self.env,
-                "the service answered a non-finite number".into(),
-            ));
+        let dof = configurations[0].len();
+        if gradients.len() != configurations.len() || gradients.iter().any(|g| g.len() != dof) {
+            return Err(self
+                .endpoint
+                .bad_answer("the gradients do not match the configurations".into()));
+        }
+        let values = self.values(&mut answer);
+        finite(&self.endpoint, &values)?;
+        for g in &gradients {
+            finite(&self.endpoint, g)?;
         }
         Ok(values.into_iter().zip(gradients).collect())
+    }
+}
+
+/// A service as the certifier of a path: its model's calibrated lower bound (or the exact
+/// geometry) and its sensor.
+#[derive(Debug, Clone)]
+pub struct HttpCertifier {
+    endpoint: Endpoint,
+    bounds: Option<QueryMode>,
+    sensor: bool,
+    noise_known: bool,
+    /// Readings averaged per sensor answer (`N_d`).
+    pub oracle_samples: usize,
+}
+
+impl HttpCertifier {
+    /// Certifies against `state`'s environment on the service `client` talks to. `mode` says
+    /// what the planner trusts: `model` or `hybrid` (the model's lower bound, the sensor
+    /// where it does not suffice), `oracle` (the sensor alone), `exact` (the noise-free
+    /// geometry alone; simulated sensors only).
+    pub fn new(
+        client: Client,
+        state: &EnvironmentState,
+        mode: QueryMode,
+        oracle_samples: usize,
+    ) -> Result<Self, PlanningError> {
+        if oracle_samples == 0 || oracle_samples > crate::query::MAX_ORACLE_SAMPLES {
+            return Err(PlanningError::InvalidArgument(format!(
+                "oracle samples must lie in 1..={}, got {oracle_samples}",
+                crate::query::MAX_ORACLE_SAMPLES
+            )));
+        }
+        let (bounds, sensor) = match mode {
+            QueryMode::Model | QueryMode::Hybrid => (Some(QueryMode::Model), true),
+            QueryMode::Oracle => (None, true),
+            QueryMode::Exact => (Some(QueryMode::Exact), false),
+        };
+        // a sensor without a declared noise gives readings but no bound
+        let noise_known = state
+            .spec
+            .get("oracle")
+            .and_then(|o| o.get("noise_std"))
+            .is_some_and(serde_json::Value::is_number);
+        Ok(Self {
+            endpoint: Endpoint::new(client, state.name.clone())?,
+            bounds,
+            sensor,
+            noise_known,
+            oracle_samples,
+        })
+    }
+
+    /// Queries sent so far.
+    pub fn requests(&self) -> usize {
+        self.endpoint.requests.load(Ordering::Relaxed)
+    }
+
+    /// The most configurations per request (default [`DEFAULT_MAX_BATCH`]).
+    pub fn set_max_batch(&mut self, max_batch: usize) {
+        self.endpoint.max_batch = max_batch.max(1);
+    }
+}
+
+impl Certifier for HttpCertifier {
+    fn has_model_bounds(&self) -> bool {
+        self.bounds.is_some()
+    }
+
+    fn model_bounds_are_exact(&self) -> bool {
+        self.bounds == Some(QueryMode::Exact)
+    }
+
+    fn model_bounds(&self, qs: &[Vec<f64>], confidence: f64) -> Result<Vec<f64>, PlanningError> {
+        let Some(mode) = self.bounds else {
+            return Ok(vec![f64::NEG_INFINITY; qs.len()]);
+        };
+        if qs.is_empty() {
+            return Ok(vec![]);
+        }
+        let answer = self.endpoint.query(qs, |c| {
+            QueryRequest::new(c).mode(mode).confidence(confidence)
+        })?;
+        Ok(answer
+            .lower_bound
+            .into_iter()
+            .map(|b| if b.is_nan() { f64::NEG_INFINITY } else { b })
+            .collect())
+    }
+
+    fn has_sensor(&self) -> bool {
+        self.sensor
+    }
+
+    fn sensor_bounds(
+        &self,
+        qs: &[Vec<f64>],
+        confidence: f64,
+    ) -> Result<Vec<SensorBound>, PlanningError> {
+        if qs.is_empty() {
+            return Ok(vec![]);
+        }
+        let answer = self.endpoint.query(qs, |c| {
+            QueryRequest::new(c)
+                .mode(QueryMode::Oracle)
+                .confidence(confidence)
+                .oracle_samples(self.oracle_samples)
+        })?;
+        finite(&self.endpoint, &answer.distance)?;
+        Ok(answer
+            .distance
+            .iter()
+            .zip(&answer.lower_bound)
+            .map(|(&estimate, &bound)| SensorBound {
+                estimate,
+                lower_bound: if self.noise_known && bound.is_finite() {
+                    bound
+                } else {
+                    f64::NEG_INFINITY
+                },
+            })
+            .collect())
     }
 }
 
@@ -202,10 +426,12 @@ mod tests {
                     let n = v["configurations"].as_array().unwrap().len();
                     let d: Vec<f64> = (0..n).map(|i| i as f64).collect();
                     let lb: Vec<f64> = d.iter().map(|x| x - 0.5).collect();
-                    let g = vec![vec![1.0, -1.0]; n];
-                    let out = serde_json::json!({"model_version": 1, "distance": d,
-                        "std": vec![0.3; n], "lower_bound": lb, "source": vec!["model"; n],
-                        "gradient": g});
+                    let mut out = serde_json::json!({"model_version": 1, "distance": d,
+                        "std": vec![0.3; n], "lower_bound": lb, "source": vec!["model"; n]});
+                    if v["gradient"] == serde_json::json!(true) {
+                        out["gradient"] = serde_json::json!(vec![vec![1.0, -1.0]; n]);
+                        out["lower_bound_gradient"] = serde_json::json!(vec![vec![0.5, -2.0]; n]);
+                    }
                     (200, out.to_string())
                 } else {
                     let out = serde_json::json!({"name": "e", "dof": 2, "model_version": 1,
@@ -219,7 +445,7 @@ mod tests {
                     (200, out.to_string())
                 }
             },
-            3,
+            6,
         );
         let mut model =
             HttpDistanceModel::new(client(&url, Some("secret")), "e", QueryMode::Hybrid).unwrap();
@@ -232,13 +458,22 @@ mod tests {
         assert_eq!(a[2], (2.0, vec![1.0, -1.0]));
         model.use_lower_bound = true;
         assert_eq!(model.distances(&qs).unwrap(), vec![-0.5, 0.5, 1.5]);
+        // on the lower bound, the gradient is the bound's
+        let b = model.distances_with_gradients(&qs).unwrap();
+        assert_eq!(b[0], (-0.5, vec![0.5, -2.0]));
+        // batches beyond max_batch are split, answers in order
+        model.set_max_batch(2);
+        assert_eq!(model.distances(&qs).unwrap(), vec![-0.5, 0.5, -0.5]);
+        assert_eq!(model.requests(), 5);
         let seen = handle.join().unwrap();
-        assert_eq!(seen.len(), 3);
+        assert_eq!(seen.len(), 6);
         assert!(seen.iter().all(|(_, auth, _)| auth == "Bearer secret"));
         let body: serde_json::Value = serde_json::from_str(&seen[1].2).unwrap();
         assert_eq!(body["gradient"], true);
         assert_eq!(body["mode"], "hybrid");
         assert_eq!(body["configurations"].as_array().unwrap().len(), 3);
+        let plain: serde_json::Value = serde_json::from_str(&seen[2].2).unwrap();
+        assert_eq!(plain["gradient"], false, "values alone ask for no gradients");
     }
 
     #[test]

@@ -9,7 +9,10 @@ use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::hybrid::{HybridPolicy, Source};
 use clearance_core::kernel::KernelKind;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
-use clearance_core::planning::dense_min_distance;
+use clearance_core::model::Model;
+use clearance_core::planning::{
+    certify, dense_min_distance, CertifyOptions, Lipschitz, ModelCertifier,
+};
 use clearance_core::planning::model::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel,
 };
@@ -37,7 +40,9 @@ fn scene() -> Result<Scene, BenchError> {
 }
 
 /// Runs the narrow passage and draws `narrow_passage.png` into the output directory.
-pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
+pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
+    let z = clearance_core::hybrid::z_for_confidence(args.planner.confidence)?;
+    let flags = &args.planner;
     let scene = Arc::new(scene()?);
     let arm = Arc::new(scene.arm().clone());
     // retracted: the first four links zigzag near the base, the rest lies on the slot's axis
@@ -46,7 +51,7 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     let goal = vec![0.0; 7];
     for (name, q) in [("start", &start), ("goal", &goal)] {
         let d = scene.signed_distance(q);
-        if d < args.d_min {
+        if d < flags.d_min {
             return Err(format!("narrow passage: the {name} has clearance {d:.3}").into());
         }
     }
@@ -66,8 +71,8 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
         &FitOptions::default(),
     )?);
     let policy = HybridPolicy {
-        confidence: args.confidence,
-        threshold: args.d_min,
+        confidence: flags.confidence,
+        threshold: flags.d_min,
         oracle_samples: 5,
     };
     let hybrid = HybridDistanceModel::new(gp.clone(), sensor.clone(), policy)?;
@@ -75,16 +80,16 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
     // the seed is the straight joint-space line: an RRT rarely finds the passage's entrance
     // (a slot 1.2 wide for a 7-link arm), and the optimiser's L1 penalty pulls a seed out of
     // collision as TrajOpt does
-    let waypoints = args
+    let waypoints = flags
         .waypoints
-        .max((clearance_core::planning::inf_distance(&start, &goal) / args.dq).ceil() as usize + 1);
-    let seed = resample(&[start.clone(), goal.clone()], waypoints, args.dq)?;
+        .max((clearance_core::planning::inf_distance(&start, &goal) / flags.dq).ceil() as usize + 1);
+    let seed = resample(&[start.clone(), goal.clone()], waypoints, flags.dq)?;
     let seed_truth = dense_min_distance(&scene, &seed, 0.01).0;
     let options = OptimizerOptions {
         formulation: Formulation::Clearance,
-        d_min: args.d_min + args.margin,
-        dq: args.dq,
-        segment_points: args.segment_points,
+        d_min: flags.d_min + flags.margin,
+        dq: flags.dq,
+        segment_points: flags.segment_points,
         ..OptimizerOptions::default()
     };
     let planned = optimize(&hybrid, &arm, &seed, &options)?;
@@ -109,6 +114,29 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
         &options,
     )?;
     let gp_truth = dense_min_distance(&scene, &gp_only.path, 0.01).0;
+    // certify every row's path with the GP (FK) bound and the sensor, as the planner would
+    let certifier = ModelCertifier::new(
+        arm.clone(),
+        Some(Arc::new(Model::from((*gp).clone()))),
+        Some((sensor.clone(), 5)),
+    )?;
+    let certify_options = CertifyOptions {
+        d_min: flags.d_min,
+        point_confidence: flags.options(Formulation::Clearance).point_confidence()?,
+        max_check_points: flags.check_points,
+        ..CertifyOptions::default()
+    };
+    let lipschitz = Lipschitz::of_arm(&arm);
+    let mut certificates = vec![];
+    for path in [&planned.path, &gp_only.path] {
+        certificates.push(certify(
+            &certifier,
+            &lipschitz,
+            path,
+            &certify_options,
+            &mut |_| {},
+        )?);
+    }
     let exact_truth = dense_min_distance(&scene, &with_exact.path, 0.01).0;
     let figure = args.out.join("narrow_passage.png");
     let text = draw(&figure, &scene, &planned, &answers.source)?;
@@ -133,19 +161,29 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
          d >= d_min + {} and a 0.2 rad step bound; {t} waypoints; the seed is the straight \
          joint-space line (a piston motion along the slot, true min distance \
          {seed_truth:.3}).\n\n",
-        args.d_min, args.margin
+        flags.d_min, flags.margin
     ));
-    md.push_str("| | time (s) | L | true min d | model min d | QPs |\n|---|---|---|---|---|---|\n");
+    md.push_str(
+        "| | time (s) | L | true min d | model min d | QPs | certified (GP (FK) bound + sensor) \
+         | min lower bound | sensor answers |\n|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for (name, out, t, c) in [
+        ("hybrid", &planned, truth, &certificates[0]),
+        ("GP (FK), lower bound only", &gp_only, gp_truth, &certificates[1]),
+    ] {
+        md.push_str(&format!(
+            "| {name} | {:.3} | {:.2} | {t:.3} | {:.3} | {} | {} | {:.3} | {} |\n",
+            out.seconds,
+            out.length,
+            out.min_distance,
+            out.iterations,
+            c.certified,
+            c.min_lower_bound,
+            c.oracle_calls
+        ));
+    }
     md.push_str(&format!(
-        "| hybrid | {:.3} | {:.2} | {:.3} | {:.3} | {} |\n",
-        planned.seconds, planned.length, truth, planned.min_distance, planned.iterations
-    ));
-    md.push_str(&format!(
-        "| GP (FK), lower bound only | {:.3} | {:.2} | {:.3} | {:.3} | {} |\n",
-        gp_only.seconds, gp_only.length, gp_truth, gp_only.min_distance, gp_only.iterations
-    ));
-    md.push_str(&format!(
-        "| GJK/EPA | {:.3} | {:.2} | {:.3} | {:.3} | {} |\n\n",
+        "| GJK/EPA | {:.3} | {:.2} | {:.3} | {:.3} | {} | - | - | - |\n\n",
         with_exact.seconds,
         with_exact.length,
         exact_truth,
@@ -182,6 +220,7 @@ pub fn run(args: &PlanningArgs, z: f64) -> Result<NarrowResult, BenchError> {
         "true_min_distance": truth,
         "true_distance_at_waypoints": truth_at_waypoints,
         "gp_lower_bound_only": {"length": gp_only.length, "true_min_distance": gp_truth},
+        "certificates": certificates,
         "exact": {"length": with_exact.length, "true_min_distance": exact_truth},
     });
     Ok(NarrowResult { markdown: md, json })

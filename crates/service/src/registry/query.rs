@@ -2,9 +2,15 @@
 //! exact geometry, with optional gradients.
 //!
 //! Gradients (`gradient: true`): model answers get the analytic gradient of the posterior
-//! mean; oracle and exact answers get the geometric gradient of the signed distance when the
-//! oracle is simulated, and the model's mean gradient (the best estimate available) when the
-//! oracle is a remote sensor, which gives no gradients.
+//! mean (`gradient`) and of the calibrated lower bound at the request's confidence
+//! (`lower_bound_gradient`, as [`Model::lower_bounds_with_gradients`]); oracle and exact answers
+//! get the geometric gradient of the signed distance when the oracle is simulated, and the
+//! model's mean gradient (the best estimate available) when the oracle is a remote sensor,
+//! which gives no gradients. Their lower bound is the distance minus a constant
+//! (`z noise_std / sqrt(oracle_samples)`, or 0 for exact answers), so its gradient is the
+//! same.
+//!
+//! [`Model::lower_bounds_with_gradients`]: clearance_core::model::Model::lower_bounds_with_gradients
 
 use super::{Environment, RegistryError, Result, Runtime};
 use clearance_api::query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
@@ -110,10 +116,16 @@ fn query_error(e: CoreError) -> RegistryError {
     }
 }
 
-/// Gradients of the answers: the model's mean gradient for model answers; for oracle answers
+/// Gradients of the answers' distances and of their lower bounds: for model answers the
+/// model's mean gradient and its lower bound's gradient at `confidence`; for oracle answers
 /// the geometric gradient when the oracle is simulated, else the model's mean gradient (the
-/// best estimate available: a remote sensor gives none).
-fn gradients(environment: &Environment, qs: &[Vec<f64>], source: &[Source]) -> Vec<Vec<f64>> {
+/// best estimate available: a remote sensor gives none), for both.
+fn gradients(
+    environment: &Environment,
+    qs: &[Vec<f64>],
+    source: &[Source],
+    confidence: f64,
+) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>)> {
     let geometric = environment.runtime.oracle_kind == super::OracleKind::Simulated;
     let (by_geometry, by_model): (Vec<usize>, Vec<usize>) =
         (0..qs.len()).partition(|&i| geometric && source[i] == Source::Oracle);
@@ -134,7 +146,38 @@ fn gradients(environment: &Environment, qs: &[Vec<f64>], source: &[Source]) -> V
     for (i, g) in by_geometry.into_iter().zip(geometry) {
         out[i] = g;
     }
-    out
+    let mut bound = out.clone();
+    let model_answers: Vec<usize> = (0..qs.len())
+        .filter(|&i| source[i] == Source::Model)
+        .collect();
+    if !model_answers.is_empty() {
+        let model_qs: Vec<Vec<f64>> = model_answers.iter().map(|&i| qs[i].clone()).collect();
+        let bounds = lower_bounds_with_gradients(&environment.model, &model_qs, confidence)?;
+        for (i, (_, g)) in model_answers.into_iter().zip(bounds) {
+            bound[i] = g;
+        }
+    }
+    Ok((out, bound))
+}
+
+/// The lower bound at `confidence` and its gradient, per configuration: what
+/// [`Model::lower_bounds_with_gradients`] computes for its GP kind. The registry still holds a
+/// [`GpModel`]; once it holds a `Model`, this is that call.
+///
+/// [`Model::lower_bounds_with_gradients`]: clearance_core::model::Model::lower_bounds_with_gradients
+fn lower_bounds_with_gradients(
+    model: &GpModel,
+    qs: &[Vec<f64>],
+    confidence: f64,
+) -> Result<Vec<(f64, Vec<f64>)>> {
+    let z = clearance_core::hybrid::z_for_confidence(confidence).map_err(query_error)?;
+    Ok(qs
+        .par_iter()
+        .map(|q| {
+            let p = model.predict_point(q);
+            (p.lower_bound(z), p.lower_bound_gradient(z))
+        })
+        .collect())
 }
 
 /// Answers `request` from `environment` (blocking; the maths runs on rayon). The model, the
@@ -157,9 +200,12 @@ pub fn answer(
         }
         QueryMode::Exact => hybrid::exact_answers(&oracle, qs).map_err(query_error)?,
     };
-    let gradient = request
-        .gradient
-        .then(|| gradients(environment, qs, &answers.source));
+    let (gradient, lower_bound_gradient) = if request.gradient {
+        let (g, b) = gradients(environment, qs, &answers.source, request.confidence)?;
+        (Some(g), Some(b))
+    } else {
+        (None, None)
+    };
     let from_model = answers
         .source
         .iter()
@@ -186,5 +232,6 @@ pub fn answer(
         lower_bound: answers.lower_bound,
         source: answers.source,
         gradient,
+        lower_bound_gradient,
     })
 }

@@ -409,6 +409,60 @@ fn model_gradient_matches_central_differences_of_the_served_mean() {
     assert_eq!(plain["std"], answer["std"]);
 }
 
+/// API v1.1: `lower_bound_gradient` is d lower_bound / dq of the served lower bound (checked
+/// against central differences of `lower_bound` through the API, at a non-default
+/// confidence), and equals `gradient` for oracle and exact answers.
+#[test]
+fn lower_bound_gradient_matches_central_differences_of_the_served_bound() {
+    let app = TestApp::start();
+    app.create_env("g", &quick_spec(3, 60));
+    let qs = configurations(3, 4, 23);
+    let answer = app.query_ok(
+        "g",
+        &json!({"configurations": qs, "gradient": true, "confidence": 0.9}),
+    );
+    let bound_gradient = matrix(&answer["lower_bound_gradient"]);
+    let mean_gradient = matrix(&answer["gradient"]);
+    assert_eq!(bound_gradient.len(), 4);
+    let h = 1e-5;
+    let mut differs = false;
+    for ((q, g), m) in qs.iter().zip(&bound_gradient).zip(&mean_gradient) {
+        assert_eq!(g.len(), 3, "one derivative per joint");
+        let mut probes = vec![];
+        for j in 0..3 {
+            for sign in [1.0, -1.0] {
+                let mut p = q.clone();
+                p[j] += sign * h;
+                probes.push(p);
+            }
+        }
+        let lb = floats(
+            &app.query_ok("g", &json!({"configurations": probes, "confidence": 0.9}))
+                ["lower_bound"],
+        );
+        for j in 0..3 {
+            let fd = (lb[2 * j] - lb[2 * j + 1]) / (2.0 * h);
+            assert!(
+                (fd - g[j]).abs() <= 1e-5 + 1e-4 * fd.abs(),
+                "joint {j}: analytic {} vs central difference {fd}",
+                g[j]
+            );
+            differs |= (g[j] - m[j]).abs() > 1e-6;
+        }
+    }
+    assert!(differs, "the bound's gradient is not just the mean's");
+    // oracle and exact answers: the lower bound is the distance minus a constant
+    for mode in ["oracle", "exact"] {
+        let a = app.query_ok(
+            "g",
+            &json!({"configurations": qs, "mode": mode, "gradient": true}),
+        );
+        assert_eq!(a["lower_bound_gradient"], a["gradient"], "{mode}");
+    }
+    let plain = app.query_ok("g", &json!({"configurations": qs}));
+    assert!(plain.get("lower_bound_gradient").is_none());
+}
+
 #[test]
 fn exact_gradient_matches_the_geometry() {
     let app = TestApp::start();

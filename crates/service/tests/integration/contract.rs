@@ -545,7 +545,13 @@ fn the_checker_rejects_what_the_schemas_forbid() {
     let good = json!({"model_version": 1, "distance": [1.0], "std": [0.1],
                       "lower_bound": [0.8], "source": ["model"]});
     assert!(check(&doc, &state_schema, &good, "$").is_empty());
+    let with_gradients = json!({"model_version": 1, "distance": [1.0], "std": [0.1],
+        "lower_bound": [0.8], "source": ["model"], "gradient": [[0.1, 0.2]],
+        "lower_bound_gradient": [[0.05, 0.1]]});
+    assert!(check(&doc, &state_schema, &with_gradients, "$").is_empty());
     for bad in [
+        json!({"model_version": 1, "distance": [1.0], "std": [0.1], "lower_bound": [0.8],
+               "source": ["model"], "lower_bound_gradient": [["x"]]}),
         json!({"model_version": 1, "distance": [1.0], "std": [0.1], "lower_bound": [0.8]}),
         json!({"model_version": 1, "distance": [1.0], "std": [0.1], "lower_bound": [0.8],
                "source": ["guess"]}),
@@ -638,6 +644,15 @@ fn request_examples_are_accepted_by_the_server_and_answers_match_the_schemas() {
             body["gradient"] == json!(true),
             "gradient present iff asked for"
         );
+        assert_eq!(
+            r.json().get("lower_bound_gradient").is_some(),
+            body["gradient"] == json!(true),
+            "lower_bound_gradient present iff gradients are asked for"
+        );
+        if let Some(g) = r.json().get("lower_bound_gradient") {
+            assert_eq!(matrix(g).len(), n);
+            assert!(matrix(g).iter().all(|row| row.len() == 7));
+        }
         let mut extra = body.clone();
         extra["unknown_field"] = json!(1);
         let r = app.query("ex-paper", &extra);

@@ -1,0 +1,174 @@
+//! `clearance-bench planning --http`: the README's planning example and variants, planned
+//! through a local `clearance serve` (what `clearance plan` does: [`clearance::plan_cli::plan`])
+//! and in-process on the same model, side by side.
+//!
+//! The server gets the quickstart environment (`examples/paper_environment.json`, then
+//! `examples/paper_samples.json`). The in-process model is built the way the service builds
+//! it: the same training draw and sensor seed, `GpModel::fit_auto` with the service's default
+//! fit options, the samples appended; the report shows how far the two models' answers are
+//! apart. Both plan on the lower bound at `--confidence` and certify with the model's bound
+//! and the sensor (`--query-mode model`).
+
+use super::BenchError;
+use crate::planning::{quantile, PlanningArgs};
+use clearance::plan_cli::{PlanArgs, PlanOn};
+use clearance::registry::Runtime;
+use clearance_api::client::Client;
+use clearance_api::query::{QueryMode, QueryRequest, SamplesRequest};
+use clearance_core::gp::{FitOptions, GpModel};
+use clearance_core::model::Model;
+use clearance_core::planning::{
+    dense_min_distance, plan, Formulation, LearnedModel, ModelCertifier,
+};
+use clearance_core::sampling::uniform_configurations;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// The section's markdown and JSON.
+pub struct HttpResult {
+    /// Markdown.
+    pub markdown: String,
+    /// JSON.
+    pub json: serde_json::Value,
+}
+
+fn example(name: &str) -> Result<serde_json::Value, BenchError> {
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../examples")
+        .join(name);
+    let text = std::fs::read_to_string(&path)
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    Ok(serde_json::from_str(&text)?)
+}
+
+/// Runs the comparison.
+pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
+    let (_server, url) = crate::http::start_server()?;
+    let client = Client::new(url.clone(), None)?;
+    let spec = example("paper_environment.json")?;
+    let samples: SamplesRequest = serde_json::from_value(example("paper_samples.json")?)?;
+    let state = client.put_environment("paper", &spec)?;
+    client.upload("paper", &samples)?;
+    // the same model in-process
+    let runtime = Runtime::from_value(spec.clone())?;
+    let qs = uniform_configurations(&runtime.arm, runtime.training.samples, runtime.training.seed);
+    let ys = runtime.oracle.read(&qs, 1)?;
+    let gp = match runtime.hyperparameters {
+        Some(h) => GpModel::fit(runtime.arm.clone(), runtime.kernel, h, qs, ys)?,
+        None => GpModel::fit_auto(
+            runtime.arm.clone(),
+            runtime.kernel,
+            qs,
+            ys,
+            &FitOptions::default(),
+        )?,
+    };
+    let gp = gp.append(
+        samples.configurations.clone(),
+        samples.distances.clone(),
+        Some(runtime.max_samples),
+    )?;
+    let model = Arc::new(Model::from(gp));
+    let probe = uniform_configurations(&runtime.arm, 50, 99);
+    let served = client.query("paper", &QueryRequest::new(probe.clone()))?;
+    let local = model.predict_mean(&probe);
+    let gap = served
+        .distance
+        .iter()
+        .zip(&local)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    // the README example, then variants: start and goal either side of the hexagon
+    let mut pairs = vec![(
+        vec![-0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        vec![1.2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    )];
+    let mut rng = ChaCha8Rng::seed_from_u64(0x177F);
+    for _ in 0..4 {
+        pairs.push(crate::planning::start_and_goal(
+            &runtime.scene,
+            &mut rng,
+            args.planner.d_min,
+        ));
+    }
+    let options = args.planner.options(Formulation::Clearance);
+    let mut rows = vec![];
+    let mut md = String::new();
+    md.push_str("## Over HTTP: `clearance plan` against a local server vs in-process\n\n");
+    md.push_str(&format!(
+        "The quickstart environment (`examples/paper_environment.json` + \
+         `examples/paper_samples.json`) on a local `clearance serve`; the same model built \
+         in-process (largest difference of the two models' means over 50 configurations: \
+         {gap:.2e}; served hyperparameters gamma {:.4}, noise {:.4}). Both plan on the lower \
+         bound (P = {}) and certify with the model's bound and the sensor; same RRT seed. \
+         Problem 0 is the README's example.\n\n",
+        state.hyperparameters.gamma, state.hyperparameters.noise_std, options.confidence
+    ));
+    md.push_str(
+        "| problem | in-process (s) | HTTP (s) | HTTP / in-process | certified (in-process, HTTP) \
+         | true min d (in-process, HTTP) | L (in-process, HTTP) | HTTP requests |\n\
+         |---|---|---|---|---|---|---|---|\n",
+    );
+    let mut ratios = vec![];
+    for (k, (start, goal)) in pairs.iter().enumerate() {
+        let certifier = ModelCertifier::new(
+            runtime.arm.clone(),
+            Some(model.clone()),
+            Some((runtime.oracle.clone(), args.planner.oracle_samples)),
+        )?;
+        let planner = LearnedModel::lower_bound(model.clone(), options.confidence)?;
+        let timer = Instant::now();
+        let local = plan(&planner, &certifier, &runtime.arm, start, goal, &options);
+        let t_local = timer.elapsed().as_secs_f64();
+        let plan_args = PlanArgs {
+            server: url.clone(),
+            env: "paper".into(),
+            start: start.clone(),
+            goal: goal.clone(),
+            token: None,
+            query_mode: QueryMode::Model,
+            plan_on: PlanOn::LowerBound,
+            quiet: true,
+            planner: args.planner.clone(),
+        };
+        let timer = Instant::now();
+        let remote = clearance::plan_cli::plan(&plan_args);
+        let t_remote = timer.elapsed().as_secs_f64();
+        let ratio = t_remote / t_local;
+        ratios.push(ratio);
+        let truth = |p: &[Vec<f64>]| dense_min_distance(&runtime.scene, p, 0.01).0;
+        let (lc, ld, ll) = match &local {
+            Ok(o) => (o.certified.to_string(), truth(&o.path), o.length),
+            Err(e) => (format!("error: {e}"), f64::NAN, f64::NAN),
+        };
+        let (rc, rd, rl, requests) = match &remote {
+            Ok(o) => (o.certified.to_string(), truth(&o.path), o.length, o.requests),
+            Err(e) => (format!("error: {}", e.message), f64::NAN, f64::NAN, 0),
+        };
+        eprintln!(
+            "http problem {k}: in-process {t_local:.2} s ({lc}), HTTP {t_remote:.2} s ({rc}), \
+             {requests} requests"
+        );
+        md.push_str(&format!(
+            "| {k} | {t_local:.3} | {t_remote:.3} | {ratio:.2} | {lc}, {rc} | {ld:.3}, {rd:.3} | \
+             {ll:.2}, {rl:.2} | {requests} |\n"
+        ));
+        rows.push(serde_json::json!({
+            "problem": k, "start": start, "goal": goal, "in_process_seconds": t_local,
+            "http_seconds": t_remote, "ratio": ratio, "in_process_certified": lc,
+            "http_certified": rc, "in_process_true_min": ld, "http_true_min": rd,
+            "requests": requests,
+        }));
+    }
+    md.push_str(&format!(
+        "\nHTTP / in-process time: median {:.2}, max {:.2}.\n",
+        quantile(&ratios, 0.5),
+        quantile(&ratios, 1.0)
+    ));
+    Ok(HttpResult {
+        markdown: md,
+        json: serde_json::json!({"model_gap": gap, "problems": rows}),
+    })
+}
