@@ -516,8 +516,23 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
             let options = args.planner.options(*objective);
             for row in &rows {
                 let r = run_row(row, &fitted, problem, &start, &goal, &options)?;
+                let stages = r.answer.as_ref().map_or(String::new(), |a| {
+                    format!(
+                        " [ends {:.2} seed {:.2} opt {:.2} cert {:.2}; it {} mc {} cc {} rrt {}n/{}b cp {}]",
+                        a.stages.ends,
+                        a.stages.seed,
+                        a.stages.optimize,
+                        a.stages.certify,
+                        a.iterations,
+                        a.model_calls,
+                        a.certifier_calls,
+                        a.rrt.nodes,
+                        a.rrt.batches,
+                        a.check_points
+                    )
+                });
                 line.push(format!(
-                    "{}/{} {}{:.2}s L {:.2} d {:.3} lb {:.3} o {} r {}",
+                    "{}/{} {}{:.2}s L {:.2} d {:.3} lb {:.3} o {} r {}{stages}",
                     row.key,
                     &objective.as_str()[..3],
                     if r.certified {

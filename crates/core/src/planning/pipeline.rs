@@ -657,3 +657,4 @@ mod tests {
         assert!(e.to_string().contains("by the sensor"), "{e}");
     }
 }
+

@@ -128,7 +128,7 @@ impl Default for OptimizerOptions {
             penalty_factor: 10.0,
             penalty_max: 1e4,
             tolerance: 1e-4,
-            improvement_tolerance: 1e-5,
+            improvement_tolerance: 1e-3,
             max_iterations: 100,
         }
     }
@@ -424,8 +424,26 @@ impl Problem<'_> {
         mu: f64,
     ) -> Result<Option<(Vec<f64>, f64)>, PlanningError> {
         let layout = &self.layout;
-        let (nd, k) = (layout.variables(), layout.points.len());
+        let nd = layout.variables();
         let maximize = self.options.formulation == Formulation::Maximize;
+        // only the constraint points whose linearisation can reach their requirement (or, for
+        // (b), the minimum) within the trust region enter the QP: a step moves a point's
+        // linearised distance by at most radius * |g|_1
+        let reach: Vec<f64> = e
+            .gradients
+            .iter()
+            .map(|g| radius * g.iter().map(|x| x.abs()).sum::<f64>())
+            .collect();
+        let lowest = e.distances.iter().fold(self.ends, |a, &d| a.min(d));
+        let widest = reach.iter().fold(0.0f64, |a, &r| a.max(r));
+        let active: Vec<usize> = (0..layout.points.len())
+            .filter(|&i| {
+                let d = e.distances[i];
+                d - layout.required[i] <= 2.0 * reach[i] + 0.02
+                    || (maximize && d - lowest <= 2.0 * (reach[i] + widest) + 0.02)
+            })
+            .collect();
+        let k = active.len();
         let n = nd + k + usize::from(maximize);
         let scale = if maximize { e.energy } else { self.energy0 };
         let jac: Vec<[Vec<f64>; 2]> = path.iter().map(|q| ee_jacobian(self.arm, q)).collect();
@@ -495,12 +513,15 @@ impl Problem<'_> {
                 push(&down, (dq + gap).max(0.0), &mut b);
             }
         }
-        let rows: Vec<Vec<(usize, f64)>> = (0..k).map(|i| layout.row(i, &e.gradients[i])).collect();
-        for (i, row) in rows.iter().enumerate() {
+        let rows: Vec<Vec<(usize, f64)>> = active
+            .iter()
+            .map(|&i| layout.row(i, &e.gradients[i]))
+            .collect();
+        for (slot, (row, &i)) in rows.iter().zip(&active).enumerate() {
             let mut entries: Vec<(usize, f64)> = row.iter().map(|&(v, g)| (v, -g)).collect();
-            entries.push((nd + i, -1.0));
+            entries.push((nd + slot, -1.0));
             push(&entries, e.distances[i] - layout.required[i], &mut b);
-            push(&[(nd + i, -1.0)], 0.0, &mut b);
+            push(&[(nd + slot, -1.0)], 0.0, &mut b);
             if maximize {
                 let mut entries: Vec<(usize, f64)> = row.iter().map(|&(v, g)| (v, -g)).collect();
                 entries.push((n - 1, 1.0));
@@ -516,10 +537,10 @@ impl Problem<'_> {
         let settings = DefaultSettings {
             verbose: false,
             max_iter: 100,
-            // a step direction is all that is needed: 1e-7 instead of 1e-8
-            tol_gap_abs: 1e-7,
-            tol_gap_rel: 1e-7,
-            tol_feas: 1e-7,
+            // a step direction is all that is needed: 1e-6 instead of 1e-8
+            tol_gap_abs: 1e-6,
+            tol_gap_rel: 1e-6,
+            tol_feas: 1e-6,
             ..DefaultSettings::default()
         };
         let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
@@ -533,11 +554,10 @@ impl Problem<'_> {
         }
         let step: Vec<f64> = solver.solution.x[..nd].to_vec();
         // the model's merit at the step, from the linearisations themselves
-        let linear: Vec<f64> = rows
-            .iter()
-            .zip(&e.distances)
-            .map(|(row, d)| d + row.iter().map(|&(v, g)| g * step[v]).sum::<f64>())
-            .collect();
+        let mut linear = e.distances.clone();
+        for (row, &i) in rows.iter().zip(&active) {
+            linear[i] += row.iter().map(|&(v, g)| g * step[v]).sum::<f64>();
+        }
         let energy: f64 = segments
             .iter()
             .flatten()
