@@ -11,13 +11,14 @@
 //! the TRUE geometry, densely: waypoints and the segments between them at 0.01 rad per joint.
 //!
 //! **Rows** ([`ROWS`]): each is a planning model and a certifier built from the problem's
-//! trained models and sensor ([`Fitted`]). To add a row (the workspace field model, say), add
-//! its trained model to [`Fitted`] and one [`Row`] to [`ROWS`].
+//! trained models and sensor ([`Fitted`]), the GP kinds and the workspace field model among
+//! them. To add a row, add its trained model to [`Fitted`] and one [`Row`] to [`ROWS`].
 
 mod narrow;
 
 use super::BenchError;
 use clearance::cli::PlannerFlags;
+use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::geometry::Scene;
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::hybrid::HybridPolicy;
@@ -29,8 +30,8 @@ use clearance_core::planning::model::{
     OracleModel,
 };
 use clearance_core::planning::{
-    dense_min_distance, edge_points, plan, Certifier, ExactCertifier, Formulation,
-    ModelCertifier, PlanOptions, PlannedPath, PlanningError,
+    dense_min_distance, edge_points, plan, Certifier, ExactCertifier, Formulation, ModelCertifier,
+    PlanOptions, PlannedPath, PlanningError,
 };
 use clearance_core::regression::KernelRegression;
 use clearance_core::robot::Arm;
@@ -97,6 +98,8 @@ pub struct Fitted {
     pub fk: Arc<Model>,
     /// GP with the stacked FK kernel.
     pub stacked: Arc<Model>,
+    /// The workspace field model (cross-conformal bound).
+    pub field: Arc<Model>,
     /// The GP(FK) itself (the hybrid needs the GP).
     pub fk_gp: Arc<GpModel>,
     /// Kernel regression.
@@ -153,8 +156,7 @@ pub struct Row {
     pub build: fn(&Fitted) -> Result<Built, PlanningError>,
 }
 
-/// Every row, in table order. A field-model row is one more entry here (and its model in
-/// [`Fitted`]).
+/// Every row, in table order.
 pub const ROWS: &[Row] = &[
     Row {
         key: "exact",
@@ -242,11 +244,20 @@ pub const ROWS: &[Row] = &[
                 sensor",
         build: |f| {
             Ok((
-                Box::new(LearnedModel::lower_bound(
-                    f.stacked.clone(),
-                    f.confidence,
-                )?),
+                Box::new(LearnedModel::lower_bound(f.stacked.clone(), f.confidence)?),
                 f.certifier(Some(&f.stacked), 0xC6)?,
+            ))
+        },
+    },
+    Row {
+        key: "field-lb",
+        label: "Field, lower bound",
+        about: "plans on the workspace field model's cross-conformal lower bound at \
+                --confidence, certifies with that bound and the sensor",
+        build: |f| {
+            Ok((
+                Box::new(LearnedModel::lower_bound(f.field.clone(), f.confidence)?),
+                f.certifier(Some(&f.field), 0xC8)?,
             ))
         },
     },
@@ -322,14 +333,18 @@ pub struct ProblemInfo {
     pub start: Vec<f64>,
     /// Goal.
     pub goal: Vec<f64>,
-    /// Fit times (s): GP (Gaussian), GP (FK), GP (FK stacked), KR.
-    pub fit_seconds: [f64; 4],
+    /// Fit times (s): GP (Gaussian), GP (FK), GP (FK stacked), KR, field.
+    pub fit_seconds: [f64; 5],
 }
 
 /// Picks start and goal: free by `clear` on the truth, end effectors at least 2 from the base
 /// and 0.4 to 1.5 rad either side of the obstacle's direction, the straight line between them
 /// violating `d_min`.
-pub(crate) fn start_and_goal(scene: &Scene, rng: &mut ChaCha8Rng, d_min: f64) -> (Vec<f64>, Vec<f64>) {
+pub(crate) fn start_and_goal(
+    scene: &Scene,
+    rng: &mut ChaCha8Rng,
+    d_min: f64,
+) -> (Vec<f64>, Vec<f64>) {
     let arm = scene.arm();
     let vertices = scene.obstacles()[0].vertices();
     let cx = vertices.iter().map(|v| v[0]).sum::<f64>() / vertices.len() as f64;
@@ -371,7 +386,7 @@ pub(crate) fn start_and_goal(scene: &Scene, rng: &mut ChaCha8Rng, d_min: f64) ->
     fallback.expect("200 draws")
 }
 
-fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 4]), BenchError> {
+fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 5]), BenchError> {
     let scene = Arc::new(paper_scene(seed, 7)?);
     let arm = Arc::new(scene.arm().clone());
     let sensor = SimulatedOracle::new(scene.clone(), args.noise, seed ^ 0x5E75, Duration::ZERO)?;
@@ -392,14 +407,18 @@ fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 4]), BenchError>
     let (fk, t_fk) = fit(KernelKind::Fk)?;
     let (stacked, t_stacked) = fit(KernelKind::FkStacked)?;
     let timer = Instant::now();
-    let kr = Arc::new(KernelRegression::fit(qs, ys)?);
+    let kr = Arc::new(KernelRegression::fit(qs.clone(), ys.clone())?);
     let t_kr = timer.elapsed().as_secs_f64();
+    let timer = Instant::now();
+    let field = FieldModel::fit(arm.clone(), &FieldSettings::default(), qs, ys)?;
+    let t_field = timer.elapsed().as_secs_f64();
     let fitted = Fitted {
         scene,
         arm,
         gaussian: Arc::new(Model::from(gaussian)),
         fk: Arc::new(Model::from(fk.clone())),
         stacked: Arc::new(Model::from(stacked)),
+        field: Arc::new(Model::from(field)),
         fk_gp: Arc::new(fk),
         kr,
         noise: args.noise,
@@ -408,7 +427,7 @@ fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 4]), BenchError>
         confidence: args.planner.confidence,
         threshold: args.planner.d_min + args.planner.margin,
     };
-    Ok((fitted, [t_gaussian, t_fk, t_stacked, t_kr]))
+    Ok((fitted, [t_gaussian, t_fk, t_stacked, t_kr, t_field]))
 }
 
 fn selected(args: &PlanningArgs) -> Result<Vec<&'static Row>, BenchError> {
@@ -484,7 +503,9 @@ fn run_row(
             record.answer = Some(out);
         }
         // a planner that finds no path (or whose model fails) is a result of the row
-        Err(e @ (PlanningError::NoPath(_) | PlanningError::Solver(_) | PlanningError::Model(_))) => {
+        Err(
+            e @ (PlanningError::NoPath(_) | PlanningError::Solver(_) | PlanningError::Model(_)),
+        ) => {
             record.error = Some(e.to_string());
         }
         Err(e @ PlanningError::InvalidArgument(_)) => return Err(e.into()),
@@ -603,16 +624,17 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
         report.push('\n');
     }
     let n = problems.len() as f64;
-    let fits: Vec<f64> = (0..4)
+    let fits: Vec<f64> = (0..5)
         .map(|k| problems.iter().map(|p| p.fit_seconds[k]).sum::<f64>() / n)
         .collect();
     report.push_str(&format!(
         "Training per problem (not in the times): GP (Gaussian) {:.2} s, GP (FK) {:.2} s, \
-         GP (FK stacked) {:.2} s, KR {:.2} s. Whole run: {:.0} s.\n",
+         GP (FK stacked) {:.2} s, KR {:.2} s, field {:.2} s. Whole run: {:.0} s.\n",
         fits[0],
         fits[1],
         fits[2],
         fits[3],
+        fits[4],
         started.elapsed().as_secs_f64()
     ));
     let http = if args.http {
@@ -692,7 +714,11 @@ fn table(records: &[Record], rows: &[&Row], objective: Formulation, d_min: f64) 
         let share = |k: usize| format!("{k}/{n} ({:.0}%)", 100.0 * k as f64 / n as f64);
         let planned: Vec<&&Record> = rs.iter().filter(|r| r.planned).collect();
         let mean = |f: &dyn Fn(&Record) -> f64| {
-            let v: Vec<f64> = planned.iter().map(|r| f(r)).filter(|x| x.is_finite()).collect();
+            let v: Vec<f64> = planned
+                .iter()
+                .map(|r| f(r))
+                .filter(|x| x.is_finite())
+                .collect();
             v.iter().sum::<f64>() / v.len().max(1) as f64
         };
         let certified = rs.iter().filter(|r| r.certified).count();
@@ -739,11 +765,7 @@ fn table(records: &[Record], rows: &[&Row], objective: Formulation, d_min: f64) 
     }
     out.push_str(&format!(
         "\n\"true min d\" is {}; L and the clearance are means over the problems with a path.\n",
-        if clearance {
-            "min d - d_min"
-        } else {
-            "min d"
-        }
+        if clearance { "min d - d_min" } else { "min d" }
     ));
     out
 }

@@ -38,8 +38,7 @@ fn example(name: &str) -> Result<serde_json::Value, BenchError> {
     let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../examples")
         .join(name);
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(&path).map_err(|e| format!("{}: {e}", path.display()))?;
     Ok(serde_json::from_str(&text)?)
 }
 
@@ -53,7 +52,11 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
     client.upload("paper", &samples)?;
     // the same model in-process
     let runtime = Runtime::from_value(spec.clone())?;
-    let qs = uniform_configurations(&runtime.arm, runtime.training.samples, runtime.training.seed);
+    let qs = uniform_configurations(
+        &runtime.arm,
+        runtime.training.samples,
+        runtime.training.seed,
+    );
     let ys = runtime.oracle.read(&qs, 1)?;
     let gp = match runtime.hyperparameters {
         Some(h) => GpModel::fit(runtime.arm.clone(), runtime.kernel, h, qs, ys)?,
@@ -144,7 +147,12 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
             Err(e) => (format!("error: {e}"), f64::NAN, f64::NAN),
         };
         let (rc, rd, rl, requests) = match &remote {
-            Ok(o) => (o.certified.to_string(), truth(&o.path), o.length, o.requests),
+            Ok(o) => (
+                o.certified.to_string(),
+                truth(&o.path),
+                o.length,
+                o.requests,
+            ),
             Err(e) => (format!("error: {}", e.message), f64::NAN, f64::NAN, 0),
         };
         eprintln!(

@@ -147,9 +147,7 @@ fn failure(e: PlanningError) -> PlanFailure {
         PlanningError::Solver(_) => exit::OTHER,
         PlanningError::Model(source) => match source.downcast_ref::<ClientError>() {
             Some(ClientError::InvalidArgument(_)) => exit::BAD_INPUT,
-            Some(ClientError::Api { status, .. }) if (400..500).contains(status) => {
-                exit::BAD_INPUT
-            }
+            Some(ClientError::Api { status, .. }) if (400..500).contains(status) => exit::BAD_INPUT,
             _ => exit::SERVICE,
         },
     };
@@ -171,7 +169,11 @@ impl Reporter {
         if self.quiet || self.started.elapsed() < Duration::from_secs(1) {
             return;
         }
-        if !force && self.last.is_some_and(|t| t.elapsed() < Duration::from_millis(500)) {
+        if !force
+            && self
+                .last
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(500))
+        {
             return;
         }
         self.last = Some(Instant::now());
@@ -255,8 +257,8 @@ pub fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanFailure> {
     options.validate().map_err(failure)?;
     let client = Client::new(args.server.clone(), args.token.clone())
         .map_err(|e| failure(PlanningError::model(e)))?;
-    let mut model =
-        HttpDistanceModel::new(client.clone(), args.env.clone(), args.query_mode).map_err(failure)?;
+    let mut model = HttpDistanceModel::new(client.clone(), args.env.clone(), args.query_mode)
+        .map_err(failure)?;
     model.confidence = flags.confidence;
     model.threshold = flags.d_min + flags.margin;
     model.oracle_samples = flags.oracle_samples;

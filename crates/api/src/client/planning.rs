@@ -77,7 +77,11 @@ impl Endpoint {
 
     fn bad_answer(&self, reason: String) -> PlanningError {
         PlanningError::model(ClientError::BadAnswer {
-            url: format!("{}/v1/environments/{}/query", self.client.base_url(), self.env),
+            url: format!(
+                "{}/v1/environments/{}/query",
+                self.client.base_url(),
+                self.env
+            ),
             reason,
         })
     }
@@ -211,7 +215,8 @@ impl DistanceModel for HttpDistanceModel {
         let gradients = if self.use_lower_bound {
             answer.lower_bound_gradient.take().ok_or_else(|| {
                 self.endpoint.bad_answer(
-                    "no lower_bound_gradient in the answer: planning on the lower bound needs                      a service with API v1.1"
+                    "no lower_bound_gradient in the answer: planning on the lower bound needs a service \
+                     with API v1.1"
                         .into(),
                 )
             })?
@@ -473,7 +478,10 @@ mod tests {
         assert_eq!(body["mode"], "hybrid");
         assert_eq!(body["configurations"].as_array().unwrap().len(), 3);
         let plain: serde_json::Value = serde_json::from_str(&seen[2].2).unwrap();
-        assert_eq!(plain["gradient"], false, "values alone ask for no gradients");
+        assert_eq!(
+            plain["gradient"], false,
+            "values alone ask for no gradients"
+        );
     }
 
     #[test]

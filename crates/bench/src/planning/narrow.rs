@@ -8,16 +8,16 @@ use clearance_core::geometry::{Obstacle, Scene};
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::hybrid::{HybridPolicy, Source};
 use clearance_core::kernel::KernelKind;
-use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::model::Model;
-use clearance_core::planning::{
-    certify, dense_min_distance, CertifyOptions, Lipschitz, ModelCertifier,
-};
+use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::planning::model::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel,
 };
 use clearance_core::planning::rrt::resample;
 use clearance_core::planning::sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
+use clearance_core::planning::{
+    certify, dense_min_distance, CertifyOptions, Lipschitz, ModelCertifier,
+};
 use clearance_core::sampling::uniform_configurations;
 use clearance_core::scenario::paper_arm;
 use plotters::prelude::*;
@@ -80,9 +80,9 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
     // the seed is the straight joint-space line: an RRT rarely finds the passage's entrance
     // (a slot 1.2 wide for a 7-link arm), and the optimiser's L1 penalty pulls a seed out of
     // collision as TrajOpt does
-    let waypoints = flags
-        .waypoints
-        .max((clearance_core::planning::inf_distance(&start, &goal) / flags.dq).ceil() as usize + 1);
+    let waypoints = flags.waypoints.max(
+        (clearance_core::planning::inf_distance(&start, &goal) / flags.dq).ceil() as usize + 1,
+    );
     let seed = resample(&[start.clone(), goal.clone()], waypoints, flags.dq)?;
     let seed_truth = dense_min_distance(&scene, &seed, 0.01).0;
     let options = OptimizerOptions {
@@ -169,7 +169,12 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
     );
     for (name, out, t, c) in [
         ("hybrid", &planned, truth, &certificates[0]),
-        ("GP (FK), lower bound only", &gp_only, gp_truth, &certificates[1]),
+        (
+            "GP (FK), lower bound only",
+            &gp_only,
+            gp_truth,
+            &certificates[1],
+        ),
     ] {
         md.push_str(&format!(
             "| {name} | {:.3} | {:.2} | {t:.3} | {:.3} | {} | {} | {:.3} | {} |\n",

@@ -498,8 +498,8 @@ pub fn certify(
                 let p = &mut points[i];
                 p.bound = if b.is_nan() { f64::NEG_INFINITY } else { b };
                 p.source = BoundSource::Model;
-                p.pending = (sensor && p.bound < o.d_min + o.sensor_switch)
-                    .then_some(BoundSource::Sensor);
+                p.pending =
+                    (sensor && p.bound < o.d_min + o.sensor_switch).then_some(BoundSource::Sensor);
             }
         }
         let sensor_idx: Vec<usize> = (0..points.len())
@@ -955,8 +955,8 @@ mod tests {
         let scene = wall();
         let arm = Arc::new(scene.arm().clone());
         let sensor = Unknown(SimulatedOracle::new(scene.clone(), 0.0, 1, Duration::ZERO).unwrap());
-        let c = ModelCertifier::new(arm, None, Some((Arc::new(sensor) as Arc<dyn Oracle>, 5)))
-            .unwrap();
+        let c =
+            ModelCertifier::new(arm, None, Some((Arc::new(sensor) as Arc<dyn Oracle>, 5))).unwrap();
         let l = Lipschitz::of_arm(scene.arm());
         let path = vec![vec![2.4, 0.3, 0.2], vec![3.0, -0.2, 0.1]];
         let cert = certify(&c, &l, &path, &options(), &mut |_| {}).unwrap();

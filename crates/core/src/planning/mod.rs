@@ -17,10 +17,12 @@ pub mod model;
 pub mod pipeline;
 pub mod rrt;
 pub mod sco;
+#[cfg(test)]
+mod unseen;
 
 pub use certify::{
-    certify, point_confidence, Certificate, Certifier, CertifyOptions, ExactCertifier,
-    Lipschitz, ModelCertifier, SensorBound,
+    certify, point_confidence, Certificate, Certifier, CertifyOptions, ExactCertifier, Lipschitz,
+    ModelCertifier, SensorBound,
 };
 pub use model::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
@@ -28,7 +30,9 @@ pub use model::{
 };
 pub use pipeline::{plan, plan_with_progress, PlanEvent, PlanOptions, PlannedPath};
 pub use rrt::{resample, rrt, shortcut, RrtOptions, RrtStats};
-pub use sco::{optimize, optimize_with, ExtraConstraint, Formulation, OptimizedPath, OptimizerOptions};
+pub use sco::{
+    optimize, optimize_with, ExtraConstraint, Formulation, OptimizedPath, OptimizerOptions,
+};
 
 use crate::geometry::Scene;
 use crate::robot::Arm;

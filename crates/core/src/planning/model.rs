@@ -440,7 +440,10 @@ mod tests {
         let learned = Arc::new(Model::from((*gp).clone()));
         let models: Vec<(&str, Box<dyn DistanceModel>)> = vec![
             ("exact", Box::new(ExactModel::new(scene.clone()))),
-            ("learned mean", Box::new(LearnedModel::mean(learned.clone()))),
+            (
+                "learned mean",
+                Box::new(LearnedModel::mean(learned.clone())),
+            ),
             (
                 "learned bound",
                 Box::new(LearnedModel::lower_bound(learned, 0.9).unwrap()),

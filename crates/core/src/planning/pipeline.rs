@@ -28,8 +28,7 @@
 //! that could not be certified is still returned, with `certified: false`.
 
 use super::certify::{
-    certify, point_confidence, Certificate, Certifier, CertifyOptions,
-    CertifyProgress, Lipschitz,
+    certify, point_confidence, Certificate, Certifier, CertifyOptions, CertifyProgress, Lipschitz,
 };
 use super::model::DistanceModel;
 use super::rrt::{resample, rrt_with_progress, shortcut, waypoints_needed, RrtOptions, RrtStats};
@@ -657,4 +656,3 @@ mod tests {
         assert!(e.to_string().contains("by the sensor"), "{e}");
     }
 }
-

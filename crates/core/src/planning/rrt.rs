@@ -213,7 +213,8 @@ impl Tree {
         let n = (inf_distance(&from, to) / step).ceil().max(1.0) as usize;
         let mut last = parent;
         for i in 1..=n {
-            self.nodes.push((lerp(&from, to, i as f64 / n as f64), last));
+            self.nodes
+                .push((lerp(&from, to, i as f64 / n as f64), last));
             last = self.nodes.len() - 1;
         }
         last
@@ -315,7 +316,12 @@ pub fn rrt_with_progress(
                 .collect();
             let edges: Vec<(&[f64], &[f64])> = targets
                 .iter()
-                .map(|&(i, j)| (trees[b].nodes[j].0.as_slice(), trees[a].nodes[i].0.as_slice()))
+                .map(|&(i, j)| {
+                    (
+                        trees[b].nodes[j].0.as_slice(),
+                        trees[a].nodes[i].0.as_slice(),
+                    )
+                })
                 .collect();
             let free = checker.free_prefix(&edges)?;
             // the shortest joined path wins among the connections that made it

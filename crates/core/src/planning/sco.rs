@@ -315,11 +315,13 @@ impl Problem<'_> {
         }
         let mut answers = self.model.distances_with_gradients(&points)?;
         if answers.len() != points.len() {
-            return Err(PlanningError::model(crate::CoreError::InvalidArgument(format!(
-                "the model answered {} of {} configurations",
-                answers.len(),
-                points.len()
-            ))));
+            return Err(PlanningError::model(crate::CoreError::InvalidArgument(
+                format!(
+                    "the model answered {} of {} configurations",
+                    answers.len(),
+                    points.len()
+                ),
+            )));
         }
         if with_ends {
             let goal = answers.pop().map_or(f64::INFINITY, |a| a.0);
@@ -632,9 +634,10 @@ pub fn optimize_with(
             options.dq
         )));
     }
-    if let Some(c) = extra.iter().find(|c| {
-        c.segment + 1 >= seed.len() || !c.required.is_finite() || !c.fraction.is_finite()
-    }) {
+    if let Some(c) = extra
+        .iter()
+        .find(|c| c.segment + 1 >= seed.len() || !c.required.is_finite() || !c.fraction.is_finite())
+    {
         return Err(PlanningError::InvalidArgument(format!(
             "extra constraint {c:?} does not fit a path of {} waypoints",
             seed.len()
@@ -644,7 +647,13 @@ pub fn optimize_with(
         arm,
         model,
         options,
-        layout: Layout::new(seed.len(), dof, options.segment_points, options.d_min, extra),
+        layout: Layout::new(
+            seed.len(),
+            dof,
+            options.segment_points,
+            options.d_min,
+            extra,
+        ),
         ends: f64::INFINITY,
         energy0: 1.0,
         evaluations: 0,

@@ -152,32 +152,15 @@ fn gradients(
         .collect();
     if !model_answers.is_empty() {
         let model_qs: Vec<Vec<f64>> = model_answers.iter().map(|&i| qs[i].clone()).collect();
-        let bounds = lower_bounds_with_gradients(&environment.model, &model_qs, confidence)?;
+        let bounds = environment
+            .model
+            .lower_bounds_with_gradients(&model_qs, confidence)
+            .map_err(query_error)?;
         for (i, (_, g)) in model_answers.into_iter().zip(bounds) {
             bound[i] = g;
         }
     }
     Ok((out, bound))
-}
-
-/// The lower bound at `confidence` and its gradient, per configuration: what
-/// [`Model::lower_bounds_with_gradients`] computes for its GP kind. The registry still holds a
-/// [`GpModel`]; once it holds a `Model`, this is that call.
-///
-/// [`Model::lower_bounds_with_gradients`]: clearance_core::model::Model::lower_bounds_with_gradients
-fn lower_bounds_with_gradients(
-    model: &GpModel,
-    qs: &[Vec<f64>],
-    confidence: f64,
-) -> Result<Vec<(f64, Vec<f64>)>> {
-    let z = clearance_core::hybrid::z_for_confidence(confidence).map_err(query_error)?;
-    Ok(qs
-        .par_iter()
-        .map(|q| {
-            let p = model.predict_point(q);
-            (p.lower_bound(z), p.lower_bound_gradient(z))
-        })
-        .collect())
 }
 
 /// Answers `request` from `environment` (blocking; the maths runs on rayon). The model, the

@@ -1,19 +1,20 @@
-//! `clearance plan` end to end: the real server, a small 3-DOF environment, the real binary's
-//! `plan` subcommand, and its one JSON line checked against the contract and the geometry.
+//! `clearance plan` end to end: the real server, the real binary's `plan` subcommand, its one
+//! JSON line checked against the contract and the true geometry, and its exit codes.
 
-use crate::support::{quick_spec, small_scene, TestApp};
+use crate::support::{paper_spec, quick_spec, small_scene, TestApp};
+use clearance_core::geometry::{Obstacle, Scene};
 use clearance_core::planning::{dense_min_distance, max_step};
+use clearance_core::scenario::paper_arm;
 use serde_json::Value;
 use std::process::Command;
+use std::time::Instant;
 
-const START: [f64; 3] = [-1.2, 0.4, 0.3];
-const GOAL: [f64; 3] = [1.2, -0.4, -0.3];
+/// The README's example, verbatim but for the server's address.
+const README_START: &str = "-0.5,0,0,0,0,0,0";
+const README_GOAL: &str = "1.2,0,0,0,0,0,0";
 
-fn csv(q: &[f64]) -> String {
-    q.iter()
-        .map(|x| x.to_string())
-        .collect::<Vec<_>>()
-        .join(",")
+fn floats(csv: &str) -> Vec<f64> {
+    csv.split(',').map(|x| x.parse().expect("number")).collect()
 }
 
 /// Runs `clearance plan` with `args`; returns (exit code, stdout, stderr).
@@ -45,128 +46,212 @@ fn path_of(answer: &Value) -> Vec<Vec<f64>> {
         .collect()
 }
 
-fn app_with_env() -> TestApp {
-    let app = TestApp::start();
-    app.create_env("arm3", &quick_spec(3, 150));
-    app
+/// The quickstart's scene (`examples/paper_environment.json`).
+fn paper_scene() -> Scene {
+    let spec = paper_spec();
+    let polygon: Vec<[f64; 2]> =
+        serde_json::from_value(spec["obstacles"][0]["polygon"].clone()).expect("polygon");
+    Scene::new(
+        paper_arm(7),
+        vec![Obstacle::new(0, polygon).expect("obstacle")],
+    )
+}
+
+/// One JSON line, certified, start and goal exact, true clearance kept densely.
+fn check_certified(stdout: &str, scene: &Scene, start: &[f64], goal: &[f64], what: &str) -> Value {
+    let lines: Vec<&str> = stdout.lines().collect();
+    assert_eq!(lines.len(), 1, "{what}: one JSON line: {stdout}");
+    let answer: Value = serde_json::from_str(lines[0]).expect("JSON");
+    assert_eq!(answer["certified"], Value::Bool(true), "{what}: {answer}");
+    for key in ["check_points", "oracle_calls", "repairs", "requests"] {
+        assert!(answer[key].is_u64(), "{what}: {key} in {answer}");
+    }
+    let min_lower_bound = answer["min_lower_bound"].as_f64().expect("min_lower_bound");
+    assert!(min_lower_bound >= 0.2, "{what}: {min_lower_bound}");
+    let p = answer["point_confidence"]
+        .as_f64()
+        .expect("point_confidence");
+    assert!(p > 0.95 && p < 1.0, "{what}: per-point confidence {p}");
+    let path = path_of(&answer);
+    assert_eq!(path[0], start, "{what}: start exact");
+    assert_eq!(*path.last().expect("goal"), goal, "{what}: goal exact");
+    assert!(
+        max_step(&path) <= 0.2 + 1e-6,
+        "{what}: step {}",
+        max_step(&path)
+    );
+    let truth = dense_min_distance(scene, &path, 0.005).0;
+    assert!(
+        truth >= 0.2,
+        "{what}: certified, yet the true minimum is {truth}"
+    );
+    answer
 }
 
 #[test]
-fn plans_a_clear_path_through_the_service() {
-    let app = app_with_env();
+fn the_readme_example_plans_and_certifies_at_the_first_try() {
+    let app = TestApp::start();
+    app.create_env("paper", &paper_spec());
     let base = app.base_url();
-    let (start, goal) = (csv(&START), csv(&GOAL));
-    // the straight joint-space line sweeps the arm through the obstacle
-    let scene = small_scene(3);
-    let straight = vec![START.to_vec(), GOAL.to_vec()];
-    assert!(dense_min_distance(&scene, &straight, 0.01).0 < 0.0);
-    for query_mode in ["model", "exact"] {
+    let scene = paper_scene();
+    let (start, goal) = (floats(README_START), floats(README_GOAL));
+    let readme = [
+        "--server",
+        &base,
+        "--env",
+        "paper",
+        "--start",
+        README_START,
+        "--goal",
+        README_GOAL,
+    ];
+    let timer = Instant::now();
+    let (code, stdout, stderr) = plan(&readme);
+    let seconds = timer.elapsed().as_secs_f64();
+    assert_eq!(code, 0, "README example: stderr {stderr}");
+    let answer = check_certified(&stdout, &scene, &start, &goal, "README example");
+    let requests = answer["requests"].as_u64().expect("requests");
+    println!("README example: {seconds:.2} s, {requests} requests, {answer}");
+    assert!(requests <= 300, "{requests} requests");
+    // other RRT seeds, the exact mode, and the other objective plan as well
+    let variants: [&[&str]; 4] = [
+        &["--rrt-seed", "1"],
+        &["--rrt-seed", "2"],
+        &["--query-mode", "exact"],
+        &["--objective", "maximize"],
+    ];
+    for extra in variants {
+        let args: Vec<&str> = readme.iter().chain(extra).copied().collect();
+        let (code, stdout, stderr) = plan(&args);
+        let what = format!("{extra:?}");
+        assert_eq!(code, 0, "{what}: stderr {stderr}");
+        check_certified(&stdout, &scene, &start, &goal, &what);
+    }
+}
+
+#[test]
+fn other_ends_on_either_side_of_the_obstacle() {
+    let app = TestApp::start();
+    app.create_env("paper", &paper_spec());
+    let base = app.base_url();
+    let scene = paper_scene();
+    // the obstacle's bearing is about 0.3 rad; ends bent, not in line
+    let ends = [
+        ("-0.9,0.2,0.1,-0.1,0,0.2,0", "1.5,-0.2,0,0.1,0.1,-0.2,0"),
+        (
+            "-0.3,-0.4,0.3,0.2,-0.2,0.1,0.3",
+            "0.9,0.5,-0.3,0,0.2,0,-0.1",
+        ),
+    ];
+    for (start, goal) in ends {
+        let (s, g) = (floats(start), floats(goal));
+        assert!(scene.signed_distance(&s) > 0.5 && scene.signed_distance(&g) > 0.5);
         let args = [
-            "--server",
-            &base,
-            "--env",
-            "arm3",
-            "--start",
-            &start,
-            "--goal",
-            &goal,
-            "--waypoints",
-            "40",
-            "--dq",
-            "0.2",
-            "--d-min",
-            "0.2",
-            "--seed",
-            "3",
-            "--query-mode",
-            query_mode,
+            "--server", &base, "--env", "paper", "--start", start, "--goal", goal, "--quiet",
         ];
         let (code, stdout, stderr) = plan(&args);
-        assert_eq!(code, 0, "{query_mode}: stderr {stderr}");
-        let lines: Vec<&str> = stdout.lines().collect();
-        assert_eq!(lines.len(), 1, "one JSON line: {stdout}");
-        let answer: Value = serde_json::from_str(lines[0]).expect("JSON");
-        let path = path_of(&answer);
-        assert_eq!(path.len(), 40);
-        assert_eq!(path[0], START.to_vec(), "start exact");
-        assert_eq!(path[39], GOAL.to_vec(), "goal exact");
-        assert!(max_step(&path) <= 0.2 + 1e-6, "step {}", max_step(&path));
-        let length = answer["length"].as_f64().expect("length");
-        let min_distance = answer["min_distance"].as_f64().expect("min_distance");
-        assert!(length > 0.0);
-        assert!(
-            min_distance >= 0.2 - 0.02,
-            "{query_mode}: model min {min_distance}"
-        );
-        assert!(answer["iterations"].as_u64().expect("iterations") > 0);
-        assert!(answer["seconds"].as_f64().expect("seconds") >= 0.0);
-        let truth = dense_min_distance(&scene, &path, 0.01).0;
-        if query_mode == "exact" {
-            assert!(truth >= 0.2 - 0.03, "exact mode: true min {truth}");
-        } else {
-            assert!(truth > 0.0, "model mode: true min {truth}");
-        }
+        assert_eq!(code, 0, "{start} -> {goal}: stderr {stderr}");
+        check_certified(&stdout, &scene, &s, &g, start);
+        assert!(stderr.is_empty(), "--quiet prints nothing: {stderr}");
     }
-    // clearance maximisation keeps farther away than the constrained path
+}
+
+#[test]
+fn an_uncertifiable_path_is_printed_marked_and_exits_5() {
+    let app = TestApp::start();
+    app.create_env("arm3", &quick_spec(3, 150));
+    let base = app.base_url();
+    // two check points cannot certify a path that bends around the obstacle
     let args = [
         "--server",
         &base,
         "--env",
         "arm3",
         "--start",
-        &start,
+        "-1.2,0.4,0.3",
         "--goal",
-        &goal,
-        "--mode",
-        "maximize",
-        "--query-mode",
-        "exact",
+        "1.2,-0.4,-0.3",
+        "--check-points",
+        "2",
+        "--repairs",
+        "0",
     ];
+    let straight = vec![vec![-1.2, 0.4, 0.3], vec![1.2, -0.4, -0.3]];
+    assert!(dense_min_distance(&small_scene(3), &straight, 0.01).0 < 0.0);
     let (code, stdout, stderr) = plan(&args);
-    assert_eq!(code, 0, "maximize: {stderr}");
-    let answer: Value = serde_json::from_str(stdout.trim()).expect("JSON");
-    assert!(
-        answer["min_distance"].as_f64().expect("min") > 0.3,
-        "{answer}"
-    );
+    assert_eq!(code, 5, "stderr {stderr}");
+    let answer: Value = serde_json::from_str(stdout.trim()).expect("one JSON line");
+    assert_eq!(answer["certified"], Value::Bool(false));
+    assert!(answer["reason"].is_string(), "{answer}");
+    assert!(stderr.contains("NOT certified"), "{stderr}");
 }
 
 #[test]
-fn clear_errors_for_bad_input() {
-    let app = app_with_env();
+fn clear_messages_and_exit_codes_for_bad_input() {
+    let app = TestApp::start();
+    app.create_env("arm3", &quick_spec(3, 150));
     let base = app.base_url();
-    let (start, goal) = (csv(&START), csv(&GOAL));
-    let cases: [(&str, Vec<&str>, &str); 4] = [
+    let (start, goal) = ("-1.2,0.4,0.3", "1.2,-0.4,-0.3");
+    let cases: [(&str, Vec<&str>, i32, &str); 7] = [
         (
-            "unreachable server",
+            "server down",
             vec!["--server", "http://127.0.0.1:9", "--env", "arm3"],
+            3,
             "cannot reach",
         ),
         (
             "bad URL",
             vec!["--server", "not a url", "--env", "arm3"],
+            2,
             "http://",
         ),
         (
             "unknown environment",
             vec!["--server", &base, "--env", "nope"],
+            2,
             "not found",
         ),
         (
-            "wrong length",
-            vec!["--server", &base, "--env", "arm3", "--waypoints", "40"],
+            "dimension mismatch",
+            vec!["--server", &base, "--env", "arm3", "--start", "0.1,0.2"],
+            2,
             "joint",
         ),
+        (
+            "start outside the limits",
+            vec!["--server", &base, "--env", "arm3", "--start", "4,0,0"],
+            2,
+            "limits",
+        ),
+        (
+            "start in collision",
+            vec![
+                "--server",
+                &base,
+                "--env",
+                "arm3",
+                "--start",
+                "0,0,0",
+                "--query-mode",
+                "exact",
+            ],
+            4,
+            "in collision",
+        ),
+        (
+            "bad confidence",
+            vec!["--server", &base, "--env", "arm3", "--confidence", "1.5"],
+            2,
+            "confidence",
+        ),
     ];
-    for (what, mut args, needle) in cases {
-        let short = "0.1,0.2";
-        if what == "wrong length" {
-            args.extend(["--start", short, "--goal", &goal]);
-        } else {
-            args.extend(["--start", &start, "--goal", &goal]);
+    for (what, mut args, want, needle) in cases {
+        if !args.contains(&"--start") {
+            args.extend(["--start", start]);
         }
+        args.extend(["--goal", goal]);
         let (code, stdout, stderr) = plan(&args);
-        assert_eq!(code, 1, "{what}: exit code, stderr {stderr}");
+        assert_eq!(code, want, "{what}: exit code, stderr {stderr}");
         assert!(stdout.is_empty(), "{what}: stdout {stdout}");
         assert!(
             stderr.contains(needle),
