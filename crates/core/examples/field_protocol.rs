@@ -131,22 +131,73 @@ fn score(model: &FieldModel, d: &Data, row: &mut Row) {
     }
 }
 
-/// Microseconds per configuration of mean + lower bound, one thread, batches of 1000.
-fn query_us(model: &FieldModel, qs: &[Vec<f64>]) -> f64 {
+/// CPU time of the calling thread in seconds (Linux: `/proc/thread-self/schedstat`, whose
+/// first field is the nanoseconds the thread ran); `None` elsewhere. On a shared machine this
+/// excludes the time the thread waited for a core, which wall-clock timers include.
+fn thread_cpu_s() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
+
+/// CPU time of the whole process (all threads) in seconds, from `/proc/self/stat` (user +
+/// system, in clock ticks of 1/100 s); `None` elsewhere.
+fn process_cpu_s() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/self/stat").ok()?;
+    // fields after the command name (which is in parentheses and may hold spaces)
+    let rest = &text[text.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    Some(ticks / 100.0)
+}
+
+/// A timed piece of work: wall-clock seconds and CPU seconds (thread or process).
+#[derive(Debug, Clone, Copy, Default)]
+struct Timing {
+    wall: f64,
+    cpu: f64,
+}
+
+/// Times `f` by the wall clock and by `cpu` (a CPU-time reader).
+fn timed<R>(cpu: fn() -> Option<f64>, f: impl FnOnce() -> R) -> (R, Timing) {
+    let (c0, t) = (cpu(), Instant::now());
+    let r = f();
+    let wall = t.elapsed().as_secs_f64();
+    let cpu = match (c0, cpu()) {
+        (Some(a), Some(b)) => b - a,
+        _ => wall,
+    };
+    (r, Timing { wall, cpu })
+}
+
+/// Microseconds per configuration of mean + lower bound, one thread, batches of 1000: the
+/// fastest of `reps` repetitions by the wall clock and by the thread's CPU time.
+fn query_timing(model: &FieldModel, qs: &[Vec<f64>], reps: usize) -> Timing {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .expect("pool");
     let batch = &qs[..1000.min(qs.len())];
+    let per = 1e6 / batch.len() as f64;
     pool.install(|| {
-        let mut best = f64::INFINITY;
-        for _ in 0..5 {
-            let t = Instant::now();
-            std::hint::black_box(model.predict(batch, 0.95).ok());
-            best = best.min(t.elapsed().as_secs_f64() * 1e6 / batch.len() as f64);
+        let mut best = Timing {
+            wall: f64::INFINITY,
+            cpu: f64::INFINITY,
+        };
+        for _ in 0..reps {
+            let (_, t) = timed(thread_cpu_s, || {
+                std::hint::black_box(model.predict(batch, 0.95).ok())
+            });
+            best.wall = best.wall.min(t.wall * per);
+            best.cpu = best.cpu.min(t.cpu * per);
         }
         best
     })
+}
+
+/// [`query_timing`]'s CPU figure.
+fn query_us(model: &FieldModel, qs: &[Vec<f64>]) -> f64 {
+    query_timing(model, qs, 5).cpu
 }
 
 fn banded(model: &FieldModel, d: &Data) -> FieldModel {
@@ -175,16 +226,17 @@ fn print_row(name: &str, r: &Row, lam: f64) {
 
 fn run(name: &str, scene: Scene, seed: u64, settings: &FieldSettings, rows: &mut Vec<(Row, Row)>) {
     let d = data(scene, seed, 500, 2000);
-    let t = Instant::now();
-    let model = FieldModel::fit(
-        d.arm.clone(),
-        settings,
-        d.train_q.clone(),
-        d.train_y.clone(),
-    )
-    .expect("fit");
+    let (model, fit) = timed(process_cpu_s, || {
+        FieldModel::fit(
+            d.arm.clone(),
+            settings,
+            d.train_q.clone(),
+            d.train_y.clone(),
+        )
+        .expect("fit")
+    });
     let mut row = Row {
-        fit_s: t.elapsed().as_secs_f64(),
+        fit_s: fit.cpu,
         ..Row::default()
     };
     score(&model, &d, &mut row);
@@ -294,41 +346,78 @@ fn unseen_scenes() -> Vec<(String, Scene)> {
     ]
 }
 
-fn scaling(settings: &FieldSettings) {
-    let scene = paper_scene(0, 7).expect("scene");
-    for n in [500, 2000, 5000] {
-        let d = data(scene.clone(), 0, n, 1000);
-        let t = Instant::now();
-        let model = FieldModel::fit(
+/// Fits the model of `d`, timed.
+fn fit_timed(d: &Data, settings: &FieldSettings) -> (FieldModel, Timing) {
+    timed(process_cpu_s, || {
+        FieldModel::fit(
             d.arm.clone(),
             settings,
             d.train_q.clone(),
             d.train_y.clone(),
         )
-        .expect("fit");
-        let fit_s = t.elapsed().as_secs_f64();
+        .expect("fit")
+    })
+}
+
+/// Fit, upload and query times against N (paper seed 0), and query time against the number
+/// of obstacles (the paper's arm among random convex obstacles).
+fn scaling(settings: &FieldSettings, sizes: &[usize]) {
+    println!("times: wall s / CPU s of the process (fits, uploads); us per configuration by the wall clock / by the thread's CPU time (queries, one thread, batch 1000, best of 20)");
+    let scene = paper_scene(0, 7).expect("scene");
+    for &n in sizes {
+        let d = data(scene.clone(), 0, n, 1000);
+        let (model, fit) = fit_timed(&d, settings);
         let mut row = Row::default();
         score(&model, &d, &mut row);
-        let q = query_us(&model, &d.test_q);
+        let q = query_timing(&model, &d.test_q, 20);
+        let r = model.fit_report();
         println!(
-            "N = {n}: fit {fit_s:.2} s (lam {:.0e}), mse {:.5}, query {q:.2} us",
+            "N = {n}: fit {:.2} / {:.2} s (lam {:.0e}; folds {}/{}, final {}/{} iterations/evaluations), mse {:.5}, query {:.2} / {:.2} us",
+            fit.wall,
+            fit.cpu,
             model.params().smoothing,
-            row.mse[0]
+            r.cross_validation.iterations,
+            r.cross_validation.evaluations,
+            r.final_fit.iterations,
+            r.final_fit.evaluations,
+            row.mse[0],
+            q.wall,
+            q.cpu
         );
         if n == 500 {
             let more = data(scene.clone(), 9, 100, 10);
-            let t = Instant::now();
-            let bigger = model
-                .append(more.train_q, more.train_y, None)
-                .expect("append");
-            let append_s = t.elapsed().as_secs_f64();
+            let (bigger, up) = timed(process_cpu_s, || {
+                model
+                    .append(more.train_q.clone(), more.train_y.clone(), None)
+                    .expect("append")
+            });
             let mut r2 = Row::default();
             score(&bigger, &d, &mut r2);
             println!(
-                "  append 100 to 500: {append_s:.3} s, mse {:.5} -> {:.5}",
-                row.mse[0], r2.mse[0]
+                "  upload 100 to 500 (append, warm-started): {:.3} / {:.3} s ({} iterations), mse {:.5} -> {:.5}",
+                up.wall,
+                up.cpu,
+                bigger.fit_report().final_fit.iterations,
+                row.mse[0],
+                r2.mse[0]
             );
         }
+    }
+    let arm = scene.arm().clone();
+    for count in [1usize, 10, 100] {
+        let s = cluttered(
+            arm.links().to_vec(),
+            arm.joint_limits().to_vec(),
+            count,
+            40 + count as u64,
+        );
+        let d = data(s, 40 + count as u64, 500, 1000);
+        let (model, fit) = fit_timed(&d, settings);
+        let q = query_timing(&model, &d.test_q, 20);
+        println!(
+            "obstacles {count}: fit {:.2} / {:.2} s, query {:.2} / {:.2} us",
+            fit.wall, fit.cpu, q.wall, q.cpu
+        );
     }
 }
 
@@ -343,40 +432,30 @@ fn speed(settings: &FieldSettings) {
                 .expect("snapshot matches")
         }
         Err(_) => {
-            let m = FieldModel::fit(
-                d.arm.clone(),
-                settings,
-                d.train_q.clone(),
-                d.train_y.clone(),
-            )
-            .expect("fit");
+            let m = fit_timed(&d, settings).0;
             std::fs::write(&path, serde_json::to_string(&m.snapshot()).expect("json"))
                 .expect("write");
             m
         }
     };
-    let t = Instant::now();
-    let mut total = 0.0;
-    let mut rounds = 0;
-    while t.elapsed().as_secs_f64() < 5.0 {
-        total += query_us(&model, &d.test_q);
-        rounds += 1;
-    }
+    let q = query_timing(&model, &d.test_q, 200);
     println!(
-        "mean + lower bound: {:.3} us per configuration",
-        total / rounds as f64
+        "mean + lower bound: {:.3} / {:.3} us per configuration (wall / CPU)",
+        q.wall, q.cpu
     );
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
         .expect("pool");
-    let t = Instant::now();
-    let g = pool.install(|| model.mean_gradients(&d.test_q[..1000]));
-    std::hint::black_box(g);
-    println!(
-        "mean gradient: {:.3} us per configuration",
-        t.elapsed().as_secs_f64() * 1e3
-    );
+    let mut best = f64::INFINITY;
+    for _ in 0..20 {
+        let (g, t) = pool.install(|| {
+            timed(thread_cpu_s, || model.mean_gradients(&d.test_q[..1000]))
+        });
+        std::hint::black_box(g);
+        best = best.min(t.cpu * 1e3);
+    }
+    println!("mean gradient: {best:.3} us per configuration (CPU)");
 }
 
 fn main() {
@@ -404,20 +483,14 @@ fn main() {
     println!("threads: {}", rayon::current_num_threads());
     if has("--fit") {
         let d = data(paper_scene(0, 7).expect("scene"), 0, 500, 2000);
-        let t = Instant::now();
-        let m = FieldModel::fit(
-            d.arm.clone(),
-            &settings,
-            d.train_q.clone(),
-            d.train_y.clone(),
-        )
-        .expect("fit");
+        let (m, t) = fit_timed(&d, &settings);
         let mut row = Row::default();
         score(&m, &d, &mut row);
         let r = m.fit_report();
         println!(
-            "fit {:.2} s, lam {:.0e}, mse {:.5}; folds {}/{}, final {}/{} iterations/evaluations",
-            t.elapsed().as_secs_f64(),
+            "fit {:.2} / {:.2} s (wall / CPU), lam {:.0e}, mse {:.5}; folds {}/{}, final {}/{} iterations/evaluations",
+            t.wall,
+            t.cpu,
             m.params().smoothing,
             row.mse[0],
             r.cross_validation.iterations,
@@ -432,7 +505,14 @@ fn main() {
         return;
     }
     if has("--scaling") {
-        scaling(&settings);
+        let sizes: Vec<usize> = match args.iter().position(|a| a == "--sizes") {
+            Some(i) => args[i + 1]
+                .split(',')
+                .map(|x| x.parse().expect("a size"))
+                .collect(),
+            None => vec![500, 2000, 5000],
+        };
+        scaling(&settings, &sizes);
         return;
     }
     let seeds = if has("--quick") {
