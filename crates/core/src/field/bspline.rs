@@ -260,29 +260,8 @@ impl Grid {
         self.apply(c, &self.stencil(p))
     }
 
-    /// For every cell `(i, j)` with `i, j` in `1..=size - 3` (at `i * size + j`, other entries
-    /// `-inf`), the smallest of the 16 coefficients that act on it. Inside the supported
-    /// interval the weights are non-negative and sum to 1, so the field anywhere in a cell is
-    /// at least this.
-    pub(crate) fn cell_minima(&self, c: &[f64]) -> Vec<f64> {
-        let k = self.size;
-        let mut out = vec![f64::NEG_INFINITY; k * k];
-        for i in 1..k - 2 {
-            for j in 1..k - 2 {
-                let mut m = f64::INFINITY;
-                for a in i - 1..i + 3 {
-                    for b in j - 1..j + 3 {
-                        m = m.min(c[a * k + b]);
-                    }
-                }
-                out[i * k + j] = m;
-            }
-        }
-        out
-    }
-
-    /// A lower bound of the field over the axis-aligned box `[lo, hi]` from
-    /// [`Self::cell_minima`]; `-inf` when the box leaves the supported interval (where the
+    /// A lower bound of the field over the axis-aligned box `[lo, hi]` from per-cell lower
+    /// bounds `minima` (see `cells::cell_minima`); `-inf` when the box leaves the supported interval (where the
     /// linear extension has negative weights).
     #[inline]
     pub(crate) fn lower_bound_over(&self, minima: &[f64], lo: [f64; 2], hi: [f64; 2]) -> f64 {

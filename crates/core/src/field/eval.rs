@@ -8,11 +8,21 @@
 //! visited in the order of their bounds, and once a bound exceeds the current minimum by
 //! `(SKIP + 1) tau` the remaining links' terms would be dropped by the softmin anyway
 //! (`exp(-40)`): the answer is the same, computed over fewer points.
+//!
+//! Field values come from the per-cell power form ([`CellTable`]); the softmin then computes
+//! `exp` only for the values within `SKIP tau` of the minimum (the others are exactly 0 in
+//! [`softmin`] too, so the sum is the same). The batch loops are compiled per instruction-set
+//! level ([`crate::linalg`]'s dispatch), so the Horner steps fuse where the CPU has FMA.
 
 use super::bspline::Grid;
+use super::cells::CellTable;
 use super::points::{pull_back, BoundaryPoints};
-use super::softmin::{softmin, softmin_weights, SKIP};
+use super::softmin::{exp_neg, softmin_weights, SKIP};
+use crate::linalg::Isa;
 use crate::robot::{Arm, MAX_LINKS};
+
+#[cfg(doc)]
+use super::softmin::softmin;
 
 /// Everything a query needs, borrowed from the model.
 pub(crate) struct Evaluator<'a> {
@@ -20,8 +30,10 @@ pub(crate) struct Evaluator<'a> {
     pub points: &'a BoundaryPoints,
     pub grid: &'a Grid,
     pub coefficients: &'a [f64],
-    /// [`Grid::cell_minima`] of the coefficients.
+    /// Per-cell lower bounds of the field (`cells::cell_minima`).
     pub cell_minima: &'a [f64],
+    /// The coefficients in per-cell power form.
+    pub cells: &'a CellTable,
     pub tau: f64,
 }
 
@@ -92,19 +104,24 @@ impl Evaluator<'_> {
 
     /// Evaluates the field at link `i`'s points, calling `f(value, point)` for each.
     #[inline(always)]
-    fn link_values(&self, i: usize, pose: Pose, mut f: impl FnMut(f64, [f64; 2])) {
+    fn link_values<I: Isa>(&self, i: usize, pose: Pose, mut f: impl FnMut(f64, [f64; 2])) {
         let (grid, c) = (self.grid, self.coefficients);
         let inv_h = grid.inverse_spacing();
         let Pose { joint, cos, sin } = pose;
         for &[s, o] in self.points.link(i) {
             let p = [joint[0] + s * cos - o * sin, joint[1] + s * sin + o * cos];
-            f(grid.apply(c, &grid.stencil_scaled(p, inv_h)), p);
+            let (u, v) = ((p[0] - grid.origin) * inv_h, (p[1] - grid.origin) * inv_h);
+            let value = match self.cells.value_in::<I>(u, v) {
+                Some(x) => x,
+                None => grid.apply(c, &grid.stencil_scaled(p, inv_h)),
+            };
+            f(value, p);
         }
     }
 
     /// The mean at `q` (one angle per joint).
-    #[inline]
-    pub fn mean(&self, q: &[f64], s: &mut Scratch) -> f64 {
+    #[inline(always)]
+    fn mean_in<I: Isa>(&self, q: &[f64], s: &mut Scratch) -> f64 {
         let mut poses = [Pose::default(); MAX_LINKS];
         let mut order = [(0.0, 0u8); MAX_LINKS];
         let n = self.plan(q, &mut poses, &mut order);
@@ -115,7 +132,7 @@ impl Evaluator<'_> {
             if bound >= m + margin {
                 break;
             }
-            self.link_values(i as usize, poses[i as usize], |v, _| {
+            self.link_values::<I>(i as usize, poses[i as usize], |v, _| {
                 g[k] = v;
                 k += 1;
                 m = m.min(v);
@@ -124,13 +141,14 @@ impl Evaluator<'_> {
         if k == 0 {
             return 0.0;
         }
-        softmin(&g[..k], self.tau)
+        softmin_near(&mut g[..k], m, self.tau)
     }
 
     /// The mean at `q` and its gradient with respect to the joint angles into `out`
     /// (length `dof`): the softmin weights times the field gradient at each point, pulled back
     /// through the point Jacobians.
-    pub fn mean_gradient(&self, q: &[f64], s: &mut Scratch, out: &mut [f64]) -> f64 {
+    #[inline(always)]
+    fn mean_gradient_in<I: Isa>(&self, q: &[f64], s: &mut Scratch, out: &mut [f64]) -> f64 {
         let mut poses = [Pose::default(); MAX_LINKS];
         let mut order = [(0.0, 0u8); MAX_LINKS];
         let n = self.plan(q, &mut poses, &mut order);
@@ -142,7 +160,7 @@ impl Evaluator<'_> {
                 if bound >= m + margin {
                     break;
                 }
-                self.link_values(i as usize, poses[i as usize], |v, x| {
+                self.link_values::<I>(i as usize, poses[i as usize], |v, x| {
                     g[k] = v;
                     p[k] = x;
                     link[k] = i;
@@ -174,5 +192,75 @@ impl Evaluator<'_> {
         let dof = self.arm.dof().min(out.len()).min(n);
         pull_back(self.arm, q, &per_link[..dof], &mut out[..dof]);
         mean
+    }
+}
+
+/// `softmin_tau(g)` given `m = min g`, bit-identical to [`softmin`]: the values are
+/// overwritten by their scaled gaps `(g - m) / tau`, compacted to those below `SKIP` (branch
+/// free), and `exp` runs over those alone, in their original order.
+#[inline(always)]
+fn softmin_near(g: &mut [f64], m: f64, tau: f64) -> f64 {
+    let inv = 1.0 / tau;
+    let mut n = 0;
+    for k in 0..g.len() {
+        let x = (g[k] - m) * inv;
+        g[n] = x;
+        n += usize::from(x < SKIP);
+    }
+    let mut sum = 0.0;
+    for &x in &g[..n] {
+        sum += exp_neg(x);
+    }
+    m - tau * sum.ln()
+}
+
+#[inline(always)]
+fn means_in<I: Isa>(eval: &Evaluator<'_>, qs: &[Vec<f64>], out: &mut [f64]) {
+    let mut s = eval.scratch();
+    for (o, q) in out.iter_mut().zip(qs) {
+        *o = eval.mean_in::<I>(q, &mut s);
+    }
+}
+
+crate::linalg::dispatch! {
+    /// The means of `qs` into `out` (same length), at the process's instruction-set level.
+    pub(crate) fn means(eval: &Evaluator<'_>, qs: &[Vec<f64>], out: &mut [f64]) = means_in;
+}
+
+#[inline(always)]
+fn gradients_in<I: Isa>(eval: &Evaluator<'_>, qs: &[Vec<f64>], out: &mut Vec<Vec<f64>>) {
+    let mut s = eval.scratch();
+    let dof = eval.arm.dof();
+    for q in qs {
+        let mut g = vec![0.0; dof];
+        eval.mean_gradient_in::<I>(q, &mut s, &mut g);
+        out.push(g);
+    }
+}
+
+crate::linalg::dispatch! {
+    /// The mean gradients of `qs`, pushed onto `out`, at the process's instruction-set level.
+    pub(crate) fn mean_gradients(eval: &Evaluator<'_>, qs: &[Vec<f64>], out: &mut Vec<Vec<f64>>) = gradients_in;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::softmin::softmin;
+    use super::*;
+
+    #[test]
+    fn softmin_near_is_bit_identical_to_softmin() {
+        let base: Vec<f64> = (0..140)
+            .map(|k| 0.3 + ((k * 37) % 101) as f64 * 0.013)
+            .collect();
+        for tau in [1.0, 0.1, 0.01, 0.001] {
+            let m = base.iter().copied().fold(f64::INFINITY, f64::min);
+            let mut g = base.clone();
+            assert_eq!(
+                softmin_near(&mut g, m, tau).to_bits(),
+                softmin(&base, tau).to_bits(),
+                "{tau}"
+            );
+        }
     }
 }

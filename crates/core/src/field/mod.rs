@@ -40,6 +40,7 @@
 //! [`residuals_needed`]).
 
 mod bspline;
+mod cells;
 mod conformal;
 mod cv;
 mod eval;

@@ -1,9 +1,10 @@
 //! [`FieldModel`]: fit, warm-started append, batched queries and gradients.
 
 use super::bspline::Grid;
+use super::cells::{self, CellTable};
 use super::conformal::Conformal;
 use super::cv::{assign_folds, CvPlan};
-use super::eval::Evaluator;
+use super::eval::{self, Evaluator};
 use super::fit::{anneal, minimise, Design, FitStats, Objective};
 use super::points::BoundaryPoints;
 use super::settings::{FieldParams, FieldSettings, SmoothingSource, MIN_CV_SAMPLES};
@@ -59,8 +60,10 @@ pub struct FieldModel {
     pub(crate) calibration: Vec<CalibrationEntry>,
     pub(crate) conformal: Conformal,
     pub(crate) report: FitReport,
-    /// [`Grid::cell_minima`] of the coefficients (derived; for skipping far links).
+    /// Per-cell lower bounds of the field (`cells::cell_minima`) (derived; for skipping far links).
     pub(crate) cell_minima: Vec<f64>,
+    /// The coefficients in per-cell power form (derived; for queries).
+    pub(crate) cells: CellTable,
 }
 
 /// Checks a batch of samples against `arm`.
@@ -136,7 +139,8 @@ impl FieldModel {
             let conformal = Conformal::new(&[], &[], &params.bands, params.min_per_band);
             let coefficients = vec![0.0; grid.len()];
             return Ok(Self {
-                cell_minima: grid.cell_minima(&coefficients),
+                cell_minima: cells::cell_minima(&grid, &coefficients),
+                cells: CellTable::new(&grid, &coefficients),
                 coefficients,
                 arm,
                 settings: settings.clone(),
@@ -255,7 +259,8 @@ impl FieldModel {
             .unzip();
         let conformal = Conformal::new(&mu, &r, &params.bands, params.min_per_band);
         Ok(Self {
-            cell_minima: grid.cell_minima(&coefficients),
+            cell_minima: cells::cell_minima(&grid, &coefficients),
+            cells: CellTable::new(&grid, &coefficients),
             arm,
             settings,
             params,
@@ -399,6 +404,7 @@ impl FieldModel {
             grid: &self.grid,
             coefficients: &self.coefficients,
             cell_minima: &self.cell_minima,
+            cells: &self.cells,
             tau: self.params.tau(),
         }
     }
@@ -421,12 +427,7 @@ impl FieldModel {
         let mut out = vec![0.0; configurations.len()];
         out.par_chunks_mut(QUERY_CHUNK)
             .zip(configurations.par_chunks(QUERY_CHUNK))
-            .for_each(|(o, qs)| {
-                let mut s = eval.scratch();
-                for (o, q) in o.iter_mut().zip(qs) {
-                    *o = eval.mean(q, &mut s);
-                }
-            });
+            .for_each(|(o, qs)| eval::means(&eval, qs, o));
         out
     }
 
@@ -457,18 +458,12 @@ impl FieldModel {
     /// Configurations are not checked (see [`Self::check_configurations`]).
     pub fn mean_gradients(&self, configurations: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let eval = self.evaluator();
-        let dof = self.arm.dof();
         configurations
             .par_chunks(QUERY_CHUNK)
             .flat_map_iter(|qs| {
-                let mut s = eval.scratch();
-                qs.iter()
-                    .map(|q| {
-                        let mut g = vec![0.0; dof];
-                        eval.mean_gradient(q, &mut s, &mut g);
-                        g
-                    })
-                    .collect::<Vec<_>>()
+                let mut out = Vec::with_capacity(qs.len());
+                eval::mean_gradients(&eval, qs, &mut out);
+                out
             })
             .collect()
     }
