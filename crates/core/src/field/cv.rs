@@ -8,7 +8,9 @@
 //! parallel, the first candidate with the full tau annealing from the constant field, every
 //! later one warm-started from the fold's previous solution at the final tau only. The walk
 //! stops at the first candidate whose out-of-fold mean squared error is worse than the best so
-//! far (the error is taken to be unimodal in `lam`); ties go to the smaller `lam`.
+//! far (the error is taken to be unimodal in `lam`); ties go to the smaller `lam`. The mean of
+//! the chosen candidate's fold models starts the final fit on all samples, which then needs no
+//! annealing of its own.
 
 use super::bspline::Grid;
 use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
@@ -52,6 +54,9 @@ pub(crate) struct CvOutcome {
     pub chosen: f64,
     /// Out-of-fold prediction of every sample under the chosen candidate.
     pub out_of_fold: Vec<f64>,
+    /// The mean of the fold models' coefficients under the chosen candidate (a start for the
+    /// final fit).
+    pub fold_mean: Vec<f64>,
     pub stats: FitStats,
 }
 
@@ -82,7 +87,7 @@ impl CvPlan<'_> {
             .collect();
         let mut stats = FitStats::default();
         let mut scores = Vec::new();
-        let mut best: Option<(f64, f64, Vec<f64>)> = None; // (mse, lam, out-of-fold)
+        let mut best: Option<(f64, f64, Vec<f64>, Vec<f64>)> = None; // (mse, lam, oof, mean c)
         for (j, &lam) in self.candidates.iter().enumerate() {
             let results: Vec<(Vec<f64>, FitStats)> = folds
                 .par_iter_mut()
@@ -131,18 +136,32 @@ impl CvPlan<'_> {
                 / n.max(1) as f64;
             scores.push((lam, mse));
             match &best {
-                Some((b, _, _)) if mse >= *b => break,
-                _ => best = Some((mse, lam, oof)),
+                Some((b, ..)) if mse >= *b => break,
+                _ => best = Some((mse, lam, oof, mean_coefficients(&folds))),
             }
         }
-        let (_, chosen, out_of_fold) = best.expect("at least one candidate");
+        let (_, chosen, out_of_fold, fold_mean) = best.expect("at least one candidate");
         CvOutcome {
             scores,
             chosen,
             out_of_fold,
+            fold_mean,
             stats,
         }
     }
+}
+
+/// The element-wise mean of the folds' coefficients, summed in fold order.
+fn mean_coefficients(folds: &[Fold]) -> Vec<f64> {
+    let mut mean = vec![0.0; folds.first().map_or(0, |f| f.c.len())];
+    for fold in folds {
+        for (m, c) in mean.iter_mut().zip(&fold.c) {
+            *m += c;
+        }
+    }
+    let inv = 1.0 / folds.len().max(1) as f64;
+    mean.iter_mut().for_each(|m| *m *= inv);
+    mean
 }
 
 #[cfg(test)]

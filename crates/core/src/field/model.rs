@@ -2,10 +2,10 @@
 
 use super::bspline::Grid;
 use super::cells::{self, CellTable};
-use super::conformal::Conformal;
+use super::conformal::{Conformal, Plan};
 use super::cv::{assign_folds, CvPlan};
 use super::eval::{self, Evaluator};
-use super::fit::{anneal, minimise, Design, FitStats, Objective};
+use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
 use super::points::BoundaryPoints;
 use super::settings::{FieldParams, FieldSettings, SmoothingSource, MIN_CV_SAMPLES};
 use super::snapshot::CalibrationEntry;
@@ -30,7 +30,8 @@ pub struct FieldPrediction {
     /// (out-of-fold errors against the labels) of the configuration's band. A descriptive
     /// number; the bound is `lower_bound`, not `mean - z * std`.
     pub std: Vec<f64>,
-    /// The conformal lower bound `mean - Q_P` (never above the mean).
+    /// The conformal lower bound `mean - Q_P`, less [`FieldModel::contact_margin`] for the
+    /// smallest predictions (never above the mean).
     pub lower_bound: Vec<f64>,
 }
 
@@ -160,6 +161,7 @@ impl FieldModel {
         let cross_validate = settings.smoothing.is_none() && n >= MIN_CV_SAMPLES;
         let mut calibration = Vec::new();
         let mut cv_stats = FitStats::default();
+        let mut fold_mean = None;
         if folds >= 2 {
             let candidates = if cross_validate {
                 &resolved.candidates[..]
@@ -181,6 +183,7 @@ impl FieldModel {
             .run();
             params.smoothing = outcome.chosen;
             cv_stats = outcome.stats;
+            fold_mean = Some(outcome.fold_mean);
             if cross_validate {
                 params.smoothing_source = SmoothingSource::CrossValidated;
                 params.cv_scores = outcome.scores;
@@ -205,14 +208,21 @@ impl FieldModel {
             lam: params.smoothing,
             tau: params.tau(),
         };
-        let start = vec![mean; grid.len()];
-        let (coefficients, final_fit) = anneal(
-            &mut objective,
-            start,
-            &params.taus,
-            settings.max_iterations,
-            tolerance,
-        );
+        // from the fold models' mean at the final temperature when there are folds (they were
+        // annealed already), else annealed from the constant field
+        let (coefficients, final_fit) = match fold_mean {
+            Some(mut start) => {
+                recentre(&objective, &mut start);
+                minimise(&objective, start, settings.max_iterations, tolerance)
+            }
+            None => anneal(
+                &mut objective,
+                vec![mean; grid.len()],
+                &params.taus,
+                settings.max_iterations,
+                tolerance,
+            ),
+        };
         let model = Self::assemble(
             arm,
             settings.clone(),
@@ -431,6 +441,30 @@ impl FieldModel {
         out
     }
 
+    /// The conformal plan at `confidence`, with [`Self::contact_margin`] added to the offset of
+    /// the band that holds the smallest predictions.
+    fn bound_plan(&self, confidence: f64) -> Result<Plan> {
+        let mut plan = self.conformal.plan(confidence)?;
+        let nearest = plan.band(f64::NEG_INFINITY);
+        plan.offset[nearest] += self.contact_margin();
+        Ok(plan)
+    }
+
+    /// What the lower bound subtracts beyond the conformal quantile where the predicted
+    /// distance is smallest (the lowest band of [`FieldParams::bands`], or everywhere with one
+    /// band): the coverage radius of the boundary points, half the largest gap between
+    /// neighbouring points (0.0625 on the paper's arm).
+    ///
+    /// Why: the model sees the arm only at its boundary points, so a thin obstacle corner can
+    /// enter a link between two of them while every point stays outside. A distance field is
+    /// 1-Lipschitz, so the least distance over the whole boundary is at most this much below the
+    /// least over the points; the calibration residuals see such configurations too, but too
+    /// rarely (a few in thousands, near obstacle corners) for the quantile to cover them, and
+    /// calling one of them safe is the one error a planner cannot absorb.
+    pub fn contact_margin(&self) -> f64 {
+        self.points.coverage_radius()
+    }
+
     /// Mean, spread and conformal lower bound at `confidence` for a batch.
     ///
     /// Errors when a configuration is invalid, when `confidence` is outside `(0, 1)`, and
@@ -438,7 +472,7 @@ impl FieldModel {
     /// [`super::residuals_needed`]): an empty model has none.
     pub fn predict(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<FieldPrediction> {
         self.check_configurations(configurations)?;
-        let plan = self.conformal.plan(confidence)?;
+        let plan = self.bound_plan(confidence)?;
         let mean = self.predict_mean(configurations);
         let mut std = Vec::with_capacity(mean.len());
         let mut lower_bound = Vec::with_capacity(mean.len());
@@ -477,7 +511,7 @@ impl FieldModel {
         confidence: f64,
     ) -> Result<Vec<Vec<f64>>> {
         self.check_configurations(configurations)?;
-        self.conformal.plan(confidence)?;
+        self.bound_plan(confidence)?;
         Ok(self.mean_gradients(configurations))
     }
 

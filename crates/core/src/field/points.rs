@@ -48,6 +48,20 @@ impl BoundaryPoints {
         &self.local[self.starts[i]..self.starts[i + 1]]
     }
 
+    /// How far a point of any link's boundary may lie from the nearest of the points: half the
+    /// largest gap between neighbouring points along a boundary (a long edge's spacing
+    /// `L / (k - 1)`, or a short edge's half-width, from a corner to the midpoint).
+    pub fn coverage_radius(&self) -> f64 {
+        let mut gap: f64 = 0.0;
+        for i in 0..self.starts.len() - 1 {
+            let pts = self.link(i);
+            // the first long edge comes first (o = -w/2, at least 2 points evenly spaced in s)
+            let spacing = (pts[1][0] - pts[0][0]).abs();
+            gap = gap.max(spacing).max(pts[0][1].abs());
+        }
+        0.5 * gap
+    }
+
     /// Number of points of a configuration.
     pub fn len(&self) -> usize {
         self.local.len()
@@ -191,6 +205,18 @@ mod tests {
         assert_relative_eq!(placed[18][0], joints[0][0], epsilon = 1e-12);
         assert_relative_eq!(placed[19][0], joints[1][0], epsilon = 1e-12);
         assert_relative_eq!(placed[19][1], joints[1][1], epsilon = 1e-12);
+    }
+
+    #[test]
+    fn coverage_radius_is_half_the_largest_gap() {
+        let arm = arm();
+        // link 0: 1.5 / 2 = 0.75 between its two points per edge; link 1: 0.4 / 2 = 0.2
+        assert!((BoundaryPoints::new(&arm, &[2, 3, 5]).coverage_radius() - 0.375).abs() < 1e-12);
+        // 1.5 / 8, 0.4 / 4, 0.9 / 8 and half-widths 0.15, 0.05, 0.1: the widest link's 0.15
+        let r = BoundaryPoints::new(&arm, &[9, 5, 9]).coverage_radius();
+        assert!((r - 0.5 * 0.1875).abs() < 1e-12, "{r}");
+        let r = BoundaryPoints::new(&arm, &[31, 5, 9]).coverage_radius();
+        assert!((r - 0.5 * 0.15).abs() < 1e-12, "{r}");
     }
 
     #[test]

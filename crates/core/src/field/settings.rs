@@ -44,7 +44,8 @@ pub struct FieldSettings {
     pub folds: usize,
     /// Seed of the fold assignment. Default 0.
     pub seed: u64,
-    /// L-BFGS iterations per annealing stage of the final fit (1 to 100000). Default 60:
+    /// L-BFGS iterations of the final fit (1 to 100000): per annealing stage without folds,
+    /// of its one stage at the last temperature when it starts from the fold models. Default 60:
     /// measured on the paper's protocol, longer stages lower the training objective but not
     /// the test error (early stopping regularises).
     pub max_iterations: usize,

@@ -73,7 +73,10 @@ pub(crate) fn softmin_weights(g: &[f64], tau: f64, w: &mut [f64]) -> f64 {
     let inv = 1.0 / tau;
     let mut sum = 0.0;
     for (ws, &x) in w.iter_mut().zip(g) {
-        *ws = exp_neg((x - m) * inv);
+        // a branch instead of `exp_neg`'s select: at small temperatures most terms are far
+        // from the minimum, and this skips their `exp` (the value is the same)
+        let e = (x - m) * inv;
+        *ws = if e < SKIP { exp_neg(e) } else { 0.0 };
     }
     for &ws in w.iter() {
         sum += ws;
