@@ -60,8 +60,13 @@ fn fit(c: &mut Criterion) {
             BatchSize::LargeInput,
         )
     });
-    let model =
-        FieldModel::fit(arm.clone(), &FieldSettings::default(), qs.clone(), ys.clone()).expect("fit");
+    let model = FieldModel::fit(
+        arm.clone(),
+        &FieldSettings::default(),
+        qs.clone(),
+        ys.clone(),
+    )
+    .expect("fit");
     g.bench_function("upload_100", |b| {
         b.iter_batched(
             || (more_q.clone(), more_y.clone()),

@@ -449,9 +449,8 @@ fn speed(settings: &FieldSettings) {
         .expect("pool");
     let mut best = f64::INFINITY;
     for _ in 0..20 {
-        let (g, t) = pool.install(|| {
-            timed(thread_cpu_s, || model.mean_gradients(&d.test_q[..1000]))
-        });
+        let (g, t) =
+            pool.install(|| timed(thread_cpu_s, || model.mean_gradients(&d.test_q[..1000])));
         std::hint::black_box(g);
         best = best.min(t.cpu * 1e3);
     }

@@ -202,7 +202,12 @@ mod tests {
         }
         assert_eq!(checked, 61 * 61);
         let top = (g.size - 2) as f64;
-        for (u, v) in [(0.99, 2.0), (2.0, top + 1e-9), (f64::NAN, 2.0), (-5.0, -5.0)] {
+        for (u, v) in [
+            (0.99, 2.0),
+            (2.0, top + 1e-9),
+            (f64::NAN, 2.0),
+            (-5.0, -5.0),
+        ] {
             assert_eq!(table.value_in::<Baseline>(u, v), None);
         }
     }

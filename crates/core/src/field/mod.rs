@@ -53,6 +53,8 @@ mod snapshot;
 mod softmin;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod unseen;
 
 pub use bspline::{Grid, MAX_GRID_SIZE};
 pub use fit::FitStats;

@@ -210,11 +210,13 @@ mod tests {
     #[test]
     fn coverage_radius_is_half_the_largest_gap() {
         let arm = arm();
-        // link 0: 1.5 / 2 = 0.75 between its two points per edge; link 1: 0.4 / 2 = 0.2
-        assert!((BoundaryPoints::new(&arm, &[2, 3, 5]).coverage_radius() - 0.375).abs() < 1e-12);
-        // 1.5 / 8, 0.4 / 4, 0.9 / 8 and half-widths 0.15, 0.05, 0.1: the widest link's 0.15
+        // link 0 has only its corners: 1.5 between them, so the middle is 0.75 from both
+        let r = BoundaryPoints::new(&arm, &[2, 3, 5]).coverage_radius();
+        assert!((r - 0.75).abs() < 1e-12, "{r}");
+        // spacings 1.5 / 8, 0.4 / 4, 0.9 / 8 and half-widths 0.15, 0.05, 0.1: 0.1875 is largest
         let r = BoundaryPoints::new(&arm, &[9, 5, 9]).coverage_radius();
         assert!((r - 0.5 * 0.1875).abs() < 1e-12, "{r}");
+        // spacings 1.5 / 30, 0.1, 0.1125: the first link's half-width 0.15 is largest
         let r = BoundaryPoints::new(&arm, &[31, 5, 9]).coverage_radius();
         assert!((r - 0.5 * 0.15).abs() < 1e-12, "{r}");
     }
