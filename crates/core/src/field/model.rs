@@ -59,12 +59,30 @@ pub struct FieldModel {
     pub(crate) distances: Vec<f64>,
     /// Calibration residuals, by sample index (increasing).
     pub(crate) calibration: Vec<CalibrationEntry>,
-    pub(crate) conformal: Conformal,
-    pub(crate) report: FitReport,
-    /// Per-cell lower bounds of the field (`cells::cell_minima`) (derived; for skipping far links).
-    pub(crate) cell_minima: Vec<f64>,
-    /// The coefficients in per-cell power form (derived; for queries).
-    pub(crate) cells: CellTable,
+    pub(crate) report: Box<FitReport>,
+    /// Derived from the coefficients and the calibration, for queries (shared by clones).
+    pub(crate) tables: Arc<QueryTables>,
+}
+
+/// What queries need beyond the coefficients, derived from them and from the calibration.
+#[derive(Debug)]
+pub(crate) struct QueryTables {
+    /// Per-cell lower bounds of the field (`cells::cell_minima`), for skipping far links.
+    cell_minima: Vec<f64>,
+    /// The coefficients in per-cell power form.
+    cells: CellTable,
+    /// The calibration residuals, sorted per band.
+    conformal: Conformal,
+}
+
+impl QueryTables {
+    fn new(grid: &Grid, coefficients: &[f64], conformal: Conformal) -> Arc<Self> {
+        Arc::new(Self {
+            cell_minima: cells::cell_minima(grid, coefficients),
+            cells: CellTable::new(grid, coefficients),
+            conformal,
+        })
+    }
 }
 
 /// Checks a batch of samples against `arm`.
@@ -140,8 +158,7 @@ impl FieldModel {
             let conformal = Conformal::new(&[], &[], &params.bands, params.min_per_band);
             let coefficients = vec![0.0; grid.len()];
             return Ok(Self {
-                cell_minima: cells::cell_minima(&grid, &coefficients),
-                cells: CellTable::new(&grid, &coefficients),
+                tables: QueryTables::new(&grid, &coefficients, conformal),
                 coefficients,
                 arm,
                 settings: settings.clone(),
@@ -151,8 +168,7 @@ impl FieldModel {
                 configurations,
                 distances,
                 calibration: vec![],
-                conformal,
-                report: FitReport::default(),
+                report: Box::default(),
             });
         }
         let design = Design::new(&arm, &points, &grid, &configurations);
@@ -241,7 +257,7 @@ impl FieldModel {
     }
 
     fn with_report(mut self, report: FitReport) -> Self {
-        self.report = report;
+        *self.report = report;
         self
     }
 
@@ -269,8 +285,7 @@ impl FieldModel {
             .unzip();
         let conformal = Conformal::new(&mu, &r, &params.bands, params.min_per_band);
         Ok(Self {
-            cell_minima: cells::cell_minima(&grid, &coefficients),
-            cells: CellTable::new(&grid, &coefficients),
+            tables: QueryTables::new(&grid, &coefficients, conformal),
             arm,
             settings,
             params,
@@ -280,8 +295,7 @@ impl FieldModel {
             configurations,
             distances,
             calibration,
-            conformal,
-            report: FitReport::default(),
+            report: Box::default(),
         })
     }
 
@@ -413,8 +427,8 @@ impl FieldModel {
             points: &self.points,
             grid: &self.grid,
             coefficients: &self.coefficients,
-            cell_minima: &self.cell_minima,
-            cells: &self.cells,
+            cell_minima: &self.tables.cell_minima,
+            cells: &self.tables.cells,
             tau: self.params.tau(),
         }
     }
@@ -444,7 +458,7 @@ impl FieldModel {
     /// The conformal plan at `confidence`, with [`Self::contact_margin`] added to the offset of
     /// the band that holds the smallest predictions.
     fn bound_plan(&self, confidence: f64) -> Result<Plan> {
-        let mut plan = self.conformal.plan(confidence)?;
+        let mut plan = self.tables.conformal.plan(confidence)?;
         let nearest = plan.band(f64::NEG_INFINITY);
         plan.offset[nearest] += self.contact_margin();
         Ok(plan)
@@ -576,7 +590,7 @@ impl FieldModel {
 
     /// What the optimiser did to build this model.
     pub fn fit_report(&self) -> FitReport {
-        self.report
+        *self.report
     }
 
     /// Number of calibration residuals available.
