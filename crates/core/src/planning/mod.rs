@@ -12,9 +12,13 @@
 //! `clearance serve` is both (`clearance-api`'s `HttpDistanceModel` and `HttpCertifier`). The
 //! planner never knows which one it has.
 
+// `!(x >= bound)` is meant: it is true for NaN, which must never pass a clearance check.
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod certify;
 pub mod model;
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod pipeline;
+#[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod rrt;
 pub mod sco;
 #[cfg(test)]

@@ -101,7 +101,7 @@ impl PlanOptions {
     /// Checks every setting; the error names the flag's setting.
     pub fn validate(&self) -> Result<(), PlanningError> {
         let bad = |m: String| Err(PlanningError::InvalidArgument(m));
-        if !self.d_min.is_finite() || !(self.margin.is_finite() && self.margin >= 0.0) {
+        if !(self.d_min.is_finite() && self.margin.is_finite() && self.margin >= 0.0) {
             return bad(format!(
                 "d_min must be finite and margin finite and >= 0 (got {} and {})",
                 self.d_min, self.margin
@@ -128,8 +128,10 @@ impl PlanOptions {
                 self.max_check_points, self.max_iterations
             ));
         }
-        if !(self.repair_margin.is_finite() && self.repair_margin >= 0.0)
-            || !(self.sensor_switch.is_finite() && self.sensor_switch >= 0.0)
+        if !(self.repair_margin.is_finite()
+            && self.repair_margin >= 0.0
+            && self.sensor_switch.is_finite()
+            && self.sensor_switch >= 0.0)
         {
             return bad("repair_margin and sensor_switch must be finite and >= 0".into());
         }

@@ -117,6 +117,9 @@ fn query_error(e: CoreError) -> RegistryError {
     }
 }
 
+/// One gradient per configuration (joint-space vectors).
+type Gradients = Vec<Vec<f64>>;
+
 /// Gradients of the answers' distances and of their lower bounds: for model answers the
 /// model's mean gradient and its lower bound's gradient at `confidence`; for oracle answers
 /// the geometric gradient when the oracle is simulated, else the model's mean gradient (the
@@ -126,7 +129,7 @@ fn gradients(
     qs: &[Vec<f64>],
     source: &[Source],
     confidence: f64,
-) -> Result<(Vec<Vec<f64>>, Vec<Vec<f64>>)> {
+) -> Result<(Gradients, Gradients)> {
     let geometric = environment.runtime.oracle_kind == super::OracleKind::Simulated;
     let (by_geometry, by_model): (Vec<usize>, Vec<usize>) =
         (0..qs.len()).partition(|&i| geometric && source[i] == Source::Oracle);
