@@ -51,7 +51,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
     let state = client.put_environment("paper", &spec)?;
     client.upload("paper", &samples)?;
     // the same model in-process
-    let runtime = Runtime::from_value(spec.clone())?;
+    let runtime = Runtime::from_value(spec.clone(), &Default::default())?;
     let qs = uniform_configurations(
         &runtime.arm,
         runtime.training.samples,
