@@ -17,4 +17,5 @@ mod examples;
 mod metrics;
 mod oracle_http;
 mod plan;
+mod readme;
 mod recovery;
