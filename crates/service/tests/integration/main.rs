@@ -23,5 +23,6 @@ mod logs;
 mod metrics;
 mod oracle_http;
 mod plan;
+mod readme;
 mod recovery;
 mod scrape;
