@@ -32,12 +32,13 @@ pub const NOISE_STD_RANGE: (f64, f64) = (1e-9, 1e4);
 /// Largest absolute prior mean of the distance.
 pub const MAX_PRIOR_MEAN: f64 = 1e6;
 
-/// The largest absolute signed distance a label may claim: the arm's reach plus the farthest
-/// obstacle vertex from the base plus the widest link, or, without obstacles (a remote sensor
-/// whose scene is unknown), the reach plus [`MAX_COORDINATE`]. A reading beyond it cannot be a
-/// distance between this arm and any obstacle of the scene.
+/// The largest absolute signed distance a label may claim: twice the arm's reach plus the
+/// farthest obstacle vertex from the base plus the widest link (the factor two leaves room for
+/// sensor noise and offsets), or, without obstacles (a remote sensor whose scene is unknown),
+/// with [`MAX_COORDINATE`] for the farthest vertex. A reading beyond it cannot be a distance
+/// between this arm and any obstacle of the scene.
 pub fn max_label(reach: f64, widest_link: f64, farthest_vertex: Option<f64>) -> f64 {
-    reach + widest_link + farthest_vertex.unwrap_or(MAX_COORDINATE)
+    2.0 * (reach + widest_link + farthest_vertex.unwrap_or(MAX_COORDINATE))
 }
 
 /// Checks that `value` (named `what`) lies in `[low, high]`.
@@ -66,7 +67,7 @@ mod tests {
 
     #[test]
     fn label_bound_grows_with_the_scene() {
-        assert_eq!(max_label(7.0, 0.2, Some(5.0)), 12.2);
-        assert_eq!(max_label(7.0, 0.2, None), 7.2 + MAX_COORDINATE);
+        assert_eq!(max_label(7.0, 0.2, Some(5.0)), 24.4);
+        assert_eq!(max_label(7.0, 0.2, None), 2.0 * (7.2 + MAX_COORDINATE));
     }
 }

@@ -37,7 +37,11 @@ fn hyperparameters_and_limits_beyond_physical_ranges_are_refused_quickly() {
         ("/oracle/noise_std", json!(1e300)),
     ] {
         let mut spec = quick_spec(2, 20);
-        *spec.pointer_mut(pointer).expect(pointer) = value;
+        if pointer == "/robot/joint_limits" {
+            spec["robot"]["joint_limits"] = value;
+        } else {
+            *spec.pointer_mut(pointer).expect(pointer) = value;
+        }
         let code = app.put_env("e", &spec).expect_error(&[422]);
         assert!(code.starts_with("invalid_"), "{pointer}: {code}");
     }
@@ -53,7 +57,7 @@ fn hyperparameters_and_limits_beyond_physical_ranges_are_refused_quickly() {
 fn labels_no_scene_could_produce_are_refused_and_change_nothing() {
     let app = TestApp::start();
     let created = app.create_env("e", &quick_spec(2, 20));
-    for label in [1e200, -1e200, 1e6] {
+    for label in [1e200, -1e200, 1e6, 100.0] {
         let body = json!({"configurations": [[0.1, 0.2]], "distances": [label]});
         let code = app.upload("e", &body).expect_error(&[422]);
         assert_eq!(code, "invalid_samples");
@@ -145,7 +149,8 @@ fn dot_names_and_sloppy_bearer_headers_are_refused() {
             .send();
         assert_eq!(r.expect_error(&[400]), "invalid_name");
     }
-    for header in ["Bearer  s3cret", "Bearer s3cret ", "Bearer\ts3cret"] {
+    // (trailing whitespace is not part of an HTTP header value: it cannot be tested here)
+    for header in ["Bearer  s3cret", "Bearer\ts3cret", "Bearers3cret"] {
         let r = app
             .call("GET", "/v1/environments")
             .no_token()

@@ -598,7 +598,9 @@ fn the_checker_rejects_what_the_schemas_forbid() {
 #[test]
 fn request_examples_are_accepted_by_the_server_and_answers_match_the_schemas() {
     let doc = openapi();
-    let app = TestApp::start();
+    let app = AppOptions::default()
+        .arg("--oracle-allow", "127.0.0.1")
+        .start();
     let env_path = "/v1/environments/{name}";
     let query_path = "/v1/environments/{name}/query";
     let samples_path = "/v1/environments/{name}/samples";

@@ -120,6 +120,7 @@ fn request_lines_are_one_json_line_per_request_with_numbers_and_ids() {
 #[test]
 fn a_server_error_is_one_line_and_blocking_work_keeps_the_request_id() {
     let app = AppOptions::default()
+        .arg("--oracle-allow", "127.0.0.1")
         .arg("--log-format", "json")
         .env("RUST_LOG", "info,clearance=debug")
         .start();
