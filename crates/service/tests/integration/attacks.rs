@@ -71,7 +71,7 @@ fn labels_no_scene_could_produce_are_refused_and_change_nothing() {
         "e",
         &json!({"configurations": [[0.3, 0.1]], "mode": "model"}),
     );
-    assert!(floats(&answer["mean"])[0].is_finite());
+    assert!(!answer.to_string().contains("null"), "{answer}");
 }
 
 #[test]
