@@ -153,9 +153,12 @@ pub fn install() -> PrometheusHandle {
         .clone()
 }
 
-/// Renders the recorder's families after collecting the process metrics.
+/// Renders the recorder's families after collecting the process metrics and the log writer's
+/// dropped lines.
 pub fn render_recorder(handle: &PrometheusHandle) -> String {
     process_collector().collect();
+    metrics::counter!("clearance_log_lines_dropped_total")
+        .absolute(super::log_writer::dropped_lines() as u64);
     handle.render()
 }
 
@@ -214,6 +217,11 @@ fn describe_and_zero() {
         // registers the histogram so that it is rendered (empty) before its first fit
         let _ = metrics::histogram!("clearance_fit_duration_seconds", "kind" => *kind);
     }
+    describe_counter!(
+        "clearance_log_lines_dropped_total",
+        "Log lines dropped because the log queue was full (nobody reading stderr)."
+    );
+    counter!("clearance_log_lines_dropped_total").absolute(0);
     describe_gauge!(
         "clearance_build_info",
         "Always 1; the labels say which build runs: version and, when known, commit."

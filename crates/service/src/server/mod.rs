@@ -166,12 +166,6 @@ impl AppState {
     /// The Prometheus text of `/metrics`: the recorder's families (with the process
     /// metrics) and the registry's state and per-environment series.
     pub fn metrics_text(&self) -> String {
-        ::metrics::describe_counter!(
-            "clearance_log_lines_dropped_total",
-            "Log lines dropped because the log queue was full (nobody reading stderr)."
-        );
-        ::metrics::counter!("clearance_log_lines_dropped_total")
-            .absolute(log_writer::dropped_lines() as u64);
         let mut out = metrics::render_recorder(&self.inner.metrics);
         let environments = self.registry().list();
         metrics::environments::render_server(
