@@ -424,7 +424,7 @@ fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 5]), BenchError>
         noise: args.noise,
         seed,
         oracle_samples: args.planner.oracle_samples,
-        confidence: args.planner.confidence,
+        confidence: args.planner.plan_confidence,
         threshold: args.planner.d_min + args.planner.margin,
     };
     Ok((fitted, [t_gaussian, t_fk, t_stacked, t_kr, t_field]))

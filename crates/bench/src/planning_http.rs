@@ -121,7 +121,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
             Some(model.clone()),
             Some((runtime.oracle.clone(), args.planner.oracle_samples)),
         )?;
-        let planner = LearnedModel::lower_bound(model.clone(), options.confidence)?;
+        let planner = LearnedModel::lower_bound(model.clone(), options.planning_confidence)?;
         let timer = Instant::now();
         let local = plan(&planner, &certifier, &runtime.arm, start, goal, &options);
         let t_local = timer.elapsed().as_secs_f64();

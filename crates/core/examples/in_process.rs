@@ -60,16 +60,10 @@ fn run() -> Result<PlannedPath, Box<dyn std::error::Error>> {
     let (start, goal) = (clear[0], clear[clear.len() - 1]);
 
     // plan on the model's lower bound; the sensor checks where the bound cannot certify
-    let planner_model = LearnedModel::lower_bound(model.clone(), 0.95)?;
+    let options = PlanOptions::default();
+    let planner_model = LearnedModel::lower_bound(model.clone(), options.planning_confidence)?;
     let certifier = ModelCertifier::new(arm.clone(), Some(model), Some((sensor, 5)))?;
-    let planned = plan(
-        &planner_model,
-        &certifier,
-        &arm,
-        start,
-        goal,
-        &PlanOptions::default(),
-    )?;
+    let planned = plan(&planner_model, &certifier, &arm, start, goal, &options)?;
     println!(
         "{} waypoints, end-effector length {:.2}, certified {} (min lower bound {:.3}, \
          {} check points, {} sensor readings)",

@@ -166,6 +166,21 @@ impl Model {
         }
     }
 
+    /// Whether the model has a lower bound at `confidence`: the GP's Gaussian bound exists at
+    /// every confidence in `(0, 1)`, the field's conformal bound only where it has enough
+    /// calibration residuals ([`crate::field::residuals_needed`]).
+    pub fn bounds_at(&self, confidence: f64) -> bool {
+        if !(confidence > 0.0 && confidence < 1.0) {
+            return false;
+        }
+        match self {
+            Model::Gp(_) => true,
+            Model::Field(field) => {
+                field.calibration_len() >= crate::field::residuals_needed(confidence)
+            }
+        }
+    }
+
     /// Training-set size.
     pub fn len(&self) -> usize {
         match self {

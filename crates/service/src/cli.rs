@@ -35,11 +35,17 @@ pub struct PlannerFlags {
     /// 1 - (1 - confidence) / (check-points * (repairs + 1)) (Bonferroni).
     #[arg(long, default_value_t = 0.95)]
     pub confidence: f64,
-    /// Most check points one certificate may use.
+    /// One-sided confidence of the lower bound the optimiser plans on (with --plan-on
+    /// lower-bound; also the hybrid's policy). Higher: longer paths that keep further from
+    /// where the model is unsure and certify with fewer sensor readings.
+    #[arg(long, default_value_t = 0.99)]
+    pub plan_confidence: f64,
+    /// Most bounds one certificate may compute (check points; a sensor reading where the model
+    /// bound was not enough, and every re-reading, count again).
     #[arg(long, default_value_t = 2000)]
     pub check_points: usize,
     /// Most repairs (re-optimisations with constraints where the certificate failed).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 8)]
     pub repairs: usize,
     /// Sensor readings averaged per check point the model cannot certify (N_d).
     #[arg(long, default_value_t = 5)]
@@ -67,6 +73,7 @@ impl Default for PlannerFlags {
             segment_points: o.segment_points,
             max_iterations: o.max_iterations,
             confidence: o.confidence,
+            plan_confidence: o.planning_confidence,
             check_points: o.max_check_points,
             repairs: o.max_repairs,
             oracle_samples: 5,
@@ -89,6 +96,7 @@ impl PlannerFlags {
             segment_points: self.segment_points,
             max_iterations: self.max_iterations,
             confidence: self.confidence,
+            planning_confidence: self.plan_confidence,
             max_check_points: self.check_points,
             max_repairs: self.repairs,
             rrt: RrtOptions {
@@ -128,7 +136,7 @@ mod tests {
         let o = cli.flags.options(Formulation::Clearance);
         let d = PlanOptions::default();
         assert_eq!(o.d_min, d.d_min);
-        assert_eq!(o.max_check_points, d.max_check_points);
+        assert_eq!(o, d);
         assert_eq!(o.rrt, d.rrt);
         let cli = Cli::try_parse_from(["x", "--objective", "maximize", "--rrt-seed", "7"]).unwrap();
         let o = cli.flags.options(Formulation::Clearance);

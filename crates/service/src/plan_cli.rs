@@ -259,7 +259,7 @@ pub fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanFailure> {
         .map_err(|e| failure(PlanningError::model(e)))?;
     let mut model = HttpDistanceModel::new(client.clone(), args.env.clone(), args.query_mode)
         .map_err(failure)?;
-    model.confidence = flags.confidence;
+    model.confidence = flags.plan_confidence;
     model.threshold = flags.d_min + flags.margin;
     model.oracle_samples = flags.oracle_samples;
     model.use_lower_bound = args.plan_on == PlanOn::LowerBound;

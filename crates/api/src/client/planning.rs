@@ -328,11 +328,22 @@ impl Certifier for HttpCertifier {
         self.sensor
     }
 
+    fn sensor_readings(&self) -> usize {
+        self.oracle_samples
+    }
+
     fn sensor_bounds(
         &self,
         qs: &[Vec<f64>],
         confidence: f64,
+        readings: usize,
     ) -> Result<Vec<SensorBound>, PlanningError> {
+        if readings == 0 || readings > crate::query::MAX_ORACLE_SAMPLES {
+            return Err(PlanningError::InvalidArgument(format!(
+                "a sensor answer takes 1 to {} readings, {readings} were asked",
+                crate::query::MAX_ORACLE_SAMPLES
+            )));
+        }
         if qs.is_empty() {
             return Ok(vec![]);
         }
@@ -340,7 +351,7 @@ impl Certifier for HttpCertifier {
             QueryRequest::new(c)
                 .mode(QueryMode::Oracle)
                 .confidence(confidence)
-                .oracle_samples(self.oracle_samples)
+                .oracle_samples(readings)
         })?;
         finite(&self.endpoint, &answer.distance)?;
         Ok(answer

@@ -26,14 +26,19 @@
 //! `d_min + sensor_switch` go to the sensor (one batch per round,
 //! [`Certifier::sensor_bounds`]): the mean of `N_d` readings minus its own noise margin
 //! `z_point * noise_std / sqrt(N_d)`; points inserted next to a sensor point go to the sensor
-//! directly. A sensor bound below `d_min + refute_slack` refutes its neighbourhood: the
-//! certificate lists it as a [`Violation`] with the clearance it lacks, for a repair.
+//! directly. Where a sensor bound falls short of what its pieces need by less than its own noise
+//! margin, and more readings could close the gap, the point is read again with three times as
+//! many readings as it has (four times in all, up to [`CertifyOptions::max_readings`]), and its
+//! bound is that of the mean of all its readings. A sensor bound below `d_min + refute_slack`
+//! with no readings left to take refutes its neighbourhood: the certificate lists it as a
+//! [`Violation`] with the clearance it lacks, for a repair.
 //!
 //! **Confidence.** Every bound is asked for at the same per-point confidence `p`. The
-//! certificate uses at most `max_check_points` bounds, so by the union bound (Bonferroni, no
-//! independence needed) all of them hold at once with probability at least
-//! `1 - max_check_points * (1 - p)`; [`point_confidence`] inverts that for a per-path
-//! confidence. The bounds' own assumption stays: each one holds at its stated confidence (the
+//! certificate computes at most `max_check_points` bounds (a model bound and a sensor bound of
+//! the same point count twice, and so does every re-reading), so by the union bound
+//! (Bonferroni, no independence needed) all of them hold at once with probability at least
+//! `1 - max_check_points * (1 - p)`, whichever of them the certificate ends up using;
+//! [`point_confidence`] inverts that for a per-path confidence. The bounds' own assumption stays: each one holds at its stated confidence (the
 //! model's calibration at `p`, Gaussian sensor noise of the declared standard deviation,
 //! independent between readings).
 
@@ -139,12 +144,18 @@ pub trait Certifier: Send + Sync {
     /// Whether there is a sensor.
     fn has_sensor(&self) -> bool;
 
-    /// Averaged sensor readings and their lower bounds at `confidence`. Only called when
-    /// [`Certifier::has_sensor`].
+    /// The readings one sensor answer averages unless more are asked for (`N_d`).
+    fn sensor_readings(&self) -> usize {
+        1
+    }
+
+    /// The means of `readings` fresh sensor readings per configuration and their lower bounds
+    /// at `confidence`. Only called when [`Certifier::has_sensor`].
     fn sensor_bounds(
         &self,
         configurations: &[Vec<f64>],
         confidence: f64,
+        readings: usize,
     ) -> Result<Vec<SensorBound>, PlanningError>;
 }
 
@@ -188,6 +199,7 @@ impl Certifier for ExactCertifier {
         &self,
         qs: &[Vec<f64>],
         _confidence: f64,
+        _readings: usize,
     ) -> Result<Vec<SensorBound>, PlanningError> {
         Err(PlanningError::InvalidArgument(format!(
             "the exact certifier has no sensor ({} configurations asked)",
@@ -206,7 +218,8 @@ fn check_lengths(arm: &Arm, qs: &[Vec<f64>]) -> Result<(), PlanningError> {
 
 /// A trained [`Model`]'s calibrated lower bound, and a sensor read `readings` times per check
 /// point. Either may be absent: no model (every point to the sensor), no sensor (the model
-/// alone).
+/// alone). A model with no bound at the confidence asked ([`Model::bounds_at`]) bounds
+/// nothing, as if it were absent.
 pub struct ModelCertifier {
     arm: Arc<Arm>,
     model: Option<Arc<Model>>,
@@ -238,8 +251,12 @@ impl Certifier for ModelCertifier {
     fn model_bounds(&self, qs: &[Vec<f64>], confidence: f64) -> Result<Vec<f64>, PlanningError> {
         check_lengths(&self.arm, qs)?;
         match &self.model {
-            Some(model) => Ok(model.predict(qs, confidence)?.lower_bound),
-            None => Ok(vec![f64::NEG_INFINITY; qs.len()]),
+            // a model without a bound at this confidence (a field with too few calibration
+            // residuals for the Bonferroni level) leaves every point to the sensor
+            Some(model) if model.bounds_at(confidence) => {
+                Ok(model.predict(qs, confidence)?.lower_bound)
+            }
+            _ => Ok(vec![f64::NEG_INFINITY; qs.len()]),
         }
     }
 
@@ -247,23 +264,33 @@ impl Certifier for ModelCertifier {
         self.sensor.is_some()
     }
 
+    fn sensor_readings(&self) -> usize {
+        self.sensor.as_ref().map_or(1, |(_, n)| *n)
+    }
+
     fn sensor_bounds(
         &self,
         qs: &[Vec<f64>],
         confidence: f64,
+        readings: usize,
     ) -> Result<Vec<SensorBound>, PlanningError> {
         check_lengths(&self.arm, qs)?;
-        let Some((sensor, readings)) = &self.sensor else {
+        let Some((sensor, _)) = &self.sensor else {
             return Err(PlanningError::InvalidArgument(
                 "this certifier has no sensor".into(),
             ));
         };
+        if readings == 0 {
+            return Err(PlanningError::InvalidArgument(
+                "a sensor answer needs at least one reading".into(),
+            ));
+        }
         let z = z_for_confidence(confidence)?;
         let margin = sensor
             .noise_std()
-            .map_or(f64::INFINITY, |s| z * s / (*readings as f64).sqrt());
+            .map_or(f64::INFINITY, |s| z * s / (readings as f64).sqrt());
         Ok(sensor
-            .read(qs, *readings)?
+            .read(qs, readings)?
             .into_iter()
             .map(|estimate| SensorBound {
                 estimate,
@@ -281,8 +308,11 @@ pub struct CertifyOptions {
     pub d_min: f64,
     /// The per-point confidence every bound is asked for (see [`point_confidence`]).
     pub point_confidence: f64,
-    /// The most check points one certificate may use (the `m` of the union bound).
+    /// The most bounds one certificate may compute (the `m` of the union bound): every check
+    /// point's model bound, sensor bound and sensor re-reading counts.
     pub max_check_points: usize,
+    /// The most readings the sensor may average at one check point (see the module docs).
+    pub max_readings: usize,
     /// The most refinement rounds (each at most one model and one sensor batch).
     pub max_rounds: usize,
     /// A check point whose model bound is below `d_min + sensor_switch` goes to the sensor.
@@ -302,6 +332,7 @@ impl Default for CertifyOptions {
             d_min: 0.2,
             point_confidence: 1.0 - 0.05 / 1000.0,
             max_check_points: 1000,
+            max_readings: 100,
             max_rounds: 12,
             sensor_switch: 0.1,
             refute_slack: 0.005,
@@ -351,10 +382,14 @@ pub struct Certificate {
     pub min_lower_bound: f64,
     /// Check points whose bounds the certificate uses.
     pub check_points: usize,
-    /// Of those, bounded by the sensor.
+    /// Bounds computed (model and sensor, re-readings included): what the union bound counts.
+    pub bounds: usize,
+    /// Of the check points, bounded by the sensor.
     pub sensor_points: usize,
-    /// Configurations the sensor answered (each the mean of `N_d` readings).
+    /// Configurations the sensor answered (a re-reading counts again).
     pub oracle_calls: usize,
+    /// Sensor readings taken, over every configuration it answered.
+    pub sensor_readings: usize,
     /// Sensor requests (batches).
     pub oracle_batches: usize,
     /// Model requests (batches).
@@ -377,8 +412,63 @@ struct Point {
     bound: f64,
     source: BoundSource,
     estimate: Option<f64>,
+    /// the sensor readings behind `estimate`
+    readings: usize,
     /// still waiting for a bound
     pending: Option<BoundSource>,
+}
+
+impl Point {
+    fn new(at: f64, q: Vec<f64>, pending: BoundSource) -> Self {
+        Point {
+            at,
+            q,
+            bound: f64::NEG_INFINITY,
+            source: pending,
+            estimate: None,
+            readings: 0,
+            pending: Some(pending),
+        }
+    }
+
+    /// Folds `fresh` readings answered by `answer` into this point's sensor estimate and bound.
+    fn add_readings(&mut self, fresh: usize, answer: SensorBound) {
+        let total = self.readings + fresh;
+        let before = self.estimate.unwrap_or(0.0) * self.readings as f64;
+        let estimate = (before + answer.estimate * fresh as f64) / total as f64;
+        // the margin shrinks as one over the root of the readings averaged
+        let margin = (answer.estimate - answer.lower_bound) * (fresh as f64 / total as f64).sqrt();
+        let bound = estimate - margin;
+        self.bound = if bound.is_nan() {
+            f64::NEG_INFINITY
+        } else {
+            bound
+        };
+        self.estimate = Some(estimate);
+        self.readings = total;
+        self.source = BoundSource::Sensor;
+        self.pending = None;
+    }
+
+    /// The readings to take again at this sensor point, whose piece failed: some when the
+    /// bound leads `d_min` by less than its own noise margin and more readings could lift it
+    /// above `d_min + refute_slack`; none when it is not the sensor's or has every reading it
+    /// may take.
+    fn rereading(&self, o: &CertifyOptions) -> Option<usize> {
+        let estimate = self.estimate?;
+        if self.source != BoundSource::Sensor || self.readings == 0 {
+            return None;
+        }
+        let total = (4 * self.readings).min(o.max_readings);
+        let margin = estimate - self.bound;
+        if total <= self.readings || !margin.is_finite() {
+            return None;
+        }
+        // the gap is the noise's: the bound leads d_min by less than its own noise margin
+        let noise_bound = margin > self.bound - o.d_min;
+        let best = estimate - margin * (self.readings as f64 / o.max_readings as f64).sqrt();
+        (noise_bound && best >= o.d_min + o.refute_slack).then_some(total - self.readings)
+    }
 }
 
 fn position(path: &[Vec<f64>], at: f64) -> Vec<f64> {
@@ -447,31 +537,29 @@ pub fn certify(
     } else {
         BoundSource::Sensor
     };
+    let base_readings = certifier.sensor_readings().max(1);
     // the initial check points: waypoints, plus even splits of long segments
-    let mut points: Vec<Point> = vec![];
-    let new_point = |at: f64, q: Vec<f64>, pending: BoundSource| Point {
-        at,
-        q,
-        bound: f64::NEG_INFINITY,
-        source: pending,
-        estimate: None,
-        pending: Some(pending),
-    };
-    points.push(new_point(0.0, path[0].clone(), first));
+    let mut points: Vec<Point> = vec![Point::new(0.0, path[0].clone(), first)];
     for t in 0..path.len().saturating_sub(1) {
         let h = lipschitz.distance(&path[t], &path[t + 1]);
         let n = (h / o.initial_spacing).ceil().max(1.0) as usize;
         for i in 1..=n {
             let s = i as f64 / n as f64;
-            points.push(new_point(t as f64 + s, position(path, t as f64 + s), first));
+            points.push(Point::new(
+                t as f64 + s,
+                position(path, t as f64 + s),
+                first,
+            ));
         }
     }
     let mut out = Certificate {
         certified: false,
         min_lower_bound: f64::NEG_INFINITY,
         check_points: 0,
+        bounds: 0,
         sensor_points: 0,
         oracle_calls: 0,
+        sensor_readings: 0,
         oracle_batches: 0,
         model_batches: 0,
         rounds: 0,
@@ -481,19 +569,22 @@ pub fn certify(
     };
     let total_length = lipschitz.path_length(path);
     let mut budget_spent = false;
+    // readings to take at each point waiting for the sensor
+    let mut wanted: Vec<usize> = vec![base_readings; points.len()];
     loop {
-        if points.len() > o.max_check_points {
-            budget_spent = true;
-            break;
-        }
         // bound every pending point: the model first, then the sensor
         let model_idx: Vec<usize> = (0..points.len())
             .filter(|&i| points[i].pending == Some(BoundSource::Model))
             .collect();
+        if out.bounds + model_idx.len() > o.max_check_points {
+            budget_spent = true;
+            break;
+        }
         if !model_idx.is_empty() {
             let qs: Vec<Vec<f64>> = model_idx.iter().map(|&i| points[i].q.clone()).collect();
             let bounds = certifier.model_bounds(&qs, o.point_confidence)?;
             out.model_batches += 1;
+            out.bounds += qs.len();
             for (&i, b) in model_idx.iter().zip(bounds) {
                 let p = &mut points[i];
                 p.bound = if b.is_nan() { f64::NEG_INFINITY } else { b };
@@ -505,36 +596,53 @@ pub fn certify(
         let sensor_idx: Vec<usize> = (0..points.len())
             .filter(|&i| points[i].pending == Some(BoundSource::Sensor))
             .collect();
-        if !sensor_idx.is_empty() {
-            let qs: Vec<Vec<f64>> = sensor_idx.iter().map(|&i| points[i].q.clone()).collect();
-            let answers = certifier.sensor_bounds(&qs, o.point_confidence)?;
+        if out.bounds + sensor_idx.len() > o.max_check_points {
+            budget_spent = true;
+            break;
+        }
+        // one batch per number of readings asked (first readings, then each re-reading)
+        let mut counts: Vec<usize> = sensor_idx.iter().map(|&i| wanted[i]).collect();
+        counts.sort_unstable();
+        counts.dedup();
+        for n in counts {
+            let idx: Vec<usize> = sensor_idx
+                .iter()
+                .copied()
+                .filter(|&i| wanted[i] == n)
+                .collect();
+            let qs: Vec<Vec<f64>> = idx.iter().map(|&i| points[i].q.clone()).collect();
+            let answers = certifier.sensor_bounds(&qs, o.point_confidence, n)?;
             out.oracle_batches += 1;
             out.oracle_calls += qs.len();
-            for (&i, a) in sensor_idx.iter().zip(answers) {
-                let p = &mut points[i];
-                // the sensor's bound replaces the model's: only one of them is used
-                p.bound = if a.lower_bound.is_nan() {
-                    f64::NEG_INFINITY
-                } else {
-                    a.lower_bound
-                };
-                p.estimate = Some(a.estimate);
-                p.source = BoundSource::Sensor;
-                p.pending = None;
+            out.sensor_readings += qs.len() * n;
+            out.bounds += qs.len();
+            // the sensor's bound replaces the model's: the certificate uses one of them
+            for (&i, a) in idx.iter().zip(answers) {
+                points[i].add_readings(n, a);
             }
         }
         for p in &mut points {
             p.pending = None;
         }
         out.rounds += 1;
-        // test every piece; split the failing ones that can still pass
+        // test every piece; read again where the sensor's noise is the gap, split the failing
+        // pieces that can still pass
         let mut proven = 0.0;
         let mut inserts: Vec<(usize, Vec<Point>)> = vec![];
+        let mut rereads: Vec<(usize, usize)> = vec![];
         for k in 0..points.len().saturating_sub(1) {
             let (a, b) = (&points[k], &points[k + 1]);
             let h = lipschitz.distance(&a.q, &b.q);
             if (a.bound + b.bound - h) / 2.0 >= o.d_min {
                 proven += h;
+                continue;
+            }
+            let again: Vec<(usize, usize)> = [(k, a), (k + 1, b)]
+                .into_iter()
+                .filter_map(|(i, p)| p.rereading(o).map(|n| (i, n)))
+                .collect();
+            if !again.is_empty() {
+                rereads.extend(again);
                 continue;
             }
             let low = a.bound.min(b.bound);
@@ -559,15 +667,7 @@ pub fn certify(
             let new: Vec<Point> = (1..pieces)
                 .map(|i| {
                     let s = i as f64 / pieces as f64;
-                    let at = a.at + s * (b.at - a.at);
-                    Point {
-                        at,
-                        q: lerp(&a.q, &b.q, s),
-                        bound: f64::NEG_INFINITY,
-                        source,
-                        estimate: None,
-                        pending: Some(source),
-                    }
+                    Point::new(a.at + s * (b.at - a.at), lerp(&a.q, &b.q, s), source)
                 })
                 .collect();
             inserts.push((k + 1, new));
@@ -583,19 +683,27 @@ pub fn certify(
             certified_share: out.certified_share,
             oracle_calls: out.oracle_calls,
         });
-        if inserts.is_empty() {
+        if inserts.is_empty() && rereads.is_empty() {
             break;
         }
         if out.rounds >= o.max_rounds {
             break;
         }
-        let added: usize = inserts.iter().map(|(_, v)| v.len()).sum();
-        if points.len() + added > o.max_check_points {
+        let added: usize = inserts.iter().map(|(_, v)| v.len()).sum::<usize>() + rereads.len();
+        if out.bounds + added > o.max_check_points {
             budget_spent = true;
             break;
         }
+        rereads.sort_unstable();
+        rereads.dedup();
+        for &(i, n) in &rereads {
+            points[i].pending = Some(BoundSource::Sensor);
+            wanted[i] = n;
+        }
         for (at, new) in inserts.into_iter().rev() {
+            let fresh = vec![base_readings; new.len()];
             points.splice(at..at, new);
+            wanted.splice(at..at, fresh);
         }
     }
     // the verdict, from the points as they stand
@@ -935,6 +1043,49 @@ mod tests {
         };
         assert!(certify(&exact, &l, &path, &bad, &mut |_| {}).is_err());
         assert!(certify(&exact, &l, &[], &options(), &mut |_| {}).is_err());
+    }
+
+    /// A path about 0.27 from the wall: five readings leave a noise margin of about 0.09 at the
+    /// per-point confidence, too much to prove 0.2; reading the close points again (up to
+    /// `max_readings`) proves it, and the sensor's bounds still never exceed the truth.
+    #[test]
+    fn a_close_path_is_proven_by_reading_the_sensor_again() {
+        let scene = wall();
+        let arm = Arc::new(scene.arm().clone());
+        let l = Lipschitz::of_arm(scene.arm());
+        let theta = (0..400)
+            .map(|i| 0.2 + 0.002 * i as f64)
+            .find(|t| scene.signed_distance(&[*t, 0.0, 0.0]) >= 0.27)
+            .unwrap();
+        let path = vec![vec![theta, 0.0, 0.0], vec![theta + 0.15, 0.0, 0.0]];
+        let truth = super::super::dense_min_distance(&scene, &path, 0.001).0;
+        assert!((0.27..0.28).contains(&truth), "{truth}");
+        let certifier = |seed| {
+            let sensor = SimulatedOracle::new(scene.clone(), 0.05, seed, Duration::ZERO).unwrap();
+            ModelCertifier::new(
+                arm.clone(),
+                None,
+                Some((Arc::new(sensor) as Arc<dyn Oracle>, 5)),
+            )
+            .unwrap()
+        };
+        let once = CertifyOptions {
+            max_readings: 5,
+            ..options()
+        };
+        let c = certify(&certifier(3), &l, &path, &once, &mut |_| {}).unwrap();
+        assert!(!c.certified, "{c:?}");
+        assert_eq!(c.sensor_readings, 5 * c.oracle_calls);
+        for seed in 0..5 {
+            let c = certify(&certifier(seed), &l, &path, &options(), &mut |_| {}).unwrap();
+            assert!(c.certified, "seed {seed}: {}", c.reason);
+            assert!(
+                c.min_lower_bound >= 0.2 && c.min_lower_bound <= truth,
+                "{c:?}"
+            );
+            assert!(c.sensor_readings > 5 * c.oracle_calls, "{c:?}");
+            assert!(c.bounds >= c.check_points && c.bounds <= options().max_check_points);
+        }
     }
 
     #[test]

@@ -15,6 +15,7 @@
 // `!(x >= bound)` is meant: it is true for NaN, which must never pass a clearance check.
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod certify;
+pub mod evidence;
 pub mod model;
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod pipeline;
@@ -28,6 +29,7 @@ pub use certify::{
     certify, point_confidence, Certificate, Certifier, CertifyOptions, ExactCertifier, Lipschitz,
     ModelCertifier, SensorBound,
 };
+pub use evidence::SensorEnvelope;
 pub use model::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
     LearnedModel, OracleModel,

@@ -15,7 +15,10 @@
 //! 6. **Repair**, at most `max_repairs` times: where the certificate failed, the optimiser runs
 //!    again from the current path with a constraint point of its own at every failing place,
 //!    asking the planning model there for what it gives now plus the clearance the bound
-//!    lacked (plus `repair_margin` per repair); then 5. again.
+//!    lacked (plus `repair_margin` per repair); then 5. again. From the first repair on, the
+//!    planning model is capped by what the sensor measured at the failing places
+//!    ([`SensorEnvelope`](super::evidence::SensorEnvelope)), so an optimistic model cannot lead
+//!    the path back into them.
 //!
 //! **What the answer guarantees.** A certified path keeps `d >= d_min` everywhere along its
 //! polyline with probability at least `confidence`, *if* every lower bound the certificates
@@ -30,6 +33,7 @@
 use super::certify::{
     certify, point_confidence, Certificate, Certifier, CertifyOptions, CertifyProgress, Lipschitz,
 };
+use super::evidence::SensorEnvelope;
 use super::model::DistanceModel;
 use super::rrt::{resample, rrt_with_progress, shortcut, waypoints_needed, RrtOptions, RrtStats};
 use super::sco::{
@@ -63,6 +67,12 @@ pub struct PlanOptions {
     pub max_iterations: usize,
     /// The confidence of the whole path's certificate, in `(0, 1)`.
     pub confidence: f64,
+    /// The one-sided confidence of the lower bound the optimiser should plan on, in `(0, 1)`:
+    /// read by whoever builds the planning model (`LearnedModel::lower_bound`, the HTTP
+    /// planning model), not by [`plan`] itself. Higher plans keep further from where the model
+    /// is unsure: longer paths that the certificate proves with fewer sensor readings and
+    /// repairs.
+    pub planning_confidence: f64,
     /// The most check points one certificate may use.
     pub max_check_points: usize,
     /// The most repairs.
@@ -88,8 +98,9 @@ impl Default for PlanOptions {
             segment_points: 3,
             max_iterations: 100,
             confidence: 0.95,
+            planning_confidence: 0.99,
             max_check_points: 2000,
-            max_repairs: 3,
+            max_repairs: 8,
             repair_margin: 0.05,
             sensor_switch: 0.1,
             rrt: RrtOptions::default(),
@@ -116,10 +127,15 @@ impl PlanOptions {
                 self.waypoints, self.max_waypoints
             ));
         }
-        if !(self.confidence > 0.0 && self.confidence < 1.0) {
+        if !(self.confidence > 0.0
+            && self.confidence < 1.0
+            && self.planning_confidence > 0.0
+            && self.planning_confidence < 1.0)
+        {
             return bad(format!(
-                "the confidence must lie strictly between 0 and 1, got {}",
-                self.confidence
+                "the confidence and the planning confidence must lie strictly between 0 and 1, \
+                 got {} and {}",
+                self.confidence, self.planning_confidence
             ));
         }
         if self.max_check_points < 2 || self.max_iterations == 0 {
@@ -346,7 +362,7 @@ fn check_ends(
     }
     if !low.is_empty() && certifier.has_sensor() {
         let qs: Vec<Vec<f64>> = low.iter().map(|&k| ends[k].clone()).collect();
-        let readings = certifier.sensor_bounds(&qs, p)?;
+        let readings = certifier.sensor_bounds(&qs, p, certifier.sensor_readings())?;
         *calls += 1;
         *oracle += qs.len();
         for (&k, r) in low.iter().zip(readings) {
@@ -466,6 +482,7 @@ pub fn plan_with_progress(
         ..CertifyOptions::default()
     };
     let lipschitz = Lipschitz::of_arm(arm);
+    let mut measured = SensorEnvelope::new(model, &lipschitz);
     let mut extra: Vec<ExtraConstraint> = vec![];
     let mut iterations = 0;
     let mut repairs = 0;
@@ -473,7 +490,7 @@ pub fn plan_with_progress(
     let certificate = loop {
         let attempt = repairs;
         let timer = Instant::now();
-        let out = optimize_with(model, arm, &path, &optimizer, &extra, &mut |it| {
+        let out = optimize_with(&measured, arm, &path, &optimizer, &extra, &mut |it| {
             progress(PlanEvent::Iteration {
                 attempt,
                 progress: it,
@@ -513,8 +530,9 @@ pub fn plan_with_progress(
             break certificate;
         }
         repairs += 1;
+        measured.add(&certificate.violations);
         let qs: Vec<Vec<f64>> = places.iter().map(|v| v.configuration.clone()).collect();
-        let now = model.distances(&qs)?;
+        let now = measured.distances(&qs)?;
         let lift = options.repair_margin * repairs as f64;
         for (v, value) in places.iter().zip(now) {
             let lacked = (options.d_min - v.lower_bound).max(0.0);

@@ -78,9 +78,10 @@ fn problems() -> Vec<Problem> {
         ),
         // a pentagon straight up, 3 away
         problem(polygon([0.2, 3.0], 0.7, 5, 0.3), [straight, straight]),
-        // a wide heptagon behind the base, 4.5 away
+        // a heptagon below and behind the base, 4.5 away (bearing -1.9: both ends within the
+        // joint limits)
         problem(
-            polygon([-3.8, -2.4], 0.6, 7, 0.0),
+            polygon([-1.5, -4.2], 0.6, 7, 0.0),
             [[0.1; 6], [-0.1, -0.1, 0.0, 0.0, 0.1, 0.1]],
         ),
     ]
@@ -121,7 +122,6 @@ fn the_scenes_are_what_they_claim() {
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 10): scene 3's start lies outside the default joint limits"]
 fn plans_and_certifies_unseen_scenes_on_the_exact_geometry_at_the_first_try() {
     let options = PlanOptions::default();
     for (i, p) in problems().iter().enumerate() {
@@ -155,7 +155,7 @@ fn training(p: &Problem, seed: u64) -> (Arc<SimulatedOracle>, Vec<Vec<f64>>, Vec
 fn plan_on(p: &Problem, model: Model, sensor: Arc<SimulatedOracle>) -> PlannedPath {
     let options = PlanOptions::default();
     let model = Arc::new(model);
-    let planning = LearnedModel::lower_bound(model.clone(), options.confidence).unwrap();
+    let planning = LearnedModel::lower_bound(model.clone(), options.planning_confidence).unwrap();
     let certifier = ModelCertifier::new(
         model.arm().clone(),
         Some(model),
@@ -174,7 +174,6 @@ fn plan_on(p: &Problem, model: Model, sensor: Arc<SimulatedOracle>) -> PlannedPa
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 10): the Bonferroni point confidence 0.99999375 needs more conformal residuals than the field model has"]
 fn plans_unseen_scenes_on_both_model_kinds_and_never_certifies_a_bad_path() {
     let problems = problems();
     let mut certified = [0; 2];
@@ -196,6 +195,16 @@ fn plans_unseen_scenes_on_both_model_kinds_and_never_certifies_a_bad_path() {
         {
             let what = format!("scene {i}, {}", model.kind().as_str());
             let out = plan_on(p, model, sensor.clone());
+            eprintln!(
+                "{what}: certified {} ({}), {} repairs, {} oracle calls, {} check points, \
+                 length {:.2}",
+                out.certified,
+                out.certificate.reason,
+                out.repairs,
+                out.oracle_calls,
+                out.check_points,
+                out.length
+            );
             check_truth(p, &out, 0.2, &what);
             certified[k] += usize::from(out.certified);
         }

@@ -89,7 +89,6 @@ fn check_certified(stdout: &str, scene: &Scene, start: &[f64], goal: &[f64], wha
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 10): the --rrt-seed 1 variant ends uncertified (exit 5)"]
 fn the_readme_example_plans_and_certifies_at_the_first_try() {
     let app = TestApp::start();
     app.create_env("paper", &paper_spec());

@@ -111,20 +111,7 @@ fn run_shell(command: &str, original: &str) -> String {
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 10): the README plan command ended uncertified (exit 5) in one run"]
 fn every_readme_command_works_as_written() {
-    run_readme_commands(|_| true);
-}
-
-/// Every README command but `clearance plan` (whose certification is the known failure above),
-/// so that the quickstart, the curl examples and the rest stay checked meanwhile.
-#[test]
-fn every_readme_command_but_plan_works_as_written() {
-    run_readme_commands(|command| !command.starts_with("cargo run --release -- plan"));
-}
-
-/// Runs, in order, the README commands that `include` accepts (the service always).
-fn run_readme_commands(include: impl Fn(&str) -> bool) {
     let commands = readme_commands();
     assert!(!commands.is_empty(), "no sh blocks in README.md");
     let binary = env!("CARGO_BIN_EXE_clearance");
@@ -146,7 +133,7 @@ fn run_readme_commands(include: impl Fn(&str) -> bool) {
     let ci = std::fs::read_to_string(repo_root().join(".ci/run")).expect(".ci/run");
     let mut ran = 0;
     for command in &commands {
-        if command.starts_with("cargo run --release -- serve") || !include(command) {
+        if command.starts_with("cargo run --release -- serve") {
             continue;
         }
         if command.starts_with("cargo test") {
