@@ -247,17 +247,24 @@ pub fn zero_contour(grid: &Grid) -> Vec<[(f64, f64); 2]> {
                 )
             };
             let edges: Vec<usize> = (0..4).filter(|&e| outside(e) != outside(e + 1)).collect();
+            // a contour that only touches a corner (a corner exactly at zero between two inside
+            // neighbours) crosses both its edges at that corner: a point, not a segment
+            let mut push = |s: [(f64, f64); 2]| {
+                if (s[0].0 - s[1].0).abs() + (s[0].1 - s[1].1).abs() > 1e-12 * (dx + dy) {
+                    segments.push(s);
+                }
+            };
             match edges.len() {
-                2 => segments.push([cross(edges[0]), cross(edges[1])]),
+                2 => push([cross(edges[0]), cross(edges[1])]),
                 4 => {
                     let centre_outside = v.iter().sum::<f64>() / 4.0 >= 0.0;
                     if centre_outside == outside(0) {
                         // corners 0 and 2 joined through the centre: cut off corners 1 and 3
-                        segments.push([cross(0), cross(1)]);
-                        segments.push([cross(2), cross(3)]);
+                        push([cross(0), cross(1)]);
+                        push([cross(2), cross(3)]);
                     } else {
-                        segments.push([cross(3), cross(0)]);
-                        segments.push([cross(1), cross(2)]);
+                        push([cross(3), cross(0)]);
+                        push([cross(1), cross(2)]);
                     }
                 }
                 _ => {}
@@ -390,11 +397,21 @@ mod tests {
     }
 
     #[test]
-    #[ignore = "KNOWN FAILURE (issue 13): a marching-squares segment comes out axis-aligned"]
     fn the_contour_of_a_plane_lies_on_its_zero_line() {
+        // the line runs through grid nodes (every node where y = x + 0.3): the case where
+        // corners are exactly zero; inside the hull of the centres it runs from x = -0.95 to
+        // x = 0.65, across 16 cells
         let grid = grid_of(20, |x, y| x - y + 0.3);
         let segments = zero_contour(&grid);
-        assert!(segments.len() >= 19, "{} segments", segments.len());
+        let length: f64 = segments
+            .iter()
+            .map(|s| (s[0].0 - s[1].0).hypot(s[0].1 - s[1].1))
+            .sum();
+        assert!(
+            (length - 1.6 * std::f64::consts::SQRT_2).abs() < 1e-9,
+            "{} segments, length {length}",
+            segments.len()
+        );
         for s in &segments {
             for &(x, y) in s {
                 assert!((x - y + 0.3).abs() < 1e-12, "({x}, {y}) is off the line");

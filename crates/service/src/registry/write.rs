@@ -70,9 +70,9 @@ impl Drop for AbandonOnDrop {
     }
 }
 
-/// Runs `work` on a blocking thread under `deadline`. Past the deadline the write is abandoned
-/// and `TimedOut` answered, unless its commit has begun: then its own outcome is awaited
-/// (a commit is a short transaction) and answered.
+/// Runs `work` on a blocking thread, in the caller's tracing span, under `deadline`. Past the
+/// deadline the write is abandoned and `TimedOut` answered, unless its commit has begun: then
+/// its own outcome is awaited (a commit is a short transaction) and answered.
 pub async fn run<T: Send + 'static>(
     deadline: Instant,
     work: impl FnOnce(&WriteTicket) -> Result<T> + Send + 'static,
@@ -80,7 +80,9 @@ pub async fn run<T: Send + 'static>(
     let ticket = Arc::new(WriteTicket::default());
     let mut guard = AbandonOnDrop(Some(ticket.clone()));
     let for_work = ticket.clone();
-    let mut task = tokio::task::spawn_blocking(move || work(&for_work));
+    // the blocking thread logs inside the request's span (its request id), like a query's
+    let span = tracing::Span::current();
+    let mut task = tokio::task::spawn_blocking(move || span.in_scope(|| work(&for_work)));
     let joined = tokio::select! {
         joined = &mut task => joined,
         () = tokio::time::sleep_until(deadline) => {

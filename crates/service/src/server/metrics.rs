@@ -10,8 +10,8 @@
 //!    dashboard's `rate()` sees it before its first event.
 //!    - `clearance_http_requests_total` (counter), `clearance_http_request_duration_seconds`
 //!      (histogram) by `method` (one of [`METHODS`], `other` for anything else), `route` (a
-//!      template of [`super::ROUTES`], `unmatched` for any other path) and `status`; 404s and
-//!      405s included;
+//!      template of [`super::ROUTES`] with `{name}` written `:name`, `unmatched` for any other
+//!      path) and `status`; 404s and 405s included;
 //!    - `clearance_http_requests_in_flight` (gauge): requests being answered now;
 //!    - `clearance_requests_shed_total`: `/v1` requests refused with 503 `overloaded`;
 //!    - `clearance_configurations_answered_total` by `source` (`model`, `oracle`, `exact`);
@@ -90,14 +90,27 @@ pub fn method_label(method: &axum::http::Method) -> &'static str {
         .unwrap_or("other")
 }
 
-/// The route template of [`super::ROUTES`] that `path` matches (`{name}` matches one
-/// non-empty segment), or `unmatched`.
+/// The `route` label (and log field) of the route template of [`super::ROUTES`] that `path`
+/// matches (`{name}` matches one non-empty segment), or `unmatched`. A label value holds no
+/// brace: the template's `{name}` is written `:name` (valid either way in the exposition
+/// format, but prometheus-parse 0.2, for one, silently drops a sample whose label value has a
+/// `}` in it).
 pub fn route_label(path: &str) -> &'static str {
-    super::ROUTES
+    static LABELS: std::sync::LazyLock<Vec<(&'static str, &'static str)>> =
+        std::sync::LazyLock::new(|| {
+            let mut labels: Vec<(&'static str, &'static str)> = vec![];
+            for (_, template) in super::ROUTES {
+                if !labels.iter().any(|(t, _)| t == template) {
+                    let label = template.replace('{', ":").replace('}', "");
+                    labels.push((template, Box::leak(label.into_boxed_str())));
+                }
+            }
+            labels
+        });
+    LABELS
         .iter()
-        .map(|(_, template)| *template)
-        .find(|template| template_matches(template, path))
-        .unwrap_or("unmatched")
+        .find(|(template, _)| template_matches(template, path))
+        .map_or("unmatched", |(_, label)| label)
 }
 
 fn template_matches(template: &str, path: &str) -> bool {
@@ -251,11 +264,11 @@ mod tests {
         assert_eq!(route_label("/v1/environments"), "/v1/environments");
         assert_eq!(
             route_label("/v1/environments/a.b"),
-            "/v1/environments/{name}"
+            "/v1/environments/:name"
         );
         assert_eq!(
             route_label("/v1/environments/x/query"),
-            "/v1/environments/{name}/query"
+            "/v1/environments/:name/query"
         );
         for unknown in [
             "/",

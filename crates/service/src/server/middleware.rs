@@ -126,10 +126,11 @@ impl Drop for InFlight {
     }
 }
 
-/// The environment segment of a `/v1/environments/{name}...` path.
+/// The environment segment of a `/v1/environments/{name}...` path (its route label
+/// `/v1/environments/:name...`).
 fn environment_of(route: &str, path: &str) -> Option<String> {
     route
-        .starts_with("/v1/environments/{name}")
+        .starts_with("/v1/environments/:name")
         .then(|| path.split('/').nth(3).map(str::to_string))
         .flatten()
 }

@@ -748,7 +748,7 @@ async fn metrics_request_ids_and_routes() {
         other => panic!("metrics not text: {other}"),
     };
     for needle in [
-        "clearance_http_requests_total{method=\"POST\",route=\"/v1/environments/{name}/query\",status=\"200\"}",
+        "clearance_http_requests_total{method=\"POST\",route=\"/v1/environments/:name/query\",status=\"200\"}",
         "clearance_http_request_duration_seconds_bucket",
         "clearance_configurations_answered_total{source=\"oracle\"}",
         "clearance_oracle_calls_total{oracle=\"simulated\"}",

@@ -43,7 +43,6 @@ fn dead_sensor_spec() -> Value {
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 13): finds 1 request line where it expects 2; not yet diagnosed"]
 fn request_lines_are_one_json_line_per_request_with_numbers_and_ids() {
     let app = AppOptions::default()
         .arg("--log-format", "json")
@@ -93,7 +92,7 @@ fn request_lines_are_one_json_line_per_request_with_numbers_and_ids() {
     assert_eq!(f["status"], 200);
     assert!(f["latency_us"].is_u64(), "latency_us {}", f["latency_us"]);
     assert!(f["latency_us"].as_u64() > Some(0));
-    assert_eq!(f["route"], "/v1/environments/{name}/query");
+    assert_eq!(f["route"], "/v1/environments/:name/query");
     assert_eq!(f["environment"], "logs");
     assert_eq!(f["mode"], "hybrid");
     assert_eq!(f["batch"], 3);

@@ -409,7 +409,6 @@ fn environments_get_series_per_mode_that_go_with_them() {
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 13): ureq refuses to send the method BREW; needs a raw-socket client"]
 fn unknown_environments_methods_and_405s_are_counted_with_bounded_labels() {
     let app = TestApp::start();
     app.get_env("ghost").expect_error(&[404]);
@@ -451,7 +450,7 @@ fn unknown_environments_methods_and_405s_are_counted_with_bounded_labels() {
     assert_eq!(
         requests(&[
             ("method", "POST"),
-            ("route", "/v1/environments/{name}/query"),
+            ("route", "/v1/environments/:name/query"),
             ("status", "404")
         ]),
         Some(1.0)
@@ -489,8 +488,9 @@ impl Rng {
     }
 }
 
-/// Every (method, route) shape the random requests below can take, each sent once: after
-/// this, random methods and paths may only add to existing series.
+/// Every (method, route) shape the random requests below can take, each sent once, and one
+/// scrape (whose own request is counted from the next scrape on): after this, random methods
+/// and paths may only add to existing series.
 fn warm_up(app: &TestApp) {
     let paths = [
         "/healthz",
@@ -506,10 +506,10 @@ fn warm_up(app: &TestApp) {
             let _ = app.call(method, path).no_retry().try_send();
         }
     }
+    scrape(app);
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 13): the scrapes of /metrics themselves add 22 series"]
 fn random_methods_and_paths_add_no_series() {
     let app = TestApp::start();
     warm_up(&app);

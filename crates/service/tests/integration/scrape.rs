@@ -23,7 +23,6 @@ fn declared_types(text: &str) -> Vec<(String, String)> {
 }
 
 #[test]
-#[ignore = "KNOWN FAILURE (issue 13): the method label set found is {GET} only; not yet diagnosed"]
 fn a_busy_page_parses_with_prometheus_parse_and_every_family_has_help_and_type() {
     let app = TestApp::start();
     app.create_env("kept", &quick_spec(2, 20));

@@ -267,6 +267,70 @@ impl Call<'_> {
             .unwrap_or_else(|e| panic!("{what} failed: {e}\nserver stderr:\n{}", app.stderr_tail()))
     }
 
+    /// The request written by hand on a fresh connection (`Connection: close`), its answer read
+    /// to the end: for methods an HTTP client library will not send.
+    fn send_raw(self) -> std::io::Result<Reply> {
+        use std::io::Write;
+        let mut stream = std::net::TcpStream::connect(self.app.addr())?;
+        stream.set_read_timeout(Some(Duration::from_secs(30)))?;
+        let body = self.body.unwrap_or_default();
+        let mut head = format!(
+            "{} {} HTTP/1.1\r\nhost: {}\r\nconnection: close\r\ncontent-length: {}\r\n",
+            self.method,
+            self.path,
+            self.app.addr(),
+            body.len()
+        );
+        if let Some(ct) = &self.content_type {
+            head.push_str(&format!("content-type: {ct}\r\n"));
+        }
+        let token = self
+            .app
+            .options
+            .token
+            .as_ref()
+            .map(|t| format!("Bearer {t}"));
+        if let Some(a) = self.authorization.or(token).filter(|a| !a.is_empty()) {
+            head.push_str(&format!("authorization: {a}\r\n"));
+        }
+        for (k, v) in &self.headers {
+            head.push_str(&format!("{k}: {v}\r\n"));
+        }
+        head.push_str("\r\n");
+        stream.write_all(head.as_bytes())?;
+        stream.write_all(&body)?;
+        let mut raw = vec![];
+        stream.read_to_end(&mut raw)?;
+        let text = String::from_utf8_lossy(&raw);
+        let bad = |m: &str| std::io::Error::new(std::io::ErrorKind::InvalidData, m.to_string());
+        let (head, body) = text
+            .split_once("\r\n\r\n")
+            .ok_or_else(|| bad("no header end"))?;
+        let mut lines = head.lines();
+        let status = lines
+            .next()
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|c| c.parse().ok())
+            .ok_or_else(|| bad("no status line"))?;
+        let headers: Vec<(String, String)> = lines
+            .filter_map(|l| l.split_once(':'))
+            .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+            .collect();
+        let chunked = headers
+            .iter()
+            .any(|(k, v)| k == "transfer-encoding" && v.contains("chunked"));
+        let body = if chunked {
+            dechunk(body).ok_or_else(|| bad("bad chunked body"))?
+        } else {
+            body.to_string()
+        };
+        Ok(Reply {
+            status,
+            headers,
+            body,
+        })
+    }
+
     fn duplicate(&self) -> Self {
         Call {
             app: self.app,
@@ -280,8 +344,15 @@ impl Call<'_> {
         }
     }
 
-    /// Sends the request once; a transport failure is an error.
+    /// Sends the request once; a transport failure is an error. A method outside the standard
+    /// set (ureq sends only those) goes over a plain socket, as an HTTP/1.1 request of its own.
     pub fn try_send(self) -> Result<Reply, ureq::Error> {
+        const STANDARD: [&str; 9] = [
+            "GET", "POST", "PUT", "DELETE", "HEAD", "OPTIONS", "PATCH", "TRACE", "CONNECT",
+        ];
+        if !STANDARD.contains(&self.method.as_str()) {
+            return self.send_raw().map_err(ureq::Error::Io);
+        }
         let url = format!("{}{}", self.app.base_url(), self.path);
         let mut builder = ureq::http::Request::builder()
             .method(self.method.as_str())
@@ -830,4 +901,18 @@ pub fn z_for(confidence: f64) -> f64 {
         }
     }
     0.5 * (lo + hi)
+}
+
+/// The payload of a chunked HTTP/1.1 body.
+fn dechunk(mut body: &str) -> Option<String> {
+    let mut out = String::new();
+    loop {
+        let (size, rest) = body.split_once("\r\n")?;
+        let size = usize::from_str_radix(size.split(';').next()?.trim(), 16).ok()?;
+        if size == 0 {
+            return Some(out);
+        }
+        out.push_str(rest.get(..size)?);
+        body = rest.get(size..)?.strip_prefix("\r\n")?;
+    }
 }
