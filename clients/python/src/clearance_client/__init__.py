@@ -1,0 +1,54 @@
+"""Python client of the clearance distance-to-collision service.
+
+numpy in, numpy out::
+
+    import numpy as np
+    from clearance_client import Client, NotFound
+
+    with Client("http://127.0.0.1:8080", token=None) as c:
+        c.create("paper", "examples/paper_environment.json")
+        q = np.zeros((1000, 7))
+        a = c.query("paper", q, mode="hybrid", threshold=0.2, gradient=True)
+        a.distance, a.std, a.lower_bound, a.source, a.gradient   # numpy arrays
+        c.upload("paper", q[:4], a.distance[:4])                 # model_version + 1
+
+Errors are :class:`ClearanceError` subclasses with ``status``, ``code`` and ``message``
+(see :mod:`clearance_client.errors`). The same names are importable as ``clearance``.
+"""
+
+__version__ = "0.1.0"
+
+from .client import MODES, Client, QueryResult  # noqa: E402
+from .errors import (  # noqa: E402
+    ApiError,
+    ClearanceError,
+    Conflict,
+    ConnectionFailed,
+    InvalidRequest,
+    NotFound,
+    OracleError,
+    PayloadTooLarge,
+    ServerError,
+    Timeout,
+    Unauthorized,
+    Unavailable,
+)
+
+__all__ = [
+    "__version__",
+    "MODES",
+    "Client",
+    "QueryResult",
+    "ClearanceError",
+    "ApiError",
+    "InvalidRequest",
+    "Unauthorized",
+    "NotFound",
+    "Conflict",
+    "PayloadTooLarge",
+    "OracleError",
+    "Unavailable",
+    "Timeout",
+    "ServerError",
+    "ConnectionFailed",
+]

@@ -1,0 +1,432 @@
+"""The HTTP client of the clearance service (``Client``) and its query answer
+(``QueryResult``)."""
+
+from __future__ import annotations
+
+import os
+import random
+import time
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Tuple, Union
+from urllib.parse import quote
+
+import numpy as np
+import orjson
+import urllib3
+from urllib3.exceptions import (
+    ConnectTimeoutError,
+    HTTPError,
+    ProtocolError,
+    ReadTimeoutError,
+)
+
+from . import __version__
+from .errors import ClearanceError, ConnectionFailed, Timeout, error_from_response
+
+__all__ = ["Client", "QueryResult", "MODES"]
+
+#: The query modes of the service.
+MODES = ("model", "hybrid", "oracle", "exact")
+
+_JSON = "application/json"
+_NUMPY = orjson.OPT_SERIALIZE_NUMPY
+
+Spec = Union[Dict[str, Any], str, "os.PathLike[str]"]
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """The columnar answer of a query, one entry per configuration, in request order.
+
+    Attributes:
+        model_version: the model version every entry came from.
+        distance: ``(n,)`` float64, the distance estimates (posterior mean, or the averaged
+            sensor readings where ``source == "oracle"``, or the exact distance).
+        std: ``(n,)`` float64, their standard deviations.
+        lower_bound: ``(n,)`` float64, the calibrated lower bounds at the query's confidence.
+        source: ``(n,)`` str, ``"model"`` or ``"oracle"`` (who answered each entry).
+        gradient: ``(n, dof)`` float64, d distance / dq, when the query asked for gradients;
+            else ``None``.
+        lower_bound_gradient: ``(n, dof)`` float64, d lower_bound / dq, when the query asked
+            for gradients (API v1.1); else ``None``.
+    """
+
+    model_version: int
+    distance: np.ndarray
+    std: np.ndarray
+    lower_bound: np.ndarray
+    source: np.ndarray
+    gradient: Optional[np.ndarray] = None
+    lower_bound_gradient: Optional[np.ndarray] = None
+
+    def __len__(self) -> int:
+        """The number of configurations answered."""
+        return int(self.distance.shape[0])
+
+    @property
+    def from_oracle(self) -> np.ndarray:
+        """``(n,)`` bool, True where the sensor answered."""
+        return self.source == "oracle"
+
+    @classmethod
+    def from_json(cls, answer: Dict[str, Any], dof: int) -> "QueryResult":
+        """Builds the result from the service's decoded JSON answer.
+
+        Args:
+            answer: the decoded body of ``POST .../query``.
+            dof: the configurations' length, the gradients' second dimension (used for the
+                shape of an empty answer).
+        """
+
+        def column(key: str) -> np.ndarray:
+            return np.asarray(answer[key], dtype=np.float64)
+
+        def matrix(key: str) -> Optional[np.ndarray]:
+            value = answer.get(key)
+            if value is None:
+                return None
+            return np.asarray(value, dtype=np.float64).reshape(len(value), dof)
+
+        return cls(
+            model_version=int(answer["model_version"]),
+            distance=column("distance"),
+            std=column("std"),
+            lower_bound=column("lower_bound"),
+            source=np.asarray(answer["source"], dtype=str),
+            gradient=matrix("gradient"),
+            lower_bound_gradient=matrix("lower_bound_gradient"),
+        )
+
+
+def _configurations(q: Any, what: str = "q") -> np.ndarray:
+    """``q`` as a C-contiguous native float64 ``(n, dof)`` array (a 1-D array is one
+    configuration)."""
+    array = np.ascontiguousarray(q, dtype=np.float64)
+    if array.ndim == 1:
+        array = array.reshape(1, -1)
+    if array.ndim != 2:
+        raise ValueError(f"{what} must be an (n, dof) array, got shape {array.shape}")
+    return array
+
+
+class Client:
+    """A client of one clearance service, safe to share between threads.
+
+    Connections are kept alive and reused (a pool of ``pool_size`` per client). Bodies are
+    encoded and decoded with orjson straight from and to numpy arrays.
+
+    Retries: a *safe* request (``GET``, and ``POST .../query``, which changes nothing stored)
+    is sent again, with exponential backoff and jitter (honouring ``Retry-After``), when the
+    service answers 503 (``overloaded``, ``not_ready``: it did no work) or the connection
+    fails or breaks before an answer, up to ``retries`` times. A *write* (``PUT``,
+    ``DELETE``, ``POST .../samples``) is sent again only when the connection could not even
+    be opened (nothing was sent); never after it may have reached the service, because the
+    service does not accept an ``Idempotency-Key`` yet: a retried upload could add its samples
+    twice. A write that fails with :class:`~clearance_client.ConnectionFailed` or a
+    client-side :class:`~clearance_client.Timeout` may or may not have been stored; read the
+    environment's state (``model_version``, ``samples``) before writing again.
+
+    Args:
+        base_url: the service, e.g. ``"http://127.0.0.1:8080"`` (a path prefix is kept).
+        token: the bearer token (``--api-token`` of the service), or ``None``.
+        timeout: seconds to wait for an answer (a PUT trains its model before answering: give
+            it time). Connecting waits at most ``min(timeout, 10)`` seconds.
+        retries: how many times a request may be sent again (0: never).
+        backoff: the first retry's delay in seconds; it doubles with every retry.
+        max_backoff: the longest delay between two tries, in seconds.
+        pool_size: connections kept alive for reuse.
+
+    Use it as a context manager, or call :meth:`close`, to close the connections.
+    """
+
+    def __init__(
+        self,
+        base_url: str = "http://127.0.0.1:8080",
+        token: Optional[str] = None,
+        timeout: float = 120.0,
+        retries: int = 3,
+        backoff: float = 0.1,
+        max_backoff: float = 5.0,
+        pool_size: int = 4,
+    ) -> None:
+        url = urllib3.util.parse_url(base_url)
+        if url.scheme not in ("http", "https") or not url.host:
+            raise ValueError(f"base_url must be http(s)://HOST[:PORT][/PREFIX], got {base_url!r}")
+        if retries < 0 or timeout <= 0 or backoff < 0 or max_backoff < 0:
+            raise ValueError("retries, backoff and max_backoff must be >= 0 and timeout > 0")
+        self.base_url = base_url.rstrip("/")
+        self.timeout = float(timeout)
+        self.retries = int(retries)
+        self.backoff = float(backoff)
+        self.max_backoff = float(max_backoff)
+        self._prefix = (url.path or "").rstrip("/")
+        self._headers = {
+            "accept": _JSON,
+            "user-agent": f"clearance-client-python/{__version__}",
+        }
+        if token:
+            self._headers["authorization"] = f"Bearer {token}"
+        pool_class = (
+            urllib3.HTTPSConnectionPool if url.scheme == "https" else urllib3.HTTPConnectionPool
+        )
+        self._pool = pool_class(
+            url.host,
+            url.port,
+            maxsize=pool_size,
+            block=False,
+            retries=False,
+            timeout=urllib3.Timeout(connect=min(self.timeout, 10.0), read=self.timeout),
+        )
+
+    # ------------------------------------------------------------------------------------
+    # plumbing
+
+    def close(self) -> None:
+        """Closes the kept-alive connections; the client cannot be used afterwards."""
+        self._pool.close()
+
+    def __enter__(self) -> "Client":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"Client({self.base_url!r})"
+
+    @property
+    def connections_opened(self) -> int:
+        """How many TCP connections this client has opened so far (keep-alive keeps it at
+        one for sequential use)."""
+        return int(self._pool.num_connections)
+
+    def _delay(self, attempt: int, retry_after: Optional[float]) -> float:
+        delay = min(self.max_backoff, self.backoff * (2**attempt))
+        delay *= 0.5 + random.random() / 2  # jitter: clients shed together come back apart
+        if retry_after is not None:
+            delay = max(delay, min(retry_after, self.max_backoff))
+        return delay
+
+    def _request(
+        self,
+        method: str,
+        path: str,
+        body: Optional[bytes] = None,
+        safe: bool = False,
+    ) -> Tuple[int, bytes]:
+        """Sends one request (with the retries its kind allows); returns (status, body) of
+        a 2xx answer, raises the typed error otherwise."""
+        headers = dict(self._headers)
+        if body is not None:
+            headers["content-type"] = _JSON
+        url = self._prefix + path
+        attempt = 0
+        while True:
+            retry_after: Optional[float] = None
+            try:
+                response = self._pool.urlopen(
+                    method,
+                    url,
+                    body=body,
+                    headers=headers,
+                    retries=False,
+                    redirect=False,
+                    assert_same_host=False,
+                    preload_content=True,
+                )
+            except ConnectTimeoutError as e:  # includes NewConnectionError: nothing was sent
+                error: ClearanceError = ConnectionFailed(f"{method} {self.base_url}{path}: {e}")
+                retryable = True
+            except ReadTimeoutError:
+                raise Timeout(
+                    None,
+                    "client_timeout",
+                    f"{method} {self.base_url}{path}: no answer within {self.timeout} s",
+                ) from None
+            except (ProtocolError, HTTPError, OSError) as e:  # broken after sending
+                error = ConnectionFailed(f"{method} {self.base_url}{path}: {e}")
+                retryable = safe
+            else:
+                status = response.status
+                data = response.data
+                if status < 400:
+                    return status, data
+                error = error_from_response(status, data, response.headers.get("retry-after"))
+                retry_after = getattr(error, "retry_after", None)
+                retryable = safe and status == 503
+            if not retryable or attempt >= self.retries:
+                raise error
+            time.sleep(self._delay(attempt, retry_after))
+            attempt += 1
+
+    def _json(self, method: str, path: str, body: Optional[bytes] = None, safe: bool = False) -> Any:
+        status, data = self._request(method, path, body, safe)
+        return orjson.loads(data) if data else None
+
+    @staticmethod
+    def _env_path(name: str) -> str:
+        if not isinstance(name, str):
+            raise TypeError(f"environment name must be a str, got {type(name).__name__}")
+        # quoted whole: a name the service refuses reaches it and gets its 400 invalid_name
+        return "/v1/environments/" + quote(name, safe="")
+
+    # ------------------------------------------------------------------------------------
+    # operations
+
+    def ready(self) -> bool:
+        """Whether ``GET /readyz`` answers 200 (every stored model loaded, not draining).
+        Not retried; a connection failure is ``False``."""
+        try:
+            self._request("GET", "/readyz", safe=False)
+            return True
+        except ClearanceError:
+            return False
+
+    def create(self, name: str, spec: Spec) -> Dict[str, Any]:
+        """Creates (or replaces) an environment and trains its first model:
+        ``PUT /v1/environments/{name}``.
+
+        Not retried once sent (the service has no ``Idempotency-Key`` yet): a replaced
+        environment's training would run again.
+
+        Args:
+            name: 1-64 of ``[A-Za-z0-9_.-]``.
+            spec: the environment spec as a dict (see the service's ``proto/openapi.yaml``),
+                or the path of a JSON file holding it (sent as it is).
+
+        Returns:
+            The environment's state (``name``, ``dof``, ``model_version``, ``samples``,
+            ``kernel``, ``hyperparameters``, ``spec``, ...).
+
+        Raises:
+            InvalidRequest: a bad name (400) or spec (422, ``invalid_spec``/``invalid_obstacle``).
+        """
+        if isinstance(spec, dict):
+            body = orjson.dumps(spec, option=_NUMPY)
+        else:
+            with open(os.fspath(spec), "rb") as f:
+                body = f.read()
+        return self._json("PUT", self._env_path(name), body)
+
+    def get(self, name: str) -> Dict[str, Any]:
+        """The environment's state: ``GET /v1/environments/{name}``.
+
+        Raises:
+            NotFound: no such environment.
+        """
+        return self._json("GET", self._env_path(name), safe=True)
+
+    def list(self) -> List[Dict[str, Any]]:
+        """Every environment's state, by name: ``GET /v1/environments``."""
+        return self._json("GET", "/v1/environments", safe=True)["environments"]
+
+    def delete(self, name: str) -> None:
+        """Deletes an environment, its samples and models: ``DELETE /v1/environments/{name}``.
+
+        Not retried once sent.
+
+        Raises:
+            NotFound: no such environment.
+        """
+        self._request("DELETE", self._env_path(name))
+
+    def query(
+        self,
+        env: str,
+        q: Any,
+        mode: str = "model",
+        confidence: float = 0.95,
+        threshold: float = 0.0,
+        oracle_samples: int = 5,
+        gradient: bool = False,
+    ) -> QueryResult:
+        """Distances, standard deviations and lower bounds of a batch of configurations:
+        ``POST /v1/environments/{env}/query``. Retried like a ``GET`` (it stores nothing).
+
+        Args:
+            env: the environment's name.
+            q: ``(n, dof)`` joint angles (array-like; a 1-D array is one configuration);
+                ``1 <= n <=`` the service's ``--max-batch`` (default 10000).
+            mode: ``"model"`` (the posterior), ``"hybrid"`` (the model where its lower bound
+                is >= ``threshold``, the sensor elsewhere), ``"oracle"`` (the sensor) or
+                ``"exact"`` (the noise-free distance; simulated sensors only).
+            confidence: the lower bound's one-sided confidence, in (0, 1).
+            threshold: the hybrid mode's threshold on the lower bound.
+            oracle_samples: sensor readings averaged per sensor answer.
+            gradient: also return ``gradient`` and ``lower_bound_gradient``, ``(n, dof)``.
+
+        Returns:
+            A :class:`QueryResult` of numpy arrays.
+
+        Raises:
+            InvalidRequest: wrong lengths, non-finite values (``invalid_body`` /
+                ``invalid_configuration``), bad options (``invalid_argument``).
+            NotFound: no such environment.
+            PayloadTooLarge: more configurations than the service's ``--max-batch``.
+            OracleError, Timeout: the sensor failed or was too slow.
+        """
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        configurations = _configurations(q)
+        body = orjson.dumps(
+            {
+                "configurations": configurations,
+                "mode": mode,
+                "confidence": float(confidence),
+                "threshold": float(threshold),
+                "oracle_samples": int(oracle_samples),
+                "gradient": bool(gradient),
+            },
+            option=_NUMPY,
+        )
+        answer = self._json("POST", self._env_path(env) + "/query", body, safe=True)
+        return QueryResult.from_json(answer, configurations.shape[1])
+
+    def upload(self, env: str, q: Any, d: Any, refit: bool = False) -> Dict[str, Any]:
+        """Appends measured samples and updates the model:
+        ``POST /v1/environments/{env}/samples``. Answers once the samples are durable and the
+        new model serves; its ``model_version`` is one higher.
+
+        Not retried once sent: the service has no ``Idempotency-Key`` yet, so a second try
+        after a lost answer would add the samples twice. After a
+        :class:`~clearance_client.ConnectionFailed` or client-side
+        :class:`~clearance_client.Timeout`, compare ``get(env)["samples"]`` with what it was.
+
+        Args:
+            env: the environment's name.
+            q: ``(n, dof)`` configurations.
+            d: ``(n,)`` measured distances.
+            refit: fit the hyperparameters again on every kept sample.
+
+        Returns:
+            The environment's new state.
+
+        Raises:
+            InvalidRequest: lengths differ, non-finite or out-of-range values
+                (``invalid_samples`` / ``invalid_body``).
+            NotFound: no such environment.
+        """
+        configurations = _configurations(q)
+        distances = np.ascontiguousarray(d, dtype=np.float64).reshape(-1)
+        body = orjson.dumps(
+            {"configurations": configurations, "distances": distances, "refit": bool(refit)},
+            option=_NUMPY,
+        )
+        return self._json("POST", self._env_path(env) + "/samples", body)
+
+    # the names of the contract's sketch (api.md, v1.1)
+    def create_environment(self, name: str, spec: Spec) -> Dict[str, Any]:
+        """Same as :meth:`create`."""
+        return self.create(name, spec)
+
+    def environment(self, name: str) -> Dict[str, Any]:
+        """Same as :meth:`get`."""
+        return self.get(name)
+
+    def environments(self) -> List[Dict[str, Any]]:
+        """Same as :meth:`list`."""
+        return self.list()
+
+    def delete_environment(self, name: str) -> None:
+        """Same as :meth:`delete`."""
+        self.delete(name)
