@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import random
+import threading
 import time
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Tuple, Union
@@ -98,6 +99,23 @@ class QueryResult:
         )
 
 
+def _counting(base: type) -> type:
+    """A subclass of the connection class ``base`` that counts the TCP connections it opens
+    (urllib3 reconnects a dropped connection in place, so its pool's ``num_connections``
+    does not count reconnections)."""
+    lock = threading.Lock()
+
+    class Counting(base):  # type: ignore[misc, valid-type]
+        opened = 0
+
+        def connect(self) -> None:
+            super().connect()
+            with lock:
+                Counting.opened += 1
+
+    return Counting
+
+
 def _configurations(q: Any, what: str = "q") -> np.ndarray:
     """``q`` as a C-contiguous native float64 ``(n, dof)`` array (a 1-D array is one
     configuration)."""
@@ -177,6 +195,7 @@ class Client:
             retries=False,
             timeout=urllib3.Timeout(connect=min(self.timeout, 10.0), read=self.timeout),
         )
+        self._pool.ConnectionCls = _counting(self._pool.ConnectionCls)
 
     # ------------------------------------------------------------------------------------
     # plumbing
@@ -198,7 +217,7 @@ class Client:
     def connections_opened(self) -> int:
         """How many TCP connections this client has opened so far (keep-alive keeps it at
         one for sequential use)."""
-        return int(self._pool.num_connections)
+        return int(self._pool.ConnectionCls.opened)
 
     def _delay(self, attempt: int, retry_after: Optional[float]) -> float:
         delay = min(self.max_backoff, self.backoff * (2**attempt))
