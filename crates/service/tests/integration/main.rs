@@ -8,7 +8,7 @@
 //! `logs` (an operator's view: request lines, drain, start-up checks), `contract`
 //! (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/ against the
 //! real flags of `clearance serve`, and the Grafana dashboard against a real scrape),
-//! `examples` (examples/ are valid).
+//! `examples` (examples/ are valid), `python_client` (the Python client's pytest suite).
 
 mod support;
 
@@ -23,6 +23,7 @@ mod logs;
 mod metrics;
 mod oracle_http;
 mod plan;
+mod python_client;
 mod readme;
 mod recovery;
 mod scrape;
