@@ -17,6 +17,14 @@ info:
 
     Every error answer has the body `{"error": {"code": "snake_case_code", "message": "..."}}`.
     A client's mistake is a 4xx and never changes stored state.
+
+    Compression (API v1.1): every answer is gzip-compressed (`Content-Encoding: gzip`,
+    `Vary: Accept-Encoding`) when the request sends `Accept-Encoding: gzip` and the body is
+    larger than 32 bytes. A request body may be sent gzip-compressed with
+    `Content-Encoding: gzip` (or `x-gzip`; `identity` is no encoding); `--body-limit` bounds
+    both the compressed and the decoded bytes, so a body that decodes past the limit is 413
+    `body_too_large`. Another `Content-Encoding` is 415 `unsupported_encoding`; a gzip body
+    that does not decode is 400 `invalid_encoding`.
   license:
     name: MIT OR Apache-2.0
 servers:
@@ -464,7 +472,7 @@ components:
 
   responses:
     BadRequest:
-      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`) or a bad environment name (`invalid_name`).
+      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`), a bad environment name (`invalid_name`), or a `Content-Encoding: gzip` body that does not decode (`invalid_encoding`).
       content:
         application/json:
           schema:
@@ -500,14 +508,14 @@ components:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "method_not_allowed", "message": "PATCH is not allowed here"}}
     PayloadTooLarge:
-      description: The body exceeds `--body-limit` (`body_too_large`) or the batch exceeds `--max-batch` (`batch_too_large`).
+      description: The body exceeds `--body-limit` (`body_too_large`; for a gzip body, compressed or decoded) or the batch exceeds `--max-batch` (`batch_too_large`).
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "batch_too_large", "message": "20000 configurations in one request; the maximum is 10000"}}
     UnsupportedMediaType:
-      description: The body is not `application/json`.
+      description: The body is not `application/json` (`unsupported_media_type`) or is sent in a `Content-Encoding` other than `gzip` (`unsupported_encoding`).
       content:
         application/json:
           schema:
@@ -580,7 +588,8 @@ components:
               description: |
                 A stable snake_case code: malformed_json, invalid_name, unauthorized,
                 environment_not_found, not_found, method_not_allowed, body_too_large,
-                batch_too_large, unsupported_media_type, invalid_body, invalid_spec,
+                batch_too_large, unsupported_media_type, unsupported_encoding,
+                invalid_encoding, invalid_body, invalid_spec,
                 invalid_obstacle, invalid_configuration, invalid_samples, invalid_argument,
                 unsupported_by_oracle, numerical_failure, oracle_unavailable,
                 oracle_bad_response, oracle_timeout, overloaded, not_ready, draining,

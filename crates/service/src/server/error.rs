@@ -13,9 +13,11 @@
 //! | unknown route | 404 | `not_found` |
 //! | wrong method | 405 | `method_not_allowed` |
 //! | body not sent within `--body-timeout-ms` | 408 | `body_timeout` |
-//! | body too large | 413 | `body_too_large` |
+//! | body too large (after decompression, and before it) | 413 | `body_too_large` |
 //! | batch over `--max-batch` | 413 | `batch_too_large` |
 //! | wrong content type | 415 | `unsupported_media_type` |
+//! | `Content-Encoding` other than `gzip` / `identity` | 415 | `unsupported_encoding` |
+//! | a gzip body that does not decode | 400 | `invalid_encoding` |
 //! | wrong types, unknown or missing fields | 422 | `invalid_body` |
 //! | bad spec / obstacle | 422 | `invalid_spec` / `invalid_obstacle` |
 //! | bad query configuration | 422 | `invalid_configuration` |
@@ -58,6 +60,12 @@ pub enum ApiError {
     /// The body is not declared as JSON.
     #[error("expected Content-Type: application/json{0}")]
     UnsupportedMediaType(String),
+    /// The body is sent in a `Content-Encoding` the server does not decode.
+    #[error("unsupported Content-Encoding {0:?}: send gzip or an uncompressed body")]
+    UnsupportedEncoding(String),
+    /// A gzip request body that does not decode.
+    #[error("the gzip request body does not decode: {0}")]
+    InvalidEncoding(String),
     /// The body is over the limit.
     #[error("request body too large (limit {0} bytes)")]
     BodyTooLarge(usize),
@@ -134,6 +142,10 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) => {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
             }
+            ApiError::UnsupportedEncoding(_) => {
+                (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_encoding")
+            }
+            ApiError::InvalidEncoding(_) => (StatusCode::BAD_REQUEST, "invalid_encoding"),
             ApiError::BodyTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "body_too_large"),
             ApiError::BodyTimeout(_) => (StatusCode::REQUEST_TIMEOUT, "body_timeout"),
             ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized"),

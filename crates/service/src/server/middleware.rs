@@ -46,18 +46,94 @@ pub async fn require_token(
 /// Reads the whole request body, within `--body-limit` bytes and `--body-timeout-ms`, before
 /// the request takes a concurrency permit: a client dribbling its body holds a connection,
 /// not a share of the server. Past the deadline the answer is 408 `body_timeout`; past the
-/// limit 413 `body_too_large`.
+/// limit 413 `body_too_large`. A gzip body ([`content_encoding`]) arrives here decoding, so
+/// the limit counts its decoded bytes (a zip bomb stops at the limit); one that does not
+/// decode is 400 `invalid_encoding`.
 pub async fn read_body(State(state): State<AppState>, request: Request, next: Next) -> Response {
     let limit = state.args().body_limit;
     let deadline = std::time::Duration::from_millis(state.args().body_timeout_ms);
     let (parts, body) = request.into_parts();
+    let compressed = parts.extensions.get::<GzipBody>().is_some();
     match tokio::time::timeout(deadline, axum::body::to_bytes(body, limit)).await {
         Ok(Ok(bytes)) => {
             let request = Request::from_parts(parts, axum::body::Body::from(bytes));
             next.run(request).await
         }
+        Ok(Err(e)) if compressed && !is_length_limit(&e) => {
+            ApiError::InvalidEncoding(e.to_string()).into_response()
+        }
         Ok(Err(_)) => ApiError::BodyTooLarge(limit).into_response(),
         Err(_) => ApiError::BodyTimeout(state.args().body_timeout_ms).into_response(),
+    }
+}
+
+/// Whether a body error is a length limit's, looking through the error's sources and through
+/// the `io::Error`s that decoders wrap body errors in (whose `source` skips the wrapped one).
+fn is_length_limit(error: &(dyn std::error::Error + 'static)) -> bool {
+    let mut next = Some(error);
+    while let Some(e) = next {
+        if e.is::<http_body_util::LengthLimitError>() {
+            return true;
+        }
+        if let Some(inner) = e
+            .downcast_ref::<std::io::Error>()
+            .and_then(|io| io.get_ref())
+        {
+            if is_length_limit(inner) {
+                return true;
+            }
+        }
+        next = e.source();
+    }
+    false
+}
+
+/// Marks a request whose body is gzip-compressed (and decoded on its way to [`read_body`]).
+#[derive(Debug, Clone, Copy)]
+pub struct GzipBody;
+
+/// `Content-Encoding` of request bodies: none or `identity` pass; `gzip` (or `x-gzip`) is
+/// decoded by the `RequestDecompressionLayer` inside this one, its compressed bytes bounded
+/// by `--body-limit` too (empty deflate blocks decode to nothing, so the decoded limit alone
+/// would not bound what is read); anything else, or more than one encoding, is 415
+/// `unsupported_encoding` in JSON.
+pub async fn content_encoding(
+    State(state): State<AppState>,
+    mut request: Request,
+    next: Next,
+) -> Response {
+    let mut codings = vec![];
+    for value in request.headers().get_all(header::CONTENT_ENCODING) {
+        let Ok(text) = value.to_str() else {
+            codings.push("?".to_string());
+            continue;
+        };
+        codings.extend(
+            text.split(',')
+                .map(|c| c.trim().to_ascii_lowercase())
+                .filter(|c| !c.is_empty() && c != "identity"),
+        );
+    }
+    match codings.as_slice() {
+        [] => {
+            request.headers_mut().remove(header::CONTENT_ENCODING);
+            next.run(request).await
+        }
+        [one] if one == "gzip" || one == "x-gzip" => {
+            let limit = state.args().body_limit;
+            let (mut parts, body) = request.into_parts();
+            parts.extensions.insert(GzipBody);
+            parts.headers.insert(
+                header::CONTENT_ENCODING,
+                header::HeaderValue::from_static("gzip"),
+            );
+            let body = axum::body::Body::new(http_body_util::Limited::new(body, limit));
+            next.run(Request::from_parts(parts, body)).await
+        }
+        _ => {
+            super::extract::discard_body(request).await;
+            ApiError::UnsupportedEncoding(codings.join(", ")).into_response()
+        }
     }
 }
 

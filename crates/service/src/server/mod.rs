@@ -12,8 +12,9 @@
 //! sending), then the listener closes and in-flight requests finish.
 //!
 //! Layers, outermost first: request id (`x-request-id`, generated when absent, echoed in the
-//! answer), [`middleware::observe`] (the request's span, metrics and one log line), panic ->
-//! JSON 500, body limit; then on `/v1` routes the bearer token, the readiness gate, load
+//! answer), gzip answers by `Accept-Encoding`, [`middleware::observe`] (the request's span,
+//! metrics and one log line), panic -> JSON 500, gzip request bodies by `Content-Encoding`
+//! ([`middleware::content_encoding`]; decoded bytes count against the body limit), body limit; then on `/v1` routes the bearer token, the readiness gate, load
 //! shedding over a global concurrency limit (JSON 503 with `Retry-After`) and the per-request
 //! timeout (JSON 504).
 
@@ -44,6 +45,8 @@ use std::sync::Arc;
 use std::time::Duration;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::{CompressionLayer, CompressionLevel};
+use tower_http::decompression::RequestDecompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 
 /// Every route as `(method, path template)`; the router is built from this list.
@@ -255,12 +258,21 @@ pub fn app(state: AppState) -> Router {
         .layer(
             ServiceBuilder::new()
                 .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
+                // gzip answers for clients that send `Accept-Encoding: gzip`, at the fastest
+                // level (the compression runs on the async threads as the body streams)
+                .layer(CompressionLayer::new().quality(CompressionLevel::Fastest))
                 .layer(axum::middleware::from_fn_with_state(
                     state.clone(),
                     middleware::observe,
                 ))
                 .layer(PropagateRequestIdLayer::x_request_id())
                 .layer(CatchPanicLayer::custom(middleware::panic_response))
+                // gzip request bodies: checked and bounded, then decoded as `read_body` reads
+                .layer(axum::middleware::from_fn_with_state(
+                    state.clone(),
+                    middleware::content_encoding,
+                ))
+                .layer(RequestDecompressionLayer::new())
                 .layer(axum::Extension(extract::BodyLimit(args.body_limit)))
                 .layer(DefaultBodyLimit::max(args.body_limit)),
         )

@@ -8,12 +8,13 @@
 //! `logs` (an operator's view: request lines, drain, start-up checks), `contract`
 //! (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/ against the
 //! real flags of `clearance serve`, and the Grafana dashboard against a real scrape),
-//! `examples` (examples/ are valid), `python_client` (the Python client's pytest suite).
+//! `examples` (examples/ are valid), `compression` (gzip both ways, the zip bomb), `python_client` (the Python client's pytest suite).
 
 mod support;
 
 mod api;
 mod attacks;
+mod compression;
 mod contract;
 mod deploy;
 mod errors;
