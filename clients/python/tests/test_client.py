@@ -355,6 +355,25 @@ def test_a_stopped_server_fails_fast_without_retries(start_server):
         assert not c.ready()
 
 
+def test_gzip_both_ways(server, env):
+    q = configurations(2000, 3, seed=9)
+    with Client(server.url) as plain, Client(server.url, compress=True) as zipped:
+        a, b = plain.query(env, q, gradient=True), zipped.query(env, q, gradient=True)
+        np.testing.assert_array_equal(a.distance, b.distance)
+        np.testing.assert_array_equal(a.gradient, b.gradient)
+        # the answer came compressed (urllib3 decoded it) and the request went compressed
+        response = zipped._pool.urlopen(
+            "GET", "/v1/environments", headers=zipped._headers, preload_content=True
+        )
+        assert response.headers.get("content-encoding") == "gzip"
+        name = fresh_name("gz")
+        state = zipped.create(name, small_spec(samples=15))
+        assert state["samples"] == 15
+        state = zipped.upload(name, q[:100], a.distance[:100])
+        assert state["samples"] == 115
+        zipped.delete(name)
+
+
 def test_constructor_checks():
     with pytest.raises(ValueError):
         Client("ftp://example")

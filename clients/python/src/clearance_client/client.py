@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import gzip
 import os
 import random
 import threading
@@ -153,6 +154,9 @@ class Client:
         backoff: the first retry's delay in seconds; it doubles with every retry.
         max_backoff: the longest delay between two tries, in seconds.
         pool_size: connections kept alive for reuse.
+        compress: ask for gzip answers (``Accept-Encoding: gzip``) and send request bodies
+            over 1 KiB gzip-compressed (``Content-Encoding: gzip``). Worth it over slow
+            networks; on a fast link it costs more CPU than it saves time.
 
     Use it as a context manager, or call :meth:`close`, to close the connections.
     """
@@ -166,6 +170,7 @@ class Client:
         backoff: float = 0.1,
         max_backoff: float = 5.0,
         pool_size: int = 4,
+        compress: bool = False,
     ) -> None:
         url = urllib3.util.parse_url(base_url)
         if url.scheme not in ("http", "https") or not url.host:
@@ -182,6 +187,9 @@ class Client:
             "accept": _JSON,
             "user-agent": f"clearance-client-python/{__version__}",
         }
+        self.compress = bool(compress)
+        if self.compress:
+            self._headers["accept-encoding"] = "gzip"
         if token:
             self._headers["authorization"] = f"Bearer {token}"
         pool_class = (
@@ -238,6 +246,9 @@ class Client:
         headers = dict(self._headers)
         if body is not None:
             headers["content-type"] = _JSON
+            if self.compress and len(body) > 1024:
+                body = gzip.compress(body, compresslevel=1)
+                headers["content-encoding"] = "gzip"
         url = self._prefix + path
         attempt = 0
         while True:
