@@ -472,7 +472,7 @@ components:
 
   responses:
     BadRequest:
-      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`), a bad environment name (`invalid_name`), or a `Content-Encoding: gzip` body that does not decode (`invalid_encoding`).
+      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`), a bad environment name (`invalid_name`), or a body sent with `Content-Encoding` gzip that does not decode (`invalid_encoding`).
       content:
         application/json:
           schema:
