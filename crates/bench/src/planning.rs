@@ -217,7 +217,7 @@ pub const ROWS: &[Row] = &[
     Row {
         key: "gp-fk-lb",
         label: "GP (FK), lower bound",
-        about: "plans on the lower bound at --confidence, certifies with its bound and the \
+        about: "plans on the lower bound at --plan-confidence, certifies with its bound and the \
                 sensor",
         build: |f| {
             Ok((
@@ -240,7 +240,7 @@ pub const ROWS: &[Row] = &[
     Row {
         key: "stacked-lb",
         label: "GP (FK stacked), lower bound",
-        about: "plans on the lower bound at --confidence, certifies with its bound and the \
+        about: "plans on the lower bound at --plan-confidence, certifies with its bound and the \
                 sensor",
         build: |f| {
             Ok((
@@ -253,7 +253,7 @@ pub const ROWS: &[Row] = &[
         key: "field-lb",
         label: "Field, lower bound",
         about: "plans on the workspace field model's cross-conformal lower bound at \
-                --confidence, certifies with that bound and the sensor",
+                --plan-confidence, certifies with that bound and the sensor",
         build: |f| {
             Ok((
                 Box::new(LearnedModel::lower_bound(f.field.clone(), f.confidence)?),
@@ -264,7 +264,7 @@ pub const ROWS: &[Row] = &[
     Row {
         key: "hybrid",
         label: "Hybrid GP (FK) + sensor",
-        about: "plans on the hybrid (GP (FK) mean where its bound at --confidence clears \
+        about: "plans on the hybrid (GP (FK) mean where its bound at --plan-confidence clears \
                 d_min + margin, 5 sensor readings elsewhere, geometric gradient for sensor \
                 answers), certifies with the GP (FK) bound and the sensor",
         build: |f| {
