@@ -190,7 +190,13 @@ impl GpModel {
         options: &FitOptions,
     ) -> Result<Self> {
         let hyper = fit_hyperparameters(&arm, kind, &configurations, &distances, options)?;
-        Self::fit(arm, kind, hyper, configurations, distances)
+        // the search checks `options.cancel` between evaluations; the two heavy steps after it
+        // (the factor of every sample, then the leave-one-out calibration) are checked between
+        options.cancel.check()?;
+        let model = Self::prior(arm, kind, hyper)?.append(configurations, distances, None)?;
+        options.cancel.check()?;
+        let calibration = model.leave_one_out_calibration()?;
+        Ok(model.with_calibration(calibration))
     }
 
     /// The same posterior with another calibration (used when a stored model is rebuilt).
