@@ -133,8 +133,9 @@ paths:
       summary: Create (201) or replace (200) an environment and train its first model.
       description: |
         Draws `training.samples` configurations uniformly within the joint limits, labels
-        them with the oracle and trains the first model (fitting the hyperparameters by the
-        log marginal likelihood when they are null or omitted) before answering. A replaced
+        them with the oracle and trains the first model (a GP fitting the hyperparameters by
+        the log marginal likelihood when they are null or omitted; a field choosing its
+        smoothing by cross-validation when it is null) before answering. A replaced
         environment loses its samples and model.
       requestBody:
         required: true
@@ -182,6 +183,15 @@ paths:
                     kernel: fk
                     hyperparameters: {"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.02, "mean": 1.0}
                   training: {"samples": 0}
+              field:
+                summary: A workspace field model (v1.1) on a 2-link arm, settings chosen by the service.
+                value:
+                  robot:
+                    links: [{"length": 1.0, "width": 0.2}, {"length": 1.0, "width": 0.2}]
+                  obstacles: [{"polygon": [[1.1, -0.4], [1.9, -0.4], [1.9, 0.4], [1.1, 0.4]]}]
+                  oracle: {"kind": "simulated", "noise_std": 0.05, "seed": 1}
+                  model: {"kind": "field", "resolution": null, "smoothing": null, "max_samples": 5000}
+                  training: {"samples": 200, "seed": 7}
       responses:
         "200":
           description: Replaced; the new environment's state.
@@ -296,6 +306,14 @@ paths:
         `distance - z * std >= threshold`, else the mean of `oracle_samples` readings),
         `oracle` (averaged readings for all), `exact` (noise-free geometry; simulated oracle
         only, a 4xx otherwise).
+
+        For a `field` model (v1.1), `lower_bound` is the cross-conformal bound at
+        `confidence` (the mean minus a quantile of out-of-fold residuals) and `std` the root
+        mean square of those residuals, a documented spread estimate: the bound is not
+        `distance - z * std`, and the hybrid decides on `lower_bound >= threshold`. A
+        confidence too high for the model's calibration residuals (see
+        `field.calibration_residuals` in the state; a field without samples has none) is a 422
+        `invalid_argument` that says how many are needed, in the `model` and `hybrid` modes.
       requestBody:
         required: true
         content:
@@ -376,6 +394,12 @@ paths:
         With `refit: false` the hyperparameters stay and the model is updated incrementally
         (its calibration is kept); with `refit: true` they are fitted again on all kept
         samples. Beyond `max_samples` the oldest samples go. The model version grows by one.
+
+        For a `field` model (v1.1), `refit: false` keeps the smoothing and refits the field
+        warm-started from the current coefficients; each new sample's residual under the
+        model that had not seen it joins the calibration (the dropped samples' residuals go).
+        `refit: true` fits it again from scratch, the smoothing cross-validated again unless
+        the spec gives it, and the calibration recomputed from fold models.
       requestBody:
         required: true
         content:
@@ -714,18 +738,28 @@ components:
 
     ModelKind:
       type: string
-      enum: [gp]
-      description: "`gp`: an exact Gaussian process over configurations (the paper's model; the default)."
+      enum: [gp, field]
+      description: "`gp`: an exact Gaussian process over configurations (the paper's model; the default). `field`: a workspace field, the obstacles' distance field learned in the plane and evaluated as a soft minimum over points on the links, with a cross-conformal lower bound."
 
     Model:
+      description: "`model.kind` picks the family; `kernel` and `hyperparameters` belong to `gp` only, `resolution` and `smoothing` to `field` only (a setting of the other kind is a 422). null and omitted mean the default."
+      oneOf:
+        - $ref: "#/components/schemas/GpModel"
+        - $ref: "#/components/schemas/FieldModel"
+
+    GpModel:
       type: object
       additionalProperties: false
       properties:
         kind:
-          $ref: "#/components/schemas/ModelKind"
+          type: string
+          enum: [gp]
           default: gp
         kernel:
-          $ref: "#/components/schemas/Kernel"
+          description: null or omitted means `fk`.
+          oneOf:
+            - $ref: "#/components/schemas/Kernel"
+            - type: "null"
           default: fk
         hyperparameters:
           description: null or omitted means fit them by the log marginal likelihood.
@@ -735,7 +769,63 @@ components:
         max_samples:
           type: integer
           minimum: 1
+          maximum: 20000
           default: 5000
+
+    FieldModel:
+      type: object
+      additionalProperties: false
+      required: [kind]
+      properties:
+        kind:
+          type: string
+          const: field
+        resolution:
+          description: "The grid spacing of the workspace field in the robot's length unit; null: chosen from the arm's reach (0.25 for the paper's arm: reach plus half-width over 28.4 up to a reach of 7.1, else max(0.25, R / 60)). At most 400 x 400 coefficients: a finer spacing is a 422 that names the finest allowed."
+          oneOf:
+            - type: number
+              exclusiveMinimum: 0
+            - type: "null"
+          default: null
+        smoothing:
+          description: "The thin-plate penalty weight; null: chosen by 5-fold cross-validation from 1e-5, 5e-5, 1e-4, 5e-4, 1e-3 (with fewer than 20 samples: 1e-3)."
+          oneOf:
+            - type: number
+              exclusiveMinimum: 0
+            - type: "null"
+          default: null
+        max_samples:
+          type: integer
+          minimum: 1
+          maximum: 20000
+          default: 5000
+
+    FieldState:
+      description: The settings a field model is served with, as its fit resolved them.
+      type: object
+      additionalProperties: false
+      required: [resolution, smoothing, smoothing_source, calibration_residuals, points_per_configuration]
+      properties:
+        resolution:
+          description: Grid spacing of the workspace field in use.
+          type: number
+          exclusiveMinimum: 0
+        smoothing:
+          description: The thin-plate penalty weight in use.
+          type: number
+          exclusiveMinimum: 0
+        smoothing_source:
+          description: "`given` (the spec), `cross_validated`, or `default` (too few samples to cross-validate)."
+          type: string
+          enum: [given, cross_validated, default]
+        calibration_residuals:
+          description: "Out-of-fold residuals behind the conformal lower bound. A bound at confidence P needs the smallest n with ceil((n + 1) P) <= n (19 at 0.95, 99 at 0.99); a query asking a higher confidence than they allow is a 422 `invalid_argument`."
+          type: integer
+          minimum: 0
+        points_per_configuration:
+          description: Points on the links' boundaries at which the field is evaluated.
+          type: integer
+          minimum: 1
 
     Training:
       type: object
@@ -773,7 +863,18 @@ components:
     EnvironmentState:
       type: object
       additionalProperties: false
-      required: [name, dof, model_version, samples, kind, kernel, hyperparameters, oracle, max_samples, calibrated, created_at, updated_at, spec]
+      required: [name, dof, model_version, samples, kind, oracle, max_samples, calibrated, created_at, updated_at, spec]
+      oneOf:
+        - description: A GP reports its kernel and hyperparameters.
+          properties:
+            kind:
+              const: gp
+          required: [kernel, hyperparameters]
+        - description: A field reports its settings in use.
+          properties:
+            kind:
+              const: field
+          required: [field]
       properties:
         name:
           type: string
@@ -796,6 +897,8 @@ components:
           $ref: "#/components/schemas/Kernel"
         hyperparameters:
           $ref: "#/components/schemas/Hyperparameters"
+        field:
+          $ref: "#/components/schemas/FieldState"
         oracle:
           type: string
           enum: [simulated, http]
@@ -803,7 +906,7 @@ components:
           type: integer
           minimum: 1
         calibrated:
-          description: Whether the model's std carries a leave-one-out calibration (fitted with at least 10 samples).
+          description: "GP: whether the model's std carries a leave-one-out calibration (fitted with at least 10 samples). Field: whether it holds calibration residuals (see `field.calibration_residuals`)."
           type: boolean
         created_at:
           type: string

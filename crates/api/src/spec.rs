@@ -7,6 +7,7 @@
 //! and joint limits, convex obstacles, hyperparameters, the oracle's and the model's ranges.
 //! The service then builds the sensor from a valid spec.
 
+use clearance_core::field::FieldSettings;
 use clearance_core::geometry::Obstacle;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
@@ -159,18 +160,29 @@ pub enum OracleSpec {
 }
 
 /// `model`: the kind of model, its settings and the training-set cap.
+///
+/// `kernel` and `hyperparameters` belong to `kind: "gp"`, `resolution` and `smoothing` to
+/// `kind: "field"`; [`EnvironmentSpec::validate`] refuses a setting of the other kind. `null`
+/// and omitted mean the same: the default.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelSpec {
     /// The model family (default `gp`).
     #[serde(default)]
     pub kind: ModelKind,
-    /// Kernel (default `fk`).
-    #[serde(default)]
-    pub kernel: KernelKind,
-    /// `None`: fit by the log marginal likelihood.
-    #[serde(default)]
+    /// GP only: the kernel (`None`: `fk`, see [`ModelSpec::kernel`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernel: Option<KernelKind>,
+    /// GP only. `None`: fit by the log marginal likelihood.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hyperparameters: Option<Hyperparameters>,
+    /// Field only: the grid spacing of the workspace field in the arm's length unit (`> 0`;
+    /// `None`: chosen from the arm's reach).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub resolution: Option<f64>,
+    /// Field only: the thin-plate penalty weight (`> 0`; `None`: chosen by cross-validation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub smoothing: Option<f64>,
     /// The oldest samples are dropped beyond this many.
     #[serde(default = "default_max_samples")]
     pub max_samples: usize,
@@ -180,10 +192,90 @@ impl Default for ModelSpec {
     fn default() -> Self {
         Self {
             kind: ModelKind::default(),
-            kernel: KernelKind::default(),
+            kernel: None,
             hyperparameters: None,
+            resolution: None,
+            smoothing: None,
             max_samples: DEFAULT_MAX_SAMPLES,
         }
+    }
+}
+
+impl ModelSpec {
+    /// The GP's kernel: as given, else `fk`.
+    pub fn kernel(&self) -> KernelKind {
+        self.kernel.unwrap_or_default()
+    }
+
+    /// The core's settings of a field model: `resolution` and `smoothing` as given, the rest
+    /// at the core's defaults ([`FieldSettings::default`]).
+    pub fn field_settings(&self) -> FieldSettings {
+        FieldSettings {
+            resolution: self.resolution,
+            smoothing: self.smoothing,
+            ..FieldSettings::default()
+        }
+    }
+
+    /// Checks that only settings of the spec's kind are given and that they are in range
+    /// for `arm`.
+    fn validate(&self, arm: &Arm) -> Result<(), SpecError> {
+        let foreign: Vec<&str> = match self.kind {
+            ModelKind::Gp => [
+                ("resolution", self.resolution.is_some()),
+                ("smoothing", self.smoothing.is_some()),
+            ]
+            .iter()
+            .filter_map(|(name, given)| given.then_some(*name))
+            .collect(),
+            ModelKind::Field => [
+                ("kernel", self.kernel.is_some()),
+                ("hyperparameters", self.hyperparameters.is_some()),
+            ]
+            .iter()
+            .filter_map(|(name, given)| given.then_some(*name))
+            .collect(),
+        };
+        if !foreign.is_empty() {
+            let other = match self.kind {
+                ModelKind::Gp => ModelKind::Field,
+                ModelKind::Field => ModelKind::Gp,
+            };
+            return Err(SpecError::Value(format!(
+                "model.{} belongs to model.kind {:?}, not to {:?}; remove it or change the kind",
+                foreign.join(" and model."),
+                other.as_str(),
+                self.kind.as_str()
+            )));
+        }
+        match self.kind {
+            ModelKind::Gp => {
+                if let Some(h) = &self.hyperparameters {
+                    h.validate().map_err(SpecError::from_core)?;
+                }
+            }
+            ModelKind::Field => {
+                for (name, value) in [("resolution", self.resolution), ("smoothing", self.smoothing)]
+                {
+                    if let Some(v) = value.filter(|v| !(v.is_finite() && *v > 0.0)) {
+                        return Err(SpecError::Value(format!(
+                            "model.{name} must be a finite number > 0 (or null), got {v}"
+                        )));
+                    }
+                }
+                self.field_settings().validate(arm).map_err(|e| match e {
+                    CoreError::InvalidArgument(m) => SpecError::Value(format!("model: {m}")),
+                    e => SpecError::from_core(e),
+                })?;
+            }
+        }
+        let max = self.max_samples;
+        if !(1..=MAX_SAMPLES_LIMIT).contains(&max) {
+            return Err(SpecError::Value(format!(
+                "model.max_samples must lie in 1..={MAX_SAMPLES_LIMIT}, got {max}"
+            )));
+        }
+        Ok(())
     }
 }
 
@@ -306,21 +398,8 @@ impl EnvironmentSpec {
                 }
             }
         }
-        if self.model.kind != ModelKind::Gp {
-            return Err(SpecError::Value(format!(
-                "model.kind {:?} is not served by this version (use \"gp\")",
-                self.model.kind.as_str()
-            )));
-        }
-        if let Some(h) = &self.model.hyperparameters {
-            h.validate().map_err(SpecError::from_core)?;
-        }
+        self.model.validate(&arm)?;
         let max = self.model.max_samples;
-        if !(1..=MAX_SAMPLES_LIMIT).contains(&max) {
-            return Err(SpecError::Value(format!(
-                "model.max_samples must lie in 1..={MAX_SAMPLES_LIMIT}, got {max}"
-            )));
-        }
         if self.training.samples > max {
             return Err(SpecError::Value(format!(
                 "training.samples ({}) exceeds model.max_samples ({max})",
@@ -418,6 +497,64 @@ mod tests {
                 "{pointer}: {err:?}"
             );
             assert!(err.to_string().contains(needle), "{pointer}: {err}");
+        }
+    }
+
+    fn field_example() -> serde_json::Value {
+        let mut spec = example();
+        spec["model"] = json!({"kind": "field", "resolution": null, "smoothing": null,
+                               "max_samples": 5000});
+        spec
+    }
+
+    #[test]
+    fn a_field_spec_validates_with_its_defaults_and_round_trips() {
+        check(field_example()).unwrap();
+        let (spec, _) = EnvironmentSpec::parse_text(&field_example().to_string()).unwrap();
+        assert_eq!(spec.model.kind, ModelKind::Field);
+        assert_eq!(spec.model.field_settings(), FieldSettings::default());
+        let again = EnvironmentSpec::parse(&serde_json::to_value(&spec).unwrap()).unwrap();
+        assert_eq!(spec, again);
+        let mut given = field_example();
+        given["model"]["resolution"] = json!(0.1);
+        given["model"]["smoothing"] = json!(1e-4);
+        let (spec, _) = EnvironmentSpec::parse_text(&given.to_string()).unwrap();
+        spec.validate().unwrap();
+        let settings = spec.model.field_settings();
+        assert_eq!((settings.resolution, settings.smoothing), (Some(0.1), Some(1e-4)));
+    }
+
+    #[test]
+    fn bad_field_settings_and_settings_of_the_other_kind_are_refused() {
+        let hyper = json!({"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.1, "mean": 0.0});
+        let cases: Vec<(&str, serde_json::Value, &str)> = vec![
+            ("resolution", json!(0.0), "model.resolution must be a finite number > 0"),
+            ("resolution", json!(-0.25), "model.resolution"),
+            ("resolution", json!(1e-4), "resolution"),
+            ("resolution", json!("fine"), "invalid type"),
+            ("smoothing", json!(-1.0), "model.smoothing must be a finite number > 0"),
+            ("smoothing", json!(0.0), "model.smoothing"),
+            ("kernel", json!("fk"), "model.kernel belongs to model.kind \"gp\""),
+            ("hyperparameters", hyper, "model.hyperparameters belongs to"),
+            ("folds", json!(3), "unknown field"),
+            ("kind", json!("forest"), "unknown variant"),
+        ];
+        for (key, value, needle) in cases {
+            let mut spec = field_example();
+            spec["model"][key] = value;
+            let err = check(spec).unwrap_err();
+            assert!(err.to_string().contains(needle), "{key}: {err}");
+        }
+        // the grid of a too fine resolution is refused before any fit
+        let mut spec = field_example();
+        spec["model"]["resolution"] = json!(1e-3);
+        assert!(matches!(check(spec), Err(SpecError::Value(_))));
+        // field settings on a GP
+        for key in ["resolution", "smoothing"] {
+            let mut spec = example();
+            spec["model"][key] = json!(0.25);
+            let err = check(spec).unwrap_err().to_string();
+            assert!(err.contains(&format!("model.{key} belongs to model.kind \"field\"")), "{err}");
         }
     }
 

@@ -1,5 +1,6 @@
 //! An environment's state, as `GET /v1/environments/{name}` and every write answer it.
 
+use clearance_core::field::SmoothingSource;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::ModelKind;
@@ -16,17 +17,24 @@ pub struct EnvironmentState {
     pub model_version: u64,
     /// Training-set size.
     pub samples: usize,
-    /// The model family (`gp`).
+    /// The model family (`gp` or `field`).
     pub kind: ModelKind,
-    /// Kernel name.
-    pub kernel: KernelKind,
-    /// The four hyperparameters in use.
-    pub hyperparameters: Hyperparameters,
+    /// GP: the kernel name (absent for a field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kernel: Option<KernelKind>,
+    /// GP: the four hyperparameters in use (absent for a field).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub hyperparameters: Option<Hyperparameters>,
+    /// Field: the settings in use (absent for a GP).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub field: Option<FieldState>,
     /// `simulated` or `http`.
     pub oracle: String,
     /// Training-set cap.
     pub max_samples: usize,
-    /// Whether the model's standard deviation is calibrated (>= 10 samples).
+    /// GP: whether the model's standard deviation is calibrated (>= 10 samples). Field:
+    /// whether it holds calibration residuals (a lower bound exists at some confidence; see
+    /// [`FieldState::calibration_residuals`]).
     pub calibrated: bool,
     /// Creation time (RFC 3339, UTC).
     pub created_at: String,
@@ -34,6 +42,25 @@ pub struct EnvironmentState {
     pub updated_at: String,
     /// The spec as given.
     pub spec: serde_json::Value,
+}
+
+/// The settings a field model is served with, as resolved by its fit.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct FieldState {
+    /// Grid spacing of the workspace field, in the arm's length unit.
+    pub resolution: f64,
+    /// The thin-plate penalty weight in use.
+    pub smoothing: f64,
+    /// Where `smoothing` came from: `given` (the spec), `cross_validated`, or `default` (too
+    /// few samples to cross-validate: the smoothest candidate).
+    pub smoothing_source: SmoothingSource,
+    /// Out-of-fold residuals behind the conformal lower bound. A bound at confidence `P`
+    /// needs at least the smallest `n` with `ceil((n + 1) P) <= n` (19 at 0.95, 99 at 0.99);
+    /// a query asking more gets a 422.
+    pub calibration_residuals: usize,
+    /// Points on the links' boundaries at which the field is evaluated per configuration.
+    pub points_per_configuration: usize,
 }
 
 /// `GET /v1/environments`.

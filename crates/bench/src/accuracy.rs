@@ -3,8 +3,10 @@
 //!
 //! Runs [`super::protocol::run_environment`] for seeds `0..seeds`, then writes
 //! - a markdown table (mean and standard deviation over seeds) beside the paper's numbers,
-//! - a coverage table of `mu - z * std` at P = .90/.95/.99 overall and near the obstacle, and
-//!   the in-collision test configurations the hybrid would have left to the model,
+//! - a coverage table of the lower bounds (GP: `mu - z * std`; field: its cross-conformal
+//!   bound) at P = .90/.95/.99 overall and near the obstacle, the in-collision test
+//!   configurations the hybrid would have left to the model at each P, and the mean slack
+//!   `d - lower_bound` at 0.95,
 //! - `accuracy.json` with every environment's results and the aggregates,
 //! - `accuracy_errors.png`, histograms of the absolute test errors per method (Fig. 4).
 
@@ -78,6 +80,7 @@ pub fn tables(results: &[EnvironmentResult]) -> (Table, Table) {
             "MSE",
             "TPMSE",
             "TNMSE",
+            "MSE 0 < d < 0.5",
             "query single (us)",
             "query batch (us)",
             "training (s)",
@@ -95,6 +98,7 @@ pub fn tables(results: &[EnvironmentResult]) -> (Table, Table) {
             cell(&col(&|m| m.mse), 3),
             cell(&col(&|m| m.tpmse), 3),
             cell(&col(&|m| m.tnmse), 3),
+            cell(&col(&|m| m.near_mse), 3),
             cell(&col(&|m| Some(m.query_us_single)), 3),
             cell(&col(&|m| Some(m.query_us_batch)), 3),
             cell(&col(&|m| Some(m.train_seconds)), 3),
@@ -109,17 +113,19 @@ pub fn tables(results: &[EnvironmentResult]) -> (Table, Table) {
         "Dataset creation (500 noisy oracle readings): {} s per environment (paper: 0.229 s). \
          Paper training: 2.2 s (Gaussian), about 3.2 s (FK); paper times are MATLAB. Query single \
          = one configuration per call on one thread; batch = the whole test set in one call (both \
-         cores). Training includes the hyperparameter search.",
+         cores). Training includes the hyperparameter search (GP), the cross-validation of the \
+         smoothing and the calibration's fold fits (field).",
         cell(&datasets, 3)
     ));
     let mut coverage = Table::new(
-        "Coverage of the lower bound mu - z std: share of test configurations with d >= bound, overall / near the obstacle (0 < d < 0.3)",
+        "Coverage of the lower bound (GP: mu - z std; field: cross-conformal): share of test configurations with d >= bound, overall / near the obstacle (0 < d < 0.3)",
         &[
             "method",
             "P = 0.90",
             "P = 0.95",
             "P = 0.99",
-            "in collision, left to the model by the hybrid (P = 0.95)",
+            "in collision, left to the model by the hybrid (P = 0.90 / 0.95 / 0.99)",
+            "mean slack d - bound (P = 0.95)",
         ],
     );
     let in_collision: usize = results.iter().map(|r| r.in_collision).sum();
@@ -145,8 +151,19 @@ pub fn tables(results: &[EnvironmentResult]) -> (Table, Table) {
                 sig(mean_std(&near).0, 3)
             ));
         }
-        let unsafe_count: usize = rows.iter().filter_map(|m| m.unsafe_in_collision).sum();
-        cells.push(format!("{unsafe_count} of {in_collision}"));
+        let unsafe_at = |k: usize| -> usize {
+            rows.iter()
+                .filter_map(|m| m.unsafe_by_confidence.get(k))
+                .sum()
+        };
+        cells.push(format!(
+            "{} / {} / {} of {in_collision}",
+            unsafe_at(0),
+            unsafe_at(1),
+            unsafe_at(2)
+        ));
+        let slack: Vec<f64> = rows.iter().filter_map(|m| m.mean_slack).collect();
+        cells.push(cell(&slack, 3));
         coverage.row(cells);
     }
     let near: usize = results.iter().map(|r| r.near).sum();
@@ -273,5 +290,7 @@ mod tests {
             "of {}",
             results.iter().map(|r| r.in_collision).sum::<usize>()
         )));
+        assert_eq!(coverage.rows[0][4].matches(" / ").count(), 2);
+        assert!(coverage.rows[0][5].contains('±'));
     }
 }

@@ -7,6 +7,7 @@
 
 pub mod accuracy;
 pub mod cspace;
+pub mod field_scaling;
 pub mod http;
 pub mod measure;
 pub mod planning;

@@ -5,10 +5,13 @@
 //! oracle (`eta = noise_std`), `test` uniform configurations labelled by the noise-free
 //! geometry. Every method is trained on the same data and scored on the same test set: MSE,
 //! TPMSE (test points with `d > 0`), TNMSE (`d < 0`), query times, training time, and for the
-//! GPs the one-sided coverage of `mu - z * std` overall and near the obstacle (`0 < d < 0.3`)
-//! and the in-collision test configurations that the hybrid would leave to the model.
+//! models with a lower bound (the GPs: `mu - z * std`; the workspace field: its conformal
+//! bound) the one-sided coverage overall and near the obstacle (`0 < d < 0.3`), the
+//! in-collision test configurations that the hybrid would leave to the model, and the mean
+//! slack `d - lower_bound`.
 
 use clearance_core::error::Result;
+use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::hybrid::z_for_confidence;
 use clearance_core::kernel::KernelKind;
@@ -24,6 +27,8 @@ use std::time::{Duration, Instant};
 pub const CONFIDENCES: [f64; 3] = [0.90, 0.95, 0.99];
 /// The near-obstacle band `0 < d < NEAR_BAND` of the coverage figures.
 pub const NEAR_BAND: f64 = 0.3;
+/// The near-obstacle band `0 < d < NEAR_MSE_BAND` of the near MSE.
+pub const NEAR_MSE_BAND: f64 = 0.5;
 
 /// The methods of the paper's Table I (plus the stacked FK kernel).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -38,16 +43,20 @@ pub enum Method {
     GpFk,
     /// GP with one kernel on the stacked control points.
     GpFkStacked,
+    /// The workspace field (default settings: smoothing by cross-validation, cross-conformal
+    /// bound).
+    Field,
 }
 
 impl Method {
     /// Every method, in table order.
-    pub const ALL: [Method; 5] = [
+    pub const ALL: [Method; 6] = [
         Method::GjkEpa,
         Method::KernelRegression,
         Method::GpGaussian,
         Method::GpFk,
         Method::GpFkStacked,
+        Method::Field,
     ];
 
     /// The row label.
@@ -58,6 +67,7 @@ impl Method {
             Method::GpGaussian => "GP (Gaussian)",
             Method::GpFk => "GP (FK)",
             Method::GpFkStacked => "GP (FK stacked)",
+            Method::Field => "field",
         }
     }
 
@@ -123,17 +133,23 @@ pub struct MethodResult {
     pub tpmse: Option<f64>,
     /// MSE over test configurations with `d < 0`.
     pub tnmse: Option<f64>,
+    /// MSE over test configurations with `0 < d < 0.5`.
+    pub near_mse: Option<f64>,
     /// Microseconds per configuration, one configuration per call, one thread.
     pub query_us_single: f64,
     /// Microseconds per configuration for the whole test set in one call (all cores).
     pub query_us_batch: f64,
     /// Seconds to train (hyperparameter search included).
     pub train_seconds: f64,
-    /// Lower-bound coverage (GPs only).
+    /// Lower-bound coverage (models with a bound only).
     pub coverage: Vec<Coverage>,
     /// In-collision test configurations the hybrid (P = 0.95, threshold 0) would leave to the
-    /// model, i.e. whose lower bound is `>= 0` (GPs only).
+    /// model, i.e. whose lower bound is `>= 0` (models with a bound only).
     pub unsafe_in_collision: Option<usize>,
+    /// The same count at each of [`CONFIDENCES`] (models with a bound only).
+    pub unsafe_by_confidence: Vec<usize>,
+    /// Mean `d - lower_bound` over the test set at P = 0.95 (models with a bound only).
+    pub mean_slack: Option<f64>,
     /// `|prediction - truth|` per test configuration (empty for GJK/EPA).
     pub absolute_errors: Vec<f64>,
 }
@@ -172,13 +188,26 @@ fn mse_where(pred: &[f64], truth: &[f64], keep: impl Fn(f64) -> bool) -> Option<
 
 /// The coverage of `mean - z * std` on the test set at each of [`CONFIDENCES`].
 pub fn coverage(mean: &[f64], std: &[f64], truth: &[f64]) -> Vec<Coverage> {
-    CONFIDENCES
+    let bounds: Vec<Vec<f64>> = CONFIDENCES
         .iter()
         .map(|&p| {
             let z = z_for_confidence(p).expect("valid confidence");
+            mean.iter().zip(std).map(|(m, s)| m - z * s).collect()
+        })
+        .collect();
+    coverage_of_bounds(&bounds, truth)
+}
+
+/// The coverage of lower bounds on the test set, one vector of bounds per confidence of
+/// [`CONFIDENCES`].
+pub fn coverage_of_bounds(bounds: &[Vec<f64>], truth: &[f64]) -> Vec<Coverage> {
+    CONFIDENCES
+        .iter()
+        .zip(bounds)
+        .map(|(&p, lb)| {
             let (mut all, mut near, mut n_near) = (0usize, 0usize, 0usize);
-            for ((m, s), t) in mean.iter().zip(std).zip(truth) {
-                let ok = *t >= m - z * s;
+            for (l, t) in lb.iter().zip(truth) {
+                let ok = t >= l;
                 all += ok as usize;
                 if *t > 0.0 && *t < NEAR_BAND {
                     n_near += 1;
@@ -198,6 +227,25 @@ pub fn coverage(mean: &[f64], std: &[f64], truth: &[f64]) -> Vec<Coverage> {
         .collect()
 }
 
+/// Scores the lower bounds (one vector per confidence of [`CONFIDENCES`]) into `r`:
+/// coverage, in-collision configurations the hybrid would leave to the model, slack at 0.95.
+fn score_bounds(r: &mut MethodResult, bounds: &[Vec<f64>], truth: &[f64]) {
+    r.coverage = coverage_of_bounds(bounds, truth);
+    r.unsafe_by_confidence = bounds
+        .iter()
+        .map(|lb| {
+            lb.iter()
+                .zip(truth)
+                .filter(|(l, t)| **t < 0.0 && **l >= 0.0)
+                .count()
+        })
+        .collect();
+    r.unsafe_in_collision = r.unsafe_by_confidence.get(1).copied();
+    r.mean_slack = bounds.get(1).map(|lb| {
+        lb.iter().zip(truth).map(|(l, t)| t - l).sum::<f64>() / truth.len().max(1) as f64
+    });
+}
+
 /// Runs the protocol on the paper environment number `seed`.
 pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<EnvironmentResult> {
     let scene = Arc::new(paper_scene(seed, options.dof)?);
@@ -215,7 +263,6 @@ pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<Environme
     let dataset_seconds = started.elapsed().as_secs_f64();
     let truth: Vec<f64> = test_q.iter().map(|q| scene.signed_distance(q)).collect();
     let single = &test_q[..options.single_queries.min(test_q.len())];
-    let z95 = z_for_confidence(0.95)?;
 
     let mut methods = Vec::new();
     for &method in &options.methods {
@@ -233,11 +280,14 @@ pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<Environme
                     mse: None,
                     tpmse: None,
                     tnmse: None,
+                    near_mse: None,
                     query_us_single,
                     query_us_batch: per_config_us(t.elapsed(), test_q.len()),
                     train_seconds: 0.0,
                     coverage: vec![],
                     unsafe_in_collision: None,
+                    unsafe_by_confidence: vec![],
+                    mean_slack: None,
                     absolute_errors: vec![],
                 }
             }
@@ -261,6 +311,38 @@ pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<Environme
                     query_us_batch,
                     train_seconds,
                 )
+            }
+            Method::Field => {
+                let t = Instant::now();
+                let model = FieldModel::fit(
+                    arm.clone(),
+                    &FieldSettings::default(),
+                    train_q.clone(),
+                    train_y.clone(),
+                )?;
+                let train_seconds = t.elapsed().as_secs_f64();
+                let t = Instant::now();
+                for q in single {
+                    std::hint::black_box(model.predict(std::slice::from_ref(q), 0.95)?);
+                }
+                let query_us_single = per_config_us(t.elapsed(), single.len());
+                let t = Instant::now();
+                let pred = model.predict(&test_q, 0.95)?;
+                let query_us_batch = per_config_us(t.elapsed(), test_q.len());
+                let mut r = scored(
+                    method,
+                    &pred.mean,
+                    &truth,
+                    query_us_single,
+                    query_us_batch,
+                    train_seconds,
+                );
+                let bounds = CONFIDENCES
+                    .iter()
+                    .map(|&p| Ok(model.predict(&test_q, p)?.lower_bound))
+                    .collect::<Result<Vec<_>>>()?;
+                score_bounds(&mut r, &bounds, &truth);
+                r
             }
             gp => {
                 let kind = gp.kernel().expect("a GP method");
@@ -289,15 +371,18 @@ pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<Environme
                     query_us_batch,
                     train_seconds,
                 );
-                r.coverage = coverage(&pred.mean, &pred.std, &truth);
-                r.unsafe_in_collision = Some(
-                    pred.mean
-                        .iter()
-                        .zip(&pred.std)
-                        .zip(&truth)
-                        .filter(|((m, s), t)| **t < 0.0 && *m - z95 * *s >= 0.0)
-                        .count(),
-                );
+                let bounds: Vec<Vec<f64>> = CONFIDENCES
+                    .iter()
+                    .map(|&p| {
+                        let z = z_for_confidence(p).expect("valid confidence");
+                        pred.mean
+                            .iter()
+                            .zip(&pred.std)
+                            .map(|(m, s)| m - z * s)
+                            .collect()
+                    })
+                    .collect();
+                score_bounds(&mut r, &bounds, &truth);
                 r
             }
         };
@@ -329,11 +414,14 @@ fn scored(
         mse: mse_where(pred, truth, |_| true),
         tpmse: mse_where(pred, truth, |t| t > 0.0),
         tnmse: mse_where(pred, truth, |t| t < 0.0),
+        near_mse: mse_where(pred, truth, |t| t > 0.0 && t < NEAR_MSE_BAND),
         query_us_single,
         query_us_batch,
         train_seconds,
         coverage: vec![],
         unsafe_in_collision: None,
+        unsafe_by_confidence: vec![],
+        mean_slack: None,
         absolute_errors: pred.iter().zip(truth).map(|(p, t)| (p - t).abs()).collect(),
     }
 }
@@ -360,6 +448,10 @@ mod tests {
         let options = ProtocolOptions {
             test,
             single_queries: 10,
+            methods: Method::ALL
+                .into_iter()
+                .filter(|m| *m != Method::Field)
+                .collect(),
             ..ProtocolOptions::default()
         };
         let results: Vec<EnvironmentResult> = seeds
@@ -400,6 +492,33 @@ mod tests {
     #[ignore = "the full protocol: 5 environments, about a minute; run with --ignored"]
     fn the_full_protocol_meets_its_targets() {
         check(0..5, 2000, (0.07, 0.035), (0.03, 0.05));
+    }
+
+    #[test]
+    fn the_field_row_scores_its_conformal_bound() {
+        let options = ProtocolOptions {
+            dof: 3,
+            train: 200,
+            test: 500,
+            methods: vec![Method::GpFk, Method::Field],
+            single_queries: 5,
+            ..ProtocolOptions::default()
+        };
+        let r = run_environment(0, &options).expect("protocol runs");
+        let (gp, field) = (&r.methods[0], &r.methods[1]);
+        assert_eq!(field.method, Method::Field);
+        let (fm, gm) = (field.mse.unwrap(), gp.mse.unwrap());
+        assert!(fm < gm, "field MSE {fm} vs GP(FK) {gm}");
+        assert!(field.near_mse.is_some());
+        assert_eq!(field.coverage.len(), 3);
+        assert_eq!(field.unsafe_by_confidence.len(), 3);
+        for c in &field.coverage {
+            assert!(c.overall >= c.confidence - 0.05, "{c:?}");
+        }
+        let u = &field.unsafe_by_confidence;
+        assert!(u[2] <= u[1] && u[1] <= u[0], "{u:?}");
+        assert_eq!(field.unsafe_in_collision, Some(u[1]));
+        assert!(field.mean_slack.is_some_and(|s| s > 0.0 && s < 1.0));
     }
 
     #[test]

@@ -1,11 +1,14 @@
 //! `clearance bench scaling`: how the cost of a query and of training grows.
 //!
 //! - *obstacles*: per-configuration cost of the geometric signed distance among 1 to 1000 small
-//!   boxes (a scene as it comes from a point cloud) against the GP(FK) mean and mean + std at
-//!   N = 500, whose cost does not depend on the scene;
+//!   boxes (a scene as it comes from a point cloud) against the GP(FK) mean and mean + std and
+//!   the workspace field's mean and mean + lower bound at N = 500, whose cost does not depend
+//!   on the scene;
 //! - *samples*: for N = 250 ... 8000, the fit with fixed hyperparameters (with and without the
 //!   calibration), an append of 100 samples against a full refactorisation, and batched query
 //!   cost on one and two threads;
+//! - *field*: for the workspace field, the fit (smoothing given, and cross-validated), an
+//!   append of 100 samples, and the query cost of mean and mean + lower bound against N;
 //! - *speed*: the project's speed targets, each figure next to its target (see
 //!   [`super::speed`]).
 //!
@@ -35,6 +38,8 @@ pub enum Section {
     Obstacles,
     /// Training and query cost against the training-set size.
     Samples,
+    /// The workspace field's training and query cost against the training-set size.
+    Field,
     /// The speed targets.
     Speed,
 }
@@ -55,6 +60,9 @@ pub struct ScalingArgs {
         default_value = "250,500,1000,2000,4000,8000"
     )]
     pub sizes: Vec<usize>,
+    /// Training-set sizes of the field section (comma separated).
+    #[arg(long, value_delimiter = ',', default_value = "250,500,1000,2000,5000")]
+    pub field_sizes: Vec<usize>,
     /// Obstacle counts of the obstacles section (comma separated).
     #[arg(long, value_delimiter = ',', default_value = "1,10,100,1000")]
     pub obstacles: Vec<usize>,
@@ -99,6 +107,11 @@ pub fn reference_hyperparameters() -> Result<Hyperparameters, BenchError> {
     )?)
 }
 
+/// A one-thread rayon pool (one core).
+pub fn one_thread() -> Result<rayon::ThreadPool, BenchError> {
+    Ok(rayon::ThreadPoolBuilder::new().num_threads(1).build()?)
+}
+
 /// A two-thread rayon pool (the machine's two cores).
 pub fn two_threads() -> Result<rayon::ThreadPool, BenchError> {
     Ok(rayon::ThreadPoolBuilder::new().num_threads(2).build()?)
@@ -130,6 +143,11 @@ pub fn run(args: ScalingArgs) -> Result<(), BenchError> {
     }
     if all || args.section == Section::Samples {
         let t = samples_table(&args.sizes, hyper, budget)?;
+        println!("{}", t.to_markdown());
+        tables.push(t);
+    }
+    if all || args.section == Section::Field {
+        let t = super::field_scaling::field_table(&args.field_sizes, budget)?;
         println!("{}", t.to_markdown());
         tables.push(t);
     }
@@ -192,13 +210,18 @@ fn obstacles_table(
             "GP(FK) mean+std",
             "geometry / GP mean",
             "geometry / GP mean+std",
+            "field mean",
+            "field mean+bound",
+            "geometry / field mean+bound",
         ],
     );
+    let one = one_thread()?;
     for &count in counts {
         let scene = Arc::new(boxes_scene(count, 11 + count as u64)?);
         let arm = Arc::new(scene.arm().clone());
         let qs = uniform_configurations(&arm, 500, 3);
         let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
+        let field = super::field_scaling::fit_given(&arm, qs.clone(), ys.clone())?;
         let model = GpModel::fit(arm.clone(), KernelKind::Fk, hyper, qs, ys)?;
         let test = uniform_configurations(&arm, BATCH, 4);
         // fewer configurations for the geometry of large scenes: one pass is already long
@@ -213,11 +236,13 @@ fn obstacles_table(
         let full = best_time(budget, 50, || {
             std::hint::black_box(model.predict_serial(&test));
         });
+        let (field_mean, field_full) = super::field_scaling::query_times(&one, &field, &test, budget)?;
         let (g, m, f) = (
             micros_per(geo, geo_n),
             micros_per(mean, BATCH),
             micros_per(full, BATCH),
         );
+        let (fm, ff) = (micros_per(field_mean, BATCH), micros_per(field_full, BATCH));
         t.row(vec![
             count.to_string(),
             sig(g, 3),
@@ -225,12 +250,17 @@ fn obstacles_table(
             sig(f, 3),
             sig(g / m, 3),
             sig(g / f, 3),
+            sig(fm, 3),
+            sig(ff, 3),
+            sig(g / ff, 3),
         ]);
     }
     t.notes.push(format!(
         "Boxes of half extents 0.05-0.15 at 0.25-0.95 of the reach; GP trained on 500 exact labels \
          of the same scene; batch {BATCH}, `predict_mean_serial` / `predict_serial`; geometry is \
-         `Scene::signed_distance` (7 links x every obstacle, `parry2d-f64` contact)."
+         `Scene::signed_distance` (7 links x every obstacle, `parry2d-f64` contact). Field: \
+         trained on the same 500 labels with the smoothing given (1e-4), default resolution, \
+         `predict_mean` / `predict` at P = 0.95 in a one-thread rayon pool."
     ));
     Ok(t)
 }
@@ -357,6 +387,7 @@ mod tests {
         let budget = Duration::from_millis(1);
         let t = obstacles_table(&[1, 3], HYPER, budget).unwrap();
         assert_eq!(t.rows.len(), 2);
+        assert_eq!(t.rows[0].len(), t.headers.len());
         let t = samples_table(&[40, 80], HYPER, budget).unwrap();
         assert_eq!(t.rows.len(), 2);
         assert_eq!(t.rows[1][0], "80");

@@ -1,12 +1,12 @@
 //! Environments by name, each with its current model version, and the operations on them.
 //!
 //! An [`Environment`] is one immutable model version of a named environment: its validated
-//! spec ([`spec::Runtime`]: arm, scene, oracle), the [`GpModel`] and its version number. The
-//! registry keeps one [`ArcSwap`] per name; a query loads it once and answers everything from
-//! that one version, while a write builds the next version off the async threads, commits it
-//! to the [`Store`] and only then swaps it in. Writes to one name are serialised by a
-//! per-name async mutex held until the swap; writes to different names run in parallel and
-//! queries never wait for a write.
+//! spec ([`spec::Runtime`]: arm, scene, oracle), the [`Model`] (a GP or a workspace field)
+//! and its version number. The registry keeps one [`ArcSwap`] per name; a query loads it
+//! once and answers everything from that one version, while a write builds the next version
+//! off the async threads, commits it to the [`Store`] and only then swaps it in. Writes to
+//! one name are serialised by a per-name async mutex held until the swap; writes to
+//! different names run in parallel and queries never wait for a write.
 //!
 //! Nothing here knows about HTTP: the server decodes requests into [`QueryRequest`],
 //! [`SamplesRequest`] and spec JSON, calls the `async` operations and maps
@@ -23,7 +23,7 @@ use arc_swap::ArcSwap;
 use clearance_api::names::{validate_name, InvalidName};
 use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
 use clearance_api::spec::SpecError;
-use clearance_api::state::EnvironmentState;
+use clearance_api::state::{EnvironmentState, FieldState};
 use clearance_core::error::OracleError;
 use clearance_core::gp::FitOptions;
 use clearance_core::model::Model;
@@ -114,9 +114,24 @@ pub struct Environment {
 impl Environment {
     /// The state shown by the API.
     pub fn state(&self) -> EnvironmentState {
-        let gp = match &*self.model {
-            Model::Gp(gp) => gp,
-            Model::Field(_) => unreachable!("the spec refuses field models (see SpecError)"),
+        let (kernel, hyperparameters, field, calibrated) = match &*self.model {
+            Model::Gp(gp) => (
+                Some(gp.kernel_kind()),
+                Some(gp.hyperparameters()),
+                None,
+                !gp.calibration().is_identity(),
+            ),
+            Model::Field(f) => {
+                let params = f.params();
+                let state = FieldState {
+                    resolution: params.resolution,
+                    smoothing: params.smoothing,
+                    smoothing_source: params.smoothing_source,
+                    calibration_residuals: f.calibration_len(),
+                    points_per_configuration: f.points_per_configuration(),
+                };
+                (None, None, Some(state), f.calibration_len() > 0)
+            }
         };
         EnvironmentState {
             name: self.name.clone(),
@@ -124,11 +139,12 @@ impl Environment {
             model_version: self.model_version,
             samples: self.model.len(),
             kind: self.model.kind(),
-            kernel: gp.kernel_kind(),
-            hyperparameters: gp.hyperparameters(),
+            kernel,
+            hyperparameters,
+            field,
             oracle: self.runtime.oracle_kind.as_str().to_string(),
             max_samples: self.runtime.max_samples,
-            calibrated: !gp.calibration().is_identity(),
+            calibrated,
             created_at: rfc3339(self.created_at_ms),
             updated_at: rfc3339(self.updated_at_ms),
             spec: (*self.runtime.spec_json).clone(),

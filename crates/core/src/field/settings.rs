@@ -173,6 +173,13 @@ pub(crate) struct Resolved {
 }
 
 impl FieldSettings {
+    /// Checks every setting for `arm` (the same checks as a fit) and returns them resolved;
+    /// `smoothing` in the result is provisional until a fit chooses it. Cheap: no samples,
+    /// no fit.
+    pub fn validate(&self, arm: &Arm) -> Result<FieldParams> {
+        self.resolve(arm).map(|r| r.params)
+    }
+
     /// Checks every setting and resolves the defaults for `arm`; `smoothing` in the result is
     /// provisional until a fit chooses it.
     pub(crate) fn resolve(&self, arm: &Arm) -> Result<Resolved> {

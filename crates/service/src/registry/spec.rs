@@ -8,9 +8,11 @@
 use super::RegistryError;
 use crate::sensor::RemoteOracle;
 use clearance_api::spec::{EnvironmentSpec, OracleSpec, TrainingSpec};
+use clearance_core::field::FieldSettings;
 use clearance_core::geometry::Scene;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
+use clearance_core::model::ModelKind;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::robot::Arm;
 use std::sync::Arc;
@@ -49,10 +51,14 @@ pub struct Runtime {
     pub oracle: Arc<dyn Oracle>,
     /// Which sensor.
     pub oracle_kind: OracleKind,
-    /// Kernel of every model of this environment.
+    /// The model family of every model of this environment.
+    pub kind: ModelKind,
+    /// GP: the kernel of every model.
     pub kernel: KernelKind,
-    /// Hyperparameters from the spec (`None`: fitted).
+    /// GP: the hyperparameters from the spec (`None`: fitted).
     pub hyperparameters: Option<Hyperparameters>,
+    /// Field: the settings every fit starts from (resolution and smoothing from the spec).
+    pub field_settings: FieldSettings,
     /// Training-set cap.
     pub max_samples: usize,
     /// The initial training set.
@@ -65,6 +71,7 @@ impl std::fmt::Debug for Runtime {
             .field("dof", &self.arm.dof())
             .field("obstacles", &self.scene.obstacles().len())
             .field("oracle_kind", &self.oracle_kind)
+            .field("kind", &self.kind)
             .field("kernel", &self.kernel)
             .field("max_samples", &self.max_samples)
             .finish()
@@ -142,8 +149,10 @@ impl Runtime {
             scene,
             oracle,
             oracle_kind,
-            kernel: spec.model.kernel,
+            kind: spec.model.kind,
+            kernel: spec.model.kernel(),
             hyperparameters: spec.model.hyperparameters,
+            field_settings: spec.model.field_settings(),
             max_samples: spec.model.max_samples,
             training: spec.training,
         })

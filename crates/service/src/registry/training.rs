@@ -9,7 +9,7 @@ use clearance_api::query::SamplesRequest;
 use clearance_api::spec::SpecError;
 use clearance_core::field::FieldModel;
 use clearance_core::gp::{GpModel, Hyperparameters};
-use clearance_core::model::Model;
+use clearance_core::model::{Model, ModelKind};
 use clearance_core::CoreError;
 use std::sync::Arc;
 use std::time::Instant;
@@ -66,6 +66,8 @@ fn record_fit(how: &'static str, started: Instant) {
 
 /// The first model: for a GP a search when the spec has no hyperparameters and there are at
 /// least 3 samples, otherwise the given or default hyperparameters; the prior without samples.
+/// For a field, a fit with the spec's settings (the smoothing cross-validated unless given;
+/// without samples the constant field 0, which answers no bound until samples arrive).
 pub(super) fn initial(
     runtime: &Runtime,
     configurations: Vec<Vec<f64>>,
@@ -73,25 +75,48 @@ pub(super) fn initial(
     options: &RegistryOptions,
 ) -> Result<Model> {
     let started = Instant::now();
-    let (model, how) = if configurations.is_empty() {
-        let hyper = runtime.default_hyperparameters();
-        let model = GpModel::prior(runtime.arm.clone(), runtime.kernel, hyper);
-        (model, "prior")
-    } else {
-        let how = if runtime.hyperparameters.is_some() {
-            "fit"
-        } else {
-            "fit_auto"
-        };
-        let hyper = runtime.hyperparameters;
-        (
-            fit_gp(runtime, configurations, distances, options, hyper),
-            how,
-        )
+    let (model, how) = match runtime.kind {
+        ModelKind::Gp => initial_gp(runtime, configurations, distances, options),
+        ModelKind::Field => {
+            let how = match (configurations.is_empty(), runtime.field_settings.smoothing) {
+                (true, _) => "prior",
+                (false, Some(_)) => "fit",
+                (false, None) => "fit_auto",
+            };
+            let model = FieldModel::fit(
+                runtime.arm.clone(),
+                &runtime.field_settings,
+                configurations,
+                distances,
+            )
+            .map(Model::Field);
+            (model, how)
+        }
     };
     let model = model.map_err(training_error)?;
     record_fit(how, started);
-    Ok(Model::Gp(model))
+    Ok(model)
+}
+
+fn initial_gp(
+    runtime: &Runtime,
+    configurations: Vec<Vec<f64>>,
+    distances: Vec<f64>,
+    options: &RegistryOptions,
+) -> (clearance_core::error::Result<Model>, &'static str) {
+    if configurations.is_empty() {
+        let hyper = runtime.default_hyperparameters();
+        let model = GpModel::prior(runtime.arm.clone(), runtime.kernel, hyper);
+        return (model.map(Model::Gp), "prior");
+    }
+    let how = if runtime.hyperparameters.is_some() {
+        "fit"
+    } else {
+        "fit_auto"
+    };
+    let hyper = runtime.hyperparameters;
+    let model = fit_gp(runtime, configurations, distances, options, hyper);
+    (model.map(Model::Gp), how)
 }
 
 /// The next model with the uploaded samples: appended incrementally, or (`refit: true`) fitted

@@ -1,6 +1,7 @@
 //! `examples/paper_environment.json` is the paper's setting: 7 unit links of width 0.2, one
 //! convex obstacle in the reachable workspace at a mean distance of 1.5 to 2 from uniform
-//! configurations (the paper reports about 1.7), simulated noise 0.05, 500 training samples.
+//! configurations (the paper reports about 1.7), simulated noise 0.05, 500 training samples;
+//! `examples/paper_field_environment.json` is the same with the workspace field model.
 
 use crate::support::*;
 use clearance_core::geometry::{Obstacle, Scene};
@@ -59,4 +60,17 @@ fn paper_environment_is_the_papers_setting() {
         negative > 20,
         "{negative} penetrating configurations of 4000"
     );
+}
+
+#[test]
+fn the_field_example_is_the_paper_environment_with_a_field_model() {
+    let text = std::fs::read_to_string(repo_root().join("examples/paper_field_environment.json"))
+        .expect("examples/paper_field_environment.json");
+    let field: serde_json::Value = serde_json::from_str(&text).expect("JSON");
+    let mut paper = paper_spec();
+    paper["model"] = json!({"kind": "field", "resolution": null, "smoothing": null,
+                            "max_samples": 5000});
+    assert_eq!(field, paper);
+    let (spec, _) = clearance_api::spec::EnvironmentSpec::parse_text(&text).expect("parses");
+    spec.validate().expect("valid");
 }

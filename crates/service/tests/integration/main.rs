@@ -2,10 +2,11 @@
 //! fresh data directory per test, driven over HTTP exactly as a client would.
 //!
 //! Modules: `support` (the `TestApp` helper, specs, JSON helpers), `api` (every endpoint of
-//! the contract), `errors` (every bad-input class, state unchanged), `recovery` (restart and
-//! SIGKILL), `oracle_http` (a stub sensor over HTTP), `metrics`, `contract`
-//! (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/ against the
-//! real flags of `clearance serve`), `examples` (examples/ are valid).
+//! the contract), `errors` (every bad-input class, state unchanged), `field` (the workspace
+//! field model), `recovery` (restart and SIGKILL, for every model kind), `oracle_http` (a
+//! stub sensor over HTTP), `metrics`, `contract` (proto/openapi.yaml against the code and the
+//! real answers), `deploy` (deploy/ against the real flags of `clearance serve`), `examples`
+//! (examples/ are valid).
 
 mod support;
 
@@ -14,6 +15,7 @@ mod contract;
 mod deploy;
 mod errors;
 mod examples;
+mod field;
 mod metrics;
 mod oracle_http;
 mod plan;

@@ -1,6 +1,7 @@
 //! Durability: a graceful restart on the same data directory serves the same environments,
 //! versions, sample counts and identical answers; a server killed with SIGKILL right after an
-//! acknowledged write still has that write.
+//! acknowledged write still has that write. Every test runs for both model kinds (the GP and
+//! the workspace field), each on its own server.
 
 use crate::support::*;
 use serde_json::{json, Value};
@@ -38,26 +39,42 @@ fn labelled(dof: usize, n: usize, seed: u64) -> Value {
     json!({"configurations": qs, "distances": ys})
 }
 
+/// The spec whose settings the service chooses (GP: hyperparameters by the marginal
+/// likelihood; field: smoothing by cross-validation).
+fn fitted_spec(kind: &str, dof: usize, samples: usize) -> Value {
+    match kind {
+        "gp" => small_spec(dof, samples, Value::Null),
+        _ => field_spec(dof, samples, Value::Null),
+    }
+}
+
 #[test]
 fn graceful_restart_serves_the_same_everything() {
+    for (kind, quick) in quick_specs_of_every_kind() {
+        graceful_restart_serves_the_same_everything_for(kind, quick);
+    }
+}
+
+fn graceful_restart_serves_the_same_everything_for(kind: &str, quick: fn(usize, usize) -> Value) {
     let mut app = TestApp::start();
-    // fixed hyperparameters with training samples, fitted hyperparameters, and a 0-sample
+    // given settings with training samples, settings chosen by the service, and a 0-sample
     // environment grown by uploads (one of them with a refit)
-    app.create_env("fixed", &quick_spec(2, 40));
-    app.create_env("fitted", &small_spec(2, 40, Value::Null));
-    app.create_env("grown", &quick_spec(3, 0));
+    app.create_env("fixed", &quick(2, 40));
+    app.create_env("fitted", &fitted_spec(kind, 2, 40));
+    app.create_env("grown", &quick(3, 0));
     app.upload("fixed", &labelled(2, 7, 1)).expect(200);
     app.upload("grown", &labelled(3, 20, 2)).expect(200);
     let mut refit = labelled(3, 15, 3);
     refit["refit"] = json!(true);
     app.upload("grown", &refit).expect(200);
     app.upload("grown", &labelled(3, 5, 4)).expect(200);
-    app.create_env("deleted", &quick_spec(2, 0));
+    app.create_env("deleted", &quick(2, 0));
     app.delete_env("deleted").expect(204);
 
     let names = ["fixed", "fitted", "grown"];
     let dof = |n: &str| if n == "grown" { 3 } else { 2 };
     let before = observe(&app, &names, dof);
+    assert_eq!(before["fitted"]["state"]["kind"], json!(kind));
     assert_eq!(before["grown"]["state"]["model_version"], json!(4));
     assert_eq!(before["grown"]["state"]["samples"], json!(40));
     assert_eq!(before["fixed"]["state"]["samples"], json!(47));
@@ -68,12 +85,12 @@ fn graceful_restart_serves_the_same_everything() {
     );
     app.restart();
     let after = observe(&app, &names, dof);
-    // bit for bit: the stored samples, hyperparameters and calibration rebuild the same model
-    // (also for an environment grown by incremental appends)
+    // bit for bit: the stored samples, hyperparameters and calibration rebuild the same GP,
+    // the stored snapshot the same field (also for an environment grown by appends)
     for name in names {
         assert_eq!(
             after[name], before[name],
-            "{name}: a restart changed the answers"
+            "{kind} {name}: a restart changed the answers"
         );
     }
     assert_eq!(after, before);
@@ -92,12 +109,23 @@ fn graceful_restart_serves_the_same_everything() {
 
 #[test]
 fn sigkill_after_an_acknowledged_upload_keeps_the_upload() {
+    for (kind, quick) in quick_specs_of_every_kind() {
+        sigkill_after_an_acknowledged_upload_keeps_the_upload_for(kind, quick);
+    }
+}
+
+fn sigkill_after_an_acknowledged_upload_keeps_the_upload_for(
+    kind: &str,
+    quick: fn(usize, usize) -> Value,
+) {
     let mut app = TestApp::start();
-    app.create_env("k", &quick_spec(2, 0));
+    app.create_env("k", &quick(2, 0));
     app.upload("k", &labelled(2, 20, 10)).expect(200);
     let last = app.upload("k", &labelled(2, 10, 11));
     last.expect(200);
     let acknowledged = last.json();
+    let qs = configurations(2, 20, 12);
+    let served = app.query_ok("k", &json!({"configurations": qs, "gradient": true}));
     app.kill(); // at once, no graceful shutdown
     app.restart();
     let state = app.get_env("k");
@@ -105,10 +133,18 @@ fn sigkill_after_an_acknowledged_upload_keeps_the_upload() {
     assert_eq!(
         state.json(),
         acknowledged,
-        "the acknowledged upload was lost"
+        "{kind}: the acknowledged upload was lost"
     );
-    // the recovered model is the one that would be built from all the samples
-    app.create_env("twin", &quick_spec(2, 0));
+    assert_eq!(
+        app.query_ok("k", &json!({"configurations": qs, "gradient": true})),
+        served,
+        "{kind}: the recovered model answers differently"
+    );
+    if kind != "gp" {
+        return;
+    }
+    // the recovered GP is the one that would be built from all the samples at once
+    app.create_env("twin", &quick(2, 0));
     let mut all = labelled(2, 20, 10);
     let more = labelled(2, 10, 11);
     for key in ["configurations", "distances"] {
@@ -116,7 +152,6 @@ fn sigkill_after_an_acknowledged_upload_keeps_the_upload() {
         all[key].as_array_mut().expect("array").extend(extra);
     }
     app.upload("twin", &all).expect(200);
-    let qs = configurations(2, 20, 12);
     let a = app.query_ok("k", &json!({"configurations": qs}));
     let b = app.query_ok("twin", &json!({"configurations": qs}));
     for (x, y) in floats(&a["distance"]).iter().zip(floats(&b["distance"])) {
@@ -126,41 +161,49 @@ fn sigkill_after_an_acknowledged_upload_keeps_the_upload() {
 
 #[test]
 fn sigkill_after_acknowledged_create_and_delete_keeps_them() {
-    let mut app = TestApp::start();
-    app.create_env("stays", &quick_spec(2, 10));
-    app.create_env("goes", &quick_spec(2, 0));
-    let qs = configurations(2, 10, 13);
-    let answer = app.query_ok("stays", &json!({"configurations": qs}));
-    app.delete_env("goes").expect(204);
-    let created = app.put_env("new", &quick_spec(3, 5));
-    created.expect(201);
-    app.kill();
-    app.restart();
-    app.get_env("goes").expect_error(&[404]);
-    assert_eq!(app.get_env("new").json(), created.json());
-    assert_eq!(
-        app.query_ok("stays", &json!({"configurations": qs})),
-        answer
-    );
-    let list = app.get("/v1/environments").json();
-    assert_eq!(list["environments"].as_array().map(Vec::len), Some(2));
+    for (_, quick) in quick_specs_of_every_kind() {
+        let mut app = TestApp::start();
+        app.create_env("stays", &quick(2, 30));
+        app.create_env("goes", &quick(2, 0));
+        let qs = configurations(2, 10, 13);
+        let answer = app.query_ok("stays", &json!({"configurations": qs}));
+        app.delete_env("goes").expect(204);
+        let created = app.put_env("new", &quick(3, 5));
+        created.expect(201);
+        app.kill();
+        app.restart();
+        app.get_env("goes").expect_error(&[404]);
+        assert_eq!(app.get_env("new").json(), created.json());
+        assert_eq!(
+            app.query_ok("stays", &json!({"configurations": qs})),
+            answer
+        );
+        let list = app.get("/v1/environments").json();
+        assert_eq!(list["environments"].as_array().map(Vec::len), Some(2));
+    }
 }
 
 #[test]
 fn a_replaced_environment_survives_a_restart_as_replaced() {
-    let mut app = TestApp::start();
-    app.create_env("r", &quick_spec(2, 10));
-    app.upload("r", &labelled(2, 5, 20)).expect(200);
-    let replaced = app.put_env("r", &quick_spec(3, 8));
-    replaced.expect(200);
-    app.kill();
-    app.restart();
-    let state = app.get_env("r");
-    assert_eq!(state.json(), replaced.json());
-    assert_eq!(
-        state.json()["samples"],
-        json!(8),
-        "old samples must be gone"
-    );
-    app.query_ok("r", &json!({"configurations": [[0.1, 0.2, 0.3]]}));
+    for (_, quick) in quick_specs_of_every_kind() {
+        let mut app = TestApp::start();
+        app.create_env("r", &quick(2, 10));
+        app.upload("r", &labelled(2, 5, 20)).expect(200);
+        let replaced = app.put_env("r", &quick(3, 8));
+        replaced.expect(200);
+        app.kill();
+        app.restart();
+        let state = app.get_env("r");
+        assert_eq!(state.json(), replaced.json());
+        assert_eq!(
+            state.json()["samples"],
+            json!(8),
+            "old samples must be gone"
+        );
+        // 8 calibration residuals allow a field bound up to confidence 8/9
+        app.query_ok(
+            "r",
+            &json!({"configurations": [[0.1, 0.2, 0.3]], "confidence": 0.8}),
+        );
+    }
 }

@@ -655,6 +655,25 @@ pub fn quick_spec(dof: usize, samples: usize) -> Value {
     small_spec(dof, samples, fixed_hyper())
 }
 
+/// `small_spec`'s arm, obstacle and oracle with a workspace field model: `smoothing` a
+/// number or null (cross-validated), the resolution chosen by the service.
+pub fn field_spec(dof: usize, samples: usize, smoothing: Value) -> Value {
+    let mut spec = small_spec(dof, samples, Value::Null);
+    spec["model"] = json!({"kind": "field", "resolution": null, "smoothing": smoothing});
+    spec
+}
+
+/// `field_spec` with a given smoothing: created quickly, no cross-validation of it.
+pub fn quick_field_spec(dof: usize, samples: usize) -> Value {
+    field_spec(dof, samples, json!(1e-4))
+}
+
+/// The two model kinds' quick specs, by name: what the tests that must hold for every kind
+/// run over.
+pub fn quick_specs_of_every_kind() -> [(&'static str, fn(usize, usize) -> Value); 2] {
+    [("gp", quick_spec), ("field", quick_field_spec)]
+}
+
 /// Every document of a YAML text as JSON (mapping keys as strings; YAML's own parser,
 /// yaml-rust2). Panics with `what` on a syntax error.
 pub fn yaml_documents(text: &str, what: &str) -> Vec<Value> {
