@@ -255,8 +255,10 @@ impl ModelSpec {
                 }
             }
             ModelKind::Field => {
-                for (name, value) in [("resolution", self.resolution), ("smoothing", self.smoothing)]
-                {
+                for (name, value) in [
+                    ("resolution", self.resolution),
+                    ("smoothing", self.smoothing),
+                ] {
                     if let Some(v) = value.filter(|v| !(v.is_finite() && *v > 0.0)) {
                         return Err(SpecError::Value(format!(
                             "model.{name} must be a finite number > 0 (or null), got {v}"
@@ -521,20 +523,35 @@ mod tests {
         let (spec, _) = EnvironmentSpec::parse_text(&given.to_string()).unwrap();
         spec.validate().unwrap();
         let settings = spec.model.field_settings();
-        assert_eq!((settings.resolution, settings.smoothing), (Some(0.1), Some(1e-4)));
+        assert_eq!(
+            (settings.resolution, settings.smoothing),
+            (Some(0.1), Some(1e-4))
+        );
     }
 
     #[test]
     fn bad_field_settings_and_settings_of_the_other_kind_are_refused() {
         let hyper = json!({"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.1, "mean": 0.0});
         let cases: Vec<(&str, serde_json::Value, &str)> = vec![
-            ("resolution", json!(0.0), "model.resolution must be a finite number > 0"),
+            (
+                "resolution",
+                json!(0.0),
+                "model.resolution must be a finite number > 0",
+            ),
             ("resolution", json!(-0.25), "model.resolution"),
             ("resolution", json!(1e-4), "resolution"),
             ("resolution", json!("fine"), "invalid type"),
-            ("smoothing", json!(-1.0), "model.smoothing must be a finite number > 0"),
+            (
+                "smoothing",
+                json!(-1.0),
+                "model.smoothing must be a finite number > 0",
+            ),
             ("smoothing", json!(0.0), "model.smoothing"),
-            ("kernel", json!("fk"), "model.kernel belongs to model.kind \"gp\""),
+            (
+                "kernel",
+                json!("fk"),
+                "model.kernel belongs to model.kind \"gp\"",
+            ),
             ("hyperparameters", hyper, "model.hyperparameters belongs to"),
             ("folds", json!(3), "unknown field"),
             ("kind", json!("forest"), "unknown variant"),
@@ -554,7 +571,10 @@ mod tests {
             let mut spec = example();
             spec["model"][key] = json!(0.25);
             let err = check(spec).unwrap_err().to_string();
-            assert!(err.contains(&format!("model.{key} belongs to model.kind \"field\"")), "{err}");
+            assert!(
+                err.contains(&format!("model.{key} belongs to model.kind \"field\"")),
+                "{err}"
+            );
         }
     }
 

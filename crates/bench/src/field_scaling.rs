@@ -47,7 +47,8 @@ pub fn query_times(
         std::hint::black_box(pool.install(|| model.predict_mean(test)));
     });
     let full = best_time(budget, 50, || {
-        std::hint::black_box(pool.install(|| model.predict(test, CONFIDENCE).map(|p| p.mean)));
+        let answers = pool.install(|| model.predict(test, CONFIDENCE));
+        std::hint::black_box(answers.map(|p| p.lower_bound.len()).unwrap_or(0));
     });
     Ok((mean, full))
 }
@@ -80,7 +81,12 @@ pub fn field_table(sizes: &[usize], budget: Duration) -> Result<Table, BenchErro
         });
         let model = fitted.ok_or("no fit ran")??;
         let cv = best_time(Duration::ZERO, 1, || {
-            let m = FieldModel::fit(arm.clone(), &FieldSettings::default(), qs.clone(), ys.clone());
+            let m = FieldModel::fit(
+                arm.clone(),
+                &FieldSettings::default(),
+                qs.clone(),
+                ys.clone(),
+            );
             std::hint::black_box(m.map(|m| m.len()).unwrap_or(0));
         });
         let append = best_time(train_budget, 3, || {

@@ -236,7 +236,8 @@ fn obstacles_table(
         let full = best_time(budget, 50, || {
             std::hint::black_box(model.predict_serial(&test));
         });
-        let (field_mean, field_full) = super::field_scaling::query_times(&one, &field, &test, budget)?;
+        let (field_mean, field_full) =
+            super::field_scaling::query_times(&one, &field, &test, budget)?;
         let (g, m, f) = (
             micros_per(geo, geo_n),
             micros_per(mean, BATCH),

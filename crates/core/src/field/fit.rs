@@ -314,7 +314,7 @@ pub(crate) fn anneal(
 mod tests {
     use super::*;
     use crate::sampling::uniform_configurations;
-use crate::scenario::paper_scene;
+    use crate::scenario::paper_scene;
     use approx::assert_relative_eq;
 
     fn setup(n: usize) -> (Arm, BoundaryPoints, Grid, Vec<Vec<f64>>, Vec<f64>) {

@@ -23,14 +23,25 @@ fn a_field_environment_reports_its_kind_and_settings() {
     assert_eq!(state["kind"], json!("field"));
     assert_eq!(state["model_version"], json!(1));
     assert_eq!(state["samples"], json!(200));
-    assert!(state.get("kernel").is_none(), "a field has no kernel: {state}");
+    assert!(
+        state.get("kernel").is_none(),
+        "a field has no kernel: {state}"
+    );
     assert!(state.get("hyperparameters").is_none(), "{state}");
     let field = &state["field"];
-    assert!(field["resolution"].as_f64().is_some_and(|h| h > 0.0), "{field}");
-    assert!(field["smoothing"].as_f64().is_some_and(|l| l > 0.0), "{field}");
+    assert!(
+        field["resolution"].as_f64().is_some_and(|h| h > 0.0),
+        "{field}"
+    );
+    assert!(
+        field["smoothing"].as_f64().is_some_and(|l| l > 0.0),
+        "{field}"
+    );
     assert_eq!(field["smoothing_source"], json!("cross_validated"));
     assert_eq!(field["calibration_residuals"], json!(200));
-    assert!(field["points_per_configuration"].as_u64().is_some_and(|m| m >= 8));
+    assert!(field["points_per_configuration"]
+        .as_u64()
+        .is_some_and(|m| m >= 8));
     assert_eq!(state["calibrated"], json!(true));
     assert_eq!(state["spec"], field_spec(2, 200, Value::Null));
     assert_eq!(app.get_env("f").json(), state);
@@ -42,7 +53,10 @@ fn a_field_environment_reports_its_kind_and_settings() {
     assert_eq!(state["field"]["smoothing"], json!(2e-4));
     assert_eq!(state["field"]["smoothing_source"], json!("given"));
     // the GP stays the default kind
-    assert_eq!(app.create_env("gp", &quick_spec(2, 10))["kind"], json!("gp"));
+    assert_eq!(
+        app.create_env("gp", &quick_spec(2, 10))["kind"],
+        json!("gp")
+    );
 }
 
 #[test]
@@ -106,7 +120,8 @@ fn every_query_mode_answers_from_the_field() {
     assert!(source.iter().any(|x| x == "model") && source.iter().any(|x| x == "oracle"));
     // gradients of the served mean against central differences
     let few = configurations(2, 5, 32);
-    let g = matrix(&app.query_ok("f", &json!({"configurations": few, "gradient": true}))["gradient"]);
+    let g =
+        matrix(&app.query_ok("f", &json!({"configurations": few, "gradient": true}))["gradient"]);
     let step = 1e-6;
     for (q, g) in few.iter().zip(&g) {
         assert_eq!(g.len(), 2);
@@ -142,7 +157,10 @@ fn a_confidence_too_high_for_the_calibration_is_a_422_that_changes_nothing() {
         );
         let code = r.expect_error(&[422]);
         assert_eq!(code, "invalid_argument");
-        let message = r.json()["error"]["message"].as_str().unwrap_or("").to_string();
+        let message = r.json()["error"]["message"]
+            .as_str()
+            .unwrap_or("")
+            .to_string();
         assert!(
             message.contains("99") && message.contains("40"),
             "the message says what is needed and what there is: {message}"
@@ -157,7 +175,10 @@ fn a_confidence_too_high_for_the_calibration_is_a_422_that_changes_nothing() {
     app.create_env("empty", &quick_field_spec(2, 0));
     let state = app.get_env("empty").json();
     assert_eq!(
-        (state["calibrated"].clone(), state["field"]["calibration_residuals"].clone()),
+        (
+            state["calibrated"].clone(),
+            state["field"]["calibration_residuals"].clone()
+        ),
         (json!(false), json!(0))
     );
     app.query("empty", &json!({"configurations": qs}))
@@ -184,7 +205,11 @@ fn uploads_refit_warm_started_raise_the_version_and_keep_max_samples() {
     s.expect(200);
     let state = s.json();
     assert_eq!(state["model_version"], json!(2));
-    assert_eq!(state["samples"], json!(80), "the oldest 10 go beyond max_samples");
+    assert_eq!(
+        state["samples"],
+        json!(80),
+        "the oldest 10 go beyond max_samples"
+    );
     assert_eq!(state["field"]["smoothing_source"], json!("given"));
     assert_eq!(app.get_env("f").json(), state);
     let after = floats(&app.query_ok("f", &json!({"configurations": near}))["distance"]);
@@ -207,15 +232,24 @@ fn uploads_refit_warm_started_raise_the_version_and_keep_max_samples() {
     // an empty field grows by uploads and cross-validates its smoothing once it can
     app.create_env("grown", &field_spec(2, 0, Value::Null));
     let qs = configurations(2, 40, 53);
-    let g = app.upload("grown", &json!({"configurations": qs, "distances": truth(2, &qs)}));
+    let g = app.upload(
+        "grown",
+        &json!({"configurations": qs, "distances": truth(2, &qs)}),
+    );
     g.expect(200);
     assert_eq!(g.json()["model_version"], json!(2));
-    assert_eq!(g.json()["field"]["smoothing_source"], json!("cross_validated"));
+    assert_eq!(
+        g.json()["field"]["smoothing_source"],
+        json!("cross_validated")
+    );
     app.query_ok("grown", &json!({"configurations": qs}));
     // bad samples change nothing
     let current = app.get_env("f").json();
-    app.upload("f", &json!({"configurations": [[0.0, 0.0]], "distances": [f64::MAX]}))
-        .expect_error(&[422]);
+    app.upload(
+        "f",
+        &json!({"configurations": [[0.0, 0.0]], "distances": [f64::MAX]}),
+    )
+    .expect_error(&[422]);
     app.upload("f", &json!({"configurations": [[0.0]], "distances": [1.0]}))
         .expect_error(&[422]);
     assert_eq!(app.get_env("f").json(), current);
@@ -244,17 +278,45 @@ fn bad_field_settings_are_refused_and_change_nothing() {
     let mut gp_with_smoothing = quick_spec(2, 30);
     gp_with_smoothing["model"]["smoothing"] = json!(1e-4);
     let cases: Vec<(&str, Value, &str)> = vec![
-        ("zero resolution", with("resolution", json!(0.0)), "resolution"),
-        ("negative resolution", with("resolution", json!(-0.1)), "resolution"),
-        ("too fine a resolution", with("resolution", json!(1e-4)), "resolution"),
-        ("text resolution", with("resolution", json!("fine")), "invalid type"),
+        (
+            "zero resolution",
+            with("resolution", json!(0.0)),
+            "resolution",
+        ),
+        (
+            "negative resolution",
+            with("resolution", json!(-0.1)),
+            "resolution",
+        ),
+        (
+            "too fine a resolution",
+            with("resolution", json!(1e-4)),
+            "resolution",
+        ),
+        (
+            "text resolution",
+            with("resolution", json!("fine")),
+            "invalid type",
+        ),
         ("zero smoothing", with("smoothing", json!(0.0)), "smoothing"),
-        ("negative smoothing", with("smoothing", json!(-1e-3)), "smoothing"),
+        (
+            "negative smoothing",
+            with("smoothing", json!(-1e-3)),
+            "smoothing",
+        ),
         ("a kernel", with("kernel", json!("fk")), "kernel"),
-        ("hyperparameters", with("hyperparameters", hyper), "hyperparameters"),
+        (
+            "hyperparameters",
+            with("hyperparameters", hyper),
+            "hyperparameters",
+        ),
         ("an unknown setting", with("folds", json!(3)), "folds"),
         ("an unknown kind", with("kind", json!("forest")), "forest"),
-        ("max_samples 0", with("max_samples", json!(0)), "max_samples"),
+        (
+            "max_samples 0",
+            with("max_samples", json!(0)),
+            "max_samples",
+        ),
         ("a gp with a resolution", gp_with_resolution, "resolution"),
         ("a gp with a smoothing", gp_with_smoothing, "smoothing"),
     ];
@@ -266,7 +328,10 @@ fn bad_field_settings_are_refused_and_change_nothing() {
                 code == "invalid_spec" || code == "invalid_body",
                 "{what}: code {code}"
             );
-            let message = r.json()["error"]["message"].as_str().unwrap_or("").to_string();
+            let message = r.json()["error"]["message"]
+                .as_str()
+                .unwrap_or("")
+                .to_string();
             assert!(message.contains(word), "{what}: {message}");
             assert_eq!(observe(), before, "{what} changed the stored state");
             app.get_env("new").expect_error(&[404]);
