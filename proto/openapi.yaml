@@ -10,9 +10,10 @@ info:
     Where that bound falls below a threshold (`mode: hybrid`) the answer comes from averaged
     oracle (sensor) readings instead.
 
-    This document is the machine-readable form of `notes/api.md` (contract v1); the project's
-    integration tests (`tests/integration/contract.rs`) keep it equal to the routes of the
-    server and check the server's real answers against these schemas.
+    This document is the HTTP contract (v1) of the service; the project's integration tests
+    (`crates/service/tests/integration/contract.rs`) keep it equal to the routes of the server
+    and check the server's real answers against these schemas. The README's "Operations"
+    section describes running it.
 
     Every error answer has the body `{"error": {"code": "snake_case_code", "message": "..."}}`.
     A client's mistake is a 4xx and never changes stored state.
@@ -55,6 +56,11 @@ paths:
       tags: [operations]
       operationId: ready
       summary: 200 once the store is open and every stored environment's model is loaded.
+      description: |
+        503 `not_ready` until the start-up rebuild is done, and 503 `draining` from the moment
+        a shutdown (SIGTERM) starts: the server still answers requests for `--drain-delay-ms`
+        and finishes those in flight, but a load balancer should send no new ones. Each
+        environment's own readiness is the `status` of its state.
       security: []
       responses:
         "200":
@@ -65,7 +71,7 @@ paths:
                 $ref: "#/components/schemas/Health"
               example: {"status": "ready"}
         "503":
-          description: Still loading (or shutting down).
+          description: Still loading (`not_ready`) or shutting down (`draining`).
           headers:
             Retry-After:
               $ref: "#/components/headers/RetryAfter"
@@ -82,9 +88,15 @@ paths:
       operationId: metrics
       summary: Prometheus text exposition.
       description: |
-        Request counts and latency histograms by route (the path template) and status,
-        configurations answered by source (`model`, `oracle`, `exact`), oracle calls and
-        failures, model version and training-set size per environment, fit durations.
+        Every family has `# HELP` and `# TYPE`; labels come from fixed sets. Request counts
+        and latency histograms by method (a fixed set, `other` for the rest), route (the path
+        template, `unmatched` for unknown paths) and status, requests in flight, requests
+        shed, configurations answered by source (`model`, `oracle`, `exact`), oracle calls
+        and failures, fit durations, build info and the standard `process_*` metrics. Per
+        environment (present exactly while it exists): model version, training-set size,
+        readiness, queries by mode and outcome, configurations answered, query latency, the
+        configurations-per-query histogram and writes. `crates/service/src/server/metrics.rs`
+        documents each family.
       security: []
       responses:
         "200":
@@ -94,6 +106,7 @@ paths:
               schema:
                 type: string
               example: |
+                # HELP clearance_model_version The model version an environment serves (starts at 1, +1 with every change of its model).
                 # TYPE clearance_model_version gauge
                 clearance_model_version{environment="arm7"} 3
         "405":
@@ -207,6 +220,7 @@ paths:
                 $ref: "#/components/schemas/EnvironmentState"
               example:
                 name: arm1
+                status: ready
                 dof: 1
                 model_version: 1
                 samples: 500
@@ -360,6 +374,7 @@ paths:
                 lower_bound: [1.1745807]
                 source: [model]
                 gradient: [[0.11, -0.3, 0.02, 0.4, -0.05, 0.0, 0.01]]
+                lower_bound_gradient: [[0.09, -0.27, 0.03, 0.35, -0.06, 0.01, 0.01]]
         "400":
           $ref: "#/components/responses/BadRequest"
         "401":
@@ -456,7 +471,7 @@ components:
       name: name
       in: path
       required: true
-      description: 1 to 64 of `[A-Za-z0-9_.-]`.
+      description: 1 to 64 of `[A-Za-z0-9_.-]`, not `.` or `..`.
       schema:
         type: string
         pattern: "^[A-Za-z0-9_.-]{1,64}$"
@@ -542,16 +557,18 @@ components:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
-          example: {"error": {"code": "oracle_unavailable", "message": "oracle unavailable: http://127.0.0.1:9000/distances answered HTTP 500"}}
+          example: {"error": {"code": "oracle_unavailable", "message": "oracle unavailable: the sensor answered HTTP 500"}}
     OracleTimeout:
       description: |
         The oracle did not answer within its `timeout_ms` (`oracle_timeout`), or the request
-        took longer than `--request-timeout-ms` (`request_timeout`).
+        took longer than `--request-timeout-ms` (`request_timeout`; a write that times out has
+        stored nothing). A body not sent within `--body-timeout-ms` is answered 408
+        `body_timeout`.
       content:
         application/json:
           schema:
             $ref: "#/components/schemas/Error"
-          example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: http://127.0.0.1:9000/distances"}}
+          example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: the sensor did not answer"}}
     Internal:
       description: A failure of the service itself (store, bug); the message is generic and the details are in the server log.
       content:
@@ -590,8 +607,8 @@ components:
                 batch_too_large, unsupported_media_type, invalid_body, invalid_spec,
                 invalid_obstacle, invalid_configuration, invalid_samples, invalid_argument,
                 unsupported_by_oracle, numerical_failure, oracle_unavailable,
-                oracle_bad_response, oracle_timeout, overloaded, not_ready, request_timeout,
-                internal.
+                oracle_bad_response, oracle_timeout, overloaded, not_ready, draining,
+                request_timeout, body_timeout, internal.
             message:
               type: string
               minLength: 1
@@ -863,7 +880,7 @@ components:
     EnvironmentState:
       type: object
       additionalProperties: false
-      required: [name, dof, model_version, samples, kind, oracle, max_samples, calibrated, created_at, updated_at, spec]
+      required: [name, status, dof, model_version, samples, kind, oracle, max_samples, calibrated, created_at, updated_at, spec]
       oneOf:
         - description: A GP reports its kernel and hyperparameters.
           properties:
@@ -879,6 +896,8 @@ components:
         name:
           type: string
           pattern: "^[A-Za-z0-9_.-]{1,64}$"
+        status:
+          $ref: "#/components/schemas/EnvironmentStatus"
         dof:
           type: integer
           minimum: 1
@@ -917,6 +936,15 @@ components:
           format: date-time
         spec:
           $ref: "#/components/schemas/EnvironmentSpec"
+
+    EnvironmentStatus:
+      description: |
+        The environment's readiness: `ready` when a model answers its queries (today every
+        listed environment, since a `PUT` answers once its first model serves). More values
+        will come (`training` and `failed` for an asynchronous `PUT`): a client must treat a
+        value it does not know as not ready.
+      type: string
+      enum: [ready]
 
     EnvironmentList:
       type: object
@@ -960,6 +988,7 @@ components:
           maximum: 1000
           default: 5
         gradient:
+          description: "Add `gradient` and `lower_bound_gradient` to the answer."
           type: boolean
           default: false
 
@@ -995,6 +1024,13 @@ components:
             enum: [model, oracle]
         gradient:
           description: "Only with `gradient: true`; per configuration the derivative of `distance` with respect to each joint angle."
+          type: array
+          items:
+            type: array
+            items:
+              type: number
+        lower_bound_gradient:
+          description: "v1.1. Only with `gradient: true`; per configuration the derivative of `lower_bound` with respect to each joint angle. For `oracle` and `exact` answers (their lower bound is the distance minus a constant) it equals `gradient`."
           type: array
           items:
             type: array

@@ -11,6 +11,7 @@ pub mod field_scaling;
 pub mod http;
 pub mod measure;
 pub mod planning;
+pub mod planning_http;
 pub mod plot;
 pub mod protocol;
 pub mod scaling;

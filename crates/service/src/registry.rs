@@ -15,15 +15,17 @@
 pub mod query;
 pub mod spec;
 mod training;
+pub mod write;
 
 pub use spec::{OracleKind, Runtime};
 
+use crate::sensor::OracleAllowlist;
 use crate::store::{self, EnvironmentRecord, ModelUpdate, Store, StoreError};
 use arc_swap::ArcSwap;
 use clearance_api::names::{validate_name, InvalidName};
 use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
 use clearance_api::spec::SpecError;
-use clearance_api::state::{EnvironmentState, FieldState};
+use clearance_api::state::{EnvironmentState, EnvironmentStatus, FieldState};
 use clearance_core::error::OracleError;
 use clearance_core::gp::FitOptions;
 use clearance_core::model::Model;
@@ -32,7 +34,9 @@ use clearance_core::sampling::uniform_configurations;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
+use std::time::Duration;
 use thiserror::Error;
+use write::WriteTicket;
 
 /// Everything an operation on the registry can fail with. Variants up to `BatchTooLarge` are
 /// the client's mistakes; `Oracle` is the sensor's failure; `Store` and `Internal` are ours.
@@ -77,6 +81,10 @@ pub enum RegistryError {
     /// The store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The write passed its deadline (or its caller went away) before it committed:
+    /// nothing was stored.
+    #[error("the request took longer than the server's timeout; nothing was stored")]
+    TimedOut,
     /// A bug or a crashed worker.
     #[error("internal error: {0}")]
     Internal(String),
@@ -135,6 +143,7 @@ impl Environment {
         };
         EnvironmentState {
             name: self.name.clone(),
+            status: self.status(),
             dof: self.runtime.arm.dof(),
             model_version: self.model_version,
             samples: self.model.len(),
@@ -151,10 +160,9 @@ impl Environment {
         }
     }
 
-    fn record_gauges(&self) {
-        let labels = [("environment", self.name.clone())];
-        metrics::gauge!("clearance_model_version", &labels).set(self.model_version as f64);
-        metrics::gauge!("clearance_training_samples", &labels).set(self.model.len() as f64);
+    /// Whether it answers queries: a served version always does.
+    pub fn status(&self) -> EnvironmentStatus {
+        EnvironmentStatus::Ready
     }
 }
 
@@ -174,6 +182,10 @@ pub struct RegistryOptions {
     pub max_batch: usize,
     /// Options of every hyperparameter search.
     pub fit_options: FitOptions,
+    /// The remote sensors an environment may name (`--oracle-allow`).
+    pub oracle_allow: Arc<OracleAllowlist>,
+    /// How long a write may take before it is abandoned (nothing stored) and answered 504.
+    pub write_timeout: Duration,
 }
 
 impl Default for RegistryOptions {
@@ -181,6 +193,8 @@ impl Default for RegistryOptions {
         Self {
             max_batch: 10_000,
             fit_options: FitOptions::default(),
+            oracle_allow: Arc::new(OracleAllowlist::default()),
+            write_timeout: Duration::from_secs(60),
         }
     }
 }
@@ -213,9 +227,11 @@ pub struct RebuildReport {
     pub failed: Vec<(String, String)>,
 }
 
-/// Runs blocking work on tokio's blocking pool, turning a crashed worker into an error.
+/// Runs blocking work on tokio's blocking pool inside the caller's tracing span (so that what
+/// it logs carries the request's id), turning a crashed worker into an error.
 async fn blocking<T: Send + 'static>(f: impl FnOnce() -> Result<T> + Send + 'static) -> Result<T> {
-    tokio::task::spawn_blocking(f)
+    let span = tracing::Span::current();
+    tokio::task::spawn_blocking(move || span.in_scope(f))
         .await
         .map_err(|e| RegistryError::Internal(format!("worker failed: {e}")))?
 }
@@ -251,7 +267,6 @@ impl Registry {
     }
 
     fn install(&self, environment: Arc<Environment>) {
-        environment.record_gauges();
         let mut slots = self.slots.write().unwrap_or_else(|p| p.into_inner());
         match slots.get(&environment.name) {
             Some(slot) => slot.store(environment),
@@ -279,7 +294,7 @@ impl Registry {
         let stored = self.store.load_all()?;
         let results: Vec<(String, Result<Environment>)> = stored
             .into_par_iter()
-            .map(|s| (s.record.name.clone(), training::rebuild(s)))
+            .map(|s| (s.record.name.clone(), training::rebuild(s, &self.options)))
             .collect();
         let mut report = RebuildReport::default();
         for (name, result) in results {
@@ -302,18 +317,38 @@ impl Registry {
         name: String,
         spec: serde_json::Value,
     ) -> Result<(Arc<Environment>, bool)> {
+        let deadline = self.deadline();
         validate_name(&name)?;
-        let runtime = Runtime::from_value(spec)?;
-        let guard = self.lock(&name).await;
+        let runtime = Runtime::from_value(spec, &self.options.oracle_allow)?;
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
         let this = self.clone();
-        blocking(move || {
+        write::run(deadline, move |ticket| {
             let _guard = guard;
-            this.put_blocking(name, runtime)
+            this.put_blocking(name, runtime, ticket)
         })
         .await
     }
 
-    fn put_blocking(&self, name: String, runtime: Runtime) -> Result<(Arc<Environment>, bool)> {
+    /// When a write that starts now is abandoned.
+    fn deadline(&self) -> tokio::time::Instant {
+        tokio::time::Instant::now() + self.options.write_timeout
+    }
+
+    /// The options of one write's fits: the registry's, with the write's cancellation flag.
+    fn write_options(&self, ticket: &WriteTicket) -> RegistryOptions {
+        let mut options = self.options.clone();
+        options.fit_options.cancel = ticket.cancel().clone();
+        options
+    }
+
+    fn put_blocking(
+        &self,
+        name: String,
+        runtime: Runtime,
+        ticket: &WriteTicket,
+    ) -> Result<(Arc<Environment>, bool)> {
         let training = runtime.training;
         let configurations = uniform_configurations(&runtime.arm, training.samples, training.seed);
         let distances = if configurations.is_empty() {
@@ -321,7 +356,15 @@ impl Registry {
         } else {
             query::MeteredOracle::new(&runtime).read(&configurations, 1)?
         };
-        let model = training::initial(&runtime, configurations, distances, &self.options)?;
+        let started = std::time::Instant::now();
+        let samples = configurations.len();
+        let model = training::initial(
+            &runtime,
+            configurations,
+            distances,
+            &self.write_options(ticket),
+        )?;
+        let fit_seconds = started.elapsed().as_secs_f64();
         let previous = self.get(&name);
         let now = store::now_ms();
         let environment = Environment {
@@ -332,6 +375,7 @@ impl Registry {
             runtime: Arc::new(runtime),
             model: Arc::new(model),
         };
+        ticket.begin_commit()?;
         self.store.put_environment(
             &record(&environment),
             environment.model.configurations(),
@@ -339,6 +383,7 @@ impl Registry {
         )?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
+        log_fit(&environment, "put", fit_seconds, samples);
         Ok((environment, previous.is_none()))
     }
 
@@ -349,6 +394,7 @@ impl Registry {
         name: String,
         request: SamplesRequest,
     ) -> Result<Arc<Environment>> {
+        let deadline = self.deadline();
         validate_name(&name)?;
         let batch = request.configurations.len();
         if batch > self.options.max_batch {
@@ -360,21 +406,31 @@ impl Registry {
         if self.get(&name).is_none() {
             return Err(RegistryError::NotFound(name));
         }
-        let guard = self.lock(&name).await;
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
         let this = self.clone();
-        blocking(move || {
+        write::run(deadline, move |ticket| {
             let _guard = guard;
-            this.append_blocking(name, request)
+            this.append_blocking(name, request, ticket)
         })
         .await
     }
 
-    fn append_blocking(&self, name: String, request: SamplesRequest) -> Result<Arc<Environment>> {
+    fn append_blocking(
+        &self,
+        name: String,
+        request: SamplesRequest,
+        ticket: &WriteTicket,
+    ) -> Result<Arc<Environment>> {
         let current = self
             .get(&name)
             .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
         training::check_samples(&current.runtime, &request)?;
-        let (model, refactorised) = training::append(&current, &request, &self.options)?;
+        let started = std::time::Instant::now();
+        let (model, refactorised) =
+            training::append(&current, &request, &self.write_options(ticket))?;
+        let fit_seconds = started.elapsed().as_secs_f64();
         let environment = Environment {
             name: name.clone(),
             runtime: current.runtime.clone(),
@@ -383,6 +439,7 @@ impl Registry {
             updated_at_ms: store::now_ms(),
             model: Arc::new(model),
         };
+        ticket.begin_commit()?;
         self.store.append_samples(
             &name,
             &request.configurations,
@@ -397,16 +454,22 @@ impl Registry {
         )?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
+        let how = if request.refit { "refit" } else { "append" };
+        log_fit(&environment, how, fit_seconds, request.configurations.len());
         Ok(environment)
     }
 
     /// Removes `name` and everything of it; `NotFound` when it does not exist.
     pub async fn delete(self: &Arc<Self>, name: String) -> Result<()> {
+        let deadline = self.deadline();
         validate_name(&name)?;
-        let guard = self.lock(&name).await;
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
         let this = self.clone();
-        blocking(move || {
+        write::run(deadline, move |ticket| {
             let _guard = guard;
+            ticket.begin_commit()?;
             let existed = this.store.delete_environment(&name)?;
             let removed = this
                 .slots
@@ -416,9 +479,6 @@ impl Registry {
             if !existed && removed.is_none() {
                 return Err(RegistryError::NotFound(name));
             }
-            let labels = [("environment", name)];
-            metrics::gauge!("clearance_model_version", &labels).set(0.0);
-            metrics::gauge!("clearance_training_samples", &labels).set(0.0);
             Ok(())
         })
         .await
@@ -432,6 +492,46 @@ impl Registry {
             .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
         let max_batch = self.options.max_batch;
         blocking(move || query::answer(&environment, &request, max_batch)).await
+    }
+}
+
+/// Logs a new model version: how it was built, in how many seconds, from how many samples,
+/// and the settings it serves with (`hyperparameters` as JSON). A `PUT` or a refit logs at
+/// INFO, an incremental append at DEBUG.
+fn log_fit(environment: &Environment, how: &'static str, seconds: f64, new_samples: usize) {
+    let state = environment.state();
+    let settings = serde_json::to_string(&state.hyperparameters).unwrap_or_default();
+    macro_rules! fit_event {
+        ($level:expr) => {
+            tracing::event!(
+                $level,
+                environment = %environment.name,
+                how,
+                model_version = environment.model_version,
+                kind = %wire_name(&state.kind),
+                kernel = %wire_name(&state.kernel),
+                fit_seconds = seconds,
+                new_samples = new_samples as u64,
+                samples = state.samples as u64,
+                calibrated = state.calibrated,
+                hyperparameters = %settings,
+                "model fitted"
+            )
+        };
+    }
+    if how == "append" {
+        fit_event!(tracing::Level::DEBUG);
+    } else {
+        fit_event!(tracing::Level::INFO);
+    }
+}
+
+/// A value's JSON form as log text (an enum's wire name without quotes).
+fn wire_name<T: serde::Serialize>(value: &T) -> String {
+    match serde_json::to_value(value) {
+        Ok(serde_json::Value::String(s)) => s,
+        Ok(other) => other.to_string(),
+        Err(_) => String::new(),
     }
 }
 

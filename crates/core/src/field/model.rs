@@ -1,10 +1,11 @@
 //! [`FieldModel`]: fit, warm-started append, batched queries and gradients.
 
 use super::bspline::Grid;
-use super::conformal::Conformal;
+use super::cells::{self, CellTable};
+use super::conformal::{Conformal, Plan};
 use super::cv::{assign_folds, CvPlan};
-use super::eval::Evaluator;
-use super::fit::{anneal, minimise, Design, FitStats, Objective};
+use super::eval::{self, Evaluator};
+use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
 use super::points::BoundaryPoints;
 use super::settings::{FieldParams, FieldSettings, SmoothingSource, MIN_CV_SAMPLES};
 use super::snapshot::CalibrationEntry;
@@ -29,7 +30,8 @@ pub struct FieldPrediction {
     /// (out-of-fold errors against the labels) of the configuration's band. A descriptive
     /// number; the bound is `lower_bound`, not `mean - z * std`.
     pub std: Vec<f64>,
-    /// The conformal lower bound `mean - Q_P` (never above the mean).
+    /// The conformal lower bound `mean - Q_P`, less [`FieldModel::contact_margin`] for the
+    /// smallest predictions (never above the mean).
     pub lower_bound: Vec<f64>,
 }
 
@@ -57,10 +59,30 @@ pub struct FieldModel {
     pub(crate) distances: Vec<f64>,
     /// Calibration residuals, by sample index (increasing).
     pub(crate) calibration: Vec<CalibrationEntry>,
-    pub(crate) conformal: Conformal,
-    pub(crate) report: FitReport,
-    /// [`Grid::cell_minima`] of the coefficients (derived; for skipping far links).
-    pub(crate) cell_minima: Vec<f64>,
+    pub(crate) report: Box<FitReport>,
+    /// Derived from the coefficients and the calibration, for queries (shared by clones).
+    pub(crate) tables: Arc<QueryTables>,
+}
+
+/// What queries need beyond the coefficients, derived from them and from the calibration.
+#[derive(Debug)]
+pub(crate) struct QueryTables {
+    /// Per-cell lower bounds of the field (`cells::cell_minima`), for skipping far links.
+    cell_minima: Vec<f64>,
+    /// The coefficients in per-cell power form.
+    cells: CellTable,
+    /// The calibration residuals, sorted per band.
+    conformal: Conformal,
+}
+
+impl QueryTables {
+    fn new(grid: &Grid, coefficients: &[f64], conformal: Conformal) -> Arc<Self> {
+        Arc::new(Self {
+            cell_minima: cells::cell_minima(grid, coefficients),
+            cells: CellTable::new(grid, coefficients),
+            conformal,
+        })
+    }
 }
 
 /// Checks a batch of samples against `arm`.
@@ -136,7 +158,7 @@ impl FieldModel {
             let conformal = Conformal::new(&[], &[], &params.bands, params.min_per_band);
             let coefficients = vec![0.0; grid.len()];
             return Ok(Self {
-                cell_minima: grid.cell_minima(&coefficients),
+                tables: QueryTables::new(&grid, &coefficients, conformal),
                 coefficients,
                 arm,
                 settings: settings.clone(),
@@ -146,8 +168,7 @@ impl FieldModel {
                 configurations,
                 distances,
                 calibration: vec![],
-                conformal,
-                report: FitReport::default(),
+                report: Box::default(),
             });
         }
         let design = Design::new(&arm, &points, &grid, &configurations);
@@ -156,6 +177,7 @@ impl FieldModel {
         let cross_validate = settings.smoothing.is_none() && n >= MIN_CV_SAMPLES;
         let mut calibration = Vec::new();
         let mut cv_stats = FitStats::default();
+        let mut fold_mean = None;
         if folds >= 2 {
             let candidates = if cross_validate {
                 &resolved.candidates[..]
@@ -177,6 +199,7 @@ impl FieldModel {
             .run();
             params.smoothing = outcome.chosen;
             cv_stats = outcome.stats;
+            fold_mean = Some(outcome.fold_mean);
             if cross_validate {
                 params.smoothing_source = SmoothingSource::CrossValidated;
                 params.cv_scores = outcome.scores;
@@ -201,14 +224,21 @@ impl FieldModel {
             lam: params.smoothing,
             tau: params.tau(),
         };
-        let start = vec![mean; grid.len()];
-        let (coefficients, final_fit) = anneal(
-            &mut objective,
-            start,
-            &params.taus,
-            settings.max_iterations,
-            tolerance,
-        );
+        // from the fold models' mean at the final temperature when there are folds (they were
+        // annealed already), else annealed from the constant field
+        let (coefficients, final_fit) = match fold_mean {
+            Some(mut start) => {
+                recentre(&objective, &mut start);
+                minimise(&objective, start, settings.max_iterations, tolerance)
+            }
+            None => anneal(
+                &mut objective,
+                vec![mean; grid.len()],
+                &params.taus,
+                settings.max_iterations,
+                tolerance,
+            ),
+        };
         let model = Self::assemble(
             arm,
             settings.clone(),
@@ -227,7 +257,7 @@ impl FieldModel {
     }
 
     fn with_report(mut self, report: FitReport) -> Self {
-        self.report = report;
+        *self.report = report;
         self
     }
 
@@ -255,7 +285,7 @@ impl FieldModel {
             .unzip();
         let conformal = Conformal::new(&mu, &r, &params.bands, params.min_per_band);
         Ok(Self {
-            cell_minima: grid.cell_minima(&coefficients),
+            tables: QueryTables::new(&grid, &coefficients, conformal),
             arm,
             settings,
             params,
@@ -265,8 +295,7 @@ impl FieldModel {
             configurations,
             distances,
             calibration,
-            conformal,
-            report: FitReport::default(),
+            report: Box::default(),
         })
     }
 
@@ -398,7 +427,8 @@ impl FieldModel {
             points: &self.points,
             grid: &self.grid,
             coefficients: &self.coefficients,
-            cell_minima: &self.cell_minima,
+            cell_minima: &self.tables.cell_minima,
+            cells: &self.tables.cells,
             tau: self.params.tau(),
         }
     }
@@ -421,13 +451,32 @@ impl FieldModel {
         let mut out = vec![0.0; configurations.len()];
         out.par_chunks_mut(QUERY_CHUNK)
             .zip(configurations.par_chunks(QUERY_CHUNK))
-            .for_each(|(o, qs)| {
-                let mut s = eval.scratch();
-                for (o, q) in o.iter_mut().zip(qs) {
-                    *o = eval.mean(q, &mut s);
-                }
-            });
+            .for_each(|(o, qs)| eval::means(&eval, qs, o));
         out
+    }
+
+    /// The conformal plan at `confidence`, with [`Self::contact_margin`] added to the offset of
+    /// the band that holds the smallest predictions.
+    fn bound_plan(&self, confidence: f64) -> Result<Plan> {
+        let mut plan = self.tables.conformal.plan(confidence)?;
+        let nearest = plan.band(f64::NEG_INFINITY);
+        plan.offset[nearest] += self.contact_margin();
+        Ok(plan)
+    }
+
+    /// What the lower bound subtracts beyond the conformal quantile where the predicted
+    /// distance is smallest (the lowest band of [`FieldParams::bands`], or everywhere with one
+    /// band): the coverage radius of the boundary points, half the largest gap between
+    /// neighbouring points (0.0625 on the paper's arm).
+    ///
+    /// Why: the model sees the arm only at its boundary points, so a thin obstacle corner can
+    /// enter a link between two of them while every point stays outside. A distance field is
+    /// 1-Lipschitz, so the least distance over the whole boundary is at most this much below the
+    /// least over the points; the calibration residuals see such configurations too, but too
+    /// rarely (a few in thousands, near obstacle corners) for the quantile to cover them, and
+    /// calling one of them safe is the one error a planner cannot absorb.
+    pub fn contact_margin(&self) -> f64 {
+        self.points.coverage_radius()
     }
 
     /// Mean, spread and conformal lower bound at `confidence` for a batch.
@@ -437,7 +486,7 @@ impl FieldModel {
     /// [`super::residuals_needed`]): an empty model has none.
     pub fn predict(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<FieldPrediction> {
         self.check_configurations(configurations)?;
-        let plan = self.conformal.plan(confidence)?;
+        let plan = self.bound_plan(confidence)?;
         let mean = self.predict_mean(configurations);
         let mut std = Vec::with_capacity(mean.len());
         let mut lower_bound = Vec::with_capacity(mean.len());
@@ -457,18 +506,12 @@ impl FieldModel {
     /// Configurations are not checked (see [`Self::check_configurations`]).
     pub fn mean_gradients(&self, configurations: &[Vec<f64>]) -> Vec<Vec<f64>> {
         let eval = self.evaluator();
-        let dof = self.arm.dof();
         configurations
             .par_chunks(QUERY_CHUNK)
             .flat_map_iter(|qs| {
-                let mut s = eval.scratch();
-                qs.iter()
-                    .map(|q| {
-                        let mut g = vec![0.0; dof];
-                        eval.mean_gradient(q, &mut s, &mut g);
-                        g
-                    })
-                    .collect::<Vec<_>>()
+                let mut out = Vec::with_capacity(qs.len());
+                eval::mean_gradients(&eval, qs, &mut out);
+                out
             })
             .collect()
     }
@@ -482,7 +525,7 @@ impl FieldModel {
         confidence: f64,
     ) -> Result<Vec<Vec<f64>>> {
         self.check_configurations(configurations)?;
-        self.conformal.plan(confidence)?;
+        self.bound_plan(confidence)?;
         Ok(self.mean_gradients(configurations))
     }
 
@@ -547,7 +590,7 @@ impl FieldModel {
 
     /// What the optimiser did to build this model.
     pub fn fit_report(&self) -> FitReport {
-        self.report
+        *self.report
     }
 
     /// Number of calibration residuals available.

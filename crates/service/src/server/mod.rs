@@ -7,17 +7,27 @@
 //! serves until SIGTERM or ctrl-c, letting in-flight requests finish. [`serve_on`] and
 //! [`spawn`] run the same server in-process, for benchmarks and tests.
 //!
+//! On SIGTERM or ctrl-c the server drains: `/readyz` answers 503 `draining` at once, requests
+//! are still accepted for `--drain-delay-ms` (so that load balancers see the 503 and stop
+//! sending), then the listener closes and in-flight requests finish.
+//!
 //! Layers, outermost first: request id (`x-request-id`, generated when absent, echoed in the
-//! answer), tracing span per request, panic -> JSON 500, body limit; then per route: metrics,
-//! and on `/v1` routes the bearer token, the readiness gate, load shedding over a global
-//! concurrency limit (JSON 503 with `Retry-After`) and the per-request timeout (JSON 504).
+//! answer), [`middleware::observe`] (the request's span, metrics and one log line), panic ->
+//! JSON 500, body limit; then on `/v1` routes the bearer token, the readiness gate, load
+//! shedding over a global concurrency limit (JSON 503 with `Retry-After`) and the per-request
+//! timeout (JSON 504).
 
+pub mod background;
+pub mod config;
 pub mod error;
 pub mod extract;
+pub mod log_writer;
 pub mod metrics;
 pub mod middleware;
 pub mod routes;
 
+pub use background::{spawn, BackgroundServer};
+pub use config::{checked, parse_listen, LogFormat, ServeArgs, ServeError};
 pub use error::ApiError;
 
 use crate::registry::{Registry, RegistryOptions};
@@ -29,14 +39,12 @@ use axum::Router;
 use std::future::Future;
 use std::io::Write;
 use std::net::SocketAddr;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
 /// Every route as `(method, path template)`; the router is built from this list.
 pub const ROUTES: &[(&str, &str)] = &[
@@ -51,55 +59,6 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/v1/environments/{name}/samples"),
 ];
 
-/// Flags of `clearance serve`; every flag can also come from the environment.
-#[derive(Debug, Clone, clap::Args)]
-pub struct ServeArgs {
-    /// Address to listen on (`127.0.0.1:0` picks a free port).
-    #[arg(long, env = "CLEARANCE_LISTEN", default_value = "127.0.0.1:8080")]
-    pub listen: SocketAddr,
-    /// Directory of the embedded store.
-    #[arg(long, env = "CLEARANCE_DATA_DIR", default_value = "./clearance-data")]
-    pub data_dir: PathBuf,
-    /// When set, every `/v1/...` request needs `Authorization: Bearer TOKEN`.
-    #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true)]
-    pub api_token: Option<String>,
-    /// Most configurations in one request.
-    #[arg(long, env = "CLEARANCE_MAX_BATCH", default_value_t = 10_000)]
-    pub max_batch: usize,
-    /// Largest request body in bytes.
-    #[arg(long, env = "CLEARANCE_BODY_LIMIT", default_value_t = 16 * 1024 * 1024)]
-    pub body_limit: usize,
-    /// Per-request timeout in milliseconds.
-    #[arg(long, env = "CLEARANCE_REQUEST_TIMEOUT_MS", default_value_t = 60_000)]
-    pub request_timeout_ms: u64,
-    /// Requests handled at once; more are shed with 503 and `Retry-After`.
-    #[arg(long, env = "CLEARANCE_CONCURRENCY_LIMIT", default_value_t = 256)]
-    pub concurrency_limit: usize,
-    /// Log format: `text` or `json`.
-    #[arg(long, env = "CLEARANCE_LOG_FORMAT", default_value = "text")]
-    pub log_format: String,
-}
-
-/// Errors that stop the server.
-#[derive(Debug, thiserror::Error)]
-pub enum ServeError {
-    /// Bad flags.
-    #[error("invalid configuration: {0}")]
-    Config(String),
-    /// The store could not be opened.
-    #[error(transparent)]
-    Store(#[from] crate::store::StoreError),
-    /// The stored environments could not be read back.
-    #[error("rebuilding the stored environments failed: {0}")]
-    Rebuild(#[source] crate::registry::RegistryError),
-    /// Binding or serving failed.
-    #[error("i/o: {0}")]
-    Io(#[from] std::io::Error),
-    /// A worker thread or task of the server panicked.
-    #[error("{0} panicked")]
-    Panicked(&'static str),
-}
-
 /// Shared state of the handlers.
 #[derive(Clone, Debug)]
 pub struct AppState {
@@ -110,9 +69,11 @@ pub struct AppState {
 struct Inner {
     registry: Arc<Registry>,
     ready: AtomicBool,
+    draining: AtomicBool,
     api_token: Option<String>,
     args: ServeArgs,
     metrics: metrics_exporter_prometheus::PrometheusHandle,
+    environment_metrics: metrics::environments::EnvironmentMetrics,
 }
 
 impl AppState {
@@ -122,23 +83,25 @@ impl AppState {
             inner: Arc::new(Inner {
                 registry,
                 ready: AtomicBool::new(false),
+                draining: AtomicBool::new(false),
                 api_token: args.api_token.clone().filter(|t| !t.is_empty()),
                 args: args.clone(),
                 metrics: metrics::install(),
+                environment_metrics: Default::default(),
             }),
         }
     }
 
-    /// Opens the store in `args.data_dir` (blocking) and makes an empty registry over it.
+    /// Opens the store in `args.data_dir` (blocking) and makes an empty registry over it,
+    /// after checking the flags: the token file is read, and a non-loopback `--listen` without
+    /// a token is refused unless `--allow-unauthenticated` is given.
     pub fn open(args: &ServeArgs) -> Result<Self, ServeError> {
-        if args.max_batch == 0 || args.concurrency_limit == 0 || args.request_timeout_ms == 0 {
-            return Err(ServeError::Config(
-                "--max-batch, --concurrency-limit and --request-timeout-ms must be > 0".into(),
-            ));
-        }
+        let args = &checked(args)?;
         let store = Arc::new(SqliteStore::open(&args.data_dir)?);
         let options = RegistryOptions {
             max_batch: args.max_batch,
+            oracle_allow: Arc::new(args.oracle_allow.clone()),
+            write_timeout: Duration::from_millis(args.request_timeout_ms),
             ..RegistryOptions::default()
         };
         Ok(Self::new(Arc::new(Registry::new(store, options)), args))
@@ -175,6 +138,21 @@ impl AppState {
         self.inner.ready.load(Ordering::Acquire)
     }
 
+    /// Marks the start of a drain: `/readyz` answers 503 `draining` from now on.
+    pub fn start_draining(&self) {
+        self.inner.draining.store(true, Ordering::Release);
+    }
+
+    /// Whether a drain has started.
+    pub fn is_draining(&self) -> bool {
+        self.inner.draining.load(Ordering::Acquire)
+    }
+
+    /// The per-environment series of `/metrics`.
+    pub fn environment_metrics(&self) -> &metrics::environments::EnvironmentMetrics {
+        &self.inner.environment_metrics
+    }
+
     /// The configured bearer token.
     pub fn api_token(&self) -> Option<&str> {
         self.inner.api_token.as_deref()
@@ -185,9 +163,27 @@ impl AppState {
         &self.inner.args
     }
 
-    /// The Prometheus text of every metric of the process.
+    /// The Prometheus text of `/metrics`: the recorder's families (with the process
+    /// metrics) and the registry's state and per-environment series.
     pub fn metrics_text(&self) -> String {
-        self.inner.metrics.render()
+        ::metrics::describe_counter!(
+            "clearance_log_lines_dropped_total",
+            "Log lines dropped because the log queue was full (nobody reading stderr)."
+        );
+        ::metrics::counter!("clearance_log_lines_dropped_total")
+            .absolute(log_writer::dropped_lines() as u64);
+        let mut out = metrics::render_recorder(&self.inner.metrics);
+        let environments = self.registry().list();
+        metrics::environments::render_server(
+            &mut out,
+            environments.len(),
+            self.is_ready(),
+            self.is_draining(),
+        );
+        self.inner
+            .environment_metrics
+            .render(&environments, &mut out);
+        out
     }
 }
 
@@ -206,19 +202,35 @@ fn method_router(method: &str, path: &str) -> MethodRouter<AppState> {
     }
 }
 
+/// How much longer than the request timeout a write's backstop timeout waits: enough for a
+/// commit that began before the registry's deadline to finish and be answered.
+const WRITE_COMMIT_GRACE: Duration = Duration::from_secs(30);
+
+/// Whether a route changes stored state (its timeout is decided by the registry).
+fn is_write(method: &str, path: &str) -> bool {
+    matches!(method, "PUT" | "DELETE") || path.ends_with("/samples")
+}
+
 /// The service's router over `state`.
 pub fn app(state: AppState) -> Router {
     let args = state.args().clone();
-    let mut api = Router::new();
+    let (mut reads, mut writes) = (Router::new(), Router::new());
     let mut operations = Router::new();
     for &(method, path) in ROUTES {
-        if path.starts_with("/v1/") {
-            api = api.route(path, method_router(method, path));
-        } else {
-            operations = operations.route(path, method_router(method, path));
+        let route = method_router(method, path);
+        match (path.starts_with("/v1/"), is_write(method, path)) {
+            (false, _) => operations = operations.route(path, route),
+            (true, false) => reads = reads.route(path, route),
+            (true, true) => writes = writes.route(path, route),
         }
     }
-    let api = api.route_layer(
+    // One concurrency limit for all of /v1. Bodies are read (under their own deadline) before
+    // a permit is taken, so slow uploads cannot hold the permits. Reads and queries end at
+    // the request timeout here; writes end at the same timeout inside the registry, where a
+    // write that times out is abandoned before it commits (`registry::write`); the layer's
+    // timeout for writes is only a backstop, later by the time a commit under way may take.
+    let permits = Arc::new(tokio::sync::Semaphore::new(args.concurrency_limit));
+    let layers = |timeout: Duration| {
         ServiceBuilder::new()
             .layer(axum::middleware::from_fn_with_state(
                 state.clone(),
@@ -228,37 +240,31 @@ pub fn app(state: AppState) -> Router {
                 state.clone(),
                 middleware::require_ready,
             ))
+            .layer(axum::middleware::from_fn_with_state(
+                state.clone(),
+                middleware::read_body,
+            ))
             .layer(HandleErrorLayer::new(middleware::middleware_error))
             .load_shed()
-            .layer(tower::limit::GlobalConcurrencyLimitLayer::new(
-                args.concurrency_limit,
+            .layer(tower::limit::GlobalConcurrencyLimitLayer::with_semaphore(
+                permits.clone(),
             ))
-            .timeout(Duration::from_millis(args.request_timeout_ms)),
-    );
+            .timeout(timeout)
+    };
+    let timeout = Duration::from_millis(args.request_timeout_ms);
+    let api = reads
+        .route_layer(layers(timeout))
+        .merge(writes.route_layer(layers(timeout + WRITE_COMMIT_GRACE)));
     api.merge(operations)
-        .route_layer(axum::middleware::from_fn(middleware::track))
         .fallback(routes::not_found)
         .method_not_allowed_fallback(routes::method_not_allowed)
         .layer(
             ServiceBuilder::new()
                 .layer(SetRequestIdLayer::x_request_id(MakeRequestUuid))
-                .layer(
-                    TraceLayer::new_for_http()
-                        .make_span_with(|request: &axum::http::Request<_>| {
-                            let id = request
-                                .headers()
-                                .get("x-request-id")
-                                .and_then(|v| v.to_str().ok())
-                                .unwrap_or("-");
-                            tracing::info_span!(
-                                "request",
-                                method = %request.method(),
-                                path = %request.uri().path(),
-                                request_id = %id,
-                            )
-                        })
-                        .on_response(DefaultOnResponse::new().level(tracing::Level::INFO)),
-                )
+                .layer(axum::middleware::from_fn_with_state(
+                    state.clone(),
+                    middleware::observe,
+                ))
                 .layer(PropagateRequestIdLayer::x_request_id())
                 .layer(CatchPanicLayer::custom(middleware::panic_response))
                 .layer(axum::Extension(extract::BodyLimit(args.body_limit)))
@@ -269,23 +275,17 @@ pub fn app(state: AppState) -> Router {
 
 /// Logs to stderr, as text or JSON, filtered by `RUST_LOG` (default `info`). A second call
 /// keeps the first subscriber.
-pub fn init_tracing(format: &str) -> Result<(), ServeError> {
+pub fn init_tracing(format: LogFormat) {
     use tracing_subscriber::EnvFilter;
     let filter = EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
     let builder = tracing_subscriber::fmt()
         .with_env_filter(filter)
-        .with_writer(std::io::stderr)
+        .with_writer(log_writer::stderr())
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
     let _already_set = match format {
-        "text" => builder.try_init(),
-        "json" => builder.json().try_init(),
-        other => {
-            return Err(ServeError::Config(format!(
-                "--log-format must be text or json, got {other:?}"
-            )))
-        }
+        LogFormat::Text => builder.try_init(),
+        LogFormat::Json => builder.json().try_init(),
     };
-    Ok(())
 }
 
 /// Resolves on ctrl-c or SIGTERM.
@@ -315,13 +315,17 @@ pub async fn shutdown_signal() {
 
 /// Runs the service until SIGTERM or ctrl-c (the `clearance serve` command).
 pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Sync>> {
-    init_tracing(&args.log_format)?;
+    init_tracing(args.log_format);
+    let args = checked(&args)?;
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("clearance-worker")
         .build()?;
     let result = runtime.block_on(async {
-        let listener = tokio::net::TcpListener::bind(args.listen).await?;
+        let address = args.listen;
+        let listener = tokio::net::TcpListener::bind(address)
+            .await
+            .map_err(|source| ServeError::Bind { address, source })?;
         serve(listener, args, shutdown_signal(), true).await
     });
     // lets blocking work that was started (a write being committed) finish
@@ -368,7 +372,26 @@ async fn serve_state(
     announce: bool,
     address: SocketAddr,
 ) -> Result<(), ServeError> {
-    tracing::info!(%address, data_dir = %state.args().data_dir.display(), "serving");
+    tracing::info!(
+        %address,
+        data_dir = %state.args().data_dir.display(),
+        version = env!("CARGO_PKG_VERSION"),
+        "serving"
+    );
+    if state.api_token().is_none() {
+        if address.ip().is_loopback() {
+            tracing::warn!(
+                %address,
+                "no API token: /v1 (including writes) accepts any request from this host"
+            );
+        } else {
+            tracing::warn!(
+                %address,
+                "no API token and --allow-unauthenticated: /v1 (including writes) accepts any \
+                 request from anyone who can reach this address"
+            );
+        }
+    }
     if announce {
         let mut stdout = std::io::stdout().lock();
         writeln!(stdout, "listening on {address}")?;
@@ -388,89 +411,25 @@ async fn serve_state(
             upkeep.run_upkeep();
         }
     });
+    let drain_delay = Duration::from_millis(state.args().drain_delay_ms);
+    let drain_state = state.clone();
+    let drain = async move {
+        shutdown.await;
+        drain_state.start_draining();
+        tracing::info!(
+            drain_delay_ms = drain_delay.as_millis() as u64,
+            "draining: /readyz answers 503; still accepting requests for the drain delay, then \
+             finishing those in flight"
+        );
+        tokio::time::sleep(drain_delay).await;
+    };
     let result = axum::serve(listener, app(state))
-        .with_graceful_shutdown(shutdown)
+        .with_graceful_shutdown(drain)
         .await;
     upkeep_task.abort();
     tracing::info!("server stopped");
+    log_writer::flush();
     Ok(result?)
-}
-
-/// A server running on its own thread and runtime (for benchmarks and tests); stopped when
-/// dropped.
-#[derive(Debug)]
-pub struct BackgroundServer {
-    address: SocketAddr,
-    shutdown: Option<tokio::sync::oneshot::Sender<()>>,
-    thread: Option<std::thread::JoinHandle<Result<(), ServeError>>>,
-}
-
-impl BackgroundServer {
-    /// Where it listens.
-    pub fn address(&self) -> SocketAddr {
-        self.address
-    }
-
-    /// `http://ADDR`.
-    pub fn url(&self) -> String {
-        format!("http://{}", self.address)
-    }
-
-    /// Stops it, waiting for in-flight requests.
-    pub fn stop(mut self) -> Result<(), ServeError> {
-        self.stop_inner()
-    }
-
-    fn stop_inner(&mut self) -> Result<(), ServeError> {
-        if let Some(tx) = self.shutdown.take() {
-            let _ = tx.send(());
-        }
-        match self.thread.take().map(|t| t.join()) {
-            Some(Ok(result)) => result,
-            Some(Err(_)) => Err(ServeError::Panicked("the server thread")),
-            None => Ok(()),
-        }
-    }
-}
-
-impl Drop for BackgroundServer {
-    fn drop(&mut self) {
-        let _ = self.stop_inner();
-    }
-}
-
-/// Starts a server on `args.listen` in a background thread and returns once its models are
-/// rebuilt and it is ready.
-pub fn spawn(args: ServeArgs) -> Result<BackgroundServer, ServeError> {
-    let listener = std::net::TcpListener::bind(args.listen)?;
-    listener.set_nonblocking(true)?;
-    let address = listener.local_addr()?;
-    let state = AppState::open(&args)?;
-    state.rebuild()?;
-    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let thread = std::thread::Builder::new()
-        .name("clearance-server".into())
-        .spawn(move || {
-            let runtime = tokio::runtime::Builder::new_multi_thread()
-                .enable_all()
-                .build()?;
-            let result = runtime.block_on(async move {
-                let listener = tokio::net::TcpListener::from_std(listener)?;
-                let shutdown = async move {
-                    let _ = rx.await;
-                };
-                axum::serve(listener, app(state))
-                    .with_graceful_shutdown(shutdown)
-                    .await
-            });
-            runtime.shutdown_timeout(Duration::from_secs(30));
-            Ok(result?)
-        })?;
-    Ok(BackgroundServer {
-        address,
-        shutdown: Some(tx),
-        thread: Some(thread),
-    })
 }
 
 #[cfg(test)]

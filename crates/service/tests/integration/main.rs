@@ -3,20 +3,28 @@
 //!
 //! Modules: `support` (the `TestApp` helper, specs, JSON helpers), `api` (every endpoint of
 //! the contract), `errors` (every bad-input class, state unchanged), `field` (the workspace
-//! field model), `recovery` (restart and SIGKILL, for every model kind), `oracle_http` (a
-//! stub sensor over HTTP), `metrics`, `contract` (proto/openapi.yaml against the code and the
-//! real answers), `deploy` (deploy/ against the real flags of `clearance serve`), `examples`
-//! (examples/ are valid).
+//! field model), `recovery` (restart and SIGKILL, for every model kind), `attacks` (bounded
+//! work under hostile input), `oracle_http` (a stub sensor over HTTP), `metrics` (with
+//! `exposition`, a strict parser of the Prometheus text format, and `scrape`, the page read by
+//! prometheus-parse), `logs` (an operator's view: request lines, drain, start-up checks),
+//! `contract` (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/
+//! against the real flags of `clearance serve`, and the Grafana dashboard against a real
+//! scrape), `examples` (examples/ are valid).
 
 mod support;
 
 mod api;
+mod attacks;
 mod contract;
 mod deploy;
 mod errors;
 mod examples;
+mod exposition;
 mod field;
+mod logs;
 mod metrics;
 mod oracle_http;
 mod plan;
+mod readme;
 mod recovery;
+mod scrape;
