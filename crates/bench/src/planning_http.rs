@@ -97,6 +97,9 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
         ));
     }
     let options = args.planner.options(Formulation::Clearance);
+    let hyper = state
+        .hyperparameters
+        .ok_or("the quickstart environment should serve a GP")?;
     let mut rows = vec![];
     let mut md = String::new();
     md.push_str("## Over HTTP: `clearance plan` against a local server vs in-process\n\n");
@@ -107,7 +110,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
          {gap:.2e}; served hyperparameters gamma {:.4}, noise {:.4}). Both plan on the lower \
          bound (P = {}) and certify with the model's bound and the sensor; same RRT seed. \
          Problem 0 is the README's example.\n\n",
-        state.hyperparameters.gamma, state.hyperparameters.noise_std, options.confidence
+        hyper.gamma, hyper.noise_std, options.confidence
     ));
     md.push_str(
         "| problem | in-process (s) | HTTP (s) | HTTP / in-process | certified (in-process, HTTP) \

@@ -500,7 +500,12 @@ impl Registry {
 /// INFO, an incremental append at DEBUG.
 fn log_fit(environment: &Environment, how: &'static str, seconds: f64, new_samples: usize) {
     let state = environment.state();
-    let settings = serde_json::to_string(&state.hyperparameters).unwrap_or_default();
+    // the GP's hyperparameters, or the field's settings in use
+    let settings = match (&state.hyperparameters, &state.field) {
+        (Some(h), _) => serde_json::to_string(h).unwrap_or_default(),
+        (None, Some(f)) => serde_json::to_string(f).unwrap_or_default(),
+        (None, None) => String::new(),
+    };
     macro_rules! fit_event {
         ($level:expr) => {
             tracing::event!(
@@ -509,7 +514,7 @@ fn log_fit(environment: &Environment, how: &'static str, seconds: f64, new_sampl
                 how,
                 model_version = environment.model_version,
                 kind = %wire_name(&state.kind),
-                kernel = %wire_name(&state.kernel),
+                kernel = %state.kernel.as_ref().map(wire_name).unwrap_or_default(),
                 fit_seconds = seconds,
                 new_samples = new_samples as u64,
                 samples = state.samples as u64,

@@ -25,10 +25,10 @@ fn readme_blocks(lang: &str) -> Vec<String> {
     for line in text.lines() {
         let trimmed = line.trim_start();
         match &mut current {
-            None if trimmed.starts_with("```") => {
-                if trimmed.trim_start_matches('`').trim() == lang {
-                    current = Some(vec![]);
-                }
+            None if trimmed.starts_with("```")
+                && trimmed.trim_start_matches('`').trim() == lang =>
+            {
+                current = Some(vec![]);
             }
             None => {}
             Some(lines) if trimmed.starts_with("```") => {

@@ -716,9 +716,12 @@ pub fn quick_field_spec(dof: usize, samples: usize) -> Value {
     field_spec(dof, samples, json!(1e-4))
 }
 
+/// A spec builder taking `(dof, samples)`.
+pub type SpecBuilder = fn(usize, usize) -> Value;
+
 /// The two model kinds' quick specs, by name: what the tests that must hold for every kind
 /// run over.
-pub fn quick_specs_of_every_kind() -> [(&'static str, fn(usize, usize) -> Value); 2] {
+pub fn quick_specs_of_every_kind() -> [(&'static str, SpecBuilder); 2] {
     [("gp", quick_spec), ("field", quick_field_spec)]
 }
 
