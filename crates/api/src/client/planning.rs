@@ -246,6 +246,9 @@ pub struct HttpCertifier {
     bounds: Option<QueryMode>,
     sensor: bool,
     noise_known: bool,
+    /// A field model's calibration residuals (`None` for a GP, whose bound exists at every
+    /// confidence).
+    calibration_residuals: Option<usize>,
     /// Readings averaged per sensor answer (`N_d`).
     pub oracle_samples: usize,
 }
@@ -283,6 +286,7 @@ impl HttpCertifier {
             bounds,
             sensor,
             noise_known,
+            calibration_residuals: state.field.as_ref().map(|f| f.calibration_residuals),
             oracle_samples,
         })
     }
@@ -308,7 +312,13 @@ impl Certifier for HttpCertifier {
     }
 
     fn model_bounds(&self, qs: &[Vec<f64>], confidence: f64) -> Result<Vec<f64>, PlanningError> {
-        let Some(mode) = self.bounds else {
+        // a field without enough calibration residuals for this confidence has no bound
+        // there (the service would answer 422): every point goes to the sensor
+        let calibrated = self.calibration_residuals.is_none_or(|n| {
+            self.bounds == Some(QueryMode::Exact)
+                || n >= clearance_core::field::residuals_needed(confidence)
+        });
+        let Some(mode) = self.bounds.filter(|_| calibrated) else {
             return Ok(vec![f64::NEG_INFINITY; qs.len()]);
         };
         if qs.is_empty() {
