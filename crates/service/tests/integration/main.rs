@@ -2,13 +2,16 @@
 //! fresh data directory per test, driven over HTTP exactly as a client would.
 //!
 //! Modules: `support` (the `TestApp` helper, specs, JSON helpers), `api` (every endpoint of
-//! the contract), `errors` (every bad-input class, state unchanged), `recovery` (restart and
-//! SIGKILL), `attacks` (bounded work under hostile input), `oracle_http` (a stub sensor over HTTP), `metrics` (with `exposition`, a strict
-//! parser of the Prometheus text format, and `scrape`, the page read by prometheus-parse),
-//! `logs` (an operator's view: request lines, drain, start-up checks), `contract`
-//! (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/ against the
-//! real flags of `clearance serve`, and the Grafana dashboard against a real scrape),
-//! `examples` (examples/ are valid), `compression` (gzip both ways, the zip bomb), `python_client` (the Python client's pytest suite).
+//! the contract), `errors` (every bad-input class, state unchanged), `field` (the workspace
+//! field model), `recovery` (restart and SIGKILL, for every model kind), `attacks` (bounded
+//! work under hostile input), `oracle_http` (a stub sensor over HTTP), `metrics` (with
+//! `exposition`, a strict parser of the Prometheus text format, and `scrape`, the page read by
+//! prometheus-parse), `logs` (an operator's view: request lines, drain, start-up checks),
+//! `contract` (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/
+//! against the real flags of `clearance serve`, and the Grafana dashboard against a real
+//! scrape), `examples` (examples/ are valid), `compression` (gzip both ways, the zip bomb),
+//! `plan` (`clearance plan` against the real server), `readme` (every README command),
+//! `python_client` (the Python client's pytest suite).
 
 mod support;
 
@@ -20,6 +23,7 @@ mod deploy;
 mod errors;
 mod examples;
 mod exposition;
+mod field;
 mod logs;
 mod metrics;
 mod oracle_http;
