@@ -146,10 +146,14 @@ mod tests {
             violation(vec![1.0, 1.0, 1.0], -0.5, BoundSource::Model),
         ]);
         assert_eq!(model.len(), 1);
-        let at = model.distances_with_gradients(&[bad.clone()]).unwrap();
+        let at = model
+            .distances_with_gradients(std::slice::from_ref(&bad))
+            .unwrap();
         assert!((at[0].0 + 0.1).abs() < 1e-12, "{at:?}");
         let near = vec![0.35, -0.2, 0.1];
-        let (d, g) = &model.distances_with_gradients(&[near.clone()]).unwrap()[0];
+        let (d, g) = &model
+            .distances_with_gradients(std::slice::from_ref(&near))
+            .unwrap()[0];
         assert!((d - (-0.1 + lipschitz.distance(&near, &bad))).abs() < 1e-12);
         // a step along the gradient raises the envelope by its first-order amount
         let step = 1e-3;
