@@ -14,9 +14,10 @@
 //! Layers, outermost first: request id (`x-request-id`, generated when absent, echoed in the
 //! answer), gzip answers by `Accept-Encoding`, [`middleware::observe`] (the request's span,
 //! metrics and one log line), panic -> JSON 500, gzip request bodies by `Content-Encoding`
-//! ([`middleware::content_encoding`]; decoded bytes count against the body limit), body limit; then on `/v1` routes the bearer token, the readiness gate, load
-//! shedding over a global concurrency limit (JSON 503 with `Retry-After`) and the per-request
-//! timeout (JSON 504).
+//! ([`middleware::content_encoding`]; decoded bytes count against the body limit), body
+//! limit; then on `/v1` routes the bearer token, the readiness gate, load shedding over a
+//! global concurrency limit (JSON 503 with `Retry-After`) and the per-request timeout (JSON
+//! 504).
 
 pub mod background;
 pub mod config;
