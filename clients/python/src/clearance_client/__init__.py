@@ -18,37 +18,15 @@ Errors are :class:`ClearanceError` subclasses with ``status``, ``code`` and ``me
 
 __version__ = "0.1.0"
 
+from . import errors as _errors  # noqa: E402
 from .client import MODES, Client, QueryResult  # noqa: E402
-from .errors import (  # noqa: E402
-    ApiError,
-    ClearanceError,
-    Conflict,
-    ConnectionFailed,
-    InvalidRequest,
-    NotFound,
-    OracleError,
-    PayloadTooLarge,
-    ServerError,
-    Timeout,
-    Unauthorized,
-    Unavailable,
-)
+from .errors import *  # noqa: E402,F401,F403 (the exception classes of errors.__all__)
 
+# the exception classes once, from errors.__all__ (its response decoder stays internal)
 __all__ = [
     "__version__",
     "MODES",
     "Client",
     "QueryResult",
-    "ClearanceError",
-    "ApiError",
-    "InvalidRequest",
-    "Unauthorized",
-    "NotFound",
-    "Conflict",
-    "PayloadTooLarge",
-    "OracleError",
-    "Unavailable",
-    "Timeout",
-    "ServerError",
-    "ConnectionFailed",
+    *(name for name in _errors.__all__ if name != "error_from_response"),
 ]
