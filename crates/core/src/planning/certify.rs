@@ -414,12 +414,15 @@ struct Point {
     estimate: Option<f64>,
     /// the sensor readings behind `estimate`
     readings: usize,
+    /// the readings to take when the point next goes to the sensor
+    wanted: usize,
     /// still waiting for a bound
     pending: Option<BoundSource>,
 }
 
 impl Point {
-    fn new(at: f64, q: Vec<f64>, pending: BoundSource) -> Self {
+    /// A point waiting for a bound from `pending`; `readings` per sensor answer.
+    fn new(at: f64, q: Vec<f64>, pending: BoundSource, readings: usize) -> Self {
         Point {
             at,
             q,
@@ -427,6 +430,7 @@ impl Point {
             source: pending,
             estimate: None,
             readings: 0,
+            wanted: readings,
             pending: Some(pending),
         }
     }
@@ -539,7 +543,7 @@ pub fn certify(
     };
     let base_readings = certifier.sensor_readings().max(1);
     // the initial check points: waypoints, plus even splits of long segments
-    let mut points: Vec<Point> = vec![Point::new(0.0, path[0].clone(), first)];
+    let mut points: Vec<Point> = vec![Point::new(0.0, path[0].clone(), first, base_readings)];
     for t in 0..path.len().saturating_sub(1) {
         let h = lipschitz.distance(&path[t], &path[t + 1]);
         let n = (h / o.initial_spacing).ceil().max(1.0) as usize;
@@ -549,6 +553,7 @@ pub fn certify(
                 t as f64 + s,
                 position(path, t as f64 + s),
                 first,
+                base_readings,
             ));
         }
     }
@@ -569,8 +574,6 @@ pub fn certify(
     };
     let total_length = lipschitz.path_length(path);
     let mut budget_spent = false;
-    // readings to take at each point waiting for the sensor
-    let mut wanted: Vec<usize> = vec![base_readings; points.len()];
     loop {
         // bound every pending point: the model first, then the sensor
         let model_idx: Vec<usize> = (0..points.len())
@@ -601,14 +604,14 @@ pub fn certify(
             break;
         }
         // one batch per number of readings asked (first readings, then each re-reading)
-        let mut counts: Vec<usize> = sensor_idx.iter().map(|&i| wanted[i]).collect();
+        let mut counts: Vec<usize> = sensor_idx.iter().map(|&i| points[i].wanted).collect();
         counts.sort_unstable();
         counts.dedup();
         for n in counts {
             let idx: Vec<usize> = sensor_idx
                 .iter()
                 .copied()
-                .filter(|&i| wanted[i] == n)
+                .filter(|&i| points[i].wanted == n)
                 .collect();
             let qs: Vec<Vec<f64>> = idx.iter().map(|&i| points[i].q.clone()).collect();
             let answers = certifier.sensor_bounds(&qs, o.point_confidence, n)?;
@@ -667,7 +670,8 @@ pub fn certify(
             let new: Vec<Point> = (1..pieces)
                 .map(|i| {
                     let s = i as f64 / pieces as f64;
-                    Point::new(a.at + s * (b.at - a.at), lerp(&a.q, &b.q, s), source)
+                    let at = a.at + s * (b.at - a.at);
+                    Point::new(at, lerp(&a.q, &b.q, s), source, base_readings)
                 })
                 .collect();
             inserts.push((k + 1, new));
@@ -698,12 +702,10 @@ pub fn certify(
         rereads.dedup();
         for &(i, n) in &rereads {
             points[i].pending = Some(BoundSource::Sensor);
-            wanted[i] = n;
+            points[i].wanted = n;
         }
         for (at, new) in inserts.into_iter().rev() {
-            let fresh = vec![base_readings; new.len()];
             points.splice(at..at, new);
-            wanted.splice(at..at, fresh);
         }
     }
     // the verdict, from the points as they stand
