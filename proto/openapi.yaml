@@ -213,6 +213,15 @@ paths:
                   oracle: {"kind": "simulated", "noise_std": 0.05, "seed": 1}
                   model: {"kind": "field", "resolution": null, "smoothing": null, "max_samples": 5000}
                   training: {"samples": 200, "seed": 7}
+              learning:
+                summary: "v1.1: active training and learning from the sensor (a 2-link arm, fixed hyperparameters)."
+                value:
+                  robot:
+                    links: [{"length": 1.0, "width": 0.2}, {"length": 1.0, "width": 0.2}]
+                  obstacles: [{"polygon": [[1.1, -0.4], [1.9, -0.4], [1.9, 0.4], [1.1, 0.4]]}]
+                  oracle: {"kind": "simulated", "noise_std": 0.05, "seed": 1}
+                  model: {"kind": "gp", "hyperparameters": {"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.05, "mean": 1.0}, "learn_from_oracle": true, "learn_interval_ms": 1000}
+                  training: {"samples": 100, "seed": 7, "strategy": "active"}
       responses:
         "200":
           description: Replaced; the new environment's state.
@@ -232,6 +241,7 @@ paths:
                 dof: 1
                 model_version: 1
                 samples: 500
+                samples_from_queries: 0
                 kind: gp
                 kernel: fk
                 hyperparameters: {"gamma": 1.3, "amplitude": 0.9, "noise_std": 0.05, "mean": 2.1}
@@ -463,6 +473,58 @@ paths:
           $ref: "#/components/responses/Internal"
         "504":
           $ref: "#/components/responses/OracleTimeout"
+
+  /v1/environments/{name}/suggest:
+    parameters:
+      - $ref: "#/components/parameters/EnvironmentName"
+    post:
+      tags: [training]
+      operationId: suggestConfigurations
+      summary: "v1.1: configurations the model would most like labelled (for a sensor outside the service: label them, then upload)."
+      description: |
+        The active rule: from a uniform pool of max(2000, 20 x k/2) configurations, the k/2
+        (rounded up) whose 95% lower bound is closest to `near` (or whose predicted distance is
+        closest to 0 when `near` is omitted), best first, then uniform draws for the rest.
+        Deterministic for a model version. Uploaded samples all enter the calibration, so
+        uploading only the chosen half tilts the bound's residuals toward the boundary, where
+        they are largest: the bound gets wider, not less safe.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/SuggestRequest"
+            examples:
+              contract:
+                summary: Eight configurations near a 0.2 clearance.
+                value:
+                  count: 8
+                  near: 0.2
+      responses:
+        "200":
+          description: The configurations and the model version that chose them.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/SuggestAnswer"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "422":
+          $ref: "#/components/responses/Unprocessable"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+        "500":
+          $ref: "#/components/responses/Internal"
 
 components:
   securitySchemes:
@@ -797,6 +859,16 @@ components:
           minimum: 1
           maximum: 20000
           default: 5000
+        learn_from_oracle:
+          description: "v1.1: with true, the averaged readings that hybrid and oracle queries take become training samples (label noise of an average of `oracle_samples` readings), appended in the background as one write per batch (each raises the model version), persisted like uploads and counted in the state's `samples_from_queries`. They never enter the calibration residuals: see the README's section on learning for what the bound then means."
+          type: boolean
+          default: false
+        learn_interval_ms:
+          description: "At most one append of learned readings per this many milliseconds."
+          type: integer
+          minimum: 10
+          maximum: 3600000
+          default: 1000
 
     FieldModel:
       type: object
@@ -825,6 +897,16 @@ components:
           minimum: 1
           maximum: 20000
           default: 5000
+        learn_from_oracle:
+          description: "v1.1: with true, the averaged readings that hybrid and oracle queries take become training samples (label noise of an average of `oracle_samples` readings), appended in the background as one write per batch (each raises the model version), persisted like uploads and counted in the state's `samples_from_queries`. They never enter the calibration residuals: see the README's section on learning for what the bound then means."
+          type: boolean
+          default: false
+        learn_interval_ms:
+          description: "At most one append of learned readings per this many milliseconds."
+          type: integer
+          minimum: 10
+          maximum: 3600000
+          default: 1000
 
     FieldState:
       description: The settings a field model is served with, as its fit resolved them.
@@ -858,7 +940,7 @@ components:
       additionalProperties: false
       properties:
         samples:
-          description: Configurations drawn uniformly within the joint limits and labelled by the oracle before the first model; 0 means the prior.
+          description: Configurations labelled by the oracle before the first model; 0 means the prior.
           type: integer
           minimum: 0
           default: 0
@@ -866,6 +948,11 @@ components:
           type: integer
           minimum: 0
           default: 0
+        strategy:
+          description: "v1.1. `uniform`: every configuration drawn uniformly within the joint limits. `active`: 40% uniform, then four batches chosen by the current model (refreshed between them), each half the configurations of a uniform pool whose predicted distance is closest to 0 and half fresh uniform draws; the final model is fitted on all of them. Only the uniform draws give calibration residuals, so the bound stays calibrated for uniform queries. Deterministic for a seed."
+          type: string
+          enum: [uniform, active]
+          default: uniform
 
     EnvironmentSpec:
       type: object
@@ -889,7 +976,7 @@ components:
     EnvironmentState:
       type: object
       additionalProperties: false
-      required: [name, status, dof, model_version, samples, kind, oracle, max_samples, calibrated, created_at, updated_at, spec]
+      required: [name, status, dof, model_version, samples, samples_from_queries, kind, oracle, max_samples, calibrated, created_at, updated_at, spec]
       oneOf:
         - description: A GP reports its kernel and hyperparameters.
           properties:
@@ -917,6 +1004,10 @@ components:
           minimum: 1
         samples:
           description: The training-set size.
+          type: integer
+          minimum: 0
+        samples_from_queries:
+          description: "v1.1: how many of `samples` are sensor readings learned from queries (`model.learn_from_oracle`)."
           type: integer
           minimum: 0
         kind:
@@ -1065,3 +1156,31 @@ components:
         refit:
           type: boolean
           default: false
+
+    SuggestRequest:
+      type: object
+      additionalProperties: false
+      required: [count]
+      properties:
+        count:
+          description: How many configurations (1 to the server's batch limit, `--max-batch`).
+          type: integer
+          minimum: 1
+        near:
+          description: "The clearance that matters: configurations whose 95% lower bound is closest to it are preferred (where the model has no bound yet, its predicted distance). Omitted: the collision boundary (predicted distance closest to 0). Finite, within the largest distance the arm can have from the obstacles."
+          type: number
+
+    SuggestAnswer:
+      type: object
+      additionalProperties: false
+      required: [model_version, configurations]
+      properties:
+        model_version:
+          description: The model version that chose them.
+          type: integer
+          minimum: 1
+        configurations:
+          description: Within the joint limits; the half the model ranked first (rounded up), best first, then uniform draws.
+          type: array
+          items:
+            $ref: "#/components/schemas/Configuration"

@@ -162,6 +162,19 @@ def test_upload_raises_the_version(server, client, env):
     assert server.raw("GET", f"/v1/environments/{env}")[1]["samples"] == before["samples"] + 10
 
 
+def test_suggest_answers_labelable_configurations(client, env):
+    q = client.suggest(env, 6, near=0.2)
+    assert q.shape == (6, 3) and q.dtype == np.float64
+    assert np.all(np.abs(q) <= np.pi)
+    assert np.array_equal(q, client.suggest(env, 6, near=0.2)), "deterministic per version"
+    d = client.query(env, q, mode="oracle").distance
+    state = client.upload(env, q, d)
+    assert state["samples_from_queries"] == 0
+    with pytest.raises(cc.InvalidRequest) as e:
+        client.suggest(env, 0)
+    assert e.value.status == 422
+
+
 # ---------------------------------------------------------------------------------------------
 # errors, each from a real bad request
 

@@ -170,6 +170,29 @@ pub struct SamplesRequest {
     pub refit: bool,
 }
 
+/// `POST .../suggest`: where the model would most like labels.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuggestRequest {
+    /// How many configurations (1 to the server's batch limit).
+    pub count: usize,
+    /// The clearance that matters: configurations whose 95% lower bound is closest to it are
+    /// preferred (absent: the collision boundary, predicted distance 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub near: Option<f64>,
+}
+
+/// The answer to a [`SuggestRequest`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SuggestAnswer {
+    /// The model version that chose them.
+    pub model_version: u64,
+    /// Configurations within the joint limits: the half chosen by the model first, then
+    /// uniform draws.
+    pub configurations: Vec<Vec<f64>>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

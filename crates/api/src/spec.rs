@@ -188,6 +188,23 @@ pub struct ModelSpec {
     /// The oldest samples are dropped beyond this many.
     #[serde(default = "default_max_samples")]
     pub max_samples: usize,
+    /// The averaged readings that hybrid and oracle queries take become training samples,
+    /// appended in the background (see `learn_interval_ms`).
+    #[serde(default)]
+    pub learn_from_oracle: bool,
+    /// With `learn_from_oracle`: at most one append of learned readings per this many
+    /// milliseconds (in [`LEARN_INTERVAL_MS_RANGE`]).
+    #[serde(default = "default_learn_interval_ms")]
+    pub learn_interval_ms: u64,
+}
+
+/// The range of `model.learn_interval_ms`.
+pub const LEARN_INTERVAL_MS_RANGE: (u64, u64) = (10, 3_600_000);
+/// Default of `model.learn_interval_ms`.
+pub const DEFAULT_LEARN_INTERVAL_MS: u64 = 1_000;
+
+fn default_learn_interval_ms() -> u64 {
+    DEFAULT_LEARN_INTERVAL_MS
 }
 
 impl Default for ModelSpec {
@@ -199,6 +216,8 @@ impl Default for ModelSpec {
             resolution: None,
             smoothing: None,
             max_samples: DEFAULT_MAX_SAMPLES,
+            learn_from_oracle: false,
+            learn_interval_ms: DEFAULT_LEARN_INTERVAL_MS,
         }
     }
 }
@@ -273,6 +292,13 @@ impl ModelSpec {
                 })?;
             }
         }
+        let (low, high) = LEARN_INTERVAL_MS_RANGE;
+        if !(low..=high).contains(&self.learn_interval_ms) {
+            return Err(SpecError::Value(format!(
+                "model.learn_interval_ms must lie in {low}..={high}, got {}",
+                self.learn_interval_ms
+            )));
+        }
         let max = self.max_samples;
         if !(1..=MAX_SAMPLES_LIMIT).contains(&max) {
             return Err(SpecError::Value(format!(
@@ -291,12 +317,28 @@ fn default_max_samples() -> usize {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainingSpec {
-    /// Number of configurations drawn uniformly within the joint limits.
+    /// Number of configurations to label before the first model.
     #[serde(default)]
     pub samples: usize,
-    /// Seed of the draw (ChaCha8).
+    /// Seed of the draws (ChaCha8).
     #[serde(default)]
     pub seed: u64,
+    /// How the configurations are chosen (default `uniform`).
+    #[serde(default)]
+    pub strategy: TrainingStrategy,
+}
+
+/// `training.strategy`: how the initial training configurations are chosen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TrainingStrategy {
+    /// All drawn uniformly within the joint limits.
+    #[default]
+    Uniform,
+    /// 40% uniform, then four batches chosen by the current model, each half near the
+    /// collision boundary and half uniform (see `clearance_core::active`); only the uniform
+    /// draws calibrate the bound.
+    Active,
 }
 
 /// Checks that the parts the contract defines as objects are objects: serde's derived structs

@@ -21,6 +21,9 @@ pub struct EnvironmentState {
     pub model_version: u64,
     /// Training-set size.
     pub samples: usize,
+    /// How many of `samples` are readings learned from queries (`model.learn_from_oracle`).
+    #[serde(default)]
+    pub samples_from_queries: usize,
     /// The model family (`gp` or `field`).
     pub kind: ModelKind,
     /// GP: the kernel name (absent for a field).

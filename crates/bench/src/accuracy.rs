@@ -12,7 +12,7 @@
 
 use super::measure::{machine_line, sig, write_output, Progress, Table};
 use super::plot::{histograms, Series};
-use super::protocol::{run_environment, EnvironmentResult, Method, ProtocolOptions};
+use super::protocol::{run_environment, EnvironmentResult, Method, ProtocolOptions, Strategy};
 use super::BenchError;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -32,6 +32,10 @@ pub struct AccuracyArgs {
     /// Noise-free test configurations per environment.
     #[arg(long, default_value_t = 2000)]
     pub test: usize,
+    /// How the GP and field rows choose their training configurations (`active`: the
+    /// service's active schedule, same number of readings).
+    #[arg(long, value_enum, default_value_t = Strategy::Uniform)]
+    pub strategy: Strategy,
 }
 
 /// The paper's Table I: (method, MSE, TPMSE, TNMSE, query us).
@@ -183,6 +187,7 @@ pub fn run(args: AccuracyArgs) -> Result<(), BenchError> {
     let options = ProtocolOptions {
         train: args.train,
         test: args.test,
+        strategy: args.strategy,
         ..ProtocolOptions::default()
     };
     let started = Instant::now();
@@ -197,13 +202,18 @@ pub fn run(args: AccuracyArgs) -> Result<(), BenchError> {
     let (main, coverage) = tables(&results, options.train);
     let md = format!(
         "## clearance bench accuracy\n\n{}\n{} environments (seeds 0..{}), {}-DOF arm, {} training \
-         samples (eta {}), {} noise-free test configurations each.\n\n{}\n{}\nTotal run time {:.0} s.\n",
+         samples (eta {}; GP and field rows: {} training), {} noise-free test configurations \
+         each.\n\n{}\n{}\nTotal run time {:.0} s.\n",
         machine_line(),
         args.seeds,
         args.seeds,
         options.dof,
         options.train,
         options.noise_std,
+        match options.strategy {
+            Strategy::Uniform => "uniform",
+            Strategy::Active => "active",
+        },
         options.test,
         main.to_markdown(),
         coverage.to_markdown(),
@@ -216,6 +226,7 @@ pub fn run(args: AccuracyArgs) -> Result<(), BenchError> {
         "train": options.train,
         "test": options.test,
         "noise_std": options.noise_std,
+        "strategy": options.strategy,
         "tables": [
             {"title": main.title, "headers": main.headers, "rows": main.rows},
             {"title": coverage.title, "headers": coverage.headers, "rows": coverage.rows},

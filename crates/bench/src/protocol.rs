@@ -8,15 +8,20 @@
 //! models with a lower bound (the GPs: `mu - z * std`; the workspace field: its conformal
 //! bound) the one-sided coverage overall and near the obstacle (`0 < d < 0.3`), the
 //! in-collision test configurations that the hybrid would leave to the model, and the mean
-//! slack `d - lower_bound`.
+//! slack `d - lower_bound`. With [`Strategy::Active`] the GP and field rows train on as many
+//! readings chosen by the active schedule instead.
 
-use clearance_core::error::Result;
+use clearance_core::active::{self, ActivePlan, TrainingSet};
+use clearance_core::cancel::Cancel;
+use clearance_core::error::{CoreError, Result};
 use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::hybrid::z_for_confidence;
 use clearance_core::kernel::KernelKind;
+use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::regression::KernelRegression;
+use clearance_core::robot::Arm;
 use clearance_core::sampling::uniform_configurations;
 use clearance_core::scenario::paper_scene;
 use serde::Serialize;
@@ -96,6 +101,22 @@ pub struct ProtocolOptions {
     pub methods: Vec<Method>,
     /// Configurations timed one call at a time.
     pub single_queries: usize,
+    /// How the GP and field training sets are chosen (the other methods always train on the
+    /// uniform set).
+    pub strategy: Strategy,
+}
+
+/// How the training configurations of the GP and field rows are chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Strategy {
+    /// All drawn uniformly (the paper's protocol).
+    #[default]
+    Uniform,
+    /// The service's active schedule ([`clearance_core::active::train`]): the same number of
+    /// readings, 40% uniform, then four batches half near the boundary; only the uniform
+    /// draws calibrate the bound.
+    Active,
 }
 
 impl Default for ProtocolOptions {
@@ -107,6 +128,7 @@ impl Default for ProtocolOptions {
             noise_std: 0.05,
             methods: Method::ALL.to_vec(),
             single_queries: 200,
+            strategy: Strategy::Uniform,
         }
     }
 }
@@ -246,6 +268,28 @@ fn score_bounds(r: &mut MethodResult, bounds: &[Vec<f64>], truth: &[f64]) {
     });
 }
 
+/// A model trained by the active schedule with `options.train` readings of `oracle` (its
+/// own seeded draws; the uniform rows keep the protocol's training set).
+fn active_model(
+    arm: &Arm,
+    options: &ProtocolOptions,
+    seed: u64,
+    oracle: &SimulatedOracle,
+    fit: impl FnMut(&TrainingSet) -> Result<Model>,
+) -> Result<Model> {
+    let label = |qs: &[Vec<f64>]| oracle.read(qs, 1).map_err(CoreError::Oracle);
+    let (model, _) = active::train(
+        arm,
+        options.train,
+        seed * 1000 + 1,
+        &ActivePlan::default(),
+        &Cancel::new(),
+        label,
+        fit,
+    )?;
+    Ok(model)
+}
+
 /// Runs the protocol on the paper environment number `seed`.
 pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<EnvironmentResult> {
     let scene = Arc::new(paper_scene(seed, options.dof)?);
@@ -314,12 +358,30 @@ pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<Environme
             }
             Method::Field => {
                 let t = Instant::now();
-                let model = FieldModel::fit(
-                    arm.clone(),
-                    &FieldSettings::default(),
-                    train_q.clone(),
-                    train_y.clone(),
-                )?;
+                let model = match options.strategy {
+                    Strategy::Uniform => FieldModel::fit(
+                        arm.clone(),
+                        &FieldSettings::default(),
+                        train_q.clone(),
+                        train_y.clone(),
+                    )?,
+                    Strategy::Active => {
+                        let fit = |set: &TrainingSet| {
+                            FieldModel::fit_with_calibration_mask(
+                                arm.clone(),
+                                &FieldSettings::default(),
+                                set.configurations.clone(),
+                                set.distances.clone(),
+                                &set.weights.calibrate,
+                            )
+                            .map(Model::Field)
+                        };
+                        match active_model(&arm, options, seed, &oracle, fit)? {
+                            Model::Field(f) => f,
+                            Model::Gp(_) => unreachable!("a field fit gives a field"),
+                        }
+                    }
+                };
                 let train_seconds = t.elapsed().as_secs_f64();
                 let t = Instant::now();
                 for q in single {
@@ -347,13 +409,32 @@ pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<Environme
             gp => {
                 let kind = gp.kernel().expect("a GP method");
                 let t = Instant::now();
-                let model = GpModel::fit_auto(
-                    arm.clone(),
-                    kind,
-                    train_q.clone(),
-                    train_y.clone(),
-                    &FitOptions::default(),
-                )?;
+                let model = match options.strategy {
+                    Strategy::Uniform => GpModel::fit_auto(
+                        arm.clone(),
+                        kind,
+                        train_q.clone(),
+                        train_y.clone(),
+                        &FitOptions::default(),
+                    )?,
+                    Strategy::Active => {
+                        let fit = |set: &TrainingSet| {
+                            GpModel::fit_auto_weighted(
+                                arm.clone(),
+                                kind,
+                                set.configurations.clone(),
+                                set.distances.clone(),
+                                &set.weights,
+                                &FitOptions::default(),
+                            )
+                            .map(Model::Gp)
+                        };
+                        match active_model(&arm, options, seed, &oracle, fit)? {
+                            Model::Gp(g) => g,
+                            Model::Field(_) => unreachable!("a GP fit gives a GP"),
+                        }
+                    }
+                };
                 let train_seconds = t.elapsed().as_secs_f64();
                 let t = Instant::now();
                 for q in single {

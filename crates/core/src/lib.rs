@@ -10,6 +10,7 @@
 //!   and convex obstacles with their signed distance;
 //! - [`oracle`]: the [`Oracle`](oracle::Oracle) trait for distance sensors and the simulated
 //!   sensor; [`sampling`]: configurations drawn uniformly within the joint limits;
+//!   [`active`]: where to sample next (the active rule and the active training schedule);
 //! - [`linalg`], [`kernel`], [`gp`], [`calibration`]: the exact Gaussian process with the FK
 //!   kernel and its calibrated lower bound; [`model`]: every kind of trained model behind one
 //!   interface (mean, spread, calibrated lower bound, gradients, appends);
@@ -48,6 +49,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod active;
 pub mod bounds;
 pub mod calibration;
 pub mod cancel;

@@ -13,6 +13,7 @@ use crate::error::Result;
 use crate::field::FieldModel;
 use crate::gp::GpModel;
 use crate::robot::Arm;
+use crate::sampling::SampleWeights;
 use rayon::prelude::*;
 use statrs::distribution::{ContinuousCDF, Normal};
 use std::sync::Arc;
@@ -285,6 +286,34 @@ impl Model {
             Model::Field(field) => Ok(Model::Field(field.append(
                 configurations,
                 distances,
+                max_samples,
+            )?)),
+        }
+    }
+
+    /// [`Model::append`] with what is known of each new sample: a GP gives label `i` the
+    /// noise of `weights.readings[i]` averaged readings (its calibration is kept); a field gives
+    /// a calibration residual only to the samples with `weights.calibrate[i]` (its
+    /// least-squares fit weighs every label alike: it has no noise model).
+    pub fn append_weighted(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        weights: &SampleWeights,
+        max_samples: Option<usize>,
+    ) -> Result<Model> {
+        weights.check(distances.len())?;
+        match self {
+            Model::Gp(gp) => Ok(Model::Gp(gp.append_weighted(
+                configurations,
+                distances,
+                &weights.readings,
+                max_samples,
+            )?)),
+            Model::Field(field) => Ok(Model::Field(field.append_with_calibration_mask(
+                configurations,
+                distances,
+                &weights.calibrate,
                 max_samples,
             )?)),
         }

@@ -1,6 +1,8 @@
 //! Configurations drawn uniformly within an arm's joint limits, reproducibly from a seed: the
-//! training draws of the service and the test sets of the experiments.
+//! training draws of the service and the test sets of the experiments; and what a fit needs to
+//! know of how each training sample was obtained ([`SampleWeights`]).
 
+use crate::error::{CoreError, Result};
 use crate::robot::Arm;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -9,6 +11,55 @@ use rand_chacha::ChaCha8Rng;
 pub fn uniform_configurations(arm: &Arm, n: usize, seed: u64) -> Vec<Vec<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     (0..n).map(|_| arm.sample_uniform(&mut rng)).collect()
+}
+
+/// How each training sample was obtained, as a fit needs it: how many sensor readings its
+/// label averages, and whether it may give a calibration residual (only configurations drawn
+/// uniformly within the joint limits are exchangeable with uniform queries).
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct SampleWeights {
+    /// Readings averaged into each label (at least 1).
+    pub readings: Vec<u32>,
+    /// Whether each sample enters the calibration.
+    pub calibrate: Vec<bool>,
+}
+
+impl SampleWeights {
+    /// `n` single readings, all calibrating.
+    pub fn uniform(n: usize) -> Self {
+        Self {
+            readings: vec![1; n],
+            calibrate: vec![true; n],
+        }
+    }
+
+    /// Checks that there is one count (at least 1) and one flag per sample of `n`.
+    pub(crate) fn check(&self, n: usize) -> Result<()> {
+        check_readings(&self.readings, n)?;
+        if self.calibrate.len() != n {
+            return Err(CoreError::InvalidTrainingData(format!(
+                "{n} samples but {} calibration flags",
+                self.calibrate.len()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Checks that there is one reading count, at least 1, per sample.
+pub(crate) fn check_readings(readings: &[u32], n: usize) -> Result<()> {
+    if readings.len() != n {
+        return Err(CoreError::InvalidTrainingData(format!(
+            "{n} samples but {} reading counts",
+            readings.len()
+        )));
+    }
+    if readings.contains(&0) {
+        return Err(CoreError::InvalidTrainingData(
+            "a label must average at least one reading".into(),
+        ));
+    }
+    Ok(())
 }
 
 #[cfg(test)]

@@ -12,6 +12,7 @@
 //! [`SamplesRequest`] and spec JSON, calls the `async` operations and maps
 //! [`RegistryError`] to a status.
 
+mod learning;
 pub mod query;
 pub mod spec;
 mod training;
@@ -20,17 +21,20 @@ pub mod write;
 pub use spec::{OracleKind, Runtime};
 
 use crate::sensor::OracleAllowlist;
-use crate::store::{self, EnvironmentRecord, ModelUpdate, Store, StoreError};
+use crate::store::{
+    self, EnvironmentRecord, ModelUpdate, SampleLedger, SampleOrigin, Store, StoreError,
+};
 use arc_swap::ArcSwap;
 use clearance_api::names::{validate_name, InvalidName};
-use clearance_api::query::{QueryAnswer, QueryRequest, SamplesRequest};
+use clearance_api::query::{
+    QueryAnswer, QueryRequest, SamplesRequest, SuggestAnswer, SuggestRequest,
+};
 use clearance_api::spec::SpecError;
 use clearance_api::state::{EnvironmentState, EnvironmentStatus, FieldState};
+use clearance_core::active::{self, Target};
 use clearance_core::error::OracleError;
 use clearance_core::gp::FitOptions;
 use clearance_core::model::Model;
-use clearance_core::oracle::Oracle;
-use clearance_core::sampling::uniform_configurations;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
@@ -111,6 +115,8 @@ pub struct Environment {
     pub runtime: Arc<Runtime>,
     /// The model of this version.
     pub model: Arc<Model>,
+    /// Where each of the model's samples came from, oldest first.
+    pub ledger: Arc<SampleLedger>,
     /// Starts at 1, +1 with every change of the model.
     pub model_version: u64,
     /// Creation time, unix ms.
@@ -147,6 +153,7 @@ impl Environment {
             dof: self.runtime.arm.dof(),
             model_version: self.model_version,
             samples: self.model.len(),
+            samples_from_queries: self.ledger.count(SampleOrigin::Query),
             kind: self.model.kind(),
             kernel,
             hyperparameters,
@@ -207,6 +214,7 @@ pub struct Registry {
     options: RegistryOptions,
     slots: RwLock<HashMap<String, Slot>>,
     write_locks: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
+    learning: learning::Learning,
 }
 
 impl std::fmt::Debug for Registry {
@@ -244,6 +252,7 @@ impl Registry {
             options,
             slots: RwLock::new(HashMap::new()),
             write_locks: Mutex::new(HashMap::new()),
+            learning: learning::Learning::default(),
         }
     }
 
@@ -349,22 +358,10 @@ impl Registry {
         runtime: Runtime,
         ticket: &WriteTicket,
     ) -> Result<(Arc<Environment>, bool)> {
-        let training = runtime.training;
-        let configurations = uniform_configurations(&runtime.arm, training.samples, training.seed);
-        let distances = if configurations.is_empty() {
-            vec![]
-        } else {
-            query::MeteredOracle::new(&runtime).read(&configurations, 1)?
-        };
         let started = std::time::Instant::now();
-        let samples = configurations.len();
-        let model = training::initial(
-            &runtime,
-            configurations,
-            distances,
-            &self.write_options(ticket),
-        )?;
+        let (model, ledger) = training::train(&runtime, &self.write_options(ticket))?;
         let fit_seconds = started.elapsed().as_secs_f64();
+        let samples = model.len();
         let previous = self.get(&name);
         let now = store::now_ms();
         let environment = Environment {
@@ -374,6 +371,7 @@ impl Registry {
             updated_at_ms: now,
             runtime: Arc::new(runtime),
             model: Arc::new(model),
+            ledger: Arc::new(ledger),
         };
         ticket.begin_commit()?;
         self.store.put_environment(
@@ -427,35 +425,46 @@ impl Registry {
             .get(&name)
             .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
         training::check_samples(&current.runtime, &request)?;
+        self.commit_samples(&current, training::NewSamples::uploaded(request), ticket)
+    }
+
+    /// Builds the next version of `current` with `new` samples, commits it and serves it.
+    fn commit_samples(
+        &self,
+        current: &Environment,
+        new: training::NewSamples,
+        ticket: &WriteTicket,
+    ) -> Result<Arc<Environment>> {
         let started = std::time::Instant::now();
-        let (model, refactorised) =
-            training::append(&current, &request, &self.write_options(ticket))?;
+        let (model, ledger, refactorised) =
+            training::append(current, &new, &self.write_options(ticket))?;
         let fit_seconds = started.elapsed().as_secs_f64();
         let environment = Environment {
-            name: name.clone(),
+            name: current.name.clone(),
             runtime: current.runtime.clone(),
             model_version: current.model_version + 1,
             created_at_ms: current.created_at_ms,
             updated_at_ms: store::now_ms(),
             model: Arc::new(model),
+            ledger: Arc::new(ledger),
         };
         ticket.begin_commit()?;
         self.store.append_samples(
-            &name,
-            &request.configurations,
-            &request.distances,
+            &current.name,
+            &new.configurations,
+            &new.distances,
             current.runtime.max_samples,
             &ModelUpdate {
                 model_version: environment.model_version,
-                state: training::state(&environment.model),
+                state: training::state(&environment.model, &environment.ledger),
                 updated_at_ms: environment.updated_at_ms,
                 refactorised,
             },
         )?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
-        let how = if request.refit { "refit" } else { "append" };
-        log_fit(&environment, how, fit_seconds, request.configurations.len());
+        let how = if new.refit { "refit" } else { "append" };
+        log_fit(&environment, how, fit_seconds, new.configurations.len());
         Ok(environment)
     }
 
@@ -476,6 +485,7 @@ impl Registry {
                 .write()
                 .unwrap_or_else(|p| p.into_inner())
                 .remove(&name);
+            this.learning.forget(&name);
             if !existed && removed.is_none() {
                 return Err(RegistryError::NotFound(name));
             }
@@ -484,14 +494,145 @@ impl Registry {
         .await
     }
 
-    /// Answers a query from one model version of `name` (reported in the answer).
-    pub async fn query(&self, name: &str, request: QueryRequest) -> Result<QueryAnswer> {
+    /// Answers a query from one model version of `name` (reported in the answer). With
+    /// `model.learn_from_oracle`, the sensor readings it took are handed to the background
+    /// learner (the answer does not wait for them to be learned).
+    pub async fn query(self: &Arc<Self>, name: &str, request: QueryRequest) -> Result<QueryAnswer> {
         validate_name(name)?;
         let environment = self
             .get(name)
             .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
         let max_batch = self.options.max_batch;
-        blocking(move || query::answer(&environment, &request, max_batch)).await
+        let this = self.clone();
+        blocking(move || {
+            let answer = query::answer(&environment, &request, max_batch)?;
+            if environment.runtime.learn_from_oracle {
+                this.offer_readings(&environment, &request, &answer);
+            }
+            Ok(answer)
+        })
+        .await
+    }
+
+    /// The configurations the current model of `name` would most like labelled: half ranked by
+    /// the active rule (lower bound closest to `near`, or predicted distance closest to 0), half
+    /// uniform; deterministic for a model version.
+    pub async fn suggest(&self, name: &str, request: SuggestRequest) -> Result<SuggestAnswer> {
+        validate_name(name)?;
+        let environment = self
+            .get(name)
+            .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
+        let max = self.options.max_batch;
+        if request.count == 0 {
+            return Err(RegistryError::InvalidArgument(
+                "count must be at least 1".into(),
+            ));
+        }
+        if request.count > max {
+            return Err(RegistryError::BatchTooLarge {
+                got: request.count,
+                max,
+            });
+        }
+        let target = match request.near {
+            None => Target::Boundary,
+            Some(near) => {
+                let bound = environment.runtime.scene.max_label();
+                if !(near.is_finite() && near.abs() <= bound) {
+                    return Err(RegistryError::InvalidArgument(format!(
+                        "near must be a finite clearance within +-{bound:.6}, got {near}"
+                    )));
+                }
+                Target::Threshold(near)
+            }
+        };
+        blocking(move || {
+            let selection = active::select(
+                &environment.model,
+                request.count,
+                target,
+                environment.model_version,
+                0,
+            );
+            Ok(SuggestAnswer {
+                model_version: environment.model_version,
+                configurations: selection.into_configurations(),
+            })
+        })
+        .await
+    }
+
+    /// Hands the sensor readings of a hybrid or oracle answer to the learner, starting the
+    /// environment's drain task when none runs. Runs on a blocking thread inside the runtime.
+    fn offer_readings(
+        self: &Arc<Self>,
+        environment: &Environment,
+        request: &QueryRequest,
+        answer: &QueryAnswer,
+    ) {
+        use clearance_api::query::QueryMode;
+        use clearance_core::hybrid::Source;
+        if !matches!(request.mode, QueryMode::Hybrid | QueryMode::Oracle) {
+            return;
+        }
+        let (configurations, distances): (Vec<Vec<f64>>, Vec<f64>) = answer
+            .source
+            .iter()
+            .zip(&request.configurations)
+            .zip(&answer.distance)
+            .filter(|((s, _), _)| **s == Source::Oracle)
+            .map(|((_, q), d)| (q.clone(), *d))
+            .unzip();
+        if distances.is_empty() {
+            return;
+        }
+        let readings = u32::try_from(request.oracle_samples.max(1)).unwrap_or(u32::MAX);
+        if self
+            .learning
+            .offer(environment, configurations, distances, readings)
+        {
+            let handle = tokio::runtime::Handle::current();
+            handle.spawn(learning::drain(self.clone(), environment.name.clone()));
+        }
+    }
+
+    /// Appends a batch of learned readings to `name` as one write (serialised with the
+    /// others); `NotFound` when the environment is gone or was replaced since they were taken.
+    async fn learn(
+        self: &Arc<Self>,
+        name: String,
+        batch: learning::Batch,
+    ) -> Result<Arc<Environment>> {
+        let deadline = self.deadline();
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
+        let this = self.clone();
+        write::run(deadline, move |ticket| {
+            let _guard = guard;
+            let current = this
+                .get(&name)
+                .filter(|c| learning::runtime_id(c) == batch.runtime)
+                .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
+            let request = SamplesRequest {
+                configurations: batch.configurations,
+                distances: batch.distances,
+                refit: false,
+            };
+            training::check_samples(&current.runtime, &request)?;
+            let mut ledger = SampleLedger::default();
+            for &r in &batch.readings {
+                ledger.push(SampleOrigin::Query, r, 1);
+            }
+            let new = training::NewSamples {
+                configurations: request.configurations,
+                distances: request.distances,
+                ledger,
+                refit: false,
+            };
+            this.commit_samples(&current, new, ticket)
+        })
+        .await
     }
 }
 
@@ -544,7 +685,7 @@ fn record(e: &Environment) -> EnvironmentRecord {
     EnvironmentRecord {
         name: e.name.clone(),
         spec: e.runtime.spec_text.to_string(),
-        state: training::state(&e.model),
+        state: training::state(&e.model, &e.ledger),
         model_version: e.model_version,
         max_samples: e.runtime.max_samples,
         created_at_ms: e.created_at_ms,

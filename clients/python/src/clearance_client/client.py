@@ -444,6 +444,32 @@ class Client:
         )
         return self._json("POST", self._env_path(env) + "/samples", body)
 
+    def suggest(self, env: str, count: int, near: Optional[float] = None) -> np.ndarray:
+        """Configurations the model would most like labelled:
+        ``POST /v1/environments/{env}/suggest``. Label them with your sensor and
+        :meth:`upload` them.
+
+        Args:
+            env: the environment's name.
+            count: how many (1 to the server's batch limit).
+            near: the clearance that matters (configurations whose 95% lower bound is closest
+                to it come first); ``None``: the collision boundary.
+
+        Returns:
+            A ``(count, dof)`` array: the half the model ranked first, then uniform draws.
+
+        Raises:
+            InvalidRequest: ``count`` or ``near`` out of range (``invalid_argument``).
+            NotFound: no such environment.
+        """
+        body: Dict[str, Any] = {"count": int(count)}
+        if near is not None:
+            body["near"] = float(near)
+        answer = self._json(
+            "POST", self._env_path(env) + "/suggest", orjson.dumps(body), safe=True
+        )
+        return np.asarray(answer["configurations"], dtype=np.float64).reshape(int(count), -1)
+
     # the names of the contract's sketch (api.md, v1.1)
     def create_environment(self, name: str, spec: Spec) -> Dict[str, Any]:
         """Same as :meth:`create`."""

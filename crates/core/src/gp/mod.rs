@@ -17,6 +17,7 @@ use crate::error::{CoreError, Result};
 use crate::kernel::{pull_back, FeatureMatrix, Kernel, KernelKind};
 use crate::linalg::dot;
 use crate::robot::Arm;
+use crate::sampling::{check_readings, SampleWeights};
 use rayon::prelude::*;
 use std::sync::Arc;
 
@@ -141,6 +142,9 @@ pub struct GpModel {
     whitened: Vec<f64>,
     /// `A^-1 (y - mean)`.
     alpha: Vec<f64>,
+    /// Readings averaged into each label: sample `i` has noise variance
+    /// `noise_std^2 / readings[i]`.
+    readings: Vec<u32>,
     calibration: Calibration,
 }
 
@@ -163,12 +167,14 @@ impl GpModel {
             factor: CholeskyFactor::empty(),
             whitened: vec![],
             alpha: vec![],
+            readings: vec![],
             calibration: Calibration::identity(),
         })
     }
 
     /// Fits the posterior with the given hyperparameters and calibrates its standard deviation
-    /// by leave-one-out residuals (see [`crate::calibration`]).
+    /// by leave-one-out residuals (see [`crate::calibration`]); every label is one reading and
+    /// every sample calibrates. See [`Self::fit_weighted`].
     pub fn fit(
         arm: Arc<Arm>,
         kind: KernelKind,
@@ -176,8 +182,29 @@ impl GpModel {
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
     ) -> Result<Self> {
-        let model = Self::prior(arm, kind, hyper)?.append(configurations, distances, None)?;
-        let calibration = model.leave_one_out_calibration()?;
+        let weights = SampleWeights::uniform(distances.len());
+        Self::fit_weighted(arm, kind, hyper, configurations, distances, &weights)
+    }
+
+    /// Fits the posterior with the given hyperparameters; sample `i`'s label is the mean of
+    /// `weights.readings[i]` readings, and only samples with `weights.calibrate[i]` (drawn
+    /// uniformly, so exchangeable with uniform queries) give calibration residuals.
+    pub fn fit_weighted(
+        arm: Arc<Arm>,
+        kind: KernelKind,
+        hyper: Hyperparameters,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        weights: &SampleWeights,
+    ) -> Result<Self> {
+        weights.check(distances.len())?;
+        let model = Self::prior(arm, kind, hyper)?.append_weighted(
+            configurations,
+            distances,
+            &weights.readings,
+            None,
+        )?;
+        let calibration = model.leave_one_out_calibration(&weights.calibrate)?;
         Ok(model.with_calibration(calibration))
     }
 
@@ -189,13 +216,34 @@ impl GpModel {
         distances: Vec<f64>,
         options: &FitOptions,
     ) -> Result<Self> {
+        let weights = SampleWeights::uniform(distances.len());
+        Self::fit_auto_weighted(arm, kind, configurations, distances, &weights, options)
+    }
+
+    /// [`Self::fit_auto`] with per-sample weights as in [`Self::fit_weighted`]. The
+    /// hyperparameter search treats every label as one reading (its noise level is the
+    /// single-reading noise); the posterior then uses the weights.
+    pub fn fit_auto_weighted(
+        arm: Arc<Arm>,
+        kind: KernelKind,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        weights: &SampleWeights,
+        options: &FitOptions,
+    ) -> Result<Self> {
+        weights.check(distances.len())?;
         let hyper = fit_hyperparameters(&arm, kind, &configurations, &distances, options)?;
         // the search checks `options.cancel` between evaluations; the two heavy steps after it
         // (the factor of every sample, then the leave-one-out calibration) are checked between
         options.cancel.check()?;
-        let model = Self::prior(arm, kind, hyper)?.append(configurations, distances, None)?;
+        let model = Self::prior(arm, kind, hyper)?.append_weighted(
+            configurations,
+            distances,
+            &weights.readings,
+            None,
+        )?;
         options.cancel.check()?;
-        let calibration = model.leave_one_out_calibration()?;
+        let calibration = model.leave_one_out_calibration(&weights.calibrate)?;
         Ok(model.with_calibration(calibration))
     }
 
@@ -214,16 +262,33 @@ impl GpModel {
         distances: Vec<f64>,
         max_samples: Option<usize>,
     ) -> Result<Self> {
+        let readings = vec![1; distances.len()];
+        self.append_weighted(configurations, distances, &readings, max_samples)
+    }
+
+    /// [`Self::append`] where label `i` is the mean of `readings[i]` readings (noise variance
+    /// `noise_std^2 / readings[i]`).
+    pub fn append_weighted(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        readings: &[u32],
+        max_samples: Option<usize>,
+    ) -> Result<Self> {
         self.check_samples(&configurations, &distances)?;
+        check_readings(readings, distances.len())?;
         let total = self.len() + configurations.len();
         if let Some(max) = max_samples.filter(|&m| total > m) {
             let mut qs = self.configurations.clone();
             let mut ys = self.distances.clone();
+            let mut rs = self.readings.clone();
             qs.extend(configurations);
             ys.extend(distances);
+            rs.extend_from_slice(readings);
             let drop = total - max;
             let base = Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?;
-            let fresh = base.append(qs.split_off(drop), ys.split_off(drop), None)?;
+            let fresh =
+                base.append_weighted(qs.split_off(drop), ys.split_off(drop), &rs[drop..], None)?;
             return Ok(fresh.with_calibration(self.calibration.clone()));
         }
         let (n, k) = (self.len(), configurations.len());
@@ -236,7 +301,7 @@ impl GpModel {
             .enumerate()
             .for_each(|(r, drow)| {
                 kernel.row(&new_features, &new_features.row(r), drow);
-                drow[r] += noise;
+                drow[r] += noise / f64::from(readings[r]);
             });
         if n > 0 {
             cross.par_chunks_mut(n).enumerate().for_each(|(r, crow)| {
@@ -280,6 +345,8 @@ impl GpModel {
         solve_tail(&factor, &mut whitened, n);
         let mut alpha = whitened.clone();
         factor.backward(&mut alpha);
+        let mut all_readings = self.readings.clone();
+        all_readings.extend_from_slice(readings);
         Ok(Self {
             arm: self.arm.clone(),
             kernel: self.kernel,
@@ -290,6 +357,7 @@ impl GpModel {
             factor,
             whitened,
             alpha,
+            readings: all_readings,
             calibration: self.calibration.clone(),
         })
     }
@@ -315,17 +383,25 @@ impl GpModel {
         Ok(())
     }
 
-    /// The calibration from closed-form leave-one-out residuals on the most recent samples.
-    fn leave_one_out_calibration(&self) -> Result<Calibration> {
+    /// The calibration from closed-form leave-one-out residuals on the most recent samples,
+    /// of those with `calibrate[i]` only (identity with fewer than 10 of them).
+    fn leave_one_out_calibration(&self, calibrate: &[bool]) -> Result<Calibration> {
         if self.len() < 10 {
             return Ok(Calibration::identity());
         }
         let (loo_means, standardized) = self.leave_one_out()?;
-        let labels = &self.distances[self.len() - loo_means.len()..];
+        let skip = self.len() - loo_means.len();
+        let kept: Vec<usize> = (0..loo_means.len())
+            .filter(|&i| calibrate.get(skip + i).copied().unwrap_or(true))
+            .collect();
+        if kept.len() < 10 {
+            return Ok(Calibration::identity());
+        }
+        let pick = |v: &[f64]| kept.iter().map(|&i| v[i]).collect::<Vec<f64>>();
         Ok(Calibration::from_leave_one_out(
-            &loo_means,
-            &standardized,
-            labels,
+            &pick(&loo_means),
+            &pick(&standardized),
+            &pick(&self.distances[skip..]),
         ))
     }
 
@@ -335,9 +411,10 @@ impl GpModel {
         let n = self.len();
         let sub = if n > CALIBRATION_SAMPLES {
             let skip = n - CALIBRATION_SAMPLES;
-            Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?.append(
+            Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?.append_weighted(
                 self.configurations[skip..].to_vec(),
                 self.distances[skip..].to_vec(),
+                &self.readings[skip..],
                 None,
             )?
         } else {
@@ -394,6 +471,11 @@ impl GpModel {
     /// The training distances, oldest first.
     pub fn distances(&self) -> &[f64] {
         &self.distances
+    }
+
+    /// Readings averaged into each training label, oldest first.
+    pub fn readings(&self) -> &[u32] {
+        &self.readings
     }
 
     /// The log marginal likelihood of the training data under the hyperparameters.

@@ -63,7 +63,17 @@ pub struct Runtime {
     pub max_samples: usize,
     /// The initial training set.
     pub training: TrainingSpec,
+    /// Readings taken by hybrid and oracle queries become training samples.
+    pub learn_from_oracle: bool,
+    /// At most one append of learned readings per this long.
+    pub learn_interval: Duration,
+    /// Unique to this runtime within the process (a replaced environment gets a new one):
+    /// what tells readings taken under an older spec apart.
+    pub generation: u64,
 }
+
+/// The next [`Runtime::generation`].
+static GENERATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(1);
 
 impl std::fmt::Debug for Runtime {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -169,6 +179,9 @@ impl Runtime {
             field_settings: spec.model.field_settings(),
             max_samples: spec.model.max_samples,
             training: spec.training,
+            learn_from_oracle: spec.model.learn_from_oracle,
+            learn_interval: Duration::from_millis(spec.model.learn_interval_ms),
+            generation: GENERATIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
         })
     }
 }

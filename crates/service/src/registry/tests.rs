@@ -283,3 +283,75 @@ async fn concurrent_writes_to_one_environment_are_serialised() {
         assert_eq!(stored.record.model_version, writes as u64 + 1);
     }
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn learned_readings_are_the_answers_with_their_reading_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let registry = open(dir.path());
+    let mut learning = spec(30);
+    learning["model"]["learn_from_oracle"] = json!(true);
+    learning["model"]["learn_interval_ms"] = json!(10);
+    let (created, _) = registry.put("arm".into(), learning).await.unwrap();
+    let answer = registry
+        .query("arm", query(QueryMode::Hybrid, 100.0))
+        .await
+        .unwrap();
+    assert!(answer.source.iter().all(|s| *s == Source::Oracle));
+    let deadline = std::time::Instant::now() + Duration::from_secs(20);
+    let env = loop {
+        let env = registry.get("arm").unwrap();
+        if env.model_version == 2 {
+            break env;
+        }
+        assert!(std::time::Instant::now() < deadline, "never learned");
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    };
+    assert_eq!(env.model.len(), 55);
+    assert_eq!(&env.model.distances()[30..], &answer.distance[..]);
+    assert_eq!(&env.model.configurations()[30..], &grid()[..]);
+    assert_eq!(env.state().samples_from_queries, 25);
+    let Model::Gp(gp) = &*env.model else {
+        panic!("a GP")
+    };
+    assert!(gp.readings()[..30].iter().all(|r| *r == 1));
+    assert!(
+        gp.readings()[30..].iter().all(|r| *r == 4),
+        "oracle_samples 4"
+    );
+    // the learned samples stay out of the calibration: it is the one fitted at creation
+    let Model::Gp(created) = &*created.model else {
+        panic!("a GP")
+    };
+    assert_eq!(gp.calibration(), created.calibration());
+    let first = registry.get("arm").unwrap();
+    let reopened = open(dir.path());
+    let back = reopened.get("arm").unwrap();
+    assert_eq!(back.model.distances(), first.model.distances());
+    let probe = grid();
+    assert_eq!(
+        back.model.predict(&probe, 0.95).unwrap(),
+        first.model.predict(&probe, 0.95).unwrap()
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn active_training_keeps_the_chosen_samples_out_of_the_calibration() {
+    let dir = tempfile::tempdir().unwrap();
+    let registry = open(dir.path());
+    let mut active = spec(50);
+    active["training"]["strategy"] = json!("active");
+    let (env, _) = registry.put("arm".into(), active).await.unwrap();
+    assert_eq!(env.model.len(), 50);
+    let chosen = env.ledger.count(store::SampleOrigin::Active);
+    assert_eq!(
+        chosen, 16,
+        "four batches of 7 or 8, half chosen (rounded up)"
+    );
+    assert_eq!(env.ledger.count(store::SampleOrigin::Uniform), 34);
+    let again = open(tempfile::tempdir().unwrap().path());
+    let mut active = spec(50);
+    active["training"]["strategy"] = json!("active");
+    let (twin, _) = again.put("arm".into(), active).await.unwrap();
+    assert_eq!(twin.model.configurations(), env.model.configurations());
+    assert_eq!(twin.model.distances(), env.model.distances());
+}

@@ -61,6 +61,7 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("DELETE", "/v1/environments/{name}"),
     ("POST", "/v1/environments/{name}/query"),
     ("POST", "/v1/environments/{name}/samples"),
+    ("POST", "/v1/environments/{name}/suggest"),
 ];
 
 /// Shared state of the handlers.
@@ -196,6 +197,7 @@ fn method_router(method: &str, path: &str) -> MethodRouter<AppState> {
         ("DELETE", "/v1/environments/{name}") => delete(routes::delete_environment),
         ("POST", "/v1/environments/{name}/query") => post(routes::query),
         ("POST", "/v1/environments/{name}/samples") => post(routes::samples),
+        ("POST", "/v1/environments/{name}/suggest") => post(routes::suggest),
         (m, p) => unreachable!("ROUTES lists {m} {p} without a handler"),
     }
 }

@@ -10,7 +10,7 @@ use axum::extract::State;
 use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
-use clearance_api::query::{QueryRequest, SamplesRequest};
+use clearance_api::query::{QueryRequest, SamplesRequest, SuggestRequest};
 use clearance_api::state::EnvironmentList;
 
 /// `GET /healthz`: 200 while the process runs.
@@ -145,6 +145,25 @@ pub async fn samples(
         Ok(environment) => {
             facts.model_version = Some(environment.model_version);
             facts.attach(Json(environment.state()).into_response())
+        }
+        Err(e) => facts.attach(ApiError::from(e).into_response()),
+    }
+}
+
+/// `POST /v1/environments/{name}/suggest`.
+pub async fn suggest(
+    State(state): State<AppState>,
+    EnvName(name): EnvName,
+    ApiJson(request): ApiJson<SuggestRequest>,
+) -> Response {
+    let mut facts = RequestFacts {
+        batch: Some(request.count),
+        ..RequestFacts::default()
+    };
+    match state.registry().suggest(&name, request).await {
+        Ok(answer) => {
+            facts.model_version = Some(answer.model_version);
+            facts.attach(Json(answer).into_response())
         }
         Err(e) => facts.attach(ApiError::from(e).into_response()),
     }

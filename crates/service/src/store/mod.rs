@@ -11,8 +11,10 @@
 //! which gives the same Cholesky factor bit for bit); for a workspace field its snapshot
 //! (coefficients and calibration, restored without a fit). Floats are stored bit-exactly.
 
+mod ledger;
 mod sqlite;
 
+pub use ledger::{Run, SampleLedger, SampleOrigin};
 pub use sqlite::{SqliteStore, DATABASE_FILE, SCHEMA_VERSION};
 
 use clearance_core::calibration::Calibration;
@@ -62,16 +64,29 @@ pub enum ModelState {
         hyperparameters: Hyperparameters,
         /// The calibration of the lower bound.
         calibration: Calibration,
+        /// Where each sample came from (empty in stores written before ledgers).
+        #[serde(default)]
+        ledger: SampleLedger,
     },
     /// A workspace field: its coefficients, settings and conformal calibration, restored
     /// as they are (no fit).
     Field {
         /// Everything but the samples.
         snapshot: Box<FieldSnapshot>,
+        /// Where each sample came from (empty in stores written before ledgers).
+        #[serde(default)]
+        ledger: SampleLedger,
     },
 }
 
 impl ModelState {
+    /// Where each sample came from, as stored.
+    pub fn ledger(&self) -> &SampleLedger {
+        match self {
+            ModelState::Gp { ledger, .. } | ModelState::Field { ledger, .. } => ledger,
+        }
+    }
+
     /// The state as stored: MessagePack, floats as their exact binary64 values.
     pub fn encode(&self) -> Result<Vec<u8>> {
         rmp_serde::to_vec_named(self).map_err(|e| StoreError::Corrupt(format!("model state: {e}")))
@@ -223,6 +238,7 @@ mod tests {
                 scales: vec![1.5, std::f64::consts::PI / 3.0],
                 ..Calibration::identity()
             },
+            ledger: SampleLedger::of(SampleOrigin::Query, 3),
         };
         let back = ModelState::decode(&state.encode().unwrap()).unwrap();
         assert_eq!(back, state);

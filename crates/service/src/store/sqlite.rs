@@ -314,6 +314,7 @@ fn migrate_v1(tx: &Transaction<'_>) -> Result<()> {
             kernel,
             hyperparameters,
             calibration,
+            ledger: super::SampleLedger::default(),
         };
         tx.execute(
             "INSERT INTO environments (name, spec, model_state, model_version, max_samples,
@@ -460,6 +461,7 @@ mod tests {
             kernel: KernelKind::FkStacked,
             hyperparameters: hyper(),
             calibration,
+            ledger: crate::store::SampleLedger::default(),
         }
     }
 

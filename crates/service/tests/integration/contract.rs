@@ -671,6 +671,25 @@ fn request_examples_are_accepted_by_the_server_and_answers_match_the_schemas() {
         assert_documented(&doc, "POST", samples_path, &r);
         assert!(r.status == 400 || r.status == 422);
     }
+    let suggest_path = "/v1/environments/{name}/suggest";
+    let suggests = request_examples(&doc, "POST", suggest_path);
+    assert!(!suggests.is_empty(), "suggest has an example");
+    for (name, body) in suggests {
+        let r = app
+            .call("POST", "/v1/environments/ex-paper/suggest")
+            .json(&body)
+            .send();
+        assert_eq!(r.status, 200, "suggest example {name}: {}", r.body);
+        assert_documented(&doc, "POST", suggest_path, &r);
+        let mut extra = body.clone();
+        extra["unknown_field"] = json!(1);
+        let r = app
+            .call("POST", "/v1/environments/ex-paper/suggest")
+            .json(&extra)
+            .send();
+        assert_documented(&doc, "POST", suggest_path, &r);
+        assert!(r.status == 400 || r.status == 422);
+    }
     let r = app.get("/v1/environments");
     assert_documented(&doc, "GET", "/v1/environments", &r);
     let r = app.get_env("ex-paper");

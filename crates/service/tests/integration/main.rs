@@ -24,6 +24,7 @@ mod errors;
 mod examples;
 mod exposition;
 mod field;
+mod learning;
 mod logs;
 mod metrics;
 mod oracle_http;
