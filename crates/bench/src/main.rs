@@ -9,6 +9,7 @@ pub mod accuracy;
 pub mod cspace;
 pub mod field_scaling;
 pub mod http;
+pub mod learning;
 pub mod measure;
 pub mod planning;
 pub mod planning_http;
@@ -44,6 +45,8 @@ pub enum BenchCommand {
     Cspace(cspace::CspaceArgs),
     /// Path optimisation (Tables II and III) and the narrow passage (Fig. 5).
     Planning(planning::PlanningArgs),
+    /// Learning from the sensor: the sensor share of a repeated workload, learning on and off.
+    Learning(learning::LearningArgs),
     /// The service, as a child process of the HTTP measurements.
     #[command(hide = true)]
     Serve(clearance::server::ServeArgs),
@@ -56,6 +59,7 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Scaling(a) => scaling::run(a),
         BenchCommand::Cspace(a) => cspace::run(a),
         BenchCommand::Planning(a) => planning::run(a),
+        BenchCommand::Learning(a) => learning::run(a),
         BenchCommand::Serve(a) => clearance::server::run(a),
     }
 }

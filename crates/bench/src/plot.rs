@@ -370,6 +370,83 @@ pub fn histograms(
     Ok(())
 }
 
+/// One line of a [`lines`] chart: `(x, y)` points in order.
+pub struct Line<'a> {
+    /// Legend name.
+    pub name: &'a str,
+    /// The points.
+    pub points: &'a [(f64, f64)],
+}
+
+/// Lines over a shared x axis, y from 0 to the largest value (with a margin).
+pub fn lines(
+    path: &Path,
+    size: (u32, u32),
+    title: &str,
+    (x_desc, y_desc): (&str, &str),
+    series: &[Line],
+) -> Result<(), BenchError> {
+    let text = has_font();
+    let root = BitMapBackend::new(path, size).into_drawing_area();
+    root.fill(&WHITE)?;
+    let all = || series.iter().flat_map(|s| s.points.iter());
+    let x_max = all().map(|p| p.0).fold(1e-9, f64::max);
+    let y_max = all()
+        .map(|p| p.1)
+        .filter(|y| y.is_finite())
+        .fold(1e-9, f64::max)
+        * 1.1;
+    let mut builder = ChartBuilder::on(&root);
+    builder.margin(15);
+    if text {
+        builder
+            .caption(title, ("sans-serif", 20))
+            .x_label_area_size(40)
+            .y_label_area_size(60);
+    }
+    let mut chart = builder.build_cartesian_2d(0.0..x_max, 0.0..y_max)?;
+    if text {
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 14))
+            .draw()?;
+    }
+    let palette = [
+        RGBColor(228, 26, 28),
+        RGBColor(55, 126, 184),
+        RGBColor(77, 175, 74),
+        RGBColor(152, 78, 163),
+        RGBColor(255, 127, 0),
+    ];
+    for (i, s) in series.iter().enumerate() {
+        let color = palette[i % palette.len()];
+        let points: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .copied()
+            .filter(|p| p.1.is_finite())
+            .collect();
+        let drawn = chart.draw_series(LineSeries::new(points, color.stroke_width(2)))?;
+        if text {
+            drawn.label(s.name).legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
+        }
+    }
+    if text {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()?;
+    }
+    root.present()?;
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
