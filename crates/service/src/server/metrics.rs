@@ -19,6 +19,9 @@
 //!      `clearance_oracle_failures_total` by `oracle` and `reason` (`timeout`, `unavailable`,
 //!      `bad_response`, `unsupported`);
 //!    - `clearance_fit_duration_seconds` (histogram) by `kind` ([`FIT_KINDS`]);
+//!    - `clearance_learned_readings_offered_total`, `clearance_learned_readings_total` and
+//!      `clearance_learned_readings_dropped_total` by `reason` ([`LEARNING_DROPS`]): readings
+//!      taken by queries of environments that learn from them, learned, and dropped;
 //!    - `clearance_build_info{version, commit}` = 1 (`commit` only when the build had
 //!      `CLEARANCE_COMMIT` set, as the Dockerfile does);
 //!    - `process_cpu_seconds_total`, `process_resident_memory_bytes`,
@@ -71,6 +74,10 @@ pub const METHODS: &[&str] = &["GET", "HEAD", "POST", "PUT", "DELETE", "PATCH", 
 
 /// The values of the `kind` label of `clearance_fit_duration_seconds`.
 pub const FIT_KINDS: &[&str] = &["prior", "fit", "fit_auto", "append", "refit", "rebuild"];
+
+/// The values of the `reason` label of `clearance_learned_readings_dropped_total` (what
+/// `registry::learning` counts).
+pub const LEARNING_DROPS: &[&str] = &["replaced", "deleted", "queue_full", "invalid"];
 
 /// The values of the `oracle` label.
 pub const ORACLE_KINDS: &[&str] = &["simulated", "http"];
@@ -229,6 +236,25 @@ fn describe_and_zero() {
     for kind in FIT_KINDS {
         // registers the histogram so that it is rendered (empty) before its first fit
         let _ = metrics::histogram!("clearance_fit_duration_seconds", "kind" => *kind);
+    }
+    describe_counter!(
+        "clearance_learned_readings_offered_total",
+        "Sensor readings taken by hybrid and oracle queries of environments that learn from \
+         them (model.learn_from_oracle), handed to the background learner."
+    );
+    counter!("clearance_learned_readings_offered_total").absolute(0);
+    describe_counter!(
+        "clearance_learned_readings_total",
+        "Sensor readings learned: appended as training samples and committed."
+    );
+    counter!("clearance_learned_readings_total").absolute(0);
+    describe_counter!(
+        "clearance_learned_readings_dropped_total",
+        "Sensor readings offered but never learned, by reason: replaced (the environment got a \
+         new spec), deleted, queue_full (more waiting than max_samples), invalid."
+    );
+    for reason in LEARNING_DROPS {
+        counter!("clearance_learned_readings_dropped_total", "reason" => *reason).absolute(0);
     }
     describe_counter!(
         "clearance_log_lines_dropped_total",
