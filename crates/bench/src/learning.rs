@@ -3,7 +3,9 @@
 //! A repeated near-obstacle workload is replayed through the real service (this executable's
 //! `clearance serve` on 127.0.0.1) with hybrid queries: `tasks` short straight paths of
 //! `waypoints` configurations each, starting within 0.05-0.6 of the paper scene's obstacle,
-//! queried `rounds` times over. Every model kind runs twice from the same coarse start (the
+//! queried `rounds` times over, each round every path shifted by its own uniform offset of at
+//! most `jitter` rad per joint (repeated plans through one region, never the same
+//! configurations twice). Every model kind runs twice from the same coarse start (the
 //! same `initial` uniform readings): with `learn_from_oracle` and without. After each round the
 //! run waits until every reading the round took has been learned, then records
 //! - the round's sensor share (configurations answered by the sensor),
@@ -47,6 +49,9 @@ pub struct LearningArgs {
     /// Readings averaged per sensor answer.
     #[arg(long, default_value_t = 5)]
     pub oracle_samples: usize,
+    /// Each round shifts every path by a uniform offset of at most this many radians per joint.
+    #[arg(long, default_value_t = 0.1)]
+    pub jitter: f64,
     /// Directory for the outputs (created).
     #[arg(long, default_value = "bench-results/learning")]
     pub out: PathBuf,
@@ -87,6 +92,24 @@ fn workload(scene: &Scene, args: &LearningArgs) -> Vec<Vec<Vec<f64>>> {
                         .map(|(s, d)| s + t * d / norm)
                         .collect()
                 })
+                .collect()
+        })
+        .collect()
+}
+
+/// Round `round` of the workload: every path shifted by its own offset in `[-jitter, jitter]`
+/// per joint (seeded by the round).
+fn shifted(work: &[Vec<Vec<f64>>], jitter: f64, round: usize) -> Vec<Vec<Vec<f64>>> {
+    use rand::{RngExt, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9_000 + round as u64);
+    work.iter()
+        .map(|path| {
+            let dof = path.first().map_or(0, Vec::len);
+            let offset: Vec<f64> = (0..dof)
+                .map(|_| jitter * (2.0 * rng.random::<f64>() - 1.0))
+                .collect();
+            path.iter()
+                .map(|q| q.iter().zip(&offset).map(|(v, o)| v + o).collect())
                 .collect()
         })
         .collect()
@@ -161,7 +184,7 @@ fn replay(
         client.call("GET", &path, None)?["spec"]["model"]["learn_from_oracle"] == json!(true);
     for round in 0..args.rounds {
         let (mut sensor, mut total, mut unsafe_answers) = (0usize, 0usize, 0usize);
-        for task in work {
+        for task in &shifted(work, args.jitter, round) {
             let body = json!({"configurations": task, "mode": "hybrid",
                               "threshold": args.threshold, "oracle_samples": args.oracle_samples});
             let answer = client.call("POST", &format!("{path}/query"), Some(&body))?;
@@ -238,12 +261,12 @@ pub fn run(args: LearningArgs) -> Result<(), BenchError> {
         return Err("not enough near-obstacle starts in the scene".into());
     }
     let configurations = work.iter().map(Vec::len).sum::<usize>();
-    let exact_share = work
-        .iter()
+    let exact_share = (0..args.rounds)
+        .flat_map(|r| shifted(&work, args.jitter, r))
         .flatten()
         .filter(|q| scene.signed_distance(q) < args.threshold)
         .count() as f64
-        / configurations as f64;
+        / (configurations * args.rounds) as f64;
     let (_server, url) = start_server()?;
     let client = Client {
         agent: ureq::Agent::config_builder()
@@ -308,12 +331,15 @@ pub fn run(args: LearningArgs) -> Result<(), BenchError> {
     }
     table.notes.push(format!(
         "{} paths of {} configurations from 0.05-0.6 of the obstacle (paper scene 0, 7 links), \
-         replayed {} times with hybrid queries (threshold {}, confidence 0.95, {} readings per \
-         sensor answer); every run starts from {} uniform readings. Exact distances would send \
-         {} of the workload to the sensor (d < threshold).",
+         replayed {} times, each time shifted by up to {} rad per joint, with hybrid queries \
+         (threshold {}, confidence 0.95, {} readings per sensor answer); every run starts from \
+         {} uniform readings. Exact distances would send {} of the workload to the sensor \
+         (d < threshold). Near MSE: on the unshifted paths' configurations with 0 < d < 0.5, \
+         after each round's readings were learned.",
         args.tasks,
         args.waypoints,
         args.rounds,
+        args.jitter,
         args.threshold,
         args.oracle_samples,
         args.initial,

@@ -630,7 +630,7 @@ impl Registry {
                 ledger,
                 refit: false,
             };
-            this.commit_samples(&current, new, ticket)
+            learning::pool().install(|| this.commit_samples(&current, new, ticket))
         })
         .await
     }

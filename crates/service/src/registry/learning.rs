@@ -10,6 +10,11 @@
 //! of an average of `oracle_samples` readings, and never enter the calibration residuals: they
 //! are not exchangeable with uniform queries (see the README's section on learning).
 //!
+//! Learning must not slow queries down: a learned append takes at most [`MAX_BATCH`] readings
+//! (the rest wait for the next interval) and runs on one process-wide thread of lowered
+//! scheduling priority ([`pool`]), with the maths' parallel loops confined to it, so queries
+//! keep the other cores and win the shared one.
+//!
 //! Readings still waiting when the process stops are lost: nothing acknowledged them. Readings
 //! offered by a version whose environment has since been replaced (a new spec) or deleted are
 //! dropped, and the queue keeps at most `max_samples` readings (the oldest go first); both are
@@ -20,6 +25,36 @@ use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 use tokio::time::Instant;
+
+/// Most readings one learned append takes.
+pub const MAX_BATCH: usize = 1024;
+
+/// Nice value of the learning thread (Linux: per thread; 19 is the lowest priority).
+const NICENESS: i32 = 15;
+
+/// The pool of one low-priority thread that every learned append runs on: its parallel loops
+/// (rayon) stay on that thread instead of taking every core from the queries.
+pub(super) fn pool() -> &'static rayon::ThreadPool {
+    static POOL: std::sync::LazyLock<rayon::ThreadPool> = std::sync::LazyLock::new(|| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .thread_name(|_| "clearance-learn".into())
+            .start_handler(|_| lower_priority())
+            .build()
+            .expect("one thread for learning")
+    });
+    &POOL
+}
+
+/// Lowers the calling thread's scheduling priority (Linux: `setpriority` on a thread id applies
+/// to that thread only; elsewhere nothing is changed).
+fn lower_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority has no memory-safety preconditions; who = 0 is the calling thread.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, NICENESS);
+    }
+}
 
 /// Readings waiting to be learned by one environment.
 #[derive(Debug, Default)]
@@ -118,8 +153,8 @@ impl Learning {
             })
     }
 
-    /// Takes everything waiting for `name`; `None` (and the queue marked undrained, so that
-    /// the next offer starts a task) when nothing waits.
+    /// Takes the oldest [`MAX_BATCH`] readings waiting for `name`; `None` (and the queue
+    /// marked undrained, so that the next offer starts a task) when nothing waits.
     fn take(&self, name: &str) -> Option<Batch> {
         let mut queues = self.queues.lock().unwrap_or_else(|p| p.into_inner());
         let queue = queues.get_mut(name)?;
@@ -127,11 +162,12 @@ impl Learning {
             queue.draining = false;
             return None;
         }
+        let n = queue.distances.len().min(MAX_BATCH);
         Some(Batch {
             runtime: queue.runtime,
-            configurations: std::mem::take(&mut queue.configurations),
-            distances: std::mem::take(&mut queue.distances),
-            readings: std::mem::take(&mut queue.readings),
+            configurations: queue.configurations.drain(..n).collect(),
+            distances: queue.distances.drain(..n).collect(),
+            readings: queue.readings.drain(..n).collect(),
         })
     }
 
@@ -175,8 +211,8 @@ impl Learning {
     }
 }
 
-/// Drains the queue of `name`: waits out the interval, appends everything waiting as one
-/// write, and repeats until the queue is empty. A failed append is retried after the interval
+/// Drains the queue of `name`: waits out the interval, appends what waits (at most
+/// [`MAX_BATCH`]) as one write, and repeats until the queue is empty. A failed append is retried after the interval
 /// unless the environment is gone or its spec changed.
 pub(super) async fn drain(registry: Arc<Registry>, name: String) {
     loop {
