@@ -12,6 +12,7 @@
 //! [`SamplesRequest`] and spec JSON, calls the `async` operations and maps
 //! [`RegistryError`] to a status.
 
+pub mod follow;
 pub mod query;
 pub mod spec;
 mod training;
@@ -367,7 +368,7 @@ impl Registry {
         let fit_seconds = started.elapsed().as_secs_f64();
         let previous = self.get(&name);
         let now = store::now_ms();
-        let environment = Environment {
+        let mut environment = Environment {
             name,
             model_version: previous.as_ref().map_or(1, |p| p.model_version + 1),
             created_at_ms: previous.as_ref().map_or(now, |p| p.created_at_ms),
@@ -376,15 +377,11 @@ impl Registry {
             model: Arc::new(model),
         };
         ticket.begin_commit()?;
-        self.store.put_environment(
-            &record(&environment),
-            environment.model.configurations(),
-            environment.model.distances(),
-        )?;
+        let created = self.commit_put(&mut environment)?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
         log_fit(&environment, "put", fit_seconds, samples);
-        Ok((environment, previous.is_none()))
+        Ok((environment, created))
     }
 
     /// Appends measured samples (dropping the oldest beyond `max_samples`), refitting the
@@ -412,27 +409,27 @@ impl Registry {
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;
-            this.append_blocking(name, request, ticket)
+            this.append_following(&name, &request, ticket)
         })
         .await
     }
 
     fn append_blocking(
         &self,
-        name: String,
-        request: SamplesRequest,
+        name: &str,
+        request: &SamplesRequest,
         ticket: &WriteTicket,
     ) -> Result<Arc<Environment>> {
         let current = self
-            .get(&name)
-            .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
-        training::check_samples(&current.runtime, &request)?;
+            .get(name)
+            .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
+        training::check_samples(&current.runtime, request)?;
         let started = std::time::Instant::now();
         let (model, refactorised) =
-            training::append(&current, &request, &self.write_options(ticket))?;
+            training::append(&current, request, &self.write_options(ticket))?;
         let fit_seconds = started.elapsed().as_secs_f64();
         let environment = Environment {
-            name: name.clone(),
+            name: name.to_string(),
             runtime: current.runtime.clone(),
             model_version: current.model_version + 1,
             created_at_ms: current.created_at_ms,
@@ -441,7 +438,7 @@ impl Registry {
         };
         ticket.begin_commit()?;
         self.store.append_samples(
-            &name,
+            name,
             &request.configurations,
             &request.distances,
             current.runtime.max_samples,

@@ -43,6 +43,16 @@ impl WriteTicket {
         }
     }
 
+    /// Called by the work when its commit was refused with nothing stored (another replica
+    /// wrote first) and it builds the write again: it runs (and may be abandoned) as before
+    /// its commit began. A caller that reached its deadline during the refused commit keeps
+    /// waiting for this outcome (a retry is bounded by the registry).
+    pub fn resume(&self) {
+        let _not_committing =
+            self.state
+                .compare_exchange(COMMITTING, RUNNING, Ordering::AcqRel, Ordering::Acquire);
+    }
+
     /// Called when the caller gives up: `true` when the write will not commit (the computation
     /// is told to stop), `false` when its commit has already begun.
     pub fn abandon(&self) -> bool {

@@ -13,9 +13,19 @@ pub struct ServeArgs {
     /// free port). Any address but a loopback one needs a token or `--allow-unauthenticated`.
     #[arg(long, env = "CLEARANCE_LISTEN", default_value = "127.0.0.1:8080", value_parser = parse_listen)]
     pub listen: SocketAddr,
-    /// Directory of the embedded store.
+    /// Directory of the embedded store (SQLite), used unless `--store` names a database.
     #[arg(long, env = "CLEARANCE_DATA_DIR", default_value = "./clearance-data")]
     pub data_dir: PathBuf,
+    /// A PostgreSQL database shared by several replicas, as a URL
+    /// (`postgres://USER:PASSWORD@HOST:PORT/DATABASE`); replaces the `--data-dir` store.
+    /// Every replica on one database serves the same environments and follows the others'
+    /// writes.
+    #[arg(long, env = "CLEARANCE_STORE", hide_env_values = true, value_parser = parse_store)]
+    pub store: Option<StoreUrl>,
+    /// With `--store`: how often every environment's stored version is compared with the
+    /// served one, in milliseconds (changes are also heard at once, by notification).
+    #[arg(long, env = "CLEARANCE_RECONCILE_INTERVAL_MS", default_value_t = 5_000)]
+    pub reconcile_interval_ms: u64,
     /// When set, every `/v1/...` request needs `Authorization: Bearer TOKEN`.
     #[arg(
         long,
@@ -60,6 +70,37 @@ pub struct ServeArgs {
     /// Log format (`RUST_LOG` sets the level; default `info`).
     #[arg(long, env = "CLEARANCE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
+}
+
+/// The connection string of `--store`; shown without its password.
+#[derive(Clone, PartialEq, Eq)]
+pub struct StoreUrl(pub String);
+
+impl std::fmt::Debug for StoreUrl {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let shown = match self.0.split_once("://") {
+            Some((scheme, rest)) => match rest.rsplit_once('@') {
+                Some((user, host)) => {
+                    let user = user.split(':').next().unwrap_or("");
+                    format!("{scheme}://{user}:***@{host}")
+                }
+                None => self.0.clone(),
+            },
+            None => "***".to_string(),
+        };
+        f.write_str(&shown)
+    }
+}
+
+/// `--store`: a `postgres://` or `postgresql://` URL.
+pub fn parse_store(text: &str) -> Result<StoreUrl, String> {
+    if text.starts_with("postgres://") || text.starts_with("postgresql://") {
+        Ok(StoreUrl(text.to_string()))
+    } else {
+        Err("expected a PostgreSQL URL, postgres://USER:PASSWORD@HOST:PORT/DATABASE (the \
+             embedded SQLite store is chosen by --data-dir)"
+            .to_string())
+    }
 }
 
 /// The default concurrency limit: eight requests per core. The work is CPU-bound, so more in
@@ -145,10 +186,11 @@ pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
         || args.concurrency_limit == 0
         || args.request_timeout_ms == 0
         || args.body_timeout_ms == 0
+        || args.reconcile_interval_ms == 0
     {
         return Err(ServeError::Config(
-            "--max-batch, --concurrency-limit, --request-timeout-ms and --body-timeout-ms \
-             must be > 0"
+            "--max-batch, --concurrency-limit, --request-timeout-ms, --body-timeout-ms and \
+             --reconcile-interval-ms must be > 0"
                 .into(),
         ));
     }

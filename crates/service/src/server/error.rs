@@ -30,6 +30,8 @@
 //! | overload (load shedding) | 503 + `Retry-After` | `overloaded` |
 //! | start-up rebuild not finished (`/v1`, `/readyz`) | 503 + `Retry-After` | `not_ready` |
 //! | shutting down (`/readyz` only; `/v1` is served until the listener closes) | 503 + `Retry-After` | `draining` |
+//! | a write while the database (`--store`) cannot be reached: nothing stored | 503 + `Retry-After` | `store_unavailable` |
+//! | a write that kept meeting newer versions written by other replicas: nothing stored | 503 + `Retry-After` | `write_conflict` |
 //! | request took longer than `--request-timeout-ms` (a write: nothing stored) | 504 | `request_timeout` |
 //! | anything else (store failure, panic) | 500 | `internal` |
 
@@ -135,7 +137,20 @@ impl ApiError {
                     (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle")
                 }
                 R::TimedOut => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
-                R::Store(_) | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+                R::Store(StoreError::Unavailable(_)) => {
+                    (StatusCode::SERVICE_UNAVAILABLE, "store_unavailable")
+                }
+                R::Store(StoreError::Conflict { .. }) => {
+                    (StatusCode::SERVICE_UNAVAILABLE, "write_conflict")
+                }
+                R::Store(
+                    StoreError::Directory { .. }
+                    | StoreError::Sqlite(_)
+                    | StoreError::Corrupt(_)
+                    | StoreError::Postgres(_)
+                    | StoreError::Config(_),
+                )
+                | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
             },
             ApiError::MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json"),
             ApiError::InvalidBody(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),

@@ -33,7 +33,7 @@ pub use config::{checked, parse_listen, LogFormat, ServeArgs, ServeError};
 pub use error::ApiError;
 
 use crate::registry::{Registry, RegistryOptions};
-use crate::store::SqliteStore;
+use crate::store::{PostgresStore, SqliteStore, Store};
 use axum::error_handling::HandleErrorLayer;
 use axum::extract::DefaultBodyLimit;
 use axum::routing::{delete, get, post, put, MethodRouter};
@@ -96,12 +96,16 @@ impl AppState {
         }
     }
 
-    /// Opens the store in `args.data_dir` (blocking) and makes an empty registry over it,
+    /// Opens the store (the database of `args.store`, else the SQLite file in
+    /// `args.data_dir`; blocking) and makes an empty registry over it,
     /// after checking the flags: the token file is read, and a non-loopback `--listen` without
     /// a token is refused unless `--allow-unauthenticated` is given.
     pub fn open(args: &ServeArgs) -> Result<Self, ServeError> {
         let args = &checked(args)?;
-        let store = Arc::new(SqliteStore::open(&args.data_dir)?);
+        let store: Arc<dyn Store> = match &args.store {
+            Some(url) => Arc::new(PostgresStore::open(&url.0)?),
+            None => Arc::new(SqliteStore::open(&args.data_dir)?),
+        };
         let options = RegistryOptions {
             max_batch: args.max_batch,
             oracle_allow: Arc::new(args.oracle_allow.clone()),
@@ -381,7 +385,7 @@ async fn serve_state(
 ) -> Result<(), ServeError> {
     tracing::info!(
         %address,
-        data_dir = %state.args().data_dir.display(),
+        store = %state.registry().store_location(),
         version = env!("CARGO_PKG_VERSION"),
         "serving"
     );
@@ -405,9 +409,25 @@ async fn serve_state(
         stdout.flush()?;
     }
     let rebuild_state = state.clone();
-    tokio::task::spawn_blocking(move || {
-        if let Err(e) = rebuild_state.rebuild() {
-            tracing::error!(error = %e, "start-up rebuild failed; /readyz stays 503");
+    // over a shared store: hear of changes from now on, apply them once the rebuild is done
+    let changes = state.registry().watch_store();
+    let follow_every = Duration::from_millis(state.args().reconcile_interval_ms);
+    let follow_task = tokio::spawn(async move {
+        let registry = rebuild_state.registry().clone();
+        let rebuilt = tokio::task::spawn_blocking(move || rebuild_state.rebuild()).await;
+        match rebuilt {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => {
+                tracing::error!(error = %e, "start-up rebuild failed; /readyz stays 503");
+                return;
+            }
+            Err(_) => {
+                tracing::error!("start-up rebuild panicked; /readyz stays 503");
+                return;
+            }
+        }
+        if let Some(changes) = changes {
+            registry.follow(changes, follow_every).await;
         }
     });
     let upkeep = metrics::install();
@@ -434,6 +454,7 @@ async fn serve_state(
         .with_graceful_shutdown(drain)
         .await;
     upkeep_task.abort();
+    follow_task.abort();
     tracing::info!("server stopped");
     log_writer::flush();
     Ok(result?)

@@ -19,7 +19,10 @@ pub async fn healthz() -> Json<serde_json::Value> {
 }
 
 /// `GET /readyz`: 200 once every stored environment is loaded; 503 `not_ready` before, and
-/// 503 `draining` from the shutdown signal on.
+/// 503 `draining` from the shutdown signal on. `store` says whether writes can reach the
+/// store (`available` / `unavailable`): a replica whose database is gone still answers
+/// queries from memory, so it stays ready (in the load balancer) and says so here; its writes
+/// are answered 503 `store_unavailable` until the database is back.
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
     if state.is_draining() {
         return Err(ApiError::Draining);
@@ -27,9 +30,15 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
     if !state.is_ready() {
         return Err(ApiError::NotReady);
     }
+    let store = if state.registry().store_available() {
+        "available"
+    } else {
+        "unavailable"
+    };
     Ok(Json(serde_json::json!({
         "status": "ready",
         "environments": state.registry().list().len(),
+        "store": store,
     })))
 }
 

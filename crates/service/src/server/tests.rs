@@ -12,6 +12,8 @@ fn args(dir: &std::path::Path) -> ServeArgs {
     ServeArgs {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: dir.to_path_buf(),
+        store: None,
+        reconcile_interval_ms: 5_000,
         api_token: None,
         api_token_file: None,
         oracle_allow: OracleAllowlist::any(),

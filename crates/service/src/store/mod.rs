@@ -2,8 +2,15 @@
 //! version and their training samples.
 //!
 //! [`Store`] is the interface the registry writes through; [`SqliteStore`] (one SQLite file in
-//! the data directory) is the embedded default. Every write is one transaction and is
+//! the data directory) is the embedded default, [`PostgresStore`] a database that several
+//! replicas share (`--store postgres://...`). Every write is one transaction and is
 //! acknowledged only after it is durable: either all of it is stored or none.
+//!
+//! A shared store also guards every write by the model version it was built on (a write of
+//! version `v` commits only over stored version `v - 1`, a new environment only over none,
+//! else [`StoreError::Conflict`]), reports whether it can be reached
+//! ([`Store::is_available`]) and tells of changes committed by other processes
+//! ([`Store::watch`]).
 //!
 //! What a restart needs to serve exactly the model that was served is the spec, the samples in
 //! order with the append segment each belongs to, and the [`ModelState`]: for a GP the kernel,
@@ -11,8 +18,10 @@
 //! which gives the same Cholesky factor bit for bit); for a workspace field its snapshot
 //! (coefficients and calibration, restored without a fit). Floats are stored bit-exactly.
 
+mod postgres;
 mod sqlite;
 
+pub use postgres::{PostgresStore, PG_SCHEMA_VERSION};
 pub use sqlite::{SqliteStore, DATABASE_FILE, SCHEMA_VERSION};
 
 use clearance_core::calibration::Calibration;
@@ -44,6 +53,86 @@ pub enum StoreError {
     /// The environment does not exist.
     #[error("environment {0:?} is not in the store")]
     NotFound(String),
+    /// PostgreSQL refused an operation (a constraint, a bad statement): a bug or a foreign
+    /// schema, not an outage.
+    #[error("postgres: {0}")]
+    Postgres(tokio_postgres::Error),
+    /// The database cannot be reached now (down, restarting, the network): nothing was
+    /// written; the same write may be retried later.
+    #[error("the database is unavailable: {0}")]
+    Unavailable(String),
+    /// The write was built on a model version that is no longer the stored one (another
+    /// replica wrote first): nothing was written. Reload the environment and build the write
+    /// again.
+    #[error(
+        "environment {name:?} changed in the store: expected version {expected}, found {}",
+        found.as_ref().map_or("none".to_string(), |f| f.model_version.to_string())
+    )]
+    Conflict {
+        /// The environment.
+        name: String,
+        /// The stored version the write was built on (0: none).
+        expected: u64,
+        /// What is stored now (`None`: the environment is not stored).
+        found: Option<StoredVersion>,
+    },
+    /// The store's settings are unusable (a malformed connection string).
+    #[error("store configuration: {0}")]
+    Config(String),
+}
+
+impl From<tokio_postgres::Error> for StoreError {
+    /// An error of the driver: a closed connection, an I/O failure or a server that is
+    /// shutting down or starting is [`StoreError::Unavailable`]; an answer of a working
+    /// server is [`StoreError::Postgres`].
+    fn from(e: tokio_postgres::Error) -> Self {
+        if postgres::is_outage(&e) {
+            StoreError::Unavailable(e.to_string())
+        } else {
+            StoreError::Postgres(e)
+        }
+    }
+}
+
+impl From<deadpool_postgres::PoolError> for StoreError {
+    fn from(e: deadpool_postgres::PoolError) -> Self {
+        use deadpool_postgres::{HookError, PoolError};
+        match e {
+            PoolError::Backend(e) => e.into(),
+            PoolError::PostCreateHook(HookError::Backend(e)) => e.into(),
+            PoolError::PostCreateHook(HookError::Message(m)) => StoreError::Unavailable(m.into()),
+            PoolError::Timeout(t) => {
+                StoreError::Unavailable(format!("no database connection in time ({t:?})"))
+            }
+            PoolError::Closed => StoreError::Unavailable("the connection pool is closed".into()),
+            PoolError::NoRuntimeSpecified => {
+                StoreError::Config("the connection pool has no runtime".into())
+            }
+        }
+    }
+}
+
+/// An environment's stored version, for following a shared store.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StoredVersion {
+    /// The environment.
+    pub name: String,
+    /// Its stored model version.
+    pub model_version: u64,
+    /// Its creation time, unix ms (a new value means deleted and created again).
+    pub created_at_ms: i64,
+}
+
+/// What a shared store tells its followers.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StoreEvent {
+    /// A change to this environment was committed (by any process).
+    Changed(String),
+    /// The connection that hears of changes is (again) established: changes may have been
+    /// missed before, every environment should be compared with the store.
+    Connected,
+    /// The database cannot be reached; writes fail until [`StoreEvent::Connected`].
+    Lost(String),
 }
 
 /// Shorthand for store results.
@@ -171,8 +260,33 @@ pub trait Store: Send + Sync + std::fmt::Debug {
     /// Number of stored samples of an environment.
     fn sample_count(&self, name: &str) -> Result<usize>;
 
-    /// Where the store keeps its data, for logs.
+    /// Where the store keeps its data, for logs (no password).
     fn location(&self) -> String;
+
+    /// Every stored environment's version. The default reads everything ([`Store::load_all`]);
+    /// a shared store answers from its index.
+    fn versions(&self) -> Result<Vec<StoredVersion>> {
+        Ok(self
+            .load_all()?
+            .into_iter()
+            .map(|s| StoredVersion {
+                name: s.record.name,
+                model_version: s.record.model_version,
+                created_at_ms: s.record.created_at_ms,
+            })
+            .collect())
+    }
+
+    /// For a store other processes write too: the changes they (and this process) commit,
+    /// from now on. `None` (the default) for a store only this process writes.
+    fn watch(&self) -> Option<tokio::sync::mpsc::UnboundedReceiver<StoreEvent>> {
+        None
+    }
+
+    /// Whether writes can reach the store now. Always `true` for an embedded store.
+    fn is_available(&self) -> bool {
+        true
+    }
 }
 
 /// Checks that there is one distance per configuration.

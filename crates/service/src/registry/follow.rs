@@ -1,0 +1,294 @@
+//! Replicas that follow each other through a shared store.
+//!
+//! Over a store that other processes write too ([`crate::store::Store::watch`] gives events), every
+//! replica keeps serving what the store holds:
+//! - a change committed anywhere ([`StoreEvent::Changed`], a `NOTIFY` sent at commit) is
+//!   applied by [`Registry::sync_blocking`]: when the stored version is the served one plus one
+//!   new append segment, the served model is extended by exactly that append (the operation the
+//!   writer did, so the same model bit for bit) and checked against the stored model state;
+//!   otherwise (a refit, dropped samples, a replacement, a new environment) the environment is
+//!   rebuilt from the store as at start-up. A removed environment stops being served;
+//! - on (re)connection and every reconciliation interval, every environment's stored version
+//!   is compared with the served one, for notifications missed while disconnected;
+//! - the served version never goes backwards: a stored version not newer than the served one
+//!   (of the same environment: same creation time) is left alone;
+//! - a write built on a stale model is refused by the store ([`StoreError::Conflict`]): a
+//!   replacement is committed again over the stored version, an upload is built again on the
+//!   stored model ([`MAX_CONFLICT_RETRIES`] times at most).
+//!
+//! Everything that changes a name's served model here holds the name's write lock, so it is
+//! ordered with this replica's own writes.
+
+use super::training;
+use super::write::WriteTicket;
+use super::{blocking, Environment, Registry, RegistryError, Result};
+use crate::store::{StoreError, StoreEvent, StoredEnvironment};
+use clearance_api::query::SamplesRequest;
+use std::collections::BTreeSet;
+use std::sync::Arc;
+use std::time::Duration;
+use tokio::sync::mpsc::UnboundedReceiver;
+
+/// How many times a write refused as stale is built again before it is answered with the
+/// conflict (503 `write_conflict`, to be retried by the client).
+pub const MAX_CONFLICT_RETRIES: usize = 5;
+
+/// What [`Registry::sync_blocking`] did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Synced {
+    /// The served version is the stored one (or newer).
+    Unchanged,
+    /// The stored version is served now, built by appending its last segment.
+    Appended(u64),
+    /// The stored version is served now, rebuilt from the store.
+    Rebuilt(u64),
+    /// The environment is no longer stored and no longer served.
+    Removed,
+}
+
+/// The bits of every float, for an exact comparison (`-0.0` is not `0.0`).
+fn same_rows(a: &[Vec<f64>], b: &[Vec<f64>]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same_floats(x, y))
+}
+
+fn same_floats(a: &[f64], b: &[f64]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
+}
+
+impl Registry {
+    /// Where the store keeps its data (no password), for logs.
+    pub fn store_location(&self) -> String {
+        self.store.location()
+    }
+
+    /// Whether writes can reach the store now (always, for the embedded store).
+    pub fn store_available(&self) -> bool {
+        self.store.is_available()
+    }
+
+    /// The store's change events, when other processes write it too (see
+    /// [`crate::store::Store::watch`]).
+    pub fn watch_store(&self) -> Option<UnboundedReceiver<StoreEvent>> {
+        self.store.watch()
+    }
+
+    /// Serves what the store holds for `name`. Blocking; the caller holds the name's write
+    /// lock.
+    pub fn sync_blocking(&self, name: &str) -> Result<Synced> {
+        let stored = self.store.load(name)?;
+        let current = self.get(name);
+        let stored = match (stored, current.as_ref()) {
+            (None, None) => return Ok(Synced::Unchanged),
+            (None, Some(_)) => {
+                self.slots
+                    .write()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .remove(name);
+                tracing::info!(environment = %name, "removed in the store; no longer served");
+                return Ok(Synced::Removed);
+            }
+            (Some(s), Some(c))
+                if s.record.created_at_ms == c.created_at_ms
+                    && s.record.model_version <= c.model_version =>
+            {
+                return Ok(Synced::Unchanged)
+            }
+            (Some(s), _) => s,
+        };
+        let version = stored.record.model_version;
+        let (environment, synced) = match current.as_ref().and_then(|c| self.appended(c, &stored))
+        {
+            Some(environment) => (environment, Synced::Appended(version)),
+            None => (
+                training::rebuild(stored, &self.options)?,
+                Synced::Rebuilt(version),
+            ),
+        };
+        self.install(Arc::new(environment));
+        tracing::debug!(environment = %name, model_version = version, ?synced, "followed the store");
+        Ok(synced)
+    }
+
+    /// The stored version built from `current` by the one append that made it, when that is
+    /// what happened (and gives the stored model state); `None` otherwise.
+    fn appended(&self, current: &Environment, stored: &StoredEnvironment) -> Option<Environment> {
+        let record = &stored.record;
+        let n = current.model.len();
+        let added = stored.configurations.len().checked_sub(n)?;
+        let is_one_append = record.model_version == current.model_version + 1
+            && record.created_at_ms == current.created_at_ms
+            && *record.spec == *current.runtime.spec_text
+            && added > 0
+            && stored.segments.last() == Some(&added)
+            && same_rows(&stored.configurations[..n], current.model.configurations())
+            && same_floats(&stored.distances[..n], current.model.distances());
+        if !is_one_append {
+            return None;
+        }
+        let model = current
+            .model
+            .append(
+                stored.configurations[n..].to_vec(),
+                stored.distances[n..].to_vec(),
+                Some(current.runtime.max_samples),
+            )
+            .ok()?;
+        if training::state(&model) != record.state {
+            return None;
+        }
+        Some(Environment {
+            name: current.name.clone(),
+            runtime: current.runtime.clone(),
+            model: Arc::new(model),
+            model_version: record.model_version,
+            created_at_ms: record.created_at_ms,
+            updated_at_ms: record.updated_at_ms,
+        })
+    }
+
+    /// Commits a new or replaced environment. When the store refuses it as stale (another
+    /// replica created, replaced, changed or removed the name first), the replacement, which
+    /// does not depend on the old model, is committed again as the next version of what is
+    /// stored. Returns whether the name was new to the store.
+    pub(super) fn commit_put(&self, environment: &mut Environment) -> Result<bool> {
+        let mut attempts = 0;
+        loop {
+            let outcome = self.store.put_environment(
+                &super::record(environment),
+                environment.model.configurations(),
+                environment.model.distances(),
+            );
+            match outcome {
+                Ok(()) => return Ok(environment.model_version == 1),
+                Err(StoreError::Conflict { found, .. }) if attempts < MAX_CONFLICT_RETRIES => {
+                    attempts += 1;
+                    environment.model_version = found.as_ref().map_or(1, |f| f.model_version + 1);
+                    environment.created_at_ms = found
+                        .as_ref()
+                        .map_or(environment.updated_at_ms, |f| f.created_at_ms);
+                }
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+
+    /// An upload, built again on the stored model when the store refuses it as stale.
+    pub(super) fn append_following(
+        &self,
+        name: &str,
+        request: &SamplesRequest,
+        ticket: &WriteTicket,
+    ) -> Result<Arc<Environment>> {
+        let mut attempts = 0;
+        loop {
+            match self.append_blocking(name, request, ticket) {
+                Err(RegistryError::Store(StoreError::Conflict { .. }))
+                    if attempts < MAX_CONFLICT_RETRIES =>
+                {
+                    attempts += 1;
+                    ticket.resume();
+                    self.sync_blocking(name)?;
+                }
+                Err(RegistryError::Store(StoreError::NotFound(_))) => {
+                    // removed by another replica: stop serving it too
+                    self.sync_blocking(name)?;
+                    return Err(RegistryError::NotFound(name.to_string()));
+                }
+                outcome => return outcome,
+            }
+        }
+    }
+
+    /// Brings `name` to what the store holds, under its write lock.
+    async fn sync(self: &Arc<Self>, name: String) -> Result<Synced> {
+        let guard = self.lock(&name).await;
+        let this = self.clone();
+        blocking(move || {
+            let _guard = guard;
+            this.sync_blocking(&name)
+        })
+        .await
+    }
+
+    /// Compares every stored version with the served one and syncs those that differ.
+    async fn reconcile(self: &Arc<Self>) -> Result<()> {
+        let store = self.store.clone();
+        let stored = blocking(move || Ok(store.versions()?)).await?;
+        let mut names = BTreeSet::new();
+        for s in &stored {
+            match self.get(&s.name) {
+                Some(c)
+                    if c.created_at_ms == s.created_at_ms
+                        && c.model_version >= s.model_version => {}
+                Some(_) | None => {
+                    names.insert(s.name.clone());
+                }
+            }
+        }
+        let stored_names: BTreeSet<&str> = stored.iter().map(|s| s.name.as_str()).collect();
+        for served in self.list() {
+            if !stored_names.contains(served.name.as_str()) {
+                names.insert(served.name.clone());
+            }
+        }
+        for name in names {
+            self.sync_logged(name).await;
+        }
+        Ok(())
+    }
+
+    async fn sync_logged(self: &Arc<Self>, name: String) {
+        if let Err(e) = self.sync(name.clone()).await {
+            tracing::warn!(environment = %name, error = %e, "could not follow a change in the store");
+        }
+    }
+
+    /// Applies the store's `events` (and reconciles every `interval`) until they end. Start it
+    /// after the start-up rebuild.
+    pub async fn follow(
+        self: Arc<Self>,
+        mut events: UnboundedReceiver<StoreEvent>,
+        interval: Duration,
+    ) {
+        let mut tick = tokio::time::interval(interval);
+        tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+        loop {
+            tokio::select! {
+                event = events.recv() => {
+                    let Some(event) = event else { return };
+                    // a burst of notifications: each name once, in name order
+                    let mut changed = BTreeSet::new();
+                    let mut reconcile = false;
+                    let mut next = Some(event);
+                    while let Some(event) = next {
+                        match event {
+                            StoreEvent::Changed(name) => {
+                                changed.insert(name);
+                            }
+                            StoreEvent::Connected => reconcile = true,
+                            StoreEvent::Lost(_) => {}
+                        }
+                        next = events.try_recv().ok();
+                    }
+                    for name in changed {
+                        self.sync_logged(name).await;
+                    }
+                    if reconcile {
+                        self.reconcile_logged().await;
+                    }
+                }
+                _ = tick.tick() => {
+                    if self.store.is_available() {
+                        self.reconcile_logged().await;
+                    }
+                }
+            }
+        }
+    }
+
+    async fn reconcile_logged(self: &Arc<Self>) {
+        if let Err(e) = self.reconcile().await {
+            tracing::warn!(error = %e, "could not compare the served environments with the store");
+        }
+    }
+}
