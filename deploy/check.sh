@@ -3,7 +3,7 @@
 # registries (nothing cached between runs):
 #   - checkov on the Dockerfile and the Kubernetes manifests: no failed check (the skipped ones
 #     carry their reason in deploy/k8s as `checkov.io/skip` annotations);
-#   - kubernetes-validate --strict on deploy/k8s;
+#   - kubernetes-validate --strict on deploy/k8s and deploy/k8s/replicas;
 #   - systemd-analyze security on deploy/clearance.service: exposure at most 2.0.
 # A tool that cannot be installed (no registry reachable, no apt) is skipped with the reason
 # printed; a tool that runs and finds a problem fails the script.
@@ -56,8 +56,8 @@ if [[ -n "$venv" ]]; then
       --compact --quiet --skip-download --output cli; then
     fail "checkov found failed checks in deploy/"
   fi
-  echo "== kubernetes-validate --strict deploy/k8s/*.yaml" >&2
-  if ! "$venv/bin/kubernetes-validate" --strict deploy/k8s/*.yaml; then
+  echo "== kubernetes-validate --strict deploy/k8s/*.yaml deploy/k8s/replicas/*.yaml" >&2
+  if ! "$venv/bin/kubernetes-validate" --strict deploy/k8s/*.yaml deploy/k8s/replicas/*.yaml; then
     fail "kubernetes-validate --strict refused deploy/k8s"
   fi
 fi

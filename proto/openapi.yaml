@@ -68,7 +68,10 @@ paths:
         503 `not_ready` until the start-up rebuild is done, and 503 `draining` from the moment
         a shutdown (SIGTERM) starts: the server still answers requests for `--drain-delay-ms`
         and finishes those in flight, but a load balancer should send no new ones. Each
-        environment's own readiness is the `status` of its state.
+        environment's own readiness is the `status` of its state. `store` says whether writes
+        can reach the store: with a shared database (`--store`) that is gone, the server stays
+        ready (it answers queries from memory) and reports `"store": "unavailable"`; its
+        writes answer 503 `store_unavailable` until the database is back.
       security: []
       responses:
         "200":
@@ -77,7 +80,7 @@ paths:
             application/json:
               schema:
                 $ref: "#/components/schemas/Health"
-              example: {"status": "ready"}
+              example: {"status": "ready", "environments": 2, "store": "available"}
         "503":
           description: Still loading (`not_ready`) or shutting down (`draining`).
           headers:
@@ -585,7 +588,11 @@ components:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "internal", "message": "internal error; see the server log"}}
     Overloaded:
-      description: More requests than `--concurrency-limit`; retry after `Retry-After` seconds.
+      description: |
+        More requests than `--concurrency-limit` (`overloaded`); or, for a write with a shared
+        store (`--store`), the database cannot be reached (`store_unavailable`) or other
+        replicas kept writing the same environment first (`write_conflict`): nothing was
+        stored. Retry after `Retry-After` seconds.
       headers:
         Retry-After:
           $ref: "#/components/headers/RetryAfter"
@@ -617,7 +624,7 @@ components:
                 invalid_obstacle, invalid_configuration, invalid_samples, invalid_argument,
                 unsupported_by_oracle, numerical_failure, oracle_unavailable,
                 oracle_bad_response, oracle_timeout, overloaded, not_ready, draining,
-                request_timeout, body_timeout, internal.
+                store_unavailable, write_conflict, request_timeout, body_timeout, internal.
             message:
               type: string
               minLength: 1
@@ -629,6 +636,13 @@ components:
       properties:
         status:
           type: string
+        environments:
+          type: integer
+          description: Environments served (`/readyz`).
+        store:
+          type: string
+          enum: [available, unavailable]
+          description: Whether writes can reach the store now (`/readyz`).
 
     Configuration:
       type: array

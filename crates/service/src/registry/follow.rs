@@ -96,8 +96,7 @@ impl Registry {
             (Some(s), _) => s,
         };
         let version = stored.record.model_version;
-        let (environment, synced) = match current.as_ref().and_then(|c| self.appended(c, &stored))
-        {
+        let (environment, synced) = match current.as_ref().and_then(|c| self.appended(c, &stored)) {
             Some(environment) => (environment, Synced::Appended(version)),
             None => (
                 training::rebuild(stored, &self.options)?,
@@ -218,8 +217,8 @@ impl Registry {
         for s in &stored {
             match self.get(&s.name) {
                 Some(c)
-                    if c.created_at_ms == s.created_at_ms
-                        && c.model_version >= s.model_version => {}
+                    if c.created_at_ms == s.created_at_ms && c.model_version >= s.model_version => {
+                }
                 Some(_) | None => {
                     names.insert(s.name.clone());
                 }

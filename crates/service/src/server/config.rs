@@ -20,8 +20,19 @@ pub struct ServeArgs {
     /// (`postgres://USER:PASSWORD@HOST:PORT/DATABASE`); replaces the `--data-dir` store.
     /// Every replica on one database serves the same environments and follows the others'
     /// writes.
-    #[arg(long, env = "CLEARANCE_STORE", hide_env_values = true, value_parser = parse_store)]
+    #[arg(
+        long,
+        env = "CLEARANCE_STORE",
+        hide_env_values = true,
+        value_parser = parse_store,
+        conflicts_with = "store_file"
+    )]
     pub store: Option<StoreUrl>,
+    /// Reads the `--store` URL from this file (its first line: a Kubernetes secret volume, a
+    /// Docker secret), so that the database password is neither on the command line nor in
+    /// the environment.
+    #[arg(long, env = "CLEARANCE_STORE_FILE")]
+    pub store_file: Option<PathBuf>,
     /// With `--store`: how often every environment's stored version is compared with the
     /// served one, in milliseconds (changes are also heard at once, by notification).
     #[arg(long, env = "CLEARANCE_RECONCILE_INTERVAL_MS", default_value_t = 5_000)]
@@ -97,9 +108,11 @@ pub fn parse_store(text: &str) -> Result<StoreUrl, String> {
     if text.starts_with("postgres://") || text.starts_with("postgresql://") {
         Ok(StoreUrl(text.to_string()))
     } else {
-        Err("expected a PostgreSQL URL, postgres://USER:PASSWORD@HOST:PORT/DATABASE (the \
+        Err(
+            "expected a PostgreSQL URL, postgres://USER:PASSWORD@HOST:PORT/DATABASE (the \
              embedded SQLite store is chosen by --data-dir)"
-            .to_string())
+                .to_string(),
+        )
     }
 }
 
@@ -194,7 +207,7 @@ pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
                 .into(),
         ));
     }
-    let args = resolve_token(args)?;
+    let args = resolve_store(&resolve_token(args)?)?;
     if args.api_token.is_none() && !args.listen.ip().is_loopback() && !args.allow_unauthenticated {
         return Err(ServeError::Config(format!(
             "refusing to serve /v1 without an API token on the non-loopback address {}: set \
@@ -202,6 +215,21 @@ pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
              --allow-unauthenticated to accept writes from anyone who can reach it",
             args.listen
         )));
+    }
+    Ok(args)
+}
+
+/// `args` with the URL of `--store-file` (its first line, trimmed) in `store`.
+fn resolve_store(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
+    let mut args = args.clone();
+    if let Some(path) = &args.store_file {
+        let text = std::fs::read_to_string(path).map_err(|e| {
+            ServeError::Config(format!("cannot read --store-file {}: {e}", path.display()))
+        })?;
+        let url = text.lines().next().unwrap_or("").trim();
+        let url = parse_store(url)
+            .map_err(|e| ServeError::Config(format!("--store-file {}: {e}", path.display())))?;
+        args.store = Some(url);
     }
     Ok(args)
 }

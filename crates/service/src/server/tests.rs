@@ -13,6 +13,7 @@ fn args(dir: &std::path::Path) -> ServeArgs {
         listen: "127.0.0.1:0".parse().unwrap(),
         data_dir: dir.to_path_buf(),
         store: None,
+        store_file: None,
         reconcile_interval_ms: 5_000,
         api_token: None,
         api_token_file: None,

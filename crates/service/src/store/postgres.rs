@@ -202,10 +202,7 @@ async fn lock(tx: &Tx<'_>, name: &str) -> Result<()> {
 }
 
 /// The stored version of `name`, if stored.
-async fn stored_version(
-    client: &Tx<'_>,
-    name: &str,
-) -> Result<Option<StoredVersion>> {
+async fn stored_version(client: &Tx<'_>, name: &str) -> Result<Option<StoredVersion>> {
     let row = client
         .query_opt(
             "SELECT model_version, created_at_ms FROM environments WHERE name = $1",

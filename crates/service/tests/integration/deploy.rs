@@ -2,8 +2,10 @@
 //! Kubernetes manifests parses with the real flags of `clearance serve` (clap itself parses
 //! them), every `CLEARANCE_*` variable set is one clap reads, the probes use `/readyz` and
 //! `/healthz` on the listening port, the data directory is the persistent volume, the token
-//! is required everywhere (and the image's own command refuses to start without one), and the
-//! Grafana dashboard queries only metrics that a real `/metrics` has.
+//! is required everywhere (and the image's own command refuses to start without one), the
+//! replicas on PostgreSQL (`deploy/k8s/replicas`, `deploy/compose.yaml`) read their
+//! connection string from a secret file and are autoscaled on CPU, and the Grafana dashboard
+//! queries only metrics that a real `/metrics` has.
 
 use clap::{Args, FromArgMatches};
 use clearance::server::ServeArgs;
@@ -71,14 +73,19 @@ fn after_serve(words: &[String], origin: &str) -> Vec<String> {
 }
 
 fn k8s_documents() -> Vec<Value> {
+    manifests("k8s")
+}
+
+/// Every document of the YAML files directly in `deploy/DIR`.
+fn manifests(dir: &str) -> Vec<Value> {
     let mut docs = vec![];
-    let mut entries: Vec<_> = std::fs::read_dir(deploy_dir().join("k8s"))
-        .expect("deploy/k8s")
+    let mut entries: Vec<_> = std::fs::read_dir(deploy_dir().join(dir))
+        .expect("a deploy directory")
         .map(|e| e.expect("entry").path())
         .filter(|p| p.extension().is_some_and(|x| x == "yaml" || x == "yml"))
         .collect();
     entries.sort();
-    assert!(!entries.is_empty(), "no manifests in deploy/k8s");
+    assert!(!entries.is_empty(), "no manifests in deploy/{dir}");
     for path in entries {
         let text = std::fs::read_to_string(&path).expect("manifest");
         let what = path.display().to_string();
@@ -682,4 +689,148 @@ fn the_grafana_dashboard_queries_metrics_that_exist() {
             "rate(clearance_c[1m])".to_string()
         )]
     );
+}
+
+/// The file a secret volume (not optional) of `pod` puts at `path`, checked: the volume's
+/// mount is read-only.
+#[track_caller]
+fn secret_file(pod: &Value, container: &Value, path: &Path) -> String {
+    let mount = container["volumeMounts"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|m| path.starts_with(m["mountPath"].as_str().unwrap_or("?")))
+        .unwrap_or_else(|| panic!("{} is on no volume mount", path.display()));
+    assert_eq!(mount["readOnly"], true, "secret mounts are read-only");
+    let volume = pod["spec"]["volumes"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .find(|v| v["name"] == mount["name"])
+        .expect("the mount's volume");
+    let secret = &volume["secret"];
+    assert!(
+        secret.is_object(),
+        "{} must come from a Secret",
+        path.display()
+    );
+    assert_ne!(secret["optional"], true, "optional secret {volume}");
+    secret["secretName"]
+        .as_str()
+        .expect("secretName")
+        .to_string()
+}
+
+#[test]
+fn kubernetes_replicas_share_a_database_from_a_secret_and_scale_on_cpu() {
+    let docs = manifests("k8s/replicas");
+    let deployments = of_kind(&docs, "Deployment");
+    assert_eq!(deployments.len(), 1, "one Deployment");
+    let deployment = deployments[0];
+    let pod = &deployment["spec"]["template"];
+    let c = &pod["spec"]["containers"][0];
+    let mut words = as_strings(&c["command"]);
+    words.extend(as_strings(&c["args"]));
+    let args = parse_serve(&after_serve(&words, "replicas"), "k8s Deployment");
+    assert!(args.listen.ip().is_unspecified());
+    let port = u64::from(args.listen.port());
+    // the store is the database of a secret file; no data volume: the pods are stateless
+    let store_file = args.store_file.as_ref().expect("--store-file");
+    assert!(
+        args.store.is_none(),
+        "no connection string on the command line"
+    );
+    assert_eq!(secret_file(pod, c, store_file), "clearance-store");
+    let token_file = args.api_token_file.as_ref().expect("--api-token-file");
+    assert_eq!(secret_file(pod, c, token_file), "clearance-api-token");
+    assert!(deployment["spec"]["volumeClaimTemplates"].is_null());
+    assert_eq!(c["readinessProbe"]["httpGet"]["path"], "/readyz");
+    assert_eq!(c["startupProbe"]["httpGet"]["path"], "/readyz");
+    assert_eq!(c["livenessProbe"]["httpGet"]["path"], "/healthz");
+    assert_eq!(
+        port_number(&c["readinessProbe"]["httpGet"]["port"], c),
+        port
+    );
+    assert_eq!(c["securityContext"]["readOnlyRootFilesystem"], true);
+    assert_eq!(c["securityContext"]["allowPrivilegeEscalation"], false);
+    assert_eq!(pod["spec"]["securityContext"]["runAsNonRoot"], true);
+    assert!(
+        c["resources"]["requests"]["cpu"].is_string(),
+        "the autoscaler needs a CPU request"
+    );
+    // the autoscaler scales this Deployment on CPU, from at least two replicas
+    let hpas = of_kind(&docs, "HorizontalPodAutoscaler");
+    assert_eq!(hpas.len(), 1);
+    let hpa = &hpas[0]["spec"];
+    assert_eq!(hpa["scaleTargetRef"]["kind"], "Deployment");
+    assert_eq!(
+        hpa["scaleTargetRef"]["name"],
+        deployment["metadata"]["name"]
+    );
+    assert!(hpa["minReplicas"].as_u64() >= Some(2));
+    assert!(hpa["maxReplicas"].as_u64() > hpa["minReplicas"].as_u64());
+    assert!(hpa["metrics"]
+        .as_array()
+        .expect("metrics")
+        .iter()
+        .any(|m| m["resource"]["name"] == "cpu"));
+    // Services and policies select these pods (and not the StatefulSet's)
+    let labels = pod["metadata"]["labels"].as_object().expect("labels");
+    let single = k8s_documents();
+    let set = of_kind(&single, "StatefulSet")[0];
+    let set_labels = &set["spec"]["template"]["metadata"]["labels"];
+    for s in of_kind(&docs, "Service") {
+        let selector = s["spec"]["selector"].as_object().expect("selector");
+        assert!(selector.iter().all(|(k, v)| labels.get(k) == Some(v)));
+        assert!(!selector.iter().all(|(k, v)| set_labels[k] == *v));
+        for p in s["spec"]["ports"].as_array().expect("ports") {
+            assert_eq!(port_number(&p["targetPort"], c), port);
+        }
+    }
+    let policies = of_kind(&docs, "NetworkPolicy");
+    assert!(policies
+        .iter()
+        .any(|p| p["spec"]["podSelector"]["matchLabels"]
+            .as_object()
+            .is_some_and(|m| m.iter().all(|(k, v)| labels.get(k) == Some(v)))));
+    let namespace = &of_kind(&single, "Namespace")[0]["metadata"]["name"];
+    for d in &docs {
+        assert_eq!(&d["metadata"]["namespace"], namespace, "{}", d["kind"]);
+    }
+}
+
+#[test]
+fn compose_runs_two_replicas_on_one_database_with_the_real_flags() {
+    let text = read("compose.yaml");
+    let compose = crate::support::yaml_documents(&text, "deploy/compose.yaml")
+        .into_iter()
+        .next()
+        .expect("a document");
+    let services = compose["services"].as_object().expect("services");
+    assert!(services.contains_key("db"));
+    let replicas: Vec<&Value> = services
+        .values()
+        .filter(|s| s["command"].is_array())
+        .collect();
+    assert!(replicas.len() >= 2, "two replicas");
+    for r in replicas {
+        let command = as_strings(&r["command"]);
+        let args = parse_serve(&command[1..], "compose");
+        assert_eq!(command[0], "serve");
+        assert!(args.store.is_none() && args.store_file.is_some());
+        assert!(args.api_token_file.is_some());
+        // the secret files the flags name exist and hold what the flags expect
+        let dir = deploy_dir();
+        for (flag_path, secret) in [
+            (args.store_file.as_ref().unwrap(), "store_url"),
+            (args.api_token_file.as_ref().unwrap(), "api_token"),
+        ] {
+            assert_eq!(flag_path, &Path::new("/run/secrets").join(secret));
+            let file = compose["secrets"][secret]["file"].as_str().expect("file");
+            let value = std::fs::read_to_string(dir.join(file)).expect("secret file");
+            if secret == "store_url" {
+                clearance::server::config::parse_store(value.trim()).expect("a postgres URL");
+            }
+        }
+    }
 }

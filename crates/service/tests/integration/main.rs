@@ -11,7 +11,9 @@
 //! against the real flags of `clearance serve`, and the Grafana dashboard against a real
 //! scrape), `examples` (examples/ are valid), `compression` (gzip both ways, the zip bomb),
 //! `plan` (`clearance plan` against the real server), `readme` (every README command),
-//! `python_client` (the Python client's pytest suite).
+//! `python_client` (the Python client's pytest suite), `pg` (a throwaway PostgreSQL cluster),
+//! `postgres_store` (the PostgreSQL store against it) and `replicas` (several servers on one
+//! database: following, outages, SIGKILL).
 
 mod support;
 
@@ -27,8 +29,11 @@ mod field;
 mod logs;
 mod metrics;
 mod oracle_http;
+mod pg;
 mod plan;
+mod postgres_store;
 mod python_client;
 mod readme;
 mod recovery;
+mod replicas;
 mod scrape;
