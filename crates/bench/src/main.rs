@@ -14,6 +14,7 @@ pub mod planning;
 pub mod planning_http;
 pub mod plot;
 pub mod protocol;
+pub mod replicas;
 pub mod scaling;
 pub mod speed;
 
@@ -44,6 +45,9 @@ pub enum BenchCommand {
     Cspace(cspace::CspaceArgs),
     /// Path optimisation (Tables II and III) and the narrow passage (Fig. 5).
     Planning(planning::PlanningArgs),
+    /// Replicas on one PostgreSQL database: propagation of writes, query throughput against
+    /// the embedded store.
+    Replicas(replicas::ReplicasArgs),
     /// The service, as a child process of the HTTP measurements.
     #[command(hide = true)]
     Serve(clearance::server::ServeArgs),
@@ -56,6 +60,7 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Scaling(a) => scaling::run(a),
         BenchCommand::Cspace(a) => cspace::run(a),
         BenchCommand::Planning(a) => planning::run(a),
+        BenchCommand::Replicas(a) => replicas::run(a),
         BenchCommand::Serve(a) => clearance::server::run(a),
     }
 }
