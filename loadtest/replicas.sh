@@ -5,7 +5,11 @@
 # on the database and one on the embedded SQLite store: propagation of uploads, query
 # throughput side by side), then stops and removes the cluster.
 #
-# Usage: loadtest/replicas.sh [clearance-bench replicas flags]
+# With `--soak-seconds S` it also runs the soak: uploads to random replicas of three while
+# replicas are SIGKILLed and started again, the database restarted once half way (by pg_ctl
+# restart; the script passes that command as --restart-db).
+#
+# Usage: loadtest/replicas.sh [clearance-bench replicas flags, e.g. --soak-seconds 60]
 #   env: BENCH=path/to/clearance-bench (default: built with `cargo build --release`),
 #        CLEARANCE_PG_BIN=dir of initdb/pg_ctl (default: newest /usr/lib/postgresql/*/bin)
 set -euo pipefail
@@ -36,4 +40,5 @@ trap cleanup EXIT
   -o "-p $PORT -k $WORK -c listen_addresses=127.0.0.1" start >/dev/null
 "$PG_BIN/createdb" -h 127.0.0.1 -p "$PORT" -U clearance bench
 echo "PostgreSQL $("$PG_BIN/postgres" --version | awk '{print $3}') on 127.0.0.1:$PORT; $(nproc) cores" >&2
-"$BENCH" replicas --store "postgres://clearance@127.0.0.1:$PORT/bench" "$@"
+restart_db="${as_pg[*]} $PG_BIN/pg_ctl -D $WORK/data -l $WORK/server.log -m fast -w restart >/dev/null"
+"$BENCH" replicas --store "postgres://clearance@127.0.0.1:$PORT/bench" --restart-db "$restart_db" "$@"

@@ -10,6 +10,8 @@
 //! The replicas are this executable's hidden `serve`, started on free 127.0.0.1 ports and
 //! killed at the end. The database must be empty of an environment named `bench-speed`.
 
+mod soak;
+
 use super::http::HttpBench;
 use super::BenchError;
 use rand::{RngExt, SeedableRng};
@@ -31,6 +33,13 @@ pub struct ReplicasArgs {
     /// Seconds of each throughput measurement.
     #[arg(long, default_value_t = 3.0)]
     pub seconds: f64,
+    /// Seconds of the soak (uploads to random replicas of three while replicas are killed and
+    /// started again); 0 skips it.
+    #[arg(long, default_value_t = 0.0)]
+    pub soak_seconds: f64,
+    /// A shell command that restarts the database, run once half way through the soak.
+    #[arg(long)]
+    pub restart_db: Option<String>,
 }
 
 /// A `clearance serve` child, killed on drop.
@@ -113,7 +122,7 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
     sorted[rank.clamp(1, sorted.len()) - 1]
 }
 
-/// Runs the measurement and prints its tables (markdown).
+/// Runs the measurements and prints their tables (markdown).
 pub fn run(args: ReplicasArgs) -> Result<(), BenchError> {
     let store_flags = [
         "--store",
@@ -121,7 +130,41 @@ pub fn run(args: ReplicasArgs) -> Result<(), BenchError> {
         "--reconcile-interval-ms",
         "5000",
     ];
-    let replicas = [replica(&store_flags)?, replica(&store_flags)?];
+    measure(&args, &store_flags)?;
+    if args.soak_seconds > 0.0 {
+        let r = soak::run(&store_flags, args.soak_seconds, args.restart_db.as_deref())?;
+        println!(
+            "\n### Soak: {:.0} s of uploads to random replicas of three, a replica SIGKILLed and \
+             started again every 3 s, the database restarted {}\n",
+            args.soak_seconds,
+            if args.restart_db.is_some() {
+                "once"
+            } else {
+                "never"
+            }
+        );
+        println!("| acknowledged | not acknowledged | kills | lost | version regressions | final version / samples |");
+        println!("|---|---|---|---|---|---|");
+        println!(
+            "| {} | {} | {} | {} | {} | {} / {} |",
+            r.acknowledged,
+            r.refused,
+            r.kills,
+            r.lost,
+            r.regressions,
+            r.final_version,
+            r.final_samples
+        );
+        if r.lost > 0 || r.regressions > 0 {
+            return Err("the soak lost acknowledged uploads or saw a version regression".into());
+        }
+    }
+    Ok(())
+}
+
+/// Throughput against the embedded store, then propagation.
+fn measure(args: &ReplicasArgs, store_flags: &[&str]) -> Result<(), BenchError> {
+    let replicas = [replica(store_flags)?, replica(store_flags)?];
     let embedded = replica(&[])?;
     let hyper = super::scaling::reference_hyperparameters()?;
     let (scene, qs, ys) = super::scaling::paper_samples(500, 21)?;
