@@ -261,8 +261,19 @@ impl Registry {
                     let mut next = Some(event);
                     while let Some(event) = next {
                         match event {
-                            StoreEvent::Changed(name) => {
-                                changed.insert(name);
+                            StoreEvent::Changed { name, stored } => {
+                                // this replica's own writes, and changes already applied
+                                let served = self.get(&name);
+                                let covered = match (&stored, &served) {
+                                    (Some(s), Some(c)) => {
+                                        s.created_at_ms == c.created_at_ms
+                                            && s.model_version <= c.model_version
+                                    }
+                                    _ => false,
+                                };
+                                if !covered {
+                                    changed.insert(name);
+                                }
                             }
                             StoreEvent::Connected => reconcile = true,
                             StoreEvent::Lost(_) => {}

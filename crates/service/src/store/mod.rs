@@ -126,8 +126,13 @@ pub struct StoredVersion {
 /// What a shared store tells its followers.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum StoreEvent {
-    /// A change to this environment was committed (by any process).
-    Changed(String),
+    /// A change to an environment was committed (by any process).
+    Changed {
+        /// The environment.
+        name: String,
+        /// What is stored now, as the notification says (`None`: removed, or not said).
+        stored: Option<StoredVersion>,
+    },
     /// The connection that hears of changes is (again) established: changes may have been
     /// missed before, every environment should be compared with the store.
     Connected,

@@ -229,8 +229,14 @@ fn check_version(name: &str, version: u64, found: Option<StoredVersion>) -> Resu
     })
 }
 
-async fn notify(tx: &Tx<'_>, name: &str) -> Result<()> {
-    tx.execute("SELECT pg_notify($1, $2)", &[&CHANNEL, &name])
+/// Tells every listener, at commit, what is stored now: `VERSION CREATED_AT_MS NAME`, or
+/// `- - NAME` for a removal (see `postgres/listen.rs`).
+async fn notify(tx: &Tx<'_>, name: &str, stored: Option<(u64, i64)>) -> Result<()> {
+    let payload = match stored {
+        Some((version, created)) => format!("{version} {created} {name}"),
+        None => format!("- - {name}"),
+    };
+    tx.execute("SELECT pg_notify($1, $2)", &[&CHANNEL, &payload])
         .await?;
     Ok(())
 }
@@ -374,7 +380,11 @@ impl Store for PostgresStore {
             let tx = client.transaction().await?;
             let name = record.name.as_str();
             lock(&tx, name).await?;
-            check_version(name, record.model_version, stored_version(&tx, name).await?)?;
+            let found = stored_version(&tx, name).await?;
+            let created = found
+                .as_ref()
+                .map_or(record.created_at_ms, |f| f.created_at_ms);
+            check_version(name, record.model_version, found)?;
             tx.execute("DELETE FROM samples WHERE environment = $1", &[&name])
                 .await?;
             let version = record.model_version as i64;
@@ -396,7 +406,7 @@ impl Store for PostgresStore {
             )
             .await?;
             insert_samples(&tx, name, 0, version, &blobs, &distances).await?;
-            notify(&tx, name).await?;
+            notify(&tx, name, Some((record.model_version, created))).await?;
             tx.commit().await?;
             Ok(())
         })
@@ -423,6 +433,7 @@ impl Store for PostgresStore {
             let Some(found) = stored_version(&tx, name).await? else {
                 return Err(StoreError::NotFound(name.to_string()));
             };
+            let created = found.created_at_ms;
             check_version(name, update.model_version, Some(found))?;
             let segment = update.model_version as i64;
             tx.execute(
@@ -463,7 +474,7 @@ impl Store for PostgresStore {
                 )
                 .await?;
             }
-            notify(&tx, name).await?;
+            notify(&tx, name, Some((update.model_version, created))).await?;
             tx.commit().await?;
             Ok(())
         })
@@ -481,7 +492,7 @@ impl Store for PostgresStore {
                 .execute("DELETE FROM environments WHERE name = $1", &[&name])
                 .await?;
             if removed > 0 {
-                notify(&tx, &name).await?;
+                notify(&tx, &name, None).await?;
             }
             tx.commit().await?;
             Ok(removed > 0)

@@ -319,13 +319,24 @@ fn changes_are_heard_and_an_outage_is_reported_and_survived() {
     wait_for(&mut events, |e| *e == StoreEvent::Connected);
     let (qs, ys) = samples(2, 0.0);
     writer.put_environment(&record("b.1", 1), &qs, &ys).unwrap();
-    wait_for(&mut events, |e| *e == StoreEvent::Changed("b.1".into()));
+    let changed =
+        |e: &StoreEvent, want: &str| matches!(e, StoreEvent::Changed { name, .. } if name == want);
+    match wait_for(&mut events, |e| changed(e, "b.1")) {
+        StoreEvent::Changed { stored, .. } => {
+            let stored = stored.expect("the notification says what is stored");
+            assert_eq!((stored.model_version, stored.created_at_ms), (1, 1000));
+        }
+        other => panic!("{other:?}"),
+    }
     // a refused write notifies nobody; a delete does
     assert!(writer.put_environment(&record("b.1", 1), &qs, &ys).is_err());
     assert!(writer.delete_environment("b.1").unwrap());
     assert_eq!(
-        wait_for(&mut events, |e| matches!(e, StoreEvent::Changed(_))),
-        StoreEvent::Changed("b.1".into())
+        wait_for(&mut events, |e| matches!(e, StoreEvent::Changed { .. })),
+        StoreEvent::Changed {
+            name: "b.1".into(),
+            stored: None
+        }
     );
     // the database goes away: writes are refused as unavailable, the follower hears of it
     cluster.stop();
@@ -352,6 +363,6 @@ fn changes_are_heard_and_an_outage_is_reported_and_survived() {
         }
     }
     assert!(writer.is_available());
-    wait_for(&mut events, |e| *e == StoreEvent::Changed("c".into()));
+    wait_for(&mut events, |e| changed(e, "c"));
     assert_eq!(follower.load("c").unwrap().unwrap().record.model_version, 1);
 }

@@ -1,5 +1,6 @@
 //! Hearing of committed changes: one connection of its own (outside the pool) that `LISTEN`s
-//! on the change channel and forwards every notification as [`StoreEvent::Changed`].
+//! on the change channel and forwards every notification as [`StoreEvent::Changed`] (its
+//! payload is `VERSION CREATED_AT_MS NAME`, or `- - NAME` for a removal: see [`parse`]).
 //!
 //! The connection is checked every [`PING_INTERVAL`]; when it fails (the database stopped,
 //! the network) the store is marked unavailable and [`StoreEvent::Lost`] is sent once; it is
@@ -9,7 +10,7 @@
 //! is dropped.
 
 use super::{CHANNEL, CONNECT_TIMEOUT};
-use crate::store::StoreEvent;
+use crate::store::{StoreEvent, StoredVersion};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -22,6 +23,28 @@ const PING_INTERVAL: Duration = Duration::from_secs(1);
 const PING_TIMEOUT: Duration = Duration::from_secs(3);
 /// How long to wait between attempts to reconnect.
 const RECONNECT_INTERVAL: Duration = Duration::from_millis(500);
+
+/// The event of a notification's payload. A payload this build does not read (another
+/// version's) names the environment only, which makes the follower load it.
+pub(super) fn parse(payload: &str) -> StoreEvent {
+    let mut parts = payload.splitn(3, ' ');
+    match (parts.next(), parts.next(), parts.next()) {
+        (Some(version), Some(created), Some(name)) => StoreEvent::Changed {
+            name: name.to_string(),
+            stored: version.parse().ok().zip(created.parse().ok()).map(
+                |(model_version, created_at_ms)| StoredVersion {
+                    name: name.to_string(),
+                    model_version,
+                    created_at_ms,
+                },
+            ),
+        },
+        _ => StoreEvent::Changed {
+            name: payload.to_string(),
+            stored: None,
+        },
+    }
+}
 
 /// Why a listening session ended.
 enum End {
@@ -104,8 +127,8 @@ async fn session(
     let end = loop {
         tokio::select! {
             name = heard.recv() => match name {
-                Some(name) => {
-                    if events.send(StoreEvent::Changed(name)).is_err() {
+                Some(payload) => {
+                    if events.send(parse(&payload)).is_err() {
                         break End::ReceiverGone;
                     }
                 }
@@ -124,5 +147,36 @@ async fn session(
     match (end, driver.await) {
         (End::Failed { connected, .. }, Ok(reason)) => End::Failed { reason, connected },
         (end, _) => end,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn payloads_parse_into_what_is_stored() {
+        let stored = |name: &str, model_version, created_at_ms| StoredVersion {
+            name: name.into(),
+            model_version,
+            created_at_ms,
+        };
+        assert_eq!(
+            parse("7 1700000000000 arm.1"),
+            StoreEvent::Changed {
+                name: "arm.1".into(),
+                stored: Some(stored("arm.1", 7, 1_700_000_000_000)),
+            }
+        );
+        for (payload, name) in [("- - arm", "arm"), ("x 1 arm", "arm"), ("arm", "arm")] {
+            assert_eq!(
+                parse(payload),
+                StoreEvent::Changed {
+                    name: name.into(),
+                    stored: None
+                },
+                "{payload}"
+            );
+        }
     }
 }
