@@ -9,6 +9,7 @@ pub mod accuracy;
 pub mod cspace;
 pub mod field_scaling;
 pub mod http;
+pub mod learning;
 pub mod measure;
 pub mod planning;
 pub mod planning_http;
@@ -48,6 +49,8 @@ pub enum BenchCommand {
     /// Replicas on one PostgreSQL database: propagation of writes, query throughput against
     /// the embedded store.
     Replicas(replicas::ReplicasArgs),
+    /// Learning from the sensor: the sensor share of a repeated workload, learning on and off.
+    Learning(learning::LearningArgs),
     /// The service, as a child process of the HTTP measurements.
     #[command(hide = true)]
     Serve(clearance::server::ServeArgs),
@@ -61,6 +64,7 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Cspace(a) => cspace::run(a),
         BenchCommand::Planning(a) => planning::run(a),
         BenchCommand::Replicas(a) => replicas::run(a),
+        BenchCommand::Learning(a) => learning::run(a),
         BenchCommand::Serve(a) => clearance::server::run(a),
     }
 }

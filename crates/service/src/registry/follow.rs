@@ -132,13 +132,16 @@ impl Registry {
                 Some(current.runtime.max_samples),
             )
             .ok()?;
-        if training::state(&model) != record.state {
+        // the samples' origins are the store's; the model must give the rest of its state
+        let ledger = record.state.ledger().clone();
+        if training::state(&model, &ledger) != record.state {
             return None;
         }
         Some(Environment {
             name: current.name.clone(),
             runtime: current.runtime.clone(),
             model: Arc::new(model),
+            ledger: Arc::new(ledger),
             model_version: record.model_version,
             created_at_ms: record.created_at_ms,
             updated_at_ms: record.updated_at_ms,

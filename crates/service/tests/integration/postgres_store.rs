@@ -4,7 +4,8 @@
 
 use crate::pg::Cluster;
 use clearance::store::{
-    EnvironmentRecord, ModelState, ModelUpdate, PostgresStore, Store, StoreError, StoreEvent,
+    EnvironmentRecord, ModelState, ModelUpdate, PostgresStore, SampleLedger, Store, StoreError,
+    StoreEvent,
 };
 use clearance_core::calibration::Calibration;
 use clearance_core::gp::Hyperparameters;
@@ -21,6 +22,7 @@ fn gp_state(calibration: Calibration) -> ModelState {
             mean: -1e-300,
         },
         calibration,
+        ledger: SampleLedger::default(),
     }
 }
 
