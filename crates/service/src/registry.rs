@@ -12,6 +12,7 @@
 //! [`SamplesRequest`] and spec JSON, calls the `async` operations and maps
 //! [`RegistryError`] to a status.
 
+pub mod follow;
 mod learning;
 pub mod query;
 pub mod spec;
@@ -364,7 +365,7 @@ impl Registry {
         let samples = model.len();
         let previous = self.get(&name);
         let now = store::now_ms();
-        let environment = Environment {
+        let mut environment = Environment {
             name,
             model_version: previous.as_ref().map_or(1, |p| p.model_version + 1),
             created_at_ms: previous.as_ref().map_or(now, |p| p.created_at_ms),
@@ -374,15 +375,11 @@ impl Registry {
             ledger: Arc::new(ledger),
         };
         ticket.begin_commit()?;
-        self.store.put_environment(
-            &record(&environment),
-            environment.model.configurations(),
-            environment.model.distances(),
-        )?;
+        let created = self.commit_put(&mut environment)?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
         log_fit(&environment, "put", fit_seconds, samples);
-        Ok((environment, previous.is_none()))
+        Ok((environment, created))
     }
 
     /// Appends measured samples (dropping the oldest beyond `max_samples`), refitting the
@@ -410,22 +407,26 @@ impl Registry {
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;
-            this.append_blocking(name, request, ticket)
+            this.append_following(&name, &request, ticket)
         })
         .await
     }
 
     fn append_blocking(
         &self,
-        name: String,
-        request: SamplesRequest,
+        name: &str,
+        request: &SamplesRequest,
         ticket: &WriteTicket,
     ) -> Result<Arc<Environment>> {
         let current = self
-            .get(&name)
-            .ok_or_else(|| RegistryError::NotFound(name.clone()))?;
-        training::check_samples(&current.runtime, &request)?;
-        self.commit_samples(&current, training::NewSamples::uploaded(request), ticket)
+            .get(name)
+            .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
+        training::check_samples(&current.runtime, request)?;
+        self.commit_samples(
+            &current,
+            training::NewSamples::uploaded(request.clone()),
+            ticket,
+        )
     }
 
     /// Builds the next version of `current` with `new` samples, commits it and serves it.
