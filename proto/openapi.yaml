@@ -63,8 +63,10 @@ paths:
     get:
       tags: [operations]
       operationId: ready
-      summary: 200 once the store is open and every stored environment's model is loaded.
+      summary: 200 once the store is open and every stored environment's model is loaded or quarantined.
       description: |
+        An environment whose stored state cannot be loaded is quarantined (counted in
+        `quarantined`, listed by `GET /v1/environments`) and does not hold the server back.
         503 `not_ready` until the start-up rebuild is done, and 503 `draining` from the moment
         a shutdown (SIGTERM) starts: the server still answers requests for `--drain-delay-ms`
         and finishes those in flight, but a load balancer should send no new ones. Each
@@ -264,6 +266,8 @@ paths:
           $ref: "#/components/responses/OracleFailed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "507":
+          $ref: "#/components/responses/StorageFull"
         "500":
           $ref: "#/components/responses/Internal"
         "504":
@@ -289,6 +293,8 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "409":
+          $ref: "#/components/responses/Quarantined"
         "500":
           $ref: "#/components/responses/Internal"
         "504":
@@ -310,6 +316,8 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "507":
+          $ref: "#/components/responses/StorageFull"
         "500":
           $ref: "#/components/responses/Internal"
         "504":
@@ -401,6 +409,8 @@ paths:
           $ref: "#/components/responses/OracleFailed"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "409":
+          $ref: "#/components/responses/Quarantined"
         "500":
           $ref: "#/components/responses/Internal"
         "504":
@@ -459,6 +469,10 @@ paths:
           $ref: "#/components/responses/Unprocessable"
         "503":
           $ref: "#/components/responses/Overloaded"
+        "409":
+          $ref: "#/components/responses/Quarantined"
+        "507":
+          $ref: "#/components/responses/StorageFull"
         "500":
           $ref: "#/components/responses/Internal"
         "504":
@@ -532,7 +546,7 @@ components:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "method_not_allowed", "message": "PATCH is not allowed here"}}
     PayloadTooLarge:
-      description: The body exceeds `--body-limit` (`body_too_large`; for a gzip body, compressed or decoded) or the batch exceeds `--max-batch` (`batch_too_large`).
+      description: The body exceeds `--body-limit` (`body_too_large`; for a gzip body, compressed or decoded), the batch exceeds `--max-batch` (`batch_too_large`), or the request's estimated memory or geometry exceeds `--max-request-memory-mb` / `--max-distance-evaluations` (`too_costly`; refused before any work starts).
       content:
         application/json:
           schema:
@@ -577,6 +591,20 @@ components:
           schema:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: the sensor did not answer"}}
+    Quarantined:
+      description: The environment is stored but its stored state could not be loaded at start (`environment_quarantined`; the message says why). `PUT` replaces it, `DELETE` removes it.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "environment_quarantined", "message": "environment \"arm7\" is quarantined: its stored state could not be loaded (corrupt store: arm7: model state: invalid type); PUT it again or DELETE it"}}
+    StorageFull:
+      description: The disk, or the database cap `--max-store-mb`, is full (`storage_full`); nothing of the write was stored.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "storage_full", "message": "the store is full: database or disk is full"}}
     Internal:
       description: A failure of the service itself (store, bug); the message is generic and the details are in the server log.
       content:
@@ -617,7 +645,10 @@ components:
                 invalid_obstacle, invalid_configuration, invalid_samples, invalid_argument,
                 unsupported_by_oracle, numerical_failure, oracle_unavailable,
                 oracle_bad_response, oracle_timeout, overloaded, not_ready, draining,
-                request_timeout, body_timeout, internal.
+                request_timeout, body_timeout, internal, too_costly,
+                environment_quarantined, storage_full, too_many_connections (503 to a
+                connection over `--max-connections` when every connection is busy),
+                uri_too_long (414), headers_too_large (431).
             message:
               type: string
               minLength: 1
@@ -952,8 +983,10 @@ components:
         listed environment, since a `PUT` answers once its first model serves). More values
         will come (`training` and `failed` for an asynchronous `PUT`): a client must treat a
         value it does not know as not ready.
+        `quarantined`: stored, but its stored state could not be loaded at start; listed under
+        `quarantined` in `GET /v1/environments`, not served.
       type: string
-      enum: [ready]
+      enum: [ready, quarantined]
 
     EnvironmentList:
       type: object
@@ -964,6 +997,24 @@ components:
           type: array
           items:
             $ref: "#/components/schemas/EnvironmentState"
+        quarantined:
+          description: Environments stored but not served (their stored state could not be loaded at start), with why; absent when there are none.
+          type: array
+          items:
+            $ref: "#/components/schemas/QuarantinedEnvironment"
+
+    QuarantinedEnvironment:
+      type: object
+      additionalProperties: false
+      required: [name, status, reason]
+      properties:
+        name:
+          type: string
+        status:
+          $ref: "#/components/schemas/EnvironmentStatus"
+        reason:
+          type: string
+          minLength: 1
 
     QueryRequest:
       type: object

@@ -69,8 +69,11 @@ spec:
             - "16777216"
             - --request-timeout-ms
             - "60000"
-            - --concurrency-limit
-            - "256"
+            # the concurrency limit defaults to eight per core of the CPU limit: deeper only
+            # queues CPU-bound work and collapses goodput under overload
+            # in-flight requests get 75 s after SIGTERM (within the grace period, after preStop)
+            - --drain-timeout-ms
+            - "75000"
           ports:
             - name: http
               containerPort: 8080

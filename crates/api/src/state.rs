@@ -78,6 +78,10 @@ pub enum EnvironmentStatus {
     /// A model serves queries.
     #[default]
     Ready,
+    /// Stored, but its stored state could not be loaded at start: not served (every request
+    /// to it answers 409 `environment_quarantined`) until it is replaced or deleted. Listed
+    /// in [`EnvironmentList::quarantined`].
+    Quarantined,
 }
 
 impl EnvironmentStatus {
@@ -90,6 +94,7 @@ impl EnvironmentStatus {
     pub fn as_str(self) -> &'static str {
         match self {
             EnvironmentStatus::Ready => "ready",
+            EnvironmentStatus::Quarantined => "quarantined",
         }
     }
 }
@@ -97,6 +102,21 @@ impl EnvironmentStatus {
 /// `GET /v1/environments`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct EnvironmentList {
-    /// Every environment's state, by name.
+    /// Every served environment's state, by name.
     pub environments: Vec<EnvironmentState>,
+    /// Environments stored but quarantined (their stored state could not be loaded), by
+    /// name; absent when there are none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub quarantined: Vec<QuarantinedEnvironment>,
+}
+
+/// A stored environment that is not served: why, and what to do about it.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct QuarantinedEnvironment {
+    /// The name.
+    pub name: String,
+    /// Always [`EnvironmentStatus::Quarantined`].
+    pub status: EnvironmentStatus,
+    /// Why its stored state could not be loaded. `PUT` replaces it, `DELETE` removes it.
+    pub reason: String,
 }

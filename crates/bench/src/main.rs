@@ -10,6 +10,7 @@ pub mod cspace;
 pub mod field_scaling;
 pub mod http;
 pub mod measure;
+pub mod overload;
 pub mod planning;
 pub mod planning_http;
 pub mod plot;
@@ -44,6 +45,9 @@ pub enum BenchCommand {
     Cspace(cspace::CspaceArgs),
     /// Path optimisation (Tables II and III) and the narrow passage (Fig. 5).
     Planning(planning::PlanningArgs),
+    /// Overload: goodput, p50/p99 of the successes and the 503 share at many connections
+    /// (`loadtest/overload.sh` runs it).
+    Overload(overload::OverloadArgs),
     /// The service, as a child process of the HTTP measurements.
     #[command(hide = true)]
     Serve(clearance::server::ServeArgs),
@@ -56,6 +60,7 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Scaling(a) => scaling::run(a),
         BenchCommand::Cspace(a) => cspace::run(a),
         BenchCommand::Planning(a) => planning::run(a),
+        BenchCommand::Overload(a) => overload::run(a),
         BenchCommand::Serve(a) => clearance::server::run(a),
     }
 }

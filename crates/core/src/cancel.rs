@@ -1,8 +1,12 @@
 //! Cancellation of long computations: a flag the caller raises and the fit checks.
 //!
 //! A fit started for a request that has since timed out or gone away must stop rather than
-//! keep a core busy. The hyperparameter search checks its [`Cancel`] between likelihood
-//! evaluations and returns [`CoreError::Cancelled`](crate::CoreError::Cancelled).
+//! keep a core busy. Every long loop checks its [`Cancel`] and returns
+//! [`CoreError::Cancelled`](crate::CoreError::Cancelled): the hyperparameter search between
+//! likelihood evaluations, the GP's Cholesky factorisation between stripes of its blocked
+//! solves (`*_cancellable` in [`crate::gp`]), the field's L-BFGS runs before every objective
+//! evaluation and its smoothing search between candidates
+//! ([`FieldModel::fit_cancellable`](crate::field::FieldModel::fit_cancellable)).
 
 use crate::error::{CoreError, Result};
 use std::sync::atomic::{AtomicBool, Ordering};

@@ -8,6 +8,7 @@
 //! residuals, and its `std` is a descriptive spread; so callers never rebuild the bound from
 //! `std`.
 
+use crate::cancel::Cancel;
 use crate::error::CoreError;
 use crate::error::Result;
 use crate::field::FieldModel;
@@ -276,16 +277,29 @@ impl Model {
         distances: Vec<f64>,
         max_samples: Option<usize>,
     ) -> Result<Model> {
+        self.append_cancellable(configurations, distances, max_samples, &Cancel::new())
+    }
+
+    /// [`Self::append`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised.
+    pub fn append_cancellable(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        max_samples: Option<usize>,
+        cancel: &Cancel,
+    ) -> Result<Model> {
         match self {
-            Model::Gp(gp) => Ok(Model::Gp(gp.append(
+            Model::Gp(gp) => Ok(Model::Gp(gp.append_cancellable(
                 configurations,
                 distances,
                 max_samples,
+                Some(cancel),
             )?)),
-            Model::Field(field) => Ok(Model::Field(field.append(
+            Model::Field(field) => Ok(Model::Field(field.append_cancellable(
                 configurations,
                 distances,
                 max_samples,
+                cancel,
             )?)),
         }
     }

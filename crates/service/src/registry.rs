@@ -12,6 +12,8 @@
 //! [`SamplesRequest`] and spec JSON, calls the `async` operations and maps
 //! [`RegistryError`] to a status.
 
+pub mod admission;
+pub mod quarantine;
 pub mod query;
 pub mod spec;
 mod training;
@@ -74,6 +76,19 @@ pub enum RegistryError {
         got: usize,
         /// The maximum.
         max: usize,
+    },
+    /// The request's estimated memory or geometric work is over this server's budget
+    /// ([`admission`]); nothing was done.
+    #[error("too costly: {0}")]
+    TooCostly(String),
+    /// The environment is stored but its stored state could not be read or rebuilt at start;
+    /// it is not served until it is replaced (`PUT`) or deleted.
+    #[error("environment {name:?} is quarantined: its stored state could not be loaded ({reason}); PUT it again or DELETE it")]
+    Quarantined {
+        /// The environment.
+        name: String,
+        /// Why it could not be loaded.
+        reason: String,
     },
     /// The distance sensor failed.
     #[error(transparent)]
@@ -186,6 +201,8 @@ pub struct RegistryOptions {
     pub oracle_allow: Arc<OracleAllowlist>,
     /// How long a write may take before it is abandoned (nothing stored) and answered 504.
     pub write_timeout: Duration,
+    /// The cost budgets of one request.
+    pub admission: admission::Admission,
 }
 
 impl Default for RegistryOptions {
@@ -195,6 +212,7 @@ impl Default for RegistryOptions {
             fit_options: FitOptions::default(),
             oracle_allow: Arc::new(OracleAllowlist::default()),
             write_timeout: Duration::from_secs(60),
+            admission: admission::Admission::default(),
         }
     }
 }
@@ -206,6 +224,7 @@ pub struct Registry {
     store: Arc<dyn Store>,
     options: RegistryOptions,
     slots: RwLock<HashMap<String, Slot>>,
+    quarantine: quarantine::Quarantine,
     write_locks: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
 }
 
@@ -243,6 +262,7 @@ impl Registry {
             store,
             options,
             slots: RwLock::new(HashMap::new()),
+            quarantine: quarantine::Quarantine::default(),
             write_locks: Mutex::new(HashMap::new()),
         }
     }
@@ -250,6 +270,17 @@ impl Registry {
     /// The tunables.
     pub fn options(&self) -> &RegistryOptions {
         &self.options
+    }
+
+    /// The environments quarantined at start (stored, not served), with why.
+    pub fn quarantine(&self) -> &quarantine::Quarantine {
+        &self.quarantine
+    }
+
+    /// The current version of `name`: `NotFound`, or `Quarantined` when it is stored but
+    /// could not be loaded.
+    pub fn served(&self, name: &str) -> Result<Arc<Environment>> {
+        self.get(name).ok_or_else(|| self.quarantine.missing(name))
     }
 
     /// The current version of `name`.
@@ -267,6 +298,7 @@ impl Registry {
     }
 
     fn install(&self, environment: Arc<Environment>) {
+        self.quarantine.release(&environment.name);
         let mut slots = self.slots.write().unwrap_or_else(|p| p.into_inner());
         match slots.get(&environment.name) {
             Some(slot) => slot.store(environment),
@@ -290,11 +322,19 @@ impl Registry {
     /// Loads every stored environment: the stored samples with the stored hyperparameters and
     /// calibration, no search, so answers and versions are those served before. Blocking;
     /// environments are rebuilt in parallel.
+    ///
+    /// An environment whose stored state cannot be read or rebuilt is quarantined (reported
+    /// in `failed` and by [`Registry::quarantine`]), not served; the others are served.
     pub fn rebuild(&self) -> Result<RebuildReport> {
-        let stored = self.store.load_all()?;
+        let stored = self.store.load_each()?;
         let results: Vec<(String, Result<Environment>)> = stored
             .into_par_iter()
-            .map(|s| (s.record.name.clone(), training::rebuild(s, &self.options)))
+            .map(|(name, s)| {
+                let rebuilt = s
+                    .map_err(RegistryError::from)
+                    .and_then(|s| training::rebuild(s, &self.options));
+                (name, rebuilt)
+            })
             .collect();
         let mut report = RebuildReport::default();
         for (name, result) in results {
@@ -303,7 +343,10 @@ impl Registry {
                     self.install(Arc::new(environment));
                     report.loaded += 1;
                 }
-                Err(e) => report.failed.push((name, e.to_string())),
+                Err(e) => {
+                    self.quarantine.hold(&name, &e.to_string());
+                    report.failed.push((name, e.to_string()));
+                }
             }
         }
         Ok(report)
@@ -319,7 +362,15 @@ impl Registry {
     ) -> Result<(Arc<Environment>, bool)> {
         let deadline = self.deadline();
         validate_name(&name)?;
-        let runtime = Runtime::from_value(spec, &self.options.oracle_allow)?;
+        let admission = self.options.admission;
+        let runtime = Runtime::from_value_admitted(spec, &self.options.oracle_allow, |spec| {
+            admission.check_spec(spec)
+        })?;
+        admission.check_fit(
+            runtime.kind,
+            runtime.training.samples,
+            runtime.field_points(),
+        )?;
         let guard = tokio::time::timeout_at(deadline, self.lock(&name))
             .await
             .map_err(|_| RegistryError::TimedOut)?;
@@ -403,9 +454,8 @@ impl Registry {
                 max: self.options.max_batch,
             });
         }
-        if self.get(&name).is_none() {
-            return Err(RegistryError::NotFound(name));
-        }
+        let current = self.served(&name)?;
+        admission::check_upload(&self.options.admission, &current, &request)?;
         let guard = tokio::time::timeout_at(deadline, self.lock(&name))
             .await
             .map_err(|_| RegistryError::TimedOut)?;
@@ -471,6 +521,7 @@ impl Registry {
             let _guard = guard;
             ticket.begin_commit()?;
             let existed = this.store.delete_environment(&name)?;
+            this.quarantine.release(&name);
             let removed = this
                 .slots
                 .write()
@@ -487,9 +538,8 @@ impl Registry {
     /// Answers a query from one model version of `name` (reported in the answer).
     pub async fn query(&self, name: &str, request: QueryRequest) -> Result<QueryAnswer> {
         validate_name(name)?;
-        let environment = self
-            .get(name)
-            .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
+        let environment = self.served(name)?;
+        admission::check_query_request(&self.options.admission, &environment, &request)?;
         let max_batch = self.options.max_batch;
         blocking(move || query::answer(&environment, &request, max_batch)).await
     }

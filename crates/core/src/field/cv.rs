@@ -14,6 +14,8 @@
 
 use super::bspline::Grid;
 use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
+use crate::cancel::Cancel;
+use crate::error::Result;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -43,6 +45,8 @@ pub(crate) struct CvPlan<'a> {
     pub taus: &'a [f64],
     pub max_iterations: usize,
     pub cost_tolerance: f64,
+    /// Checked by every fold's optimiser and between candidates.
+    pub cancel: &'a Cancel,
 }
 
 /// The outcome of cross-validation.
@@ -68,8 +72,9 @@ struct Fold {
 }
 
 impl CvPlan<'_> {
-    /// Fits the folds along the candidate path and scores the candidates.
-    pub fn run(&self) -> CvOutcome {
+    /// Fits the folds along the candidate path and scores the candidates;
+    /// [`crate::CoreError::Cancelled`] once the plan's flag is raised.
+    pub fn run(&self) -> Result<CvOutcome> {
         let n = self.labels.len();
         let tau = *self.taus.last().expect("at least one tau");
         let mut folds: Vec<Fold> = (0..self.folds)
@@ -89,6 +94,7 @@ impl CvPlan<'_> {
         let mut scores = Vec::new();
         let mut best: Option<(f64, f64, Vec<f64>, Vec<f64>)> = None; // (mse, lam, oof, mean c)
         for (j, &lam) in self.candidates.iter().enumerate() {
+            self.cancel.check()?;
             let results: Vec<(Vec<f64>, FitStats)> = folds
                 .par_iter_mut()
                 .map(|fold| {
@@ -99,6 +105,7 @@ impl CvPlan<'_> {
                         samples: &fold.train,
                         lam,
                         tau,
+                        cancel: self.cancel,
                     };
                     let c = std::mem::take(&mut fold.c);
                     let (c, s) = if j == 0 {
@@ -121,6 +128,8 @@ impl CvPlan<'_> {
                     (predicted, s)
                 })
                 .collect();
+            // a cancelled fold stopped early: its scores mean nothing
+            self.cancel.check()?;
             let mut oof = vec![0.0; n];
             for (fold, (predicted, s)) in folds.iter().zip(results) {
                 stats += s;
@@ -141,13 +150,13 @@ impl CvPlan<'_> {
             }
         }
         let (_, chosen, out_of_fold, fold_mean) = best.expect("at least one candidate");
-        CvOutcome {
+        Ok(CvOutcome {
             scores,
             chosen,
             out_of_fold,
             fold_mean,
             stats,
-        }
+        })
     }
 }
 

@@ -12,6 +12,7 @@ use super::bspline::{Grid, Stencil};
 use super::penalty::thin_plate;
 use super::points::BoundaryPoints;
 use super::softmin::{softmin, softmin_weights};
+use crate::cancel::Cancel;
 use crate::robot::Arm;
 use argmin::core::{CostFunction, Error as ArgminError, Executor, Gradient, State};
 use argmin::solver::linesearch::MoreThuenteLineSearch;
@@ -102,6 +103,9 @@ pub(crate) struct Objective<'a> {
     pub samples: &'a [usize],
     pub lam: f64,
     pub tau: f64,
+    /// Checked before every evaluation: once raised, L-BFGS stops at once (and the caller
+    /// returns [`crate::CoreError::Cancelled`]).
+    pub cancel: &'a Cancel,
 }
 
 impl Objective<'_> {
@@ -189,6 +193,9 @@ impl Problem<'_, '_> {
                 return Ok((*f, g.clone()));
             }
         }
+        if self.objective.cancel.is_cancelled() {
+            return Err(ArgminError::msg("cancelled"));
+        }
         self.evaluations.set(self.evaluations.get() + 1);
         let (f, g) = self.objective.evaluate(c);
         if !f.is_finite() {
@@ -220,7 +227,8 @@ impl Gradient for Problem<'_, '_> {
 /// its value at `start`.
 ///
 /// Returns the best coefficients seen (the start itself if nothing improved on it, e.g. when
-/// argmin fails on a line search).
+/// argmin fails on a line search, or when the objective's cancel flag was raised: callers
+/// check it after).
 pub(crate) fn minimise(
     objective: &Objective<'_>,
     start: Vec<f64>,
@@ -301,6 +309,9 @@ pub(crate) fn anneal(
     let mut c = start;
     let mut stats = FitStats::default();
     for &tau in taus {
+        if objective.cancel.is_cancelled() {
+            break;
+        }
         objective.tau = tau;
         recentre(objective, &mut c);
         let (next, s) = minimise(objective, c, max_iterations, cost_tolerance);
@@ -343,6 +354,7 @@ mod tests {
                 samples: &samples,
                 lam: 1e-3,
                 tau,
+                cancel: &Cancel::new(),
             };
             let (f, grad) = objective.evaluate(&c);
             assert!(f > 0.0);
@@ -373,6 +385,7 @@ mod tests {
             samples: &samples,
             lam: 1e-4,
             tau: 1.0,
+            cancel: &Cancel::new(),
         };
         let start = vec![mean; grid.len()];
         let f0 = objective.evaluate(&start).0;

@@ -9,6 +9,7 @@ use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
 use super::points::BoundaryPoints;
 use super::settings::{FieldParams, FieldSettings, SmoothingSource, MIN_CV_SAMPLES};
 use super::snapshot::CalibrationEntry;
+use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::robot::Arm;
 use rayon::prelude::*;
@@ -131,6 +132,20 @@ impl FieldModel {
         Self::fit_with_calibration_mask(arm, settings, configurations, distances, &mask)
     }
 
+    /// [`Self::fit`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised: it
+    /// is checked before every objective evaluation of the L-BFGS runs (the folds' and the
+    /// final one) and between the smoothing candidates.
+    pub fn fit_cancellable(
+        arm: Arc<Arm>,
+        settings: &FieldSettings,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        cancel: &Cancel,
+    ) -> Result<Self> {
+        let mask = vec![true; distances.len()];
+        Self::fit_masked(arm, settings, configurations, distances, &mask, cancel)
+    }
+
     /// Fits a model; only samples with `calibrate[i]` give calibration residuals (all samples
     /// train the field). Pass `true` for the configurations drawn uniformly within the joint
     /// limits, `false` for actively chosen ones.
@@ -147,6 +162,24 @@ impl FieldModel {
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
         calibrate: &[bool],
+    ) -> Result<Self> {
+        Self::fit_masked(
+            arm,
+            settings,
+            configurations,
+            distances,
+            calibrate,
+            &Cancel::new(),
+        )
+    }
+
+    fn fit_masked(
+        arm: Arc<Arm>,
+        settings: &FieldSettings,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        calibrate: &[bool],
+        cancel: &Cancel,
     ) -> Result<Self> {
         let resolved = settings.resolve(&arm)?;
         check_samples(&arm, &configurations, &distances, calibrate)?;
@@ -195,8 +228,9 @@ impl FieldModel {
                 taus: &params.taus,
                 max_iterations: settings.cv_iterations,
                 cost_tolerance: tolerance,
+                cancel,
             }
-            .run();
+            .run()?;
             params.smoothing = outcome.chosen;
             cv_stats = outcome.stats;
             fold_mean = Some(outcome.fold_mean);
@@ -223,6 +257,7 @@ impl FieldModel {
             samples: &samples,
             lam: params.smoothing,
             tau: params.tau(),
+            cancel,
         };
         // from the fold models' mean at the final temperature when there are folds (they were
         // annealed already), else annealed from the constant field
@@ -239,6 +274,7 @@ impl FieldModel {
                 tolerance,
             ),
         };
+        cancel.check()?;
         let model = Self::assemble(
             arm,
             settings.clone(),
@@ -312,6 +348,18 @@ impl FieldModel {
         self.append_with_calibration_mask(configurations, distances, &mask, max_samples)
     }
 
+    /// [`Self::append`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised.
+    pub fn append_cancellable(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        max_samples: Option<usize>,
+        cancel: &Cancel,
+    ) -> Result<Self> {
+        let mask = vec![true; distances.len()];
+        self.append_masked(configurations, distances, &mask, max_samples, cancel)
+    }
+
     /// A new model with the samples appended and a warm-started refit: the smoothing is kept
     /// and L-BFGS runs at the final temperature from the current coefficients for at most
     /// [`FieldSettings::append_iterations`] iterations.
@@ -329,6 +377,18 @@ impl FieldModel {
         distances: Vec<f64>,
         calibrate: &[bool],
         max_samples: Option<usize>,
+    ) -> Result<Self> {
+        let cancel = Cancel::new();
+        self.append_masked(configurations, distances, calibrate, max_samples, &cancel)
+    }
+
+    fn append_masked(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        calibrate: &[bool],
+        max_samples: Option<usize>,
+        cancel: &Cancel,
     ) -> Result<Self> {
         check_samples(&self.arm, &configurations, &distances, calibrate)?;
         if max_samples == Some(0) {
@@ -359,13 +419,7 @@ impl FieldModel {
                 && self.settings.smoothing.is_none()
                 && ys.len() >= MIN_CV_SAMPLES);
         if refit {
-            return Self::fit_with_calibration_mask(
-                self.arm.clone(),
-                &self.settings,
-                qs,
-                ys,
-                &flags,
-            );
+            return Self::fit_masked(self.arm.clone(), &self.settings, qs, ys, &flags, cancel);
         }
         check_size(ys.len(), self.points.len())?;
         let mut calibration: Vec<CalibrationEntry> = self
@@ -396,6 +450,7 @@ impl FieldModel {
             samples: &samples,
             lam: self.params.smoothing,
             tau: self.params.tau(),
+            cancel,
         };
         let tolerance = self.settings.cost_tolerance;
         let (coefficients, final_fit) = minimise(
@@ -404,6 +459,7 @@ impl FieldModel {
             self.settings.append_iterations,
             tolerance,
         );
+        cancel.check()?;
         let model = Self::assemble(
             self.arm.clone(),
             self.settings.clone(),

@@ -183,6 +183,12 @@ impl FieldSettings {
 
     /// Checks every setting and resolves the defaults for `arm`; `smoothing` in the result is
     /// provisional until a fit chooses it.
+    /// Boundary points per configuration these settings give on `arm`: what a fit's memory
+    /// grows with (with the number of samples). Errors as a fit would on invalid settings.
+    pub fn points_per_configuration(&self, arm: &Arm) -> Result<usize> {
+        Ok(self.resolve(arm)?.points.len())
+    }
+
     pub(crate) fn resolve(&self, arm: &Arm) -> Result<Resolved> {
         let h = self.resolution.unwrap_or_else(|| default_resolution(arm));
         if !positive(h) {

@@ -10,6 +10,7 @@
 //! appending and solving for many right-hand sides is a dense matrix product done by
 //! `matrixmultiply`.
 
+use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::linalg::{dispatch, dot_in, gemm, Isa};
 use std::sync::Arc;
@@ -52,6 +53,12 @@ impl CholeskyFactor {
 
     /// Factorises the symmetric positive definite `a` (row-major `n x n`) block by block.
     pub fn factorize(a: &[f64], n: usize) -> Result<Self> {
+        Self::factorize_cancellable(a, n, None)
+    }
+
+    /// [`Self::factorize`], checking `cancel` between blocks (and within each block's solve):
+    /// [`CoreError::Cancelled`] once it is raised.
+    pub fn factorize_cancellable(a: &[f64], n: usize, cancel: Option<&Cancel>) -> Result<Self> {
         let mut f = Self::empty();
         let mut start = 0;
         while start < n {
@@ -63,7 +70,7 @@ impl CholeskyFactor {
                 cross.extend_from_slice(&a[r * n..r * n + start]);
                 diag.extend_from_slice(&a[r * n + start..r * n + start + k]);
             }
-            f = f.append(&cross, &diag, k)?;
+            f = f.append_cancellable(&cross, &diag, k, cancel)?;
             start += k;
         }
         Ok(f)
@@ -86,6 +93,18 @@ impl CholeskyFactor {
     /// not positive definite, growing jitter (up to `1e-4` of its mean diagonal) is added to
     /// its diagonal; past that, [`CoreError::NotPositiveDefinite`] is returned.
     pub fn append(&self, cross: &[f64], diag: &[f64], k: usize) -> Result<Self> {
+        self.append_cancellable(cross, diag, k, None)
+    }
+
+    /// [`Self::append`], checking `cancel` between the stripes of the triangular solve (a
+    /// stripe is `BLOCK_ROWS` rows of the old factor: milliseconds, even at 20,000 samples).
+    pub fn append_cancellable(
+        &self,
+        cross: &[f64],
+        diag: &[f64],
+        k: usize,
+        cancel: Option<&Cancel>,
+    ) -> Result<Self> {
         let n = self.n;
         assert_eq!(cross.len(), k * n, "cross block must be k x n");
         assert_eq!(diag.len(), k * k, "diagonal block must be k x k");
@@ -99,7 +118,10 @@ impl CholeskyFactor {
             data[r * w..r * w + n].copy_from_slice(&cross[r * n..(r + 1) * n]);
         }
         // rows <- rows L^-T on the first n columns
-        self.solve_rows_strided(&mut data, k, w);
+        self.solve_rows_strided(&mut data, k, w, cancel);
+        if let Some(cancel) = cancel {
+            cancel.check()?;
+        }
         // Schur complement S = D - R R^T
         let mut schur = diag.to_vec();
         gemm(
@@ -131,11 +153,12 @@ impl CholeskyFactor {
     /// In place, every row `x` of the row-major `rows x n` matrix becomes `x L^-T` (that is,
     /// the solution `v` of `L v = x^T`).
     pub fn solve_rows(&self, x: &mut [f64], rows: usize) {
-        self.solve_rows_strided(x, rows, self.n);
+        self.solve_rows_strided(x, rows, self.n, None);
     }
 
     /// As [`Self::solve_rows`] on the first `n` columns of a row-major matrix of row stride `ld`.
-    fn solve_rows_strided(&self, x: &mut [f64], rows: usize, ld: usize) {
+    /// Stops early (leaving `x` partly solved) once `cancel` is raised.
+    fn solve_rows_strided(&self, x: &mut [f64], rows: usize, ld: usize, cancel: Option<&Cancel>) {
         if rows == 0 {
             return;
         }
@@ -148,6 +171,9 @@ impl CholeskyFactor {
         }
         let mut scratch = vec![0.0; rows * self.blocks.iter().map(|b| b.rows).max().unwrap_or(0)];
         for block in &self.blocks {
+            if cancel.is_some_and(Cancel::is_cancelled) {
+                return;
+            }
             let (s, b, bw) = (block.start, block.rows, block.width());
             // t = x[:, s..s+b] - x[:, 0..s] L[s..s+b, 0..s]^T
             let t = &mut scratch[..rows * b];

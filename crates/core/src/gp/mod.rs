@@ -13,6 +13,7 @@ pub use factor::CholeskyFactor;
 pub use hyper::{fit_hyperparameters, log_marginal_likelihood, FitOptions};
 
 use crate::calibration::Calibration;
+use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::kernel::{pull_back, FeatureMatrix, Kernel, KernelKind};
 use crate::linalg::dot;
@@ -176,7 +177,26 @@ impl GpModel {
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
     ) -> Result<Self> {
-        let model = Self::prior(arm, kind, hyper)?.append(configurations, distances, None)?;
+        Self::fit_cancellable(arm, kind, hyper, configurations, distances, &Cancel::new())
+    }
+
+    /// [`Self::fit`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised
+    /// (it is checked within the factorisation, between stripes of its solves).
+    pub fn fit_cancellable(
+        arm: Arc<Arm>,
+        kind: KernelKind,
+        hyper: Hyperparameters,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        cancel: &Cancel,
+    ) -> Result<Self> {
+        let model = Self::prior(arm, kind, hyper)?.append_cancellable(
+            configurations,
+            distances,
+            None,
+            Some(cancel),
+        )?;
+        cancel.check()?;
         let calibration = model.leave_one_out_calibration()?;
         Ok(model.with_calibration(calibration))
     }
@@ -193,7 +213,12 @@ impl GpModel {
         // the search checks `options.cancel` between evaluations; the two heavy steps after it
         // (the factor of every sample, then the leave-one-out calibration) are checked between
         options.cancel.check()?;
-        let model = Self::prior(arm, kind, hyper)?.append(configurations, distances, None)?;
+        let model = Self::prior(arm, kind, hyper)?.append_cancellable(
+            configurations,
+            distances,
+            None,
+            Some(&options.cancel),
+        )?;
         options.cancel.check()?;
         let calibration = model.leave_one_out_calibration()?;
         Ok(model.with_calibration(calibration))
@@ -214,6 +239,18 @@ impl GpModel {
         distances: Vec<f64>,
         max_samples: Option<usize>,
     ) -> Result<Self> {
+        self.append_cancellable(configurations, distances, max_samples, None)
+    }
+
+    /// [`Self::append`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised
+    /// (checked between blocks of new rows and within their triangular solves).
+    pub fn append_cancellable(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        max_samples: Option<usize>,
+        cancel: Option<&Cancel>,
+    ) -> Result<Self> {
         self.check_samples(&configurations, &distances)?;
         let total = self.len() + configurations.len();
         if let Some(max) = max_samples.filter(|&m| total > m) {
@@ -223,7 +260,8 @@ impl GpModel {
             ys.extend(distances);
             let drop = total - max;
             let base = Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?;
-            let fresh = base.append(qs.split_off(drop), ys.split_off(drop), None)?;
+            let fresh =
+                base.append_cancellable(qs.split_off(drop), ys.split_off(drop), None, cancel)?;
             return Ok(fresh.with_calibration(self.calibration.clone()));
         }
         let (n, k) = (self.len(), configurations.len());
@@ -232,21 +270,32 @@ impl GpModel {
         let mut diag = vec![0.0; k * k];
         let noise = self.hyper.noise_std * self.hyper.noise_std;
         let kernel = self.kernel;
+        // rows are skipped once `cancel` is raised; the check after the passes then stops
+        let cancelled = || cancel.is_some_and(Cancel::is_cancelled);
         diag.par_chunks_mut(k.max(1))
             .enumerate()
             .for_each(|(r, drow)| {
+                if cancelled() {
+                    return;
+                }
                 kernel.row(&new_features, &new_features.row(r), drow);
                 drow[r] += noise;
             });
         if n > 0 {
             cross.par_chunks_mut(n).enumerate().for_each(|(r, crow)| {
+                if cancelled() {
+                    return;
+                }
                 kernel.row(&self.features, &new_features.row(r), crow);
             });
+        }
+        if let Some(cancel) = cancel {
+            cancel.check()?;
         }
         let factor = if k == 0 {
             self.factor.clone()
         } else if n == 0 {
-            CholeskyFactor::factorize(&diag, k)?
+            CholeskyFactor::factorize_cancellable(&diag, k, cancel)?
         } else {
             // new rows in blocks of at most APPEND_BLOCK: an upload of that size is one pass
             // over the old factor, and larger uploads stay cache friendly
@@ -263,7 +312,7 @@ impl GpModel {
                 let d: Vec<f64> = (start..start + b)
                     .flat_map(|r| diag[r * k + start..r * k + start + b].to_vec())
                     .collect();
-                f = f.append(&c, &d, b)?;
+                f = f.append_cancellable(&c, &d, b, cancel)?;
                 start += b;
             }
             f

@@ -84,6 +84,18 @@ impl Runtime {
         self.oracle.noise_std()
     }
 
+    /// Field: boundary points per configuration of a fit (what its memory grows with); 0 for
+    /// a GP or settings a fit would refuse.
+    pub fn field_points(&self) -> usize {
+        match self.kind {
+            ModelKind::Gp => 0,
+            ModelKind::Field => self
+                .field_settings
+                .points_per_configuration(&self.arm)
+                .unwrap_or(0),
+        }
+    }
+
     /// Hyperparameters for a model without a search: those of the spec or the defaults for
     /// the kernel, the arm and the sensor noise.
     pub fn default_hyperparameters(&self) -> Hyperparameters {
@@ -107,7 +119,18 @@ impl Runtime {
         value: serde_json::Value,
         allow: &Arc<OracleAllowlist>,
     ) -> Result<Runtime, RegistryError> {
+        Self::from_value_admitted(value, allow, |_| Ok(()))
+    }
+
+    /// [`Runtime::from_value`], with `admit` deciding on the parsed spec before anything is
+    /// built from it (the cost admission of a `PUT`).
+    pub fn from_value_admitted(
+        value: serde_json::Value,
+        allow: &Arc<OracleAllowlist>,
+        admit: impl FnOnce(&EnvironmentSpec) -> Result<(), RegistryError>,
+    ) -> Result<Runtime, RegistryError> {
         let spec = EnvironmentSpec::parse(&value)?;
+        admit(&spec)?;
         if let OracleSpec::Http { url, .. } = &spec.oracle {
             allow
                 .check(url)

@@ -93,11 +93,12 @@ pub(super) fn initial(
                 (false, Some(_)) => "fit",
                 (false, None) => "fit_auto",
             };
-            let model = FieldModel::fit(
+            let model = FieldModel::fit_cancellable(
                 runtime.arm.clone(),
                 &runtime.field_settings,
                 configurations,
                 distances,
+                &options.fit_options.cancel,
             )
             .map(Model::Field);
             (model, how)
@@ -151,15 +152,18 @@ pub(super) fn append(
         let model = match &*current.model {
             Model::Gp(_) => fit_gp(runtime, qs, ys, options, None).map(Model::Gp),
             Model::Field(field) => {
-                FieldModel::fit(runtime.arm.clone(), field.settings(), qs, ys).map(Model::Field)
+                let cancel = &options.fit_options.cancel;
+                FieldModel::fit_cancellable(runtime.arm.clone(), field.settings(), qs, ys, cancel)
+                    .map(Model::Field)
             }
         };
         (model, "refit")
     } else {
-        let model = current.model.append(
+        let model = current.model.append_cancellable(
             request.configurations.clone(),
             request.distances.clone(),
             Some(max),
+            &options.fit_options.cancel,
         );
         (model, "append")
     };
@@ -178,18 +182,16 @@ fn fit_gp(
     hyper: Option<Hyperparameters>,
 ) -> clearance_core::error::Result<GpModel> {
     let (arm, kind) = (runtime.arm.clone(), runtime.kernel);
+    let cancel = &options.fit_options.cancel;
     match hyper {
-        Some(h) => GpModel::fit(arm, kind, h, configurations, distances),
+        Some(h) => GpModel::fit_cancellable(arm, kind, h, configurations, distances, cancel),
         None if configurations.len() >= 3 => {
             GpModel::fit_auto(arm, kind, configurations, distances, &options.fit_options)
         }
-        None => GpModel::fit(
-            arm,
-            kind,
-            runtime.default_hyperparameters(),
-            configurations,
-            distances,
-        ),
+        None => {
+            let h = runtime.default_hyperparameters();
+            GpModel::fit_cancellable(arm, kind, h, configurations, distances, cancel)
+        }
     }
 }
 

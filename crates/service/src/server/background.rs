@@ -1,5 +1,6 @@
 //! [`spawn`]: the server on its own thread and runtime, for benchmarks and tests.
 
+use super::conn::{self, ConnectionLimits};
 use super::{app, checked, AppState, ServeArgs, ServeError};
 use std::net::SocketAddr;
 use std::time::Duration;
@@ -71,11 +72,11 @@ pub fn spawn(args: ServeArgs) -> Result<BackgroundServer, ServeError> {
                 let shutdown = async move {
                     let _ = rx.await;
                 };
-                axum::serve(listener, app(state))
-                    .with_graceful_shutdown(shutdown)
-                    .await
+                let limits = ConnectionLimits::from_args(state.args());
+                conn::serve(listener, app(state), limits, shutdown).await;
+                Ok::<_, std::io::Error>(())
             });
-            runtime.shutdown_timeout(Duration::from_secs(30));
+            runtime.shutdown_timeout(Duration::from_secs(2));
             Ok(result?)
         })?;
     Ok(BackgroundServer {

@@ -42,6 +42,19 @@ pub struct ServeArgs {
     /// Largest request body in bytes.
     #[arg(long, env = "CLEARANCE_BODY_LIMIT", default_value_t = 16 * 1024 * 1024)]
     pub body_limit: usize,
+    /// Largest estimated memory one request may need, in MiB (a GP fit of N samples needs
+    /// about 16 N^2 bytes); a costlier request is refused at once with 413 `too_costly`.
+    #[arg(long, env = "CLEARANCE_MAX_REQUEST_MEMORY_MB", default_value_t = 1024)]
+    pub max_request_memory_mb: u64,
+    /// Most link-obstacle signed distances one request may compute (the simulated sensor's
+    /// labelling and readings, exact answers; a hybrid query counted as if every
+    /// configuration fell back); a costlier request is refused at once with 413 `too_costly`.
+    #[arg(long, env = "CLEARANCE_MAX_DISTANCE_EVALUATIONS", default_value_t = 20_000_000)]
+    pub max_distance_evaluations: u64,
+    /// Caps the database at this many MiB: a write past it is refused with 507
+    /// `storage_full`, as on a full disk (default: no cap but the disk's).
+    #[arg(long, env = "CLEARANCE_MAX_STORE_MB")]
+    pub max_store_mb: Option<u64>,
     /// Per-request timeout in milliseconds (a write that passes it is not stored).
     #[arg(long, env = "CLEARANCE_REQUEST_TIMEOUT_MS", default_value_t = 60_000)]
     pub request_timeout_ms: u64,
@@ -57,6 +70,23 @@ pub struct ServeArgs {
     /// and exiting.
     #[arg(long, env = "CLEARANCE_DRAIN_DELAY_MS", default_value_t = 0)]
     pub drain_delay_ms: u64,
+    /// After the drain delay, how long in-flight requests have to finish, in milliseconds;
+    /// then the process exits even with requests in flight.
+    #[arg(long, env = "CLEARANCE_DRAIN_TIMEOUT_MS", default_value_t = 30_000)]
+    pub drain_timeout_ms: u64,
+    /// How long a client may take to send a request's head, in milliseconds, counted from when
+    /// the server starts waiting for it (after connecting, or after the previous answer on a
+    /// kept-alive connection): idle and dribbling connections are closed after it.
+    #[arg(long, env = "CLEARANCE_HEADER_TIMEOUT_MS", default_value_t = 10_000)]
+    pub header_timeout_ms: u64,
+    /// How long the server waits for a client to read its answer, in milliseconds, before
+    /// closing the connection.
+    #[arg(long, env = "CLEARANCE_WRITE_TIMEOUT_MS", default_value_t = 30_000)]
+    pub write_timeout_ms: u64,
+    /// Most connections open at once (default: the open-file limit less 64). At the cap the
+    /// oldest idle connection is closed for a new one; when all are busy the new one gets 503.
+    #[arg(long, env = "CLEARANCE_MAX_CONNECTIONS", default_value_t = super::conn::default_max_connections())]
+    pub max_connections: usize,
     /// Log format (`RUST_LOG` sets the level; default `info`).
     #[arg(long, env = "CLEARANCE_LOG_FORMAT", value_enum, default_value_t = LogFormat::Text)]
     pub log_format: LogFormat,
@@ -145,10 +175,19 @@ pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
         || args.concurrency_limit == 0
         || args.request_timeout_ms == 0
         || args.body_timeout_ms == 0
+        || args.header_timeout_ms == 0
+        || args.write_timeout_ms == 0
+        || args.max_connections == 0
+        || args.max_request_memory_mb == 0
+        || args.max_distance_evaluations == 0
+        || args.max_store_mb == Some(0)
     {
         return Err(ServeError::Config(
-            "--max-batch, --concurrency-limit, --request-timeout-ms and --body-timeout-ms \
-             must be > 0"
+            "--max-batch, --concurrency-limit, --max-connections, the cost limits \
+             (--max-request-memory-mb, --max-distance-evaluations, --max-store-mb) and the \
+             timeouts \
+             (--request-timeout-ms, --body-timeout-ms, --header-timeout-ms, \
+             --write-timeout-ms) must be > 0"
                 .into(),
         ));
     }

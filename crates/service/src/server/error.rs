@@ -15,6 +15,9 @@
 //! | body not sent within `--body-timeout-ms` | 408 | `body_timeout` |
 //! | body too large (after decompression, and before it) | 413 | `body_too_large` |
 //! | batch over `--max-batch` | 413 | `batch_too_large` |
+//! | estimated memory or geometry over `--max-request-memory-mb` / `--max-distance-evaluations` | 413 | `too_costly` |
+//! | environment stored but not loadable (quarantined at start) | 409 | `environment_quarantined` |
+//! | the disk or `--max-store-mb` is full (nothing stored) | 507 | `storage_full` |
 //! | wrong content type | 415 | `unsupported_media_type` |
 //! | `Content-Encoding` other than `gzip` / `identity` | 415 | `unsupported_encoding` |
 //! | a gzip body that does not decode | 400 | `invalid_encoding` |
@@ -135,7 +138,13 @@ impl ApiError {
                     (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle")
                 }
                 R::TimedOut => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
-                R::Store(_) | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+                R::TooCostly(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too_costly"),
+                R::Quarantined { .. } => (StatusCode::CONFLICT, "environment_quarantined"),
+                R::Store(StoreError::Full(_)) => (StatusCode::INSUFFICIENT_STORAGE, "storage_full"),
+                R::Store(
+                    StoreError::Directory { .. } | StoreError::Sqlite(_) | StoreError::Corrupt(_),
+                )
+                | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
             },
             ApiError::MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json"),
             ApiError::InvalidBody(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),

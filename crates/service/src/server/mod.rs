@@ -9,7 +9,11 @@
 //!
 //! On SIGTERM or ctrl-c the server drains: `/readyz` answers 503 `draining` at once, requests
 //! are still accepted for `--drain-delay-ms` (so that load balancers see the 503 and stop
-//! sending), then the listener closes and in-flight requests finish.
+//! sending), then the listener closes and in-flight requests finish, for at most
+//! `--drain-timeout-ms`: after it the process exits even with requests in flight.
+//!
+//! Connections are served by [`conn::serve`]: header, write and connection-count bounds that a
+//! slow or idle client cannot stretch.
 //!
 //! Layers, outermost first: request id (`x-request-id`, generated when absent, echoed in the
 //! answer), gzip answers by `Accept-Encoding`, [`middleware::observe`] (the request's span,
@@ -21,8 +25,10 @@
 
 pub mod background;
 pub mod config;
+pub mod conn;
 pub mod error;
 pub mod extract;
+pub mod head_limits;
 pub mod log_writer;
 pub mod metrics;
 pub mod middleware;
@@ -102,10 +108,17 @@ impl AppState {
     pub fn open(args: &ServeArgs) -> Result<Self, ServeError> {
         let args = &checked(args)?;
         let store = Arc::new(SqliteStore::open(&args.data_dir)?);
+        if let Some(mb) = args.max_store_mb {
+            store.limit_size(mb << 20)?;
+        }
         let options = RegistryOptions {
             max_batch: args.max_batch,
             oracle_allow: Arc::new(args.oracle_allow.clone()),
             write_timeout: Duration::from_millis(args.request_timeout_ms),
+            admission: crate::registry::admission::Admission {
+                max_memory_bytes: args.max_request_memory_mb.saturating_mul(1 << 20),
+                max_distance_evaluations: args.max_distance_evaluations,
+            },
             ..RegistryOptions::default()
         };
         Ok(Self::new(Arc::new(Registry::new(store, options)), args))
@@ -116,7 +129,7 @@ impl AppState {
         let started = std::time::Instant::now();
         let report = self.registry().rebuild().map_err(ServeError::Rebuild)?;
         for (name, reason) in &report.failed {
-            tracing::error!(environment = %name, %reason, "stored environment could not be rebuilt; not served");
+            tracing::error!(environment = %name, %reason, "stored environment could not be loaded; quarantined (not served until replaced or deleted)");
         }
         tracing::info!(
             environments = report.loaded,
@@ -175,6 +188,7 @@ impl AppState {
         metrics::environments::render_server(
             &mut out,
             environments.len(),
+            &self.registry().quarantine().list(),
             self.is_ready(),
             self.is_draining(),
         );
@@ -267,6 +281,7 @@ pub fn app(state: AppState) -> Router {
                     middleware::observe,
                 ))
                 .layer(PropagateRequestIdLayer::x_request_id())
+                .layer(axum::middleware::from_fn(head_limits::head_limits))
                 .layer(CatchPanicLayer::custom(middleware::panic_response))
                 // gzip request bodies: checked and bounded, then decoded as `read_body` reads
                 .layer(axum::middleware::from_fn_with_state(
@@ -335,8 +350,10 @@ pub fn run(args: ServeArgs) -> Result<(), Box<dyn std::error::Error + Send + Syn
             .map_err(|source| ServeError::Bind { address, source })?;
         serve(listener, args, shutdown_signal(), true).await
     });
-    // lets blocking work that was started (a write being committed) finish
-    runtime.shutdown_timeout(Duration::from_secs(30));
+    // the drain is over (or its deadline passed): blocking work still running is a cancelled
+    // computation winding down or a commit that no answer waits for (a transaction: whole or
+    // absent after a restart); it gets a moment, then the process exits
+    runtime.shutdown_timeout(Duration::from_secs(2));
     Ok(result?)
 }
 
@@ -430,14 +447,22 @@ async fn serve_state(
         );
         tokio::time::sleep(drain_delay).await;
     };
-    let result = axum::serve(listener, app(state))
-        .with_graceful_shutdown(drain)
-        .await;
+    let limits = conn::ConnectionLimits::from_args(state.args());
+    let drained = conn::serve(listener, app(state), limits, drain).await;
     upkeep_task.abort();
-    tracing::info!("server stopped");
+    match drained {
+        conn::Drained::Cleanly => tracing::info!("server stopped"),
+        conn::Drained::TimedOut(open) => tracing::warn!(
+            connections = open,
+            drain_timeout_ms = limits.drain_timeout.as_millis() as u64,
+            "server stopped at the drain timeout; requests still in flight were dropped"
+        ),
+    }
     log_writer::flush();
-    Ok(result?)
+    Ok(())
 }
 
+#[cfg(test)]
+mod fuzz;
 #[cfg(test)]
 mod tests;

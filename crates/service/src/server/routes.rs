@@ -11,15 +11,15 @@ use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use clearance_api::query::{QueryRequest, SamplesRequest};
-use clearance_api::state::EnvironmentList;
+use clearance_api::state::{EnvironmentList, EnvironmentStatus, QuarantinedEnvironment};
 
 /// `GET /healthz`: 200 while the process runs.
 pub async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "ok"}))
 }
 
-/// `GET /readyz`: 200 once every stored environment is loaded; 503 `not_ready` before, and
-/// 503 `draining` from the shutdown signal on.
+/// `GET /readyz`: 200 once every stored environment is loaded or quarantined (counted in
+/// `quarantined`); 503 `not_ready` before, and 503 `draining` from the shutdown signal on.
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
     if state.is_draining() {
         return Err(ApiError::Draining);
@@ -30,6 +30,7 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
     Ok(Json(serde_json::json!({
         "status": "ready",
         "environments": state.registry().list().len(),
+        "quarantined": state.registry().quarantine().list().len(),
     })))
 }
 
@@ -47,8 +48,17 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
 
 /// `GET /v1/environments`.
 pub async fn list_environments(State(state): State<AppState>) -> Json<EnvironmentList> {
+    let quarantined = state.registry().quarantine().list();
     Json(EnvironmentList {
         environments: state.registry().list().iter().map(|e| e.state()).collect(),
+        quarantined: quarantined
+            .into_iter()
+            .map(|(name, reason)| QuarantinedEnvironment {
+                name,
+                status: EnvironmentStatus::Quarantined,
+                reason,
+            })
+            .collect(),
     })
 }
 
@@ -58,10 +68,7 @@ pub async fn get_environment(
     EnvName(name): EnvName,
 ) -> Result<Response, ApiError> {
     clearance_api::names::validate_name(&name).map_err(crate::registry::RegistryError::from)?;
-    let environment = state
-        .registry()
-        .get(&name)
-        .ok_or(crate::registry::RegistryError::NotFound(name))?;
+    let environment = state.registry().served(&name)?;
     let facts = RequestFacts {
         model_version: Some(environment.model_version),
         ..RequestFacts::default()

@@ -22,6 +22,13 @@ fn args(dir: &std::path::Path) -> ServeArgs {
         body_timeout_ms: 10_000,
         concurrency_limit: 16,
         drain_delay_ms: 0,
+        drain_timeout_ms: 30_000,
+        header_timeout_ms: 10_000,
+        write_timeout_ms: 30_000,
+        max_connections: 256,
+        max_request_memory_mb: 1024,
+        max_distance_evaluations: 20_000_000,
+        max_store_mb: None,
         log_format: LogFormat::Text,
     }
 }

@@ -44,6 +44,10 @@ pub enum StoreError {
     /// The environment does not exist.
     #[error("environment {0:?} is not in the store")]
     NotFound(String),
+    /// The disk (or the store's size limit, `--max-store-mb`) is full: nothing of the write
+    /// was stored.
+    #[error("the store is full: {0}")]
+    Full(String),
 }
 
 /// Shorthand for store results.
@@ -141,6 +145,17 @@ pub fn now_ms() -> i64 {
 pub trait Store: Send + Sync + std::fmt::Debug {
     /// Every stored environment with its samples, by name.
     fn load_all(&self) -> Result<Vec<StoredEnvironment>>;
+
+    /// Every stored environment, each read on its own: one that cannot be read is returned as
+    /// an error beside its name, and the others are still read. `Err` only when the store
+    /// itself cannot be read. The default reads them all at once with [`Store::load_all`].
+    fn load_each(&self) -> Result<Vec<(String, Result<StoredEnvironment>)>> {
+        Ok(self
+            .load_all()?
+            .into_iter()
+            .map(|s| (s.record.name.clone(), Ok(s)))
+            .collect())
+    }
 
     /// One environment with its samples.
     fn load(&self, name: &str) -> Result<Option<StoredEnvironment>>;

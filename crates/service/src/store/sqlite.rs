@@ -67,6 +67,7 @@ impl SqliteStore {
             source,
         })?;
         let path = dir.join(DATABASE_FILE);
+        check_not_orphaned(&path)?;
         let mut connection = Connection::open(&path)?;
         connection.busy_timeout(std::time::Duration::from_secs(10))?;
         let mode: String = connection.query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))?;
@@ -90,10 +91,51 @@ impl SqliteStore {
         &self.path
     }
 
+    /// Caps the database at about `max_bytes` (`PRAGMA max_page_count`): a write that would
+    /// grow it further fails with [`StoreError::Full`], as on a full disk.
+    pub fn limit_size(&self, max_bytes: u64) -> Result<()> {
+        self.with(|c| {
+            let page: i64 = c.query_row("PRAGMA page_size", [], |r| r.get(0))?;
+            let pages = (max_bytes / page.max(512) as u64).max(1);
+            let _set: i64 =
+                c.query_row(&format!("PRAGMA max_page_count = {pages}"), [], |r| r.get(0))?;
+            Ok(())
+        })
+    }
+
     fn with<T>(&self, f: impl FnOnce(&mut Connection) -> Result<T>) -> Result<T> {
         let mut connection = self.connection.lock().unwrap_or_else(|p| p.into_inner());
-        f(&mut connection)
+        f(&mut connection).map_err(full_disk)
     }
+}
+
+/// `SQLITE_FULL` (the disk, or the size limit) as [`StoreError::Full`].
+fn full_disk(e: StoreError) -> StoreError {
+    if let StoreError::Sqlite(rusqlite::Error::SqliteFailure(f, message)) = &e {
+        if f.code == rusqlite::ErrorCode::DiskFull {
+            return StoreError::Full(message.clone().unwrap_or_else(|| f.to_string()));
+        }
+    }
+    e
+}
+
+/// Refuses a data directory whose database file is missing while its write-ahead log is
+/// there: opening it would start an empty store and the log's commits would be lost silently.
+fn check_not_orphaned(path: &Path) -> Result<()> {
+    let mut wal = path.as_os_str().to_owned();
+    wal.push("-wal");
+    let wal = PathBuf::from(wal);
+    let has_log = std::fs::metadata(&wal).is_ok_and(|m| m.len() > 0);
+    if has_log && !path.exists() {
+        return Err(StoreError::Corrupt(format!(
+            "the database file {} is missing but its write-ahead log {} is present: the \
+             database was lost or moved, and starting would serve an empty store; restore the \
+             database file beside its log, or remove the log to start empty on purpose",
+            path.display(),
+            wal.display()
+        )));
+    }
+    Ok(())
 }
 
 impl Store for SqliteStore {
@@ -107,6 +149,24 @@ impl Store for SqliteStore {
                 .iter()
                 .filter_map(|n| load_one(c, n).transpose())
                 .collect()
+        })
+    }
+
+    fn load_each(&self) -> Result<Vec<(String, Result<StoredEnvironment>)>> {
+        self.with(|c| {
+            let names: Vec<String> = c
+                .prepare("SELECT name FROM environments ORDER BY name")?
+                .query_map([], |r| r.get(0))?
+                .collect::<rusqlite::Result<_>>()?;
+            Ok(names
+                .into_iter()
+                .map(|n| {
+                    let one = load_one(c, &n).and_then(|s| {
+                        s.ok_or_else(|| StoreError::NotFound(n.clone()))
+                    });
+                    (n, one)
+                })
+                .collect())
         })
     }
 

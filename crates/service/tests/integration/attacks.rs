@@ -43,7 +43,13 @@ fn hyperparameters_and_limits_beyond_physical_ranges_are_refused_quickly() {
             *spec.pointer_mut(pointer).expect(pointer) = value;
         }
         let code = app.put_env("e", &spec).expect_error(&[422]);
-        assert!(code.starts_with("invalid_"), "{pointer}: {code}");
+        // a bad value of the spec is the spec's error, never the samples' it would produce
+        let expected = if pointer.starts_with("/obstacles") {
+            "invalid_obstacle"
+        } else {
+            "invalid_spec"
+        };
+        assert_eq!(code, expected, "{pointer}");
     }
     assert!(
         started.elapsed() < Duration::from_secs(20),

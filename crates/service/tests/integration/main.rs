@@ -3,8 +3,10 @@
 //!
 //! Modules: `support` (the `TestApp` helper, specs, JSON helpers), `api` (every endpoint of
 //! the contract), `errors` (every bad-input class, state unchanged), `field` (the workspace
-//! field model), `recovery` (restart and SIGKILL, for every model kind), `attacks` (bounded
-//! work under hostile input), `oracle_http` (a stub sensor over HTTP), `metrics` (with
+//! field model), `connections` (idle and slow sockets, the connection cap, the drain
+//! deadline), `recovery` (restart and SIGKILL, for every model kind), `attacks` (bounded
+//! work under hostile input), `costs` (admission by estimated cost, fits that stop with their
+//! request), `storage` (quarantine, full disk, orphaned log), `oracle_http` (a stub sensor over HTTP), `metrics` (with
 //! `exposition`, a strict parser of the Prometheus text format, and `scrape`, the page read by
 //! prometheus-parse), `logs` (an operator's view: request lines, drain, start-up checks),
 //! `contract` (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/
@@ -18,7 +20,9 @@ mod support;
 mod api;
 mod attacks;
 mod compression;
+mod connections;
 mod contract;
+mod costs;
 mod deploy;
 mod errors;
 mod examples;
@@ -32,3 +36,4 @@ mod python_client;
 mod readme;
 mod recovery;
 mod scrape;
+mod storage;

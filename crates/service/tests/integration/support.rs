@@ -38,6 +38,9 @@ pub struct AppOptions {
     pub keep_alive: bool,
     /// Environment variables of the server process (`RUST_LOG`, ...).
     pub env: Vec<(String, String)>,
+    /// A soft open-file limit for the server process (`ulimit -n` in a shell that then
+    /// execs the server, so the child is still the server itself).
+    pub fd_limit: Option<u32>,
 }
 
 impl AppOptions {
@@ -57,6 +60,12 @@ impl AppOptions {
     /// Sets an environment variable of the server process.
     pub fn env(mut self, key: &str, value: &str) -> Self {
         self.env.push((key.to_string(), value.to_string()));
+        self
+    }
+
+    /// Starts the server under an open-file limit of `n`.
+    pub fn fd_limit(mut self, n: u32) -> Self {
+        self.fd_limit = Some(n);
         self
     }
 
@@ -449,7 +458,17 @@ impl TestApp {
     }
 
     fn spawn(&mut self) {
-        let mut command = Command::new(env!("CARGO_BIN_EXE_clearance"));
+        let binary = env!("CARGO_BIN_EXE_clearance");
+        let mut command = match self.options.fd_limit {
+            Some(n) => {
+                let mut c = Command::new("sh");
+                c.arg("-c")
+                    .arg(format!("ulimit -n {n} && exec \"$0\" \"$@\""))
+                    .arg(binary);
+                c
+            }
+            None => Command::new(binary),
+        };
         command.arg("serve");
         if !self.options.args.iter().any(|a| a == "--listen") {
             command.arg("--listen").arg("127.0.0.1:0");
@@ -728,6 +747,24 @@ impl TestApp {
             self.stop();
         }
         self.spawn();
+    }
+
+    /// The server's process id (while it runs).
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(Child::id)
+    }
+
+    /// The server process's CPU time so far (user + system, from `/proc/PID/stat`).
+    pub fn cpu_time(&self) -> Duration {
+        let pid = self.pid().expect("server running");
+        let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("/proc stat");
+        // fields after the command name (which is in parentheses): utime is the 14th field
+        let rest = stat.rsplit_once(')').expect("stat format").1;
+        let fields: Vec<&str> = rest.split_whitespace().collect();
+        let ticks: u64 = fields[11].parse::<u64>().expect("utime")
+            + fields[12].parse::<u64>().expect("stime");
+        // USER_HZ is 100 on Linux
+        Duration::from_millis(ticks * 10)
     }
 
     /// Whether the process is still alive.

@@ -363,7 +363,13 @@ impl EnvironmentMetrics {
 }
 
 /// Writes the server-wide gauges of the registry's state.
-pub fn render_server(out: &mut String, environments: usize, ready: bool, draining: bool) {
+pub fn render_server(
+    out: &mut String,
+    environments: usize,
+    quarantined: &[(String, String)],
+    ready: bool,
+    draining: bool,
+) {
     header(
         out,
         "clearance_environments",
@@ -385,6 +391,33 @@ pub fn render_server(out: &mut String, environments: usize, ready: bool, drainin
         "1 from the shutdown signal on (in-flight requests finishing), else 0.",
     );
     let _ = writeln!(out, "clearance_draining {}", u8::from(draining));
+    header(
+        out,
+        "clearance_environments_quarantined",
+        "gauge",
+        "Environments stored but not served: their stored state could not be loaded at start \
+         (GET /v1/environments lists them with the reason).",
+    );
+    let _ = writeln!(
+        out,
+        "clearance_environments_quarantined {}",
+        quarantined.len()
+    );
+    if !quarantined.is_empty() {
+        header(
+            out,
+            "clearance_environment_quarantined",
+            "gauge",
+            "1 for each quarantined environment.",
+        );
+        for (name, _) in quarantined {
+            let _ = writeln!(
+                out,
+                "clearance_environment_quarantined{{environment=\"{}\"}} 1",
+                escape(name)
+            );
+        }
+    }
 }
 
 fn header(out: &mut String, name: &str, kind: &str, help: &str) {

@@ -1,0 +1,254 @@
+//! Admission by estimated cost: before any work starts, a request's peak memory and its
+//! geometric work are estimated from its sizes, and a request over the budget is refused with
+//! 413 `too_costly` and a message that says what was estimated and which flag sets the limit.
+//!
+//! The estimates are deliberately simple upper-bound models of the code's big allocations and
+//! loops, not measurements:
+//!
+//! - a spec: `2 KiB` per obstacle and `128 B` per vertex (the parsed JSON, the validated
+//!   polygons and the scene's shapes);
+//! - a GP fit of `N` samples: `16 N^2` bytes (the kernel matrix, `8 N^2`, and its Cholesky
+//!   factor with the blocks' inverses and the solves' scratch, about as much again);
+//! - an append of `k` samples to `n`: `16 k (n + k)` bytes (the new kernel rows and factor
+//!   rows); when the training set overflows `max_samples` or a refit is asked, a full fit of the
+//!   kept samples;
+//! - a field fit of `N` samples with `M` boundary points each: `80 N M` bytes (a stencil per
+//!   point, the fold bookkeeping);
+//! - geometric work: one signed distance per configuration, link and obstacle, for the
+//!   simulated sensor's readings (`repeats` per configuration) and for exact answers. A hybrid
+//!   query is counted as if every configuration fell back to the sensor, its worst case.
+
+use super::{Environment, OracleKind, RegistryError, Result};
+use clearance_api::query::{QueryMode, QueryRequest, SamplesRequest};
+use clearance_api::spec::{EnvironmentSpec, OracleSpec};
+use clearance_core::model::{Model, ModelKind};
+
+/// The budgets (`--max-request-memory-mb`, `--max-distance-evaluations`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Admission {
+    /// Largest estimated peak memory of one request, in bytes.
+    pub max_memory_bytes: u64,
+    /// Most signed-distance evaluations (configuration x link x obstacle) of one request.
+    pub max_distance_evaluations: u64,
+}
+
+impl Default for Admission {
+    fn default() -> Self {
+        Self {
+            max_memory_bytes: 1 << 30,
+            max_distance_evaluations: 20_000_000,
+        }
+    }
+}
+
+/// Bytes per obstacle and per vertex of a spec held in memory.
+const OBSTACLE_BYTES: u64 = 2048;
+const VERTEX_BYTES: u64 = 128;
+/// Bytes per sample and boundary point of a field fit.
+const FIELD_POINT_BYTES: u64 = 80;
+
+impl Admission {
+    fn memory(&self, bytes: u64, what: impl FnOnce() -> String) -> Result<()> {
+        if bytes > self.max_memory_bytes {
+            return Err(RegistryError::TooCostly(format!(
+                "{} needs about {} MiB, over this server's limit of {} MiB per request \
+                 (--max-request-memory-mb)",
+                what(),
+                bytes.div_ceil(1 << 20),
+                self.max_memory_bytes >> 20
+            )));
+        }
+        Ok(())
+    }
+
+    fn geometry(&self, evaluations: u64, what: impl FnOnce() -> String) -> Result<()> {
+        if evaluations > self.max_distance_evaluations {
+            return Err(RegistryError::TooCostly(format!(
+                "{} needs {evaluations} link-obstacle distance evaluations, over this server's \
+                 limit of {} per request (--max-distance-evaluations)",
+                what(),
+                self.max_distance_evaluations
+            )));
+        }
+        Ok(())
+    }
+
+    /// A `PUT`'s spec, before anything is built from it: its own size and the labelling of
+    /// its training set.
+    pub fn check_spec(&self, spec: &EnvironmentSpec) -> Result<()> {
+        let obstacles = spec.obstacles.len() as u64;
+        let vertices: u64 = spec.obstacles.iter().map(|o| o.polygon.len() as u64).sum();
+        self.memory(obstacles * OBSTACLE_BYTES + vertices * VERTEX_BYTES, || {
+            format!("a spec of {obstacles} obstacles with {vertices} vertices")
+        })?;
+        let samples = spec.training.samples as u64;
+        let links = spec.robot.links.len() as u64;
+        if matches!(spec.oracle, OracleSpec::Simulated { .. }) {
+            self.geometry(samples * links * obstacles, || {
+                format!("labelling {samples} training samples against {obstacles} obstacles")
+            })?;
+        }
+        Ok(())
+    }
+
+    /// A first fit of `samples` samples (`field_points` boundary points per configuration for
+    /// a field).
+    pub fn check_fit(&self, kind: ModelKind, samples: usize, field_points: usize) -> Result<()> {
+        let samples = samples as u64;
+        self.memory(fit_bytes(kind, samples, field_points as u64), || {
+            format!("fitting a {} model to {samples} samples", kind.as_str())
+        })
+    }
+
+    /// An upload of `k` samples to a model of `n` (kept at most `max_samples`), appended or
+    /// refitted.
+    pub fn check_append(
+        &self,
+        kind: ModelKind,
+        n: usize,
+        k: usize,
+        max_samples: usize,
+        refit: bool,
+        field_points: usize,
+    ) -> Result<()> {
+        let field_points = field_points as u64;
+        let (n, k) = (n as u64, k as u64);
+        let kept = (n + k).min(max_samples as u64);
+        let bytes = if refit || n + k > max_samples as u64 || kind == ModelKind::Field {
+            fit_bytes(kind, kept, field_points)
+        } else {
+            16 * k * (n + k)
+        };
+        self.memory(bytes, || {
+            let how = if refit { "refitting" } else { "appending" };
+            format!("{how} {k} samples to a {} model of {n}", kind.as_str())
+        })
+    }
+
+    /// A query whose sensor readings or exact distances need `configurations x repeats`
+    /// evaluations against `obstacles` obstacles and `links` links.
+    pub fn check_query(
+        &self,
+        configurations: usize,
+        repeats: usize,
+        links: usize,
+        obstacles: usize,
+    ) -> Result<()> {
+        let evaluations = (configurations as u64)
+            .saturating_mul(repeats.max(1) as u64)
+            .saturating_mul(links as u64)
+            .saturating_mul(obstacles as u64);
+        self.geometry(evaluations, || {
+            format!("answering {configurations} configurations against {obstacles} obstacles")
+        })
+    }
+}
+
+/// An upload to `current`.
+pub fn check_upload(
+    admission: &Admission,
+    current: &Environment,
+    request: &SamplesRequest,
+) -> Result<()> {
+    let field_points = match &*current.model {
+        Model::Gp(_) => 0,
+        Model::Field(field) => field.points_per_configuration(),
+    };
+    admission.check_append(
+        current.model.kind(),
+        current.model.len(),
+        request.configurations.len(),
+        current.runtime.max_samples,
+        request.refit,
+        field_points,
+    )
+}
+
+/// A query to `environment`: the geometry its sensor readings or exact distances need (none
+/// for `model` answers or a remote sensor's readings; exact answers are always computed here).
+pub fn check_query_request(
+    admission: &Admission,
+    environment: &Environment,
+    request: &QueryRequest,
+) -> Result<()> {
+    let simulated = environment.runtime.oracle_kind == OracleKind::Simulated;
+    let repeats = match request.mode {
+        QueryMode::Model => return Ok(()),
+        QueryMode::Exact => 1,
+        QueryMode::Oracle | QueryMode::Hybrid if simulated => request.oracle_samples,
+        QueryMode::Oracle | QueryMode::Hybrid => return Ok(()),
+    };
+    admission.check_query(
+        request.configurations.len(),
+        repeats,
+        environment.runtime.arm.dof(),
+        environment.runtime.scene.obstacles().len(),
+    )
+}
+
+/// Estimated peak bytes of a fit of `samples` samples.
+fn fit_bytes(kind: ModelKind, samples: u64, field_points: u64) -> u64 {
+    match kind {
+        ModelKind::Gp => 16u64.saturating_mul(samples.saturating_mul(samples)),
+        ModelKind::Field => FIELD_POINT_BYTES
+            .saturating_mul(samples)
+            .saturating_mul(field_points),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn spec(samples: usize, obstacles: usize) -> EnvironmentSpec {
+        let square = json!({"polygon": [[2.5, -0.5], [3.5, -0.5], [3.5, 0.5], [2.5, 0.5]]});
+        let value = json!({
+            "robot": {"links": [{"length": 1.0, "width": 0.2}, {"length": 1.0, "width": 0.2}]},
+            "obstacles": vec![square; obstacles],
+            "oracle": {"kind": "simulated", "noise_std": 0.02, "seed": 1},
+            "model": {"kernel": "fk", "hyperparameters": null, "max_samples": 20000},
+            "training": {"samples": samples, "seed": 1}
+        });
+        EnvironmentSpec::parse(&value).expect("valid spec")
+    }
+
+    #[test]
+    fn the_largest_gp_put_is_refused_under_a_gibibyte_and_small_ones_pass() {
+        let admission = Admission::default();
+        let err = admission.check_fit(ModelKind::Gp, 20_000, 0).unwrap_err();
+        assert!(matches!(err, RegistryError::TooCostly(_)), "{err}");
+        assert!(err.to_string().contains("--max-request-memory-mb"), "{err}");
+        admission.check_fit(ModelKind::Gp, 3000, 0).expect("3000 samples fit");
+        admission
+            .check_fit(ModelKind::Field, 20_000, 140)
+            .expect("a field of 20,000 samples fits");
+    }
+
+    #[test]
+    fn many_obstacles_cost_memory_and_geometry() {
+        let admission = Admission {
+            max_memory_bytes: 64 << 20,
+            max_distance_evaluations: 1_000_000,
+        };
+        assert!(admission.check_spec(&spec(0, 200_000)).is_err());
+        admission.check_spec(&spec(0, 1000)).expect("a thousand obstacles");
+        assert!(admission.check_query(100, 1, 2, 200_000).is_err());
+        admission.check_query(100, 1, 2, 1000).expect("small");
+        assert!(admission.check_spec(&spec(1000, 1000)).is_err());
+    }
+
+    #[test]
+    fn appends_cost_their_new_rows_unless_the_model_is_refitted() {
+        let admission = Admission::default();
+        admission
+            .check_append(ModelKind::Gp, 19_000, 500, 20_000, false, 0)
+            .expect("500 rows onto 19,000");
+        assert!(admission
+            .check_append(ModelKind::Gp, 19_000, 500, 20_000, true, 0)
+            .is_err());
+        assert!(admission
+            .check_append(ModelKind::Gp, 19_800, 500, 20_000, false, 0)
+            .is_err());
+    }
+}
