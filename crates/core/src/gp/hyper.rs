@@ -55,6 +55,8 @@ struct Problem<'a> {
     y: &'a [f64],
     /// typical squared feature distance, to make gamma dimensionless
     scale: f64,
+    /// checked within an evaluation too (its factorisation and inverse take a while)
+    cancel: &'a Cancel,
 }
 
 struct Evaluation {
@@ -91,7 +93,8 @@ impl Problem<'_> {
                 }
                 ar[i] += lambda;
             });
-        let factor = CholeskyFactor::factorize(&a, n)?;
+        self.cancel.check()?;
+        let factor = CholeskyFactor::factorize_cancellable(&a, n, Some(self.cancel))?;
         let mut ones = vec![1.0; n];
         factor.solve(&mut ones);
         let mut ay = self.y.to_vec();
@@ -111,6 +114,7 @@ impl Problem<'_> {
         let value = -0.5 * n as f64 * amp.ln()
             - 0.5 * factor.log_determinant()
             - 0.5 * n as f64 * (1.0 + (2.0 * std::f64::consts::PI).ln());
+        self.cancel.check()?;
         let inv = factor.inverse();
         let trace_inv: f64 = (0..n).map(|i| inv[i * n + i]).sum();
         let (mut quad_g, mut trace_g) = (0.0, 0.0);
@@ -284,6 +288,7 @@ pub fn fit_hyperparameters(
         rows,
         y: ys,
         scale,
+        cancel: &options.cancel,
     };
     let _ = problem.features;
     let mut grid: Vec<(Evaluation, [f64; 2])> = Vec::new();

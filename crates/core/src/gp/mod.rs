@@ -197,7 +197,7 @@ impl GpModel {
             Some(cancel),
         )?;
         cancel.check()?;
-        let calibration = model.leave_one_out_calibration()?;
+        let calibration = model.leave_one_out_calibration(Some(cancel))?;
         Ok(model.with_calibration(calibration))
     }
 
@@ -220,7 +220,7 @@ impl GpModel {
             Some(&options.cancel),
         )?;
         options.cancel.check()?;
-        let calibration = model.leave_one_out_calibration()?;
+        let calibration = model.leave_one_out_calibration(Some(&options.cancel))?;
         Ok(model.with_calibration(calibration))
     }
 
@@ -365,11 +365,11 @@ impl GpModel {
     }
 
     /// The calibration from closed-form leave-one-out residuals on the most recent samples.
-    fn leave_one_out_calibration(&self) -> Result<Calibration> {
+    fn leave_one_out_calibration(&self, cancel: Option<&Cancel>) -> Result<Calibration> {
         if self.len() < 10 {
             return Ok(Calibration::identity());
         }
-        let (loo_means, standardized) = self.leave_one_out()?;
+        let (loo_means, standardized) = self.leave_one_out_cancellable(cancel)?;
         let labels = &self.distances[self.len() - loo_means.len()..];
         Ok(Calibration::from_leave_one_out(
             &loo_means,
@@ -381,18 +381,31 @@ impl GpModel {
     /// Closed-form leave-one-out predictions and standardised residuals
     /// `(y_i - m_i) / sqrt(v_i)` over the most recent (at most 1500) samples.
     pub fn leave_one_out(&self) -> Result<(Vec<f64>, Vec<f64>)> {
+        self.leave_one_out_cancellable(None)
+    }
+
+    /// [`Self::leave_one_out`], stopping with [`CoreError::Cancelled`] soon after `cancel` is
+    /// raised (checked within the refit of the recent samples and before the inverse).
+    pub fn leave_one_out_cancellable(
+        &self,
+        cancel: Option<&Cancel>,
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
         let n = self.len();
         let sub = if n > CALIBRATION_SAMPLES {
             let skip = n - CALIBRATION_SAMPLES;
-            Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?.append(
+            Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?.append_cancellable(
                 self.configurations[skip..].to_vec(),
                 self.distances[skip..].to_vec(),
                 None,
+                cancel,
             )?
         } else {
             self.clone()
         };
         let m = sub.len();
+        if let Some(cancel) = cancel {
+            cancel.check()?;
+        }
         let inv = sub.factor.inverse();
         let mut loo_means = Vec::with_capacity(m);
         let mut standardized = Vec::with_capacity(m);

@@ -122,9 +122,9 @@ fn the_drain_has_a_deadline_after_which_the_process_exits() {
     let mut app = AppOptions::default()
         .arg("--drain-timeout-ms", 1000)
         .start();
-    // labelling 30 samples sleeps 30 x 400 ms in the simulated sensor: 12 s
-    let mut slow = quick_spec(2, 30);
-    slow["oracle"]["latency_ms"] = json!(400);
+    // a GP of 7,000 samples: seconds of kernel matrix and factorisation
+    let mut slow = quick_spec(2, 7000);
+    slow["model"]["max_samples"] = json!(7000);
     let addr = app.addr();
     let client = std::thread::spawn(move || {
         let mut stream = TcpStream::connect(addr).expect("connect");

@@ -92,7 +92,8 @@ fn a_field_fit_that_outlives_its_request_stops_computing() {
         .arg("--request-timeout-ms", 400)
         .start();
     // cross-validated smoothing over K folds, then the final fit: seconds of L-BFGS
-    let spec = field_spec(3, 6000, serde_json::Value::Null);
+    let mut spec = field_spec(3, 6000, serde_json::Value::Null);
+    spec["model"]["max_samples"] = json!(6000);
     app.put_env("field", &spec).expect_error(&[504]);
     let spent = cpu_spent(&app, Duration::from_millis(1200), Duration::from_millis(1500));
     assert!(
