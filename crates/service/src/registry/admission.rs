@@ -78,13 +78,17 @@ impl Admission {
     pub fn check_spec(&self, spec: &EnvironmentSpec) -> Result<()> {
         let obstacles = spec.obstacles.len() as u64;
         let vertices: u64 = spec.obstacles.iter().map(|o| o.polygon.len() as u64).sum();
-        self.memory(obstacles * OBSTACLE_BYTES + vertices * VERTEX_BYTES, || {
+        let bytes = obstacles
+            .saturating_mul(OBSTACLE_BYTES)
+            .saturating_add(vertices.saturating_mul(VERTEX_BYTES));
+        self.memory(bytes, || {
             format!("a spec of {obstacles} obstacles with {vertices} vertices")
         })?;
         let samples = spec.training.samples as u64;
         let links = spec.robot.links.len() as u64;
         if matches!(spec.oracle, OracleSpec::Simulated { .. }) {
-            self.geometry(samples * links * obstacles, || {
+            let evaluations = samples.saturating_mul(links).saturating_mul(obstacles);
+            self.geometry(evaluations, || {
                 format!("labelling {samples} training samples against {obstacles} obstacles")
             })?;
         }
@@ -113,11 +117,12 @@ impl Admission {
     ) -> Result<()> {
         let field_points = field_points as u64;
         let (n, k) = (n as u64, k as u64);
-        let kept = (n + k).min(max_samples as u64);
-        let bytes = if refit || n + k > max_samples as u64 || kind == ModelKind::Field {
+        let total = n.saturating_add(k);
+        let kept = total.min(max_samples as u64);
+        let bytes = if refit || total > max_samples as u64 || kind == ModelKind::Field {
             fit_bytes(kind, kept, field_points)
         } else {
-            16 * k * (n + k)
+            16u64.saturating_mul(k).saturating_mul(total)
         };
         self.memory(bytes, || {
             let how = if refit { "refitting" } else { "appending" };
