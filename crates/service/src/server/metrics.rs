@@ -14,6 +14,8 @@
 //!      path) and `status`; 404s and 405s included;
 //!    - `clearance_http_requests_in_flight` (gauge): requests being answered now;
 //!    - `clearance_requests_shed_total`: `/v1` requests refused with 503 `overloaded`;
+//!    - `clearance_connections_open` (gauge), `clearance_connections_evicted_total` and
+//!      `clearance_connections_refused_total`: the connection cap of [`super::conn`];
 //!    - `clearance_configurations_answered_total` by `source` (`model`, `oracle`, `exact`);
 //!    - `clearance_oracle_calls_total` by `oracle` (`simulated`, `http`),
 //!      `clearance_oracle_failures_total` by `oracle` and `reason` (`timeout`, `unavailable`,
@@ -33,7 +35,8 @@
 //!    with it (the exporter cannot delete a series), and a name that never existed never gets
 //!    one (a request for an unknown environment is counted only in the HTTP families above).
 //!    - `clearance_environments` (gauge), `clearance_ready` and `clearance_draining` (gauges,
-//!      0 or 1);
+//!      0 or 1), `clearance_environments_quarantined` (gauge) and, per quarantined
+//!      environment, `clearance_environment_quarantined` = 1 by `environment`;
 //!    - `clearance_model_version`, `clearance_training_samples`, `clearance_environment_ready`
 //!      (gauges) by `environment`;
 //!    - `clearance_environment_queries_total` by `environment`, `mode` and `outcome`
@@ -235,6 +238,21 @@ fn describe_and_zero() {
         "Log lines dropped because the log queue was full (nobody reading stderr)."
     );
     counter!("clearance_log_lines_dropped_total").absolute(0);
+    describe_gauge!(
+        "clearance_connections_open",
+        "Connections open now (at most --max-connections)."
+    );
+    gauge!("clearance_connections_open").set(0.0);
+    describe_counter!(
+        "clearance_connections_evicted_total",
+        "Idle connections closed to make room for a new one at --max-connections."
+    );
+    counter!("clearance_connections_evicted_total").absolute(0);
+    describe_counter!(
+        "clearance_connections_refused_total",
+        "Connections answered 503 too_many_connections: at --max-connections, none idle."
+    );
+    counter!("clearance_connections_refused_total").absolute(0);
     describe_gauge!(
         "clearance_build_info",
         "Always 1; the labels say which build runs: version and, when known, commit."
