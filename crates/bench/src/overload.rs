@@ -91,7 +91,11 @@ pub fn run(args: OverloadArgs) -> Result<(), BenchError> {
 }
 
 /// One run with `connections` connections.
-async fn measure(args: &OverloadArgs, body: &[u8], connections: usize) -> Result<Figures, BenchError> {
+async fn measure(
+    args: &OverloadArgs,
+    body: &[u8],
+    connections: usize,
+) -> Result<Figures, BenchError> {
     let mut head = format!(
         "POST {} HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n",
         args.path,

@@ -224,7 +224,9 @@ mod tests {
         let err = admission.check_fit(ModelKind::Gp, 20_000, 0).unwrap_err();
         assert!(matches!(err, RegistryError::TooCostly(_)), "{err}");
         assert!(err.to_string().contains("--max-request-memory-mb"), "{err}");
-        admission.check_fit(ModelKind::Gp, 3000, 0).expect("3000 samples fit");
+        admission
+            .check_fit(ModelKind::Gp, 3000, 0)
+            .expect("3000 samples fit");
         admission
             .check_fit(ModelKind::Field, 20_000, 140)
             .expect("a field of 20,000 samples fits");
@@ -237,7 +239,9 @@ mod tests {
             max_distance_evaluations: 1_000_000,
         };
         assert!(admission.check_spec(&spec(0, 200_000)).is_err());
-        admission.check_spec(&spec(0, 1000)).expect("a thousand obstacles");
+        admission
+            .check_spec(&spec(0, 1000))
+            .expect("a thousand obstacles");
         assert!(admission.check_query(100, 1, 2, 200_000).is_err());
         admission.check_query(100, 1, 2, 1000).expect("small");
         assert!(admission.check_spec(&spec(1000, 1000)).is_err());

@@ -49,7 +49,11 @@ pub struct ServeArgs {
     /// Most link-obstacle signed distances one request may compute (the simulated sensor's
     /// labelling and readings, exact answers; a hybrid query counted as if every
     /// configuration fell back); a costlier request is refused at once with 413 `too_costly`.
-    #[arg(long, env = "CLEARANCE_MAX_DISTANCE_EVALUATIONS", default_value_t = 20_000_000)]
+    #[arg(
+        long,
+        env = "CLEARANCE_MAX_DISTANCE_EVALUATIONS",
+        default_value_t = 20_000_000
+    )]
     pub max_distance_evaluations: u64,
     /// Caps the database at this many MiB: a write past it is refused with 507
     /// `storage_full`, as on a full disk (default: no cap but the disk's).

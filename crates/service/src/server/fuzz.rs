@@ -20,12 +20,50 @@ use tower::ServiceExt;
 
 /// The names the request types and the spec use, so that generated objects reach deep.
 const KEYS: &[&str] = &[
-    "robot", "links", "length", "width", "joint_limits", "obstacles", "polygon", "oracle",
-    "kind", "simulated", "http", "noise_std", "seed", "latency_ms", "url", "timeout_ms",
-    "model", "gp", "field", "kernel", "fk", "fk_stacked", "gaussian", "hyperparameters",
-    "gamma", "amplitude", "mean", "max_samples", "resolution", "smoothing", "training",
-    "samples", "configurations", "distances", "mode", "model", "hybrid", "exact",
-    "confidence", "threshold", "oracle_samples", "gradient", "refit", "x",
+    "robot",
+    "links",
+    "length",
+    "width",
+    "joint_limits",
+    "obstacles",
+    "polygon",
+    "oracle",
+    "kind",
+    "simulated",
+    "http",
+    "noise_std",
+    "seed",
+    "latency_ms",
+    "url",
+    "timeout_ms",
+    "model",
+    "gp",
+    "field",
+    "kernel",
+    "fk",
+    "fk_stacked",
+    "gaussian",
+    "hyperparameters",
+    "gamma",
+    "amplitude",
+    "mean",
+    "max_samples",
+    "resolution",
+    "smoothing",
+    "training",
+    "samples",
+    "configurations",
+    "distances",
+    "mode",
+    "model",
+    "hybrid",
+    "exact",
+    "confidence",
+    "threshold",
+    "oracle_samples",
+    "gradient",
+    "refit",
+    "x",
 ];
 
 fn number() -> impl Strategy<Value = Value> {
@@ -36,8 +74,8 @@ fn number() -> impl Strategy<Value = Value> {
             .prop_filter("JSON numbers are finite", |x| x.is_finite())
             .prop_map(|x| json!(x)),
         prop::sample::select(vec![
-            0.0, -0.0, 1e308, -1e308, 1e-308, 5e-324, 0.5, 0.95, 1.0, 2.0, 3.0, 1e9, -1.0,
-            3.2, 20_000.0, 20_001.0, 1e-12,
+            0.0, -0.0, 1e308, -1e308, 1e-308, 5e-324, 0.5, 0.95, 1.0, 2.0, 3.0, 1e9, -1.0, 3.2,
+            20_000.0, 20_001.0, 1e-12,
         ])
         .prop_map(|x| json!(x)),
     ]
@@ -231,7 +269,9 @@ fn check(target: &str, body: &Value) -> std::result::Result<(), String> {
     if status >= 400 {
         let code = answer["error"]["code"].as_str().unwrap_or("");
         if code.is_empty() || answer["error"]["message"].as_str().is_none() {
-            return Err(format!("{target}: {status} without a JSON error for {body}"));
+            return Err(format!(
+                "{target}: {status} without a JSON error for {body}"
+            ));
         }
     }
     Ok(())

@@ -97,8 +97,9 @@ impl SqliteStore {
         self.with(|c| {
             let page: i64 = c.query_row("PRAGMA page_size", [], |r| r.get(0))?;
             let pages = (max_bytes / page.max(512) as u64).max(1);
-            let _set: i64 =
-                c.query_row(&format!("PRAGMA max_page_count = {pages}"), [], |r| r.get(0))?;
+            let _set: i64 = c.query_row(&format!("PRAGMA max_page_count = {pages}"), [], |r| {
+                r.get(0)
+            })?;
             Ok(())
         })
     }
@@ -161,9 +162,8 @@ impl Store for SqliteStore {
             Ok(names
                 .into_iter()
                 .map(|n| {
-                    let one = load_one(c, &n).and_then(|s| {
-                        s.ok_or_else(|| StoreError::NotFound(n.clone()))
-                    });
+                    let one = load_one(c, &n)
+                        .and_then(|s| s.ok_or_else(|| StoreError::NotFound(n.clone())));
                     (n, one)
                 })
                 .collect())

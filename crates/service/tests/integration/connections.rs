@@ -10,9 +10,7 @@ use std::time::{Duration, Instant};
 
 /// Whether the server closes `stream` within `within` (EOF or reset on read).
 fn closed_within(stream: &mut TcpStream, within: Duration) -> bool {
-    stream
-        .set_read_timeout(Some(within))
-        .expect("read timeout");
+    stream.set_read_timeout(Some(within)).expect("read timeout");
     let mut buf = [0u8; 1024];
     loop {
         match stream.read(&mut buf) {
@@ -53,7 +51,9 @@ fn idle_and_dribbling_connections_are_closed_after_the_header_timeout() {
         .start();
     let mut idle = TcpStream::connect(app.addr()).expect("connect");
     let mut dribbler = TcpStream::connect(app.addr()).expect("connect");
-    dribbler.write_all(b"GET /healthz HTTP/1.1\r\nHo").expect("part of a head");
+    dribbler
+        .write_all(b"GET /healthz HTTP/1.1\r\nHo")
+        .expect("part of a head");
     // a kept-alive connection that had its answer and then went quiet
     let mut kept = TcpStream::connect(app.addr()).expect("connect");
     kept.write_all(format!("GET /healthz HTTP/1.1\r\nHost: {}\r\n\r\n", app.addr()).as_bytes())
@@ -168,7 +168,10 @@ fn raw(app: &TestApp, head: &str) -> (String, String) {
     let mut answer = String::new();
     let _ = stream.read_to_string(&mut answer);
     let (top, body) = answer.split_once("\r\n\r\n").unwrap_or((&answer, ""));
-    (top.lines().next().unwrap_or("").to_string(), body.to_string())
+    (
+        top.lines().next().unwrap_or("").to_string(),
+        body.to_string(),
+    )
 }
 
 #[test]

@@ -78,7 +78,11 @@ fn a_gp_factorisation_that_outlives_its_request_stops_computing() {
     let mut spec = quick_spec(2, 7000);
     spec["model"]["max_samples"] = json!(7000);
     app.put_env("big", &spec).expect_error(&[504]);
-    let spent = cpu_spent(&app, Duration::from_millis(1200), Duration::from_millis(1500));
+    let spent = cpu_spent(
+        &app,
+        Duration::from_millis(1200),
+        Duration::from_millis(1500),
+    );
     assert!(
         spent < Duration::from_millis(400),
         "the abandoned factorisation kept computing: {spent:?} of CPU in 1.5 s"
@@ -95,7 +99,11 @@ fn a_field_fit_that_outlives_its_request_stops_computing() {
     let mut spec = field_spec(3, 6000, serde_json::Value::Null);
     spec["model"]["max_samples"] = json!(6000);
     app.put_env("field", &spec).expect_error(&[504]);
-    let spent = cpu_spent(&app, Duration::from_millis(1200), Duration::from_millis(1500));
+    let spent = cpu_spent(
+        &app,
+        Duration::from_millis(1200),
+        Duration::from_millis(1500),
+    );
     assert!(
         spent < Duration::from_millis(400),
         "the abandoned field fit kept computing: {spent:?} of CPU in 1.5 s"

@@ -56,7 +56,9 @@ fn an_environment_whose_stored_state_cannot_be_loaded_is_quarantined_and_the_res
     let held = list["quarantined"].as_array().expect("quarantined list");
     assert_eq!(held.len(), 2, "{list}");
     assert!(held.iter().all(|e| e["status"] == "quarantined"));
-    assert!(held.iter().all(|e| !e["reason"].as_str().unwrap_or("").is_empty()));
+    assert!(held
+        .iter()
+        .all(|e| !e["reason"].as_str().unwrap_or("").is_empty()));
     let ready = app.get("/readyz").json();
     assert_eq!(ready["quarantined"], 2);
     let metrics = app.metrics();

@@ -761,8 +761,8 @@ impl TestApp {
         // fields after the command name (which is in parentheses): utime is the 14th field
         let rest = stat.rsplit_once(')').expect("stat format").1;
         let fields: Vec<&str> = rest.split_whitespace().collect();
-        let ticks: u64 = fields[11].parse::<u64>().expect("utime")
-            + fields[12].parse::<u64>().expect("stime");
+        let ticks: u64 =
+            fields[11].parse::<u64>().expect("utime") + fields[12].parse::<u64>().expect("stime");
         // USER_HZ is 100 on Linux
         Duration::from_millis(ticks * 10)
     }
