@@ -361,3 +361,28 @@ fn full_protocol_on_five_paper_scenes() {
         assert!(unsafe_count == 0.0 && slack <= 0.15, "{msg}");
     }
 }
+
+#[test]
+fn a_raised_cancel_flag_stops_the_fit_and_the_append_with_cancelled() {
+    use crate::error::CoreError;
+    let scene = paper_scene(2, 3).unwrap();
+    let (arm, qs, ys) = labelled(&scene, 200, 5);
+    let cancel = crate::cancel::Cancel::new();
+    cancel.cancel();
+    let cross_validated = FieldSettings::default();
+    let fit = FieldModel::fit_cancellable(
+        arm.clone(),
+        &cross_validated,
+        qs.clone(),
+        ys.clone(),
+        &cancel,
+    );
+    assert!(matches!(fit, Err(CoreError::Cancelled)), "{:?}", fit.err());
+    let model = FieldModel::fit(arm, &fast(), qs.clone(), ys.clone()).unwrap();
+    let appended = model.append_cancellable(qs, ys, None, &cancel);
+    assert!(
+        matches!(appended, Err(CoreError::Cancelled)),
+        "{:?}",
+        appended.err()
+    );
+}

@@ -262,3 +262,39 @@ fn every_level_predicts_as_the_baseline() {
         }
     }
 }
+
+#[test]
+fn a_raised_cancel_flag_stops_every_fit_with_cancelled() {
+    let (arm, qs, ys) = data(300, 3);
+    let cancel = crate::cancel::Cancel::new();
+    cancel.cancel();
+    let kind = KernelKind::Fk;
+    let fitted =
+        GpModel::fit_cancellable(arm.clone(), kind, hyper(), qs.clone(), ys.clone(), &cancel);
+    assert!(
+        matches!(fitted, Err(CoreError::Cancelled)),
+        "{:?}",
+        fitted.err()
+    );
+    let options = FitOptions {
+        cancel: cancel.clone(),
+        ..FitOptions::default()
+    };
+    let auto = GpModel::fit_auto(arm.clone(), kind, qs.clone(), ys.clone(), &options);
+    assert!(
+        matches!(auto, Err(CoreError::Cancelled)),
+        "{:?}",
+        auto.err()
+    );
+    let prior = GpModel::prior(arm, kind, hyper()).unwrap();
+    let appended = prior.append_cancellable(qs, ys, None, Some(&cancel));
+    assert!(
+        matches!(appended, Err(CoreError::Cancelled)),
+        "{:?}",
+        appended.err()
+    );
+    // without a raised flag the same calls fit
+    let (arm, qs, ys) = data(50, 3);
+    let fresh = crate::cancel::Cancel::new();
+    GpModel::fit_cancellable(arm, kind, hyper(), qs, ys, &fresh).expect("fits");
+}

@@ -6,8 +6,8 @@
 //! field model), `connections` (idle and slow sockets, the connection cap, the drain
 //! deadline), `recovery` (restart and SIGKILL, for every model kind), `attacks` (bounded
 //! work under hostile input), `costs` (admission by estimated cost, fits that stop with their
-//! request), `storage` (quarantine, full disk, orphaned log), `oracle_http` (a stub sensor over HTTP), `metrics` (with
-//! `exposition`, a strict parser of the Prometheus text format, and `scrape`, the page read by
+//! request), `storage` (quarantine, full disk, orphaned log), `oracle_http` (a stub sensor
+//! over HTTP), `metrics` (with `exposition`, a strict parser of the Prometheus text format, and `scrape`, the page read by
 //! prometheus-parse), `logs` (an operator's view: request lines, drain, start-up checks),
 //! `contract` (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/
 //! against the real flags of `clearance serve`, and the Grafana dashboard against a real
