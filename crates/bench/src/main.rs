@@ -11,6 +11,7 @@ pub mod field_scaling;
 pub mod http;
 pub mod learning;
 pub mod measure;
+pub mod overload;
 pub mod planning;
 pub mod planning_http;
 pub mod plot;
@@ -51,6 +52,9 @@ pub enum BenchCommand {
     Replicas(replicas::ReplicasArgs),
     /// Learning from the sensor: the sensor share of a repeated workload, learning on and off.
     Learning(learning::LearningArgs),
+    /// Overload: goodput, p50/p99 of the successes and the 503 share at many connections
+    /// (`loadtest/overload.sh` runs it).
+    Overload(overload::OverloadArgs),
     /// The service, as a child process of the HTTP measurements.
     #[command(hide = true)]
     Serve(clearance::server::ServeArgs),
@@ -65,6 +69,7 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Planning(a) => planning::run(a),
         BenchCommand::Replicas(a) => replicas::run(a),
         BenchCommand::Learning(a) => learning::run(a),
+        BenchCommand::Overload(a) => overload::run(a),
         BenchCommand::Serve(a) => clearance::server::run(a),
     }
 }

@@ -206,7 +206,7 @@ pub fn train(
             calibrate: calibrate.clone(),
         };
         if b + 1 < batches.len() {
-            model = model.append_weighted(batch.clone(), labels.clone(), &weights, None)?;
+            model = model.append_weighted(batch.clone(), labels.clone(), &weights, None, cancel)?;
         }
         let (uniform_labels, chosen_labels) = {
             let mut l = labels;
@@ -251,6 +251,7 @@ mod tests {
                 set.configurations.clone(),
                 set.distances.clone(),
                 &set.weights,
+                &Cancel::new(),
             )
             .map(Model::Gp)
         }

@@ -8,6 +8,7 @@
 //! residuals, and its `std` is a descriptive spread; so callers never rebuild the bound from
 //! `std`.
 
+use crate::cancel::Cancel;
 use crate::error::CoreError;
 use crate::error::Result;
 use crate::field::FieldModel;
@@ -277,16 +278,29 @@ impl Model {
         distances: Vec<f64>,
         max_samples: Option<usize>,
     ) -> Result<Model> {
+        self.append_cancellable(configurations, distances, max_samples, &Cancel::new())
+    }
+
+    /// [`Self::append`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised.
+    pub fn append_cancellable(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        max_samples: Option<usize>,
+        cancel: &Cancel,
+    ) -> Result<Model> {
         match self {
-            Model::Gp(gp) => Ok(Model::Gp(gp.append(
+            Model::Gp(gp) => Ok(Model::Gp(gp.append_cancellable(
                 configurations,
                 distances,
                 max_samples,
+                Some(cancel),
             )?)),
-            Model::Field(field) => Ok(Model::Field(field.append(
+            Model::Field(field) => Ok(Model::Field(field.append_cancellable(
                 configurations,
                 distances,
                 max_samples,
+                cancel,
             )?)),
         }
     }
@@ -294,13 +308,15 @@ impl Model {
     /// [`Model::append`] with what is known of each new sample: a GP gives label `i` the
     /// noise of `weights.readings[i]` averaged readings (its calibration is kept); a field gives
     /// a calibration residual only to the samples with `weights.calibrate[i]` (its
-    /// least-squares fit weighs every label alike: it has no noise model).
+    /// least-squares fit weighs every label alike: it has no noise model). Stops with
+    /// [`CoreError::Cancelled`] soon after `cancel` is raised.
     pub fn append_weighted(
         &self,
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
         weights: &SampleWeights,
         max_samples: Option<usize>,
+        cancel: &Cancel,
     ) -> Result<Model> {
         weights.check(distances.len())?;
         match self {
@@ -309,12 +325,14 @@ impl Model {
                 distances,
                 &weights.readings,
                 max_samples,
+                Some(cancel),
             )?)),
-            Model::Field(field) => Ok(Model::Field(field.append_with_calibration_mask(
+            Model::Field(field) => Ok(Model::Field(field.append_masked(
                 configurations,
                 distances,
                 &weights.calibrate,
                 max_samples,
+                cancel,
             )?)),
         }
     }

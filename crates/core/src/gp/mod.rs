@@ -13,6 +13,7 @@ pub use factor::CholeskyFactor;
 pub use hyper::{fit_hyperparameters, log_marginal_likelihood, FitOptions};
 
 use crate::calibration::Calibration;
+use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::kernel::{pull_back, FeatureMatrix, Kernel, KernelKind};
 use crate::linalg::dot;
@@ -173,8 +174,7 @@ impl GpModel {
     }
 
     /// Fits the posterior with the given hyperparameters and calibrates its standard deviation
-    /// by leave-one-out residuals (see [`crate::calibration`]); every label is one reading and
-    /// every sample calibrates. See [`Self::fit_weighted`].
+    /// by leave-one-out residuals (see [`crate::calibration`]).
     pub fn fit(
         arm: Arc<Arm>,
         kind: KernelKind,
@@ -182,13 +182,35 @@ impl GpModel {
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
     ) -> Result<Self> {
+        Self::fit_cancellable(arm, kind, hyper, configurations, distances, &Cancel::new())
+    }
+
+    /// [`Self::fit`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised
+    /// (it is checked within the factorisation, between stripes of its solves).
+    pub fn fit_cancellable(
+        arm: Arc<Arm>,
+        kind: KernelKind,
+        hyper: Hyperparameters,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        cancel: &Cancel,
+    ) -> Result<Self> {
         let weights = SampleWeights::uniform(distances.len());
-        Self::fit_weighted(arm, kind, hyper, configurations, distances, &weights)
+        Self::fit_weighted(
+            arm,
+            kind,
+            hyper,
+            configurations,
+            distances,
+            &weights,
+            cancel,
+        )
     }
 
     /// Fits the posterior with the given hyperparameters; sample `i`'s label is the mean of
     /// `weights.readings[i]` readings, and only samples with `weights.calibrate[i]` (drawn
-    /// uniformly, so exchangeable with uniform queries) give calibration residuals.
+    /// uniformly, so exchangeable with uniform queries) give calibration residuals. Stops with
+    /// [`CoreError::Cancelled`] soon after `cancel` is raised.
     pub fn fit_weighted(
         arm: Arc<Arm>,
         kind: KernelKind,
@@ -196,6 +218,7 @@ impl GpModel {
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
         weights: &SampleWeights,
+        cancel: &Cancel,
     ) -> Result<Self> {
         weights.check(distances.len())?;
         let model = Self::prior(arm, kind, hyper)?.append_weighted(
@@ -203,8 +226,10 @@ impl GpModel {
             distances,
             &weights.readings,
             None,
+            Some(cancel),
         )?;
-        let calibration = model.leave_one_out_calibration(&weights.calibrate)?;
+        cancel.check()?;
+        let calibration = model.leave_one_out_calibration(&weights.calibrate, Some(cancel))?;
         Ok(model.with_calibration(calibration))
     }
 
@@ -241,9 +266,11 @@ impl GpModel {
             distances,
             &weights.readings,
             None,
+            Some(&options.cancel),
         )?;
         options.cancel.check()?;
-        let calibration = model.leave_one_out_calibration(&weights.calibrate)?;
+        let calibration =
+            model.leave_one_out_calibration(&weights.calibrate, Some(&options.cancel))?;
         Ok(model.with_calibration(calibration))
     }
 
@@ -262,18 +289,31 @@ impl GpModel {
         distances: Vec<f64>,
         max_samples: Option<usize>,
     ) -> Result<Self> {
-        let readings = vec![1; distances.len()];
-        self.append_weighted(configurations, distances, &readings, max_samples)
+        self.append_cancellable(configurations, distances, max_samples, None)
     }
 
-    /// [`Self::append`] where label `i` is the mean of `readings[i]` readings (noise variance
-    /// `noise_std^2 / readings[i]`).
+    /// [`Self::append`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised
+    /// (checked between blocks of new rows and within their triangular solves).
+    pub fn append_cancellable(
+        &self,
+        configurations: Vec<Vec<f64>>,
+        distances: Vec<f64>,
+        max_samples: Option<usize>,
+        cancel: Option<&Cancel>,
+    ) -> Result<Self> {
+        let readings = vec![1; distances.len()];
+        self.append_weighted(configurations, distances, &readings, max_samples, cancel)
+    }
+
+    /// [`Self::append_cancellable`] where label `i` is the mean of `readings[i]` readings
+    /// (noise variance `noise_std^2 / readings[i]`).
     pub fn append_weighted(
         &self,
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
         readings: &[u32],
         max_samples: Option<usize>,
+        cancel: Option<&Cancel>,
     ) -> Result<Self> {
         self.check_samples(&configurations, &distances)?;
         check_readings(readings, distances.len())?;
@@ -287,8 +327,8 @@ impl GpModel {
             rs.extend_from_slice(readings);
             let drop = total - max;
             let base = Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?;
-            let fresh =
-                base.append_weighted(qs.split_off(drop), ys.split_off(drop), &rs[drop..], None)?;
+            let (qs, ys) = (qs.split_off(drop), ys.split_off(drop));
+            let fresh = base.append_weighted(qs, ys, &rs[drop..], None, cancel)?;
             return Ok(fresh.with_calibration(self.calibration.clone()));
         }
         let (n, k) = (self.len(), configurations.len());
@@ -297,21 +337,32 @@ impl GpModel {
         let mut diag = vec![0.0; k * k];
         let noise = self.hyper.noise_std * self.hyper.noise_std;
         let kernel = self.kernel;
+        // rows are skipped once `cancel` is raised; the check after the passes then stops
+        let cancelled = || cancel.is_some_and(Cancel::is_cancelled);
         diag.par_chunks_mut(k.max(1))
             .enumerate()
             .for_each(|(r, drow)| {
+                if cancelled() {
+                    return;
+                }
                 kernel.row(&new_features, &new_features.row(r), drow);
                 drow[r] += noise / f64::from(readings[r]);
             });
         if n > 0 {
             cross.par_chunks_mut(n).enumerate().for_each(|(r, crow)| {
+                if cancelled() {
+                    return;
+                }
                 kernel.row(&self.features, &new_features.row(r), crow);
             });
+        }
+        if let Some(cancel) = cancel {
+            cancel.check()?;
         }
         let factor = if k == 0 {
             self.factor.clone()
         } else if n == 0 {
-            CholeskyFactor::factorize(&diag, k)?
+            CholeskyFactor::factorize_cancellable(&diag, k, cancel)?
         } else {
             // new rows in blocks of at most APPEND_BLOCK: an upload of that size is one pass
             // over the old factor, and larger uploads stay cache friendly
@@ -328,7 +379,7 @@ impl GpModel {
                 let d: Vec<f64> = (start..start + b)
                     .flat_map(|r| diag[r * k + start..r * k + start + b].to_vec())
                     .collect();
-                f = f.append(&c, &d, b)?;
+                f = f.append_cancellable(&c, &d, b, cancel)?;
                 start += b;
             }
             f
@@ -385,11 +436,15 @@ impl GpModel {
 
     /// The calibration from closed-form leave-one-out residuals on the most recent samples,
     /// of those with `calibrate[i]` only (identity with fewer than 10 of them).
-    fn leave_one_out_calibration(&self, calibrate: &[bool]) -> Result<Calibration> {
+    fn leave_one_out_calibration(
+        &self,
+        calibrate: &[bool],
+        cancel: Option<&Cancel>,
+    ) -> Result<Calibration> {
         if self.len() < 10 {
             return Ok(Calibration::identity());
         }
-        let (loo_means, standardized) = self.leave_one_out()?;
+        let (loo_means, standardized) = self.leave_one_out_cancellable(cancel)?;
         let skip = self.len() - loo_means.len();
         let kept: Vec<usize> = (0..loo_means.len())
             .filter(|&i| calibrate.get(skip + i).copied().unwrap_or(true))
@@ -408,6 +463,15 @@ impl GpModel {
     /// Closed-form leave-one-out predictions and standardised residuals
     /// `(y_i - m_i) / sqrt(v_i)` over the most recent (at most 1500) samples.
     pub fn leave_one_out(&self) -> Result<(Vec<f64>, Vec<f64>)> {
+        self.leave_one_out_cancellable(None)
+    }
+
+    /// [`Self::leave_one_out`], stopping with [`CoreError::Cancelled`] soon after `cancel` is
+    /// raised (checked within the refit of the recent samples and before the inverse).
+    pub fn leave_one_out_cancellable(
+        &self,
+        cancel: Option<&Cancel>,
+    ) -> Result<(Vec<f64>, Vec<f64>)> {
         let n = self.len();
         let sub = if n > CALIBRATION_SAMPLES {
             let skip = n - CALIBRATION_SAMPLES;
@@ -416,11 +480,15 @@ impl GpModel {
                 self.distances[skip..].to_vec(),
                 &self.readings[skip..],
                 None,
+                cancel,
             )?
         } else {
             self.clone()
         };
         let m = sub.len();
+        if let Some(cancel) = cancel {
+            cancel.check()?;
+        }
         let inv = sub.factor.inverse();
         let mut loo_means = Vec::with_capacity(m);
         let mut standardized = Vec::with_capacity(m);

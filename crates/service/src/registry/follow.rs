@@ -124,16 +124,24 @@ impl Registry {
         if !is_one_append {
             return None;
         }
+        // the samples' origins (and the readings each label averages) are the store's; the
+        // model must give the rest of its state
+        let ledger = record
+            .state
+            .ledger()
+            .clone()
+            .for_stored(stored.configurations.len())?;
+        let weights = ledger.weights_of(ledger.len() - added, added);
         let model = current
             .model
-            .append(
+            .append_weighted(
                 stored.configurations[n..].to_vec(),
                 stored.distances[n..].to_vec(),
+                &weights,
                 Some(current.runtime.max_samples),
+                &clearance_core::cancel::Cancel::new(),
             )
             .ok()?;
-        // the samples' origins are the store's; the model must give the rest of its state
-        let ledger = record.state.ledger().clone();
         if training::state(&model, &ledger) != record.state {
             return None;
         }

@@ -189,12 +189,13 @@ fn initial(
                 (false, Some(_)) => "fit",
                 (false, None) => "fit_auto",
             };
-            let model = FieldModel::fit_with_calibration_mask(
+            let model = FieldModel::fit_masked(
                 runtime.arm.clone(),
                 &runtime.field_settings,
                 configurations,
                 distances,
                 &weights.calibrate,
+                &options.fit_options.cancel,
             )
             .map(Model::Field);
             (model, how)
@@ -231,12 +232,13 @@ pub(super) fn append(
         let weights = ledger.weights();
         let model = match &*current.model {
             Model::Gp(_) => fit_gp(runtime, qs, ys, &weights, options, None).map(Model::Gp),
-            Model::Field(field) => FieldModel::fit_with_calibration_mask(
+            Model::Field(field) => FieldModel::fit_masked(
                 runtime.arm.clone(),
                 field.settings(),
                 qs,
                 ys,
                 &weights.calibrate,
+                &options.fit_options.cancel,
             )
             .map(Model::Field),
         };
@@ -247,6 +249,7 @@ pub(super) fn append(
             new.distances.clone(),
             &new.ledger.weights(),
             Some(max),
+            &options.fit_options.cancel,
         );
         (model, "append")
     };
@@ -266,8 +269,9 @@ fn fit_gp(
     hyper: Option<Hyperparameters>,
 ) -> clearance_core::error::Result<GpModel> {
     let (arm, kind) = (runtime.arm.clone(), runtime.kernel);
+    let cancel = &options.fit_options.cancel;
     match hyper {
-        Some(h) => GpModel::fit_weighted(arm, kind, h, configurations, distances, weights),
+        Some(h) => GpModel::fit_weighted(arm, kind, h, configurations, distances, weights, cancel),
         None if configurations.len() >= 3 => GpModel::fit_auto_weighted(
             arm,
             kind,
@@ -276,14 +280,10 @@ fn fit_gp(
             weights,
             &options.fit_options,
         ),
-        None => GpModel::fit_weighted(
-            arm,
-            kind,
-            runtime.default_hyperparameters(),
-            configurations,
-            distances,
-            weights,
-        ),
+        None => {
+            let h = runtime.default_hyperparameters();
+            GpModel::fit_weighted(arm, kind, h, configurations, distances, weights, cancel)
+        }
     }
 }
 
@@ -341,7 +341,7 @@ pub(super) fn rebuild(stored: StoredEnvironment, options: &RegistryOptions) -> R
                 let rs = &readings[start..start + qs.len()];
                 start += qs.len();
                 model = model
-                    .append_weighted(qs, ys, rs, None)
+                    .append_weighted(qs, ys, rs, None, None)
                     .map_err(training_error)?;
             }
             Model::Gp(model.with_calibration(calibration))
