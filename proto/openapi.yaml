@@ -25,6 +25,24 @@ info:
     both the compressed and the decoded bytes, so a body that decodes past the limit is 413
     `body_too_large`. Another `Content-Encoding` is 415 `unsupported_encoding`; a gzip body
     that does not decode is 400 `invalid_encoding`.
+
+    Binary batches (API v1.1): `POST .../query` and `POST .../samples` take their body as
+    MessagePack (`Content-Type: application/msgpack`; `application/x-msgpack` and
+    `application/vnd.msgpack` are read too) as well as JSON, and answer in msgpack when
+    `Accept` prefers it (a msgpack type with a higher `q` than JSON's, or the same `q` where
+    JSON matches only through a wildcard; no `Accept`, `*/*` and `application/*` mean JSON).
+    An `Accept` that takes neither is 406 `not_acceptable`; another `Content-Type` is 415.
+    Error answers are JSON in every case. The msgpack body is a map with the JSON body's keys;
+    every float64 array is a `Tensor`: `{"shape": [n, dof], "data": bin}` for configurations
+    and gradients, `{"shape": [n], "data": bin}` for `distance`, `std`, `lower_bound` and
+    `distances`, `data` the values as little-endian IEEE 754 binary64 in row-major order
+    (numpy: `np.frombuffer(t["data"], "<f8").reshape(t["shape"])`); `source` is an array of
+    strings. Plain msgpack arrays of numbers are read where a tensor is expected. The numbers
+    are the JSON answer's bit for bit, and a NaN or infinity that msgpack can carry is refused
+    by the same validation (422). A body that is not msgpack (truncated, a reserved marker,
+    invalid UTF-8, bytes after the value) is 400 `malformed_body`; msgpack of the wrong shape
+    (types, unknown or missing keys, a tensor whose data does not hold its shape) is 422
+    `invalid_body`. gzip applies to msgpack bodies as to JSON ones.
   license:
     name: MIT OR Apache-2.0
 servers:
@@ -360,6 +378,9 @@ paths:
       requestBody:
         required: true
         content:
+          application/msgpack:
+            schema:
+              $ref: "#/components/schemas/QueryRequestMsgpack"
           application/json:
             schema:
               $ref: "#/components/schemas/QueryRequest"
@@ -391,8 +412,16 @@ paths:
                   mode: exact
       responses:
         "200":
-          description: Columnar answers, one entry per configuration, in order.
+          description: Columnar answers, one entry per configuration, in order (msgpack when `Accept` prefers it).
+          headers:
+            Vary:
+              description: "`Accept` (and `Accept-Encoding` when compressed)."
+              schema:
+                type: string
           content:
+            application/msgpack:
+              schema:
+                $ref: "#/components/schemas/QueryAnswerMsgpack"
             application/json:
               schema:
                 $ref: "#/components/schemas/QueryAnswer"
@@ -414,6 +443,8 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "413":
           $ref: "#/components/responses/PayloadTooLarge"
+        "406":
+          $ref: "#/components/responses/NotAcceptable"
         "415":
           $ref: "#/components/responses/UnsupportedMediaType"
         "422":
@@ -449,6 +480,9 @@ paths:
       requestBody:
         required: true
         content:
+          application/msgpack:
+            schema:
+              $ref: "#/components/schemas/SamplesRequestMsgpack"
           application/json:
             schema:
               $ref: "#/components/schemas/SamplesRequest"
@@ -461,8 +495,11 @@ paths:
                   refit: false
       responses:
         "200":
-          description: The environment's state with the new model version and sample count.
+          description: The environment's state with the new model version and sample count (msgpack when `Accept` prefers it, the same map as the JSON).
           content:
+            application/msgpack:
+              schema:
+                $ref: "#/components/schemas/EnvironmentState"
             application/json:
               schema:
                 $ref: "#/components/schemas/EnvironmentState"
@@ -476,6 +513,8 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "413":
           $ref: "#/components/responses/PayloadTooLarge"
+        "406":
+          $ref: "#/components/responses/NotAcceptable"
         "415":
           $ref: "#/components/responses/UnsupportedMediaType"
         "422":
@@ -575,7 +614,7 @@ components:
 
   responses:
     BadRequest:
-      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`), a bad environment name (`invalid_name`), or a body sent with `Content-Encoding` gzip that does not decode (`invalid_encoding`).
+      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`), a body declared msgpack that is not msgpack (`malformed_body`), a bad environment name (`invalid_name`), or a body sent with `Content-Encoding` gzip that does not decode (`invalid_encoding`).
       content:
         application/json:
           schema:
@@ -617,8 +656,15 @@ components:
           schema:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "batch_too_large", "message": "20000 configurations in one request; the maximum is 10000"}}
+    NotAcceptable:
+      description: "`POST .../query` and `.../samples`: the request's `Accept` takes neither `application/json` nor a msgpack type (`not_acceptable`), checked before any work."
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "not_acceptable", "message": "cannot answer in any type of Accept: \"text/html\"; accept application/json or application/msgpack"}}
     UnsupportedMediaType:
-      description: The body is not `application/json` (`unsupported_media_type`) or is sent in a `Content-Encoding` other than `gzip` (`unsupported_encoding`).
+      description: The body is not `application/json` (or, for `POST .../query` and `.../samples`, a msgpack type) (`unsupported_media_type`) or is sent in a `Content-Encoding` other than `gzip` (`unsupported_encoding`).
       content:
         application/json:
           schema:
@@ -626,8 +672,8 @@ components:
           example: {"error": {"code": "unsupported_media_type", "message": "expected Content-Type: application/json"}}
     Unprocessable:
       description: |
-        Well-formed JSON that is not a valid request: wrong types, unknown or missing fields
-        (`invalid_body`); an unusable spec (`invalid_spec`) or obstacle (`invalid_obstacle`, a
+        Well-formed JSON (or msgpack) that is not a valid request: wrong types, unknown or
+        missing fields, a msgpack tensor whose data does not hold its shape (`invalid_body`); an unusable spec (`invalid_spec`) or obstacle (`invalid_obstacle`, a
         non-convex or degenerate polygon; the message names the obstacle's index); a
         configuration of the wrong length or with a non-finite angle
         (`invalid_configuration`); unusable samples (`invalid_samples`); an option out of range
@@ -707,7 +753,7 @@ components:
               type: string
               pattern: "^[a-z][a-z0-9_]*$"
               description: |
-                A stable snake_case code: malformed_json, invalid_name, unauthorized,
+                A stable snake_case code: malformed_json, malformed_body, not_acceptable, invalid_name, unauthorized,
                 environment_not_found, not_found, method_not_allowed, body_too_large,
                 batch_too_large, unsupported_media_type, unsupported_encoding,
                 invalid_encoding, invalid_body, invalid_spec,
@@ -1202,6 +1248,85 @@ components:
             type: array
             items:
               type: number
+
+    Tensor:
+      type: object
+      additionalProperties: false
+      required: [shape, data]
+      description: |
+        Msgpack only: a float64 array. `data` is a msgpack `bin` of `product(shape) * 8`
+        bytes, the values as little-endian IEEE 754 binary64 in row-major (C) order; numpy:
+        `np.frombuffer(t["data"], "<f8").reshape(t["shape"])`. Configurations and gradients
+        have shape `[n, dof]` (an answer without rows `[0, 0]`), per-configuration values
+        `[n]`. Readers take plain msgpack arrays of numbers (or of arrays of numbers) in its
+        place, and `data` as an array of numbers.
+      properties:
+        shape:
+          type: array
+          items:
+            type: integer
+            minimum: 0
+        data:
+          description: msgpack `bin` (format bin 8/16/32).
+          type: string
+          contentMediaType: application/octet-stream
+
+    QueryRequestMsgpack:
+      type: object
+      additionalProperties: false
+      required: [configurations]
+      description: "`QueryRequest` as a msgpack map: `configurations` a `Tensor` of shape `[n, dof]`; `mode`, `confidence`, `threshold`, `oracle_samples` and `gradient` as in `QueryRequest`, with its defaults."
+      properties:
+        configurations:
+          $ref: "#/components/schemas/Tensor"
+        mode:
+          type: string
+          enum: [model, hybrid, oracle, exact]
+        confidence:
+          type: number
+        threshold:
+          type: number
+        oracle_samples:
+          type: integer
+        gradient:
+          type: boolean
+
+    QueryAnswerMsgpack:
+      type: object
+      required: [model_version, distance, std, lower_bound, source]
+      description: "`QueryAnswer` as a msgpack map, the same numbers bit for bit: `distance`, `std`, `lower_bound` `Tensor`s of shape `[n]`, `source` an array of `model` / `oracle`, `gradient` and `lower_bound_gradient` (only with `gradient: true`) `Tensor`s of shape `[n, dof]`."
+      properties:
+        model_version:
+          type: integer
+          minimum: 1
+        distance:
+          $ref: "#/components/schemas/Tensor"
+        std:
+          $ref: "#/components/schemas/Tensor"
+        lower_bound:
+          $ref: "#/components/schemas/Tensor"
+        source:
+          type: array
+          items:
+            type: string
+            enum: [model, oracle]
+        gradient:
+          $ref: "#/components/schemas/Tensor"
+        lower_bound_gradient:
+          $ref: "#/components/schemas/Tensor"
+
+    SamplesRequestMsgpack:
+      type: object
+      additionalProperties: false
+      required: [configurations, distances]
+      description: "`SamplesRequest` as a msgpack map: `configurations` a `Tensor` `[n, dof]`, `distances` a `Tensor` `[n]`."
+      properties:
+        configurations:
+          $ref: "#/components/schemas/Tensor"
+        distances:
+          $ref: "#/components/schemas/Tensor"
+        refit:
+          type: boolean
 
     SamplesRequest:
       type: object

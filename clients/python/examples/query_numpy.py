@@ -1,13 +1,16 @@
-"""Query a batch of configurations from numpy, and time the client against a plain
-standard-library client (urllib + json) on the same batch.
+"""Query a batch of configurations from numpy, and time the client's two encodings
+(msgpack, the default, and ``encoding="json"``) against a plain standard-library client
+(urllib + json) on the same batch, in one run.
 
 With the service running (``cargo run --release -- serve``)::
 
     python clients/python/examples/query_numpy.py --url http://127.0.0.1:8080 --n 10000
 
 creates the paper's environment (``examples/paper_environment.json``) unless it exists, queries
-``--n`` random configurations in model mode (mean + std) with both clients ``--repeats`` times,
-checks that they got the same numbers, and prints the median end-to-end times.
+``--n`` random configurations in model mode (mean + std) with the three clients, interleaved,
+``--repeats`` times, checks that they got the same numbers, and prints the median end-to-end
+times (numpy in, numpy out), their ratios to the standard-library client's, and the server's
+share (the ``clearance_http_request_duration_seconds`` sum of ``/metrics`` over the run).
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import statistics
 import time
 import urllib.request
 from pathlib import Path
+from typing import Optional
 
 import numpy as np
 
@@ -67,31 +71,49 @@ def main() -> None:
         for key in ("distance", "std", "lower_bound"):
             assert np.array_equal(getattr(a, key), reference[key]), key
 
-        times = {"clearance_client (urllib3 + orjson)": [], "stdlib (urllib + json)": []}
+        cj = Client(args.url, token=args.token, encoding="json")
+        clients = {
+            "clearance_client msgpack (default)": lambda: c.query(args.env, q),
+            'clearance_client encoding="json" (orjson)': lambda: cj.query(args.env, q),
+            "stdlib (urllib + json)": lambda: stdlib_query(args.url, args.env, q),
+        }
+        # the same numbers: JSON text may reach the service's parser one ulp off, msgpack
+        # carries the exact bits, so compare to a relative 1e-12
+        b = cj.query(args.env, q)
+        for key in ("distance", "std", "lower_bound"):
+            assert np.allclose(getattr(a, key), getattr(b, key), rtol=1e-12, atol=1e-12), key
+        times: dict = {name: [] for name in clients}
+        server: dict = {name: [] for name in clients}
         for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            c.query(args.env, q)
-            times["clearance_client (urllib3 + orjson)"].append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            stdlib_query(args.url, args.env, q)
-            times["stdlib (urllib + json)"].append(time.perf_counter() - t0)
-        # the client-side share: the request body's encoding and decoding alone
-        import orjson
-
-        codec = {"json": [], "orjson": []}
-        for _ in range(args.repeats):
-            t0 = time.perf_counter()
-            json.loads(json.dumps({"configurations": q.tolist()}))
-            codec["json"].append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
-            orjson.loads(orjson.dumps({"configurations": q}, option=orjson.OPT_SERIALIZE_NUMPY))
-            codec["orjson"].append(time.perf_counter() - t0)
+            for name, run in clients.items():
+                before = server_seconds(args.url, args.token)
+                t0 = time.perf_counter()
+                run()
+                times[name].append(time.perf_counter() - t0)
+                server[name].append(server_seconds(args.url, args.token) - before)
+        cj.close()
+        reference = statistics.median(times["stdlib (urllib + json)"])
         for name, ts in times.items():
-            print(f"{name:38s} median {1000 * statistics.median(ts):7.1f} ms  (n = {args.n})")
-        print(
-            "encode + decode of the request body alone: "
-            + ", ".join(f"{k} {1000 * statistics.median(v):.1f} ms" for k, v in codec.items())
-        )
+            median = statistics.median(ts)
+            inside = statistics.median(server[name])
+            print(
+                f"{name:42s} median {1000 * median:7.1f} ms  {median / reference:5.2f}x stdlib"
+                f"  (server {1000 * inside:6.1f} ms, n = {args.n})"
+            )
+
+
+def server_seconds(url: str, token: Optional[str]) -> float:
+    """The sum of the service's request durations so far (``/metrics``), in seconds."""
+    request = urllib.request.Request(f"{url}/metrics")
+    if token:
+        request.add_header("authorization", f"Bearer {token}")
+    with urllib.request.urlopen(request) as r:
+        text = r.read().decode()
+    total = 0.0
+    for line in text.splitlines():
+        if line.startswith("clearance_http_request_duration_seconds_sum") and "query" in line:
+            total += float(line.rsplit(" ", 1)[1])
+    return total
 
 
 if __name__ == "__main__":

@@ -7,6 +7,7 @@
 
 pub mod accuracy;
 pub mod cspace;
+pub mod encoding;
 pub mod field_scaling;
 pub mod http;
 pub mod learning;
@@ -55,6 +56,8 @@ pub enum BenchCommand {
     /// Overload: goodput, p50/p99 of the successes and the 503 share at many connections
     /// (`loadtest/overload.sh` runs it).
     Overload(overload::OverloadArgs),
+    /// Server-side decode + encode of batch bodies, JSON beside msgpack.
+    Encoding(encoding::EncodingArgs),
     /// The service, as a child process of the HTTP measurements.
     #[command(hide = true)]
     Serve(clearance::server::ServeArgs),
@@ -70,6 +73,7 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Replicas(a) => replicas::run(a),
         BenchCommand::Learning(a) => learning::run(a),
         BenchCommand::Overload(a) => overload::run(a),
+        BenchCommand::Encoding(a) => encoding::run(a),
         BenchCommand::Serve(a) => clearance::server::run(a),
     }
 }

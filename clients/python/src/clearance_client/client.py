@@ -12,6 +12,7 @@ from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Tuple, Union
 from urllib.parse import quote
 
+import msgpack
 import numpy as np
 import orjson
 import urllib3
@@ -25,13 +26,20 @@ from urllib3.exceptions import (
 from . import __version__
 from .errors import ClearanceError, ConnectionFailed, Timeout, error_from_response
 
-__all__ = ["Client", "QueryResult", "MODES"]
+__all__ = ["Client", "QueryResult", "MODES", "ENCODINGS"]
 
 #: The query modes of the service.
 MODES = ("model", "hybrid", "oracle", "exact")
 
 _JSON = "application/json"
+_MSGPACK = "application/msgpack"
+#: What a msgpack client accepts: msgpack first; error bodies are JSON.
+_ACCEPT_MSGPACK = "application/msgpack, application/json;q=0.5"
+_MSGPACK_TYPES = ("application/msgpack", "application/x-msgpack", "application/vnd.msgpack")
 _NUMPY = orjson.OPT_SERIALIZE_NUMPY
+
+#: The encodings of query and upload bodies.
+ENCODINGS = ("msgpack", "json")
 
 Spec = Union[Dict[str, Any], str, "os.PathLike[str]"]
 
@@ -72,7 +80,9 @@ class QueryResult:
 
     @classmethod
     def from_json(cls, answer: Dict[str, Any], dof: int) -> "QueryResult":
-        """Builds the result from the service's decoded JSON answer.
+        """Builds the result from the service's decoded answer, JSON or msgpack (whose
+        float64 arrays are tensors ``{"shape": [...], "data": bin}``, read with
+        ``np.frombuffer``).
 
         Args:
             answer: the decoded body of ``POST .../query``.
@@ -81,13 +91,13 @@ class QueryResult:
         """
 
         def column(key: str) -> np.ndarray:
-            return np.asarray(answer[key], dtype=np.float64)
+            return _array(answer[key], (-1,))
 
         def matrix(key: str) -> Optional[np.ndarray]:
             value = answer.get(key)
             if value is None:
                 return None
-            return np.asarray(value, dtype=np.float64).reshape(len(value), dof)
+            return _array(value, (-1, dof))
 
         return cls(
             model_version=int(answer["model_version"]),
@@ -98,6 +108,26 @@ class QueryResult:
             gradient=matrix("gradient"),
             lower_bound_gradient=matrix("lower_bound_gradient"),
         )
+
+
+def _tensor(array: np.ndarray) -> Dict[str, Any]:
+    """The msgpack tensor of a float64 array: its shape and its little-endian bytes."""
+    array = np.ascontiguousarray(array, dtype="<f8")
+    return {"shape": list(array.shape), "data": array.tobytes()}
+
+
+def _array(value: Any, shape: Tuple[int, ...]) -> np.ndarray:
+    """A (writable) float64 array from a msgpack tensor, or from a JSON array, of ``shape``
+    (``-1``: as many as there are)."""
+    if isinstance(value, dict):
+        data = np.frombuffer(value["data"], dtype="<f8")
+        if len(shape) == 2 and data.size == 0:  # [0, 0] from the service: no rows
+            return np.empty((0, shape[1]), dtype=np.float64)
+        return data.reshape(tuple(value["shape"])).astype(np.float64, copy=True)
+    array = np.asarray(value, dtype=np.float64)
+    if array.size == 0:
+        return np.empty(tuple(0 if d == -1 else d for d in shape), dtype=np.float64)
+    return array.reshape(shape)
 
 
 def _counting(base: type) -> type:
@@ -131,8 +161,12 @@ def _configurations(q: Any, what: str = "q") -> np.ndarray:
 class Client:
     """A client of one clearance service, safe to share between threads.
 
-    Connections are kept alive and reused (a pool of ``pool_size`` per client). Bodies are
-    encoded and decoded with orjson straight from and to numpy arrays.
+    Connections are kept alive and reused (a pool of ``pool_size`` per client). Queries and
+    uploads travel as msgpack by default (``encoding="msgpack"``): configurations, distances
+    and every float64 answer column are sent as their little-endian bytes and read back with
+    ``np.frombuffer``, bit for bit the numbers of the JSON encoding without printing or parsing
+    them. ``encoding="json"`` sends and asks for JSON instead (orjson straight from and to numpy
+    arrays), as do every other request.
 
     Retries: a *safe* request (``GET``, and ``POST .../query``, which changes nothing stored)
     is sent again, with exponential backoff and jitter (honouring ``Retry-After``), when the
@@ -157,6 +191,8 @@ class Client:
         compress: ask for gzip answers (``Accept-Encoding: gzip``) and send request bodies
             over 1 KiB gzip-compressed (``Content-Encoding: gzip``). Worth it over slow
             networks; on a fast link it costs more CPU than it saves time.
+        encoding: ``"msgpack"`` (the default) or ``"json"``: the body encoding of
+            :meth:`query` and :meth:`upload` and of their answers.
 
     Use it as a context manager, or call :meth:`close`, to close the connections.
     """
@@ -171,7 +207,11 @@ class Client:
         max_backoff: float = 5.0,
         pool_size: int = 4,
         compress: bool = False,
+        encoding: str = "msgpack",
     ) -> None:
+        if encoding not in ENCODINGS:
+            raise ValueError(f"encoding must be one of {ENCODINGS}, got {encoding!r}")
+        self.encoding = encoding
         url = urllib3.util.parse_url(base_url)
         if url.scheme not in ("http", "https") or not url.host:
             raise ValueError(f"base_url must be http(s)://HOST[:PORT][/PREFIX], got {base_url!r}")
@@ -240,12 +280,16 @@ class Client:
         path: str,
         body: Optional[bytes] = None,
         safe: bool = False,
-    ) -> Tuple[int, bytes]:
-        """Sends one request (with the retries its kind allows); returns (status, body) of
-        a 2xx answer, raises the typed error otherwise."""
+        msgpack_body: bool = False,
+    ) -> Tuple[int, bytes, bool]:
+        """Sends one request (with the retries its kind allows); returns (status, body,
+        whether the body is msgpack) of a 2xx answer, raises the typed error otherwise.
+        ``msgpack_body``: the body is msgpack, and a msgpack answer is asked for."""
         headers = dict(self._headers)
+        if msgpack_body:
+            headers["accept"] = _ACCEPT_MSGPACK
         if body is not None:
-            headers["content-type"] = _JSON
+            headers["content-type"] = _MSGPACK if msgpack_body else _JSON
             if self.compress and len(body) > 1024:
                 body = gzip.compress(body, compresslevel=1)
                 headers["content-encoding"] = "gzip"
@@ -280,7 +324,9 @@ class Client:
                 status = response.status
                 data = response.data
                 if status < 400:
-                    return status, data
+                    content_type = response.headers.get("content-type", "")
+                    is_msgpack = content_type.split(";")[0].strip().lower() in _MSGPACK_TYPES
+                    return status, data, is_msgpack
                 error = error_from_response(status, data, response.headers.get("retry-after"))
                 retry_after = getattr(error, "retry_after", None)
                 retryable = safe and status == 503
@@ -290,8 +336,24 @@ class Client:
             attempt += 1
 
     def _json(self, method: str, path: str, body: Optional[bytes] = None, safe: bool = False) -> Any:
-        status, data = self._request(method, path, body, safe)
-        return orjson.loads(data) if data else None
+        """A JSON request (no body, or a JSON one); the answer decoded."""
+        return self._decoded(*self._request(method, path, body, safe))
+
+    def _batch(self, path: str, fields: Dict[str, Any], safe: bool) -> Any:
+        """``POST``s a batch body (numpy arrays among ``fields``) in the client's encoding;
+        the answer decoded (msgpack or JSON, by its content type)."""
+        if self.encoding == "msgpack":
+            body = msgpack.packb(
+                {k: _tensor(v) if isinstance(v, np.ndarray) else v for k, v in fields.items()}
+            )
+            return self._decoded(*self._request("POST", path, body, safe, msgpack_body=True))
+        return self._json("POST", path, orjson.dumps(fields, option=_NUMPY), safe)
+
+    @staticmethod
+    def _decoded(status: int, data: bytes, is_msgpack: bool) -> Any:
+        if not data:
+            return None
+        return msgpack.unpackb(data) if is_msgpack else orjson.loads(data)
 
     @staticmethod
     def _env_path(name: str) -> str:
@@ -398,18 +460,15 @@ class Client:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         configurations = _configurations(q)
-        body = orjson.dumps(
-            {
-                "configurations": configurations,
-                "mode": mode,
-                "confidence": float(confidence),
-                "threshold": float(threshold),
-                "oracle_samples": int(oracle_samples),
-                "gradient": bool(gradient),
-            },
-            option=_NUMPY,
-        )
-        answer = self._json("POST", self._env_path(env) + "/query", body, safe=True)
+        fields = {
+            "configurations": configurations,
+            "mode": mode,
+            "confidence": float(confidence),
+            "threshold": float(threshold),
+            "oracle_samples": int(oracle_samples),
+            "gradient": bool(gradient),
+        }
+        answer = self._batch(self._env_path(env) + "/query", fields, safe=True)
         return QueryResult.from_json(answer, configurations.shape[1])
 
     def upload(self, env: str, q: Any, d: Any, refit: bool = False) -> Dict[str, Any]:
@@ -438,11 +497,8 @@ class Client:
         """
         configurations = _configurations(q)
         distances = np.ascontiguousarray(d, dtype=np.float64).reshape(-1)
-        body = orjson.dumps(
-            {"configurations": configurations, "distances": distances, "refit": bool(refit)},
-            option=_NUMPY,
-        )
-        return self._json("POST", self._env_path(env) + "/samples", body)
+        fields = {"configurations": configurations, "distances": distances, "refit": bool(refit)}
+        return self._batch(self._env_path(env) + "/samples", fields, safe=False)
 
     def suggest(self, env: str, count: int, near: Optional[float] = None) -> np.ndarray:
         """Configurations the model would most like labelled:

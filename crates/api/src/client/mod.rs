@@ -1,6 +1,10 @@
 //! A blocking HTTP client of `clearance serve` (ureq, keep-alive), and a running service as a
 //! planning [`DistanceModel`](clearance_core::planning::DistanceModel).
 //!
+//! Queries and uploads travel as msgpack ([`crate::binary`]) by default, answers decoded by
+//! their `Content-Type` (a JSON answer, from a service before v1.1, is read too);
+//! [`Client::with_encoding`]`(`[`BatchEncoding::Json`]`)` sends and asks for JSON instead.
+//!
 //! ```no_run
 //! use clearance_api::client::Client;
 //! use clearance_api::query::{QueryMode, QueryRequest};
@@ -19,6 +23,7 @@ mod planning;
 
 pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, DEFAULT_MAX_BATCH};
 
+use crate::binary::{is_msgpack, Binary, MSGPACK};
 use crate::error::ErrorBody;
 use crate::names::validate_name;
 use crate::query::{QueryAnswer, QueryRequest, SamplesRequest};
@@ -76,12 +81,32 @@ impl ClientError {
     }
 }
 
+/// How a [`Client`] encodes the bodies of queries and uploads and which answers it asks for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum BatchEncoding {
+    /// `application/msgpack`, float64 arrays as little-endian `bin` (the default).
+    #[default]
+    Msgpack,
+    /// `application/json`.
+    Json,
+}
+
+impl BatchEncoding {
+    fn media_type(self) -> &'static str {
+        match self {
+            BatchEncoding::Msgpack => MSGPACK,
+            BatchEncoding::Json => "application/json",
+        }
+    }
+}
+
 /// A client of one service.
 #[derive(Debug, Clone)]
 pub struct Client {
     base_url: String,
     token: Option<String>,
     agent: ureq::Agent,
+    encoding: BatchEncoding,
 }
 
 impl Client {
@@ -112,7 +137,19 @@ impl Client {
             base_url,
             token: token.filter(|t| !t.is_empty()),
             agent,
+            encoding: BatchEncoding::default(),
         })
+    }
+
+    /// This client with queries and uploads in `encoding`.
+    pub fn with_encoding(mut self, encoding: BatchEncoding) -> Self {
+        self.encoding = encoding;
+        self
+    }
+
+    /// The encoding of queries and uploads.
+    pub fn encoding(&self) -> BatchEncoding {
+        self.encoding
     }
 
     /// The service's base URL, without a trailing slash.
@@ -137,29 +174,37 @@ impl Client {
         }
     }
 
-    /// Sends a request and reads the answer: a success status with a JSON body of type `T`, or
-    /// the error the service answered.
-    fn exchange<T: DeserializeOwned>(
+    /// Sends a request and reads the answer: a success status with its body and whether it
+    /// is msgpack (`None` for 204), or the error the service answered.
+    fn exchange_bytes(
         &self,
         url: &str,
         result: Result<ureq::http::Response<ureq::Body>, ureq::Error>,
-    ) -> Result<Option<T>, ClientError> {
+    ) -> Result<Option<(bool, Vec<u8>)>, ClientError> {
         let mut response = result.map_err(|source| ClientError::Unreachable {
             url: url.to_string(),
             source: Box::new(source),
         })?;
         let status = response.status().as_u16();
-        let text = response
+        let msgpack = response
+            .headers()
+            .get("content-type")
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(is_msgpack);
+        let body = response
             .body_mut()
-            .read_to_string()
+            .read_to_vec()
             .map_err(|e| ClientError::BadAnswer {
                 url: url.to_string(),
                 reason: e.to_string(),
             })?;
         if !(200..300).contains(&status) {
-            let (code, message) = match serde_json::from_str::<ErrorBody>(&text) {
+            let (code, message) = match serde_json::from_slice::<ErrorBody>(&body) {
                 Ok(body) => (body.error.code, body.error.message),
-                Err(_) => ("unknown".to_string(), text),
+                Err(_) => (
+                    "unknown".to_string(),
+                    String::from_utf8_lossy(&body).into_owned(),
+                ),
             };
             return Err(ClientError::Api {
                 url: url.to_string(),
@@ -171,12 +216,57 @@ impl Client {
         if status == 204 {
             return Ok(None);
         }
-        serde_json::from_str(&text)
-            .map(Some)
-            .map_err(|e| ClientError::BadAnswer {
-                url: url.to_string(),
-                reason: e.to_string(),
-            })
+        Ok(Some((msgpack, body)))
+    }
+
+    /// [`Client::exchange_bytes`] with the body read as `T`: JSON, or msgpack where the
+    /// answer says so.
+    fn exchange<T: DeserializeOwned>(
+        &self,
+        url: &str,
+        result: Result<ureq::http::Response<ureq::Body>, ureq::Error>,
+    ) -> Result<Option<T>, ClientError> {
+        let bad = |reason: String| ClientError::BadAnswer {
+            url: url.to_string(),
+            reason,
+        };
+        match self.exchange_bytes(url, result)? {
+            None => Ok(None),
+            Some((true, _)) => Err(bad("a msgpack answer where JSON was asked for".into())),
+            Some((false, body)) => serde_json::from_slice(&body)
+                .map(Some)
+                .map_err(|e| bad(e.to_string())),
+        }
+    }
+
+    /// `POST`s a batch body in the client's encoding, asking for the answer in it.
+    fn send_batch<T: DeserializeOwned + Binary>(
+        &self,
+        url: &str,
+        body: &(impl Serialize + Binary),
+    ) -> Result<T, ClientError> {
+        let bad = |reason: String| ClientError::BadAnswer {
+            url: url.to_string(),
+            reason,
+        };
+        let bytes = match self.encoding {
+            BatchEncoding::Msgpack => body
+                .to_msgpack()
+                .map_err(|e| ClientError::InvalidArgument(e.to_string()))?,
+            BatchEncoding::Json => serde_json::to_vec(body)
+                .map_err(|e| ClientError::InvalidArgument(e.to_string()))?,
+        };
+        let media_type = self.encoding.media_type();
+        let request = self
+            .authorize(self.agent.post(url))
+            .header("content-type", media_type)
+            .header("accept", media_type);
+        let answer = match self.exchange_bytes(url, request.send(&bytes[..]))? {
+            None => return Err(bad("no body".into())),
+            Some((true, body)) => T::from_msgpack(&body).map_err(|e| bad(e.to_string()))?,
+            Some((false, body)) => serde_json::from_slice(&body).map_err(|e| bad(e.to_string()))?,
+        };
+        Ok(answer)
     }
 
     fn required<T>(url: &str, answer: Option<T>) -> Result<T, ClientError> {
@@ -191,16 +281,8 @@ impl Client {
         Self::required(url, answer)
     }
 
-    fn send<T: DeserializeOwned>(
-        &self,
-        method: &str,
-        url: &str,
-        body: &impl Serialize,
-    ) -> Result<T, ClientError> {
-        let request = match method {
-            "PUT" => self.agent.put(url),
-            _ => self.agent.post(url),
-        };
+    fn put<T: DeserializeOwned>(&self, url: &str, body: &impl Serialize) -> Result<T, ClientError> {
+        let request = self.agent.put(url);
         let answer = self.exchange(url, self.authorize(request).send_json(body))?;
         Self::required(url, answer)
     }
@@ -225,7 +307,7 @@ impl Client {
         spec: &impl Serialize,
     ) -> Result<EnvironmentState, ClientError> {
         let url = self.url(Some(name), "")?;
-        self.send("PUT", &url, spec)
+        self.put(&url, spec)
     }
 
     /// `DELETE /v1/environments/{name}`.
@@ -240,7 +322,7 @@ impl Client {
     /// `POST /v1/environments/{name}/query`, with the answer's lengths checked.
     pub fn query(&self, name: &str, request: &QueryRequest) -> Result<QueryAnswer, ClientError> {
         let url = self.url(Some(name), "/query")?;
-        let answer: QueryAnswer = self.send("POST", &url, request)?;
+        let answer: QueryAnswer = self.send_batch(&url, request)?;
         let n = request.configurations.len();
         let columns = [
             answer.distance.len(),
@@ -274,6 +356,6 @@ impl Client {
         samples: &SamplesRequest,
     ) -> Result<EnvironmentState, ClientError> {
         let url = self.url(Some(name), "/samples")?;
-        self.send("POST", &url, samples)
+        self.send_batch(&url, samples)
     }
 }

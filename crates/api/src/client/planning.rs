@@ -410,13 +410,16 @@ mod tests {
                 let mut line = String::new();
                 reader.read_line(&mut line).unwrap();
                 let path = line.split_whitespace().nth(1).unwrap_or("").to_string();
-                let (mut length, mut auth) = (0usize, String::new());
+                let (mut length, mut auth, mut msgpack) = (0usize, String::new(), false);
                 loop {
                     let mut h = String::new();
                     reader.read_line(&mut h).unwrap();
                     let lower = h.to_ascii_lowercase();
                     if let Some(v) = lower.strip_prefix("content-length:") {
                         length = v.trim().parse().unwrap();
+                    }
+                    if let Some(v) = lower.strip_prefix("content-type:") {
+                        msgpack = crate::binary::is_msgpack(v.trim());
                     }
                     if lower.starts_with("authorization:") {
                         auth = h["authorization:".len()..].trim().to_string();
@@ -427,7 +430,15 @@ mod tests {
                 }
                 let mut body = vec![0; length];
                 reader.read_exact(&mut body).unwrap();
-                let body = String::from_utf8(body).unwrap();
+                // the client's msgpack queries, seen as their JSON (answered in JSON, as a
+                // service before v1.1 would)
+                let body = if msgpack {
+                    use crate::binary::Binary;
+                    let request = crate::query::QueryRequest::from_msgpack(&body).unwrap();
+                    serde_json::to_string(&request).unwrap()
+                } else {
+                    String::from_utf8(body).unwrap()
+                };
                 let (status, text) = answer(&path, &body);
                 let mut stream = stream;
                 write!(

@@ -7,6 +7,7 @@
 //! | case | status | code |
 //! |---|---|---|
 //! | malformed JSON | 400 | `malformed_json` |
+//! | malformed msgpack (truncated, reserved marker, bad UTF-8, trailing bytes) | 400 | `malformed_body` |
 //! | bad environment name | 400 | `invalid_name` |
 //! | missing/wrong token | 401 | `unauthorized` |
 //! | unknown environment | 404 | `environment_not_found` |
@@ -19,6 +20,7 @@
 //! | environment stored but not loadable (quarantined at start) | 409 | `environment_quarantined` |
 //! | the disk or `--max-store-mb` is full (nothing stored) | 507 | `storage_full` |
 //! | wrong content type | 415 | `unsupported_media_type` |
+//! | `Accept` names neither JSON nor msgpack (query and samples) | 406 | `not_acceptable` |
 //! | `Content-Encoding` other than `gzip` / `identity` | 415 | `unsupported_encoding` |
 //! | a gzip body that does not decode | 400 | `invalid_encoding` |
 //! | wrong types, unknown or missing fields | 422 | `invalid_body` |
@@ -59,12 +61,21 @@ pub enum ApiError {
     /// The body is not JSON.
     #[error("malformed JSON: {0}")]
     MalformedJson(String),
+    /// The body is declared msgpack and is not msgpack.
+    #[error("malformed msgpack body: {0}")]
+    MalformedBody(String),
     /// The body is JSON of the wrong shape (types, unknown or missing fields).
     #[error("invalid request body: {0}")]
     InvalidBody(String),
     /// The body is not declared as JSON.
     #[error("expected Content-Type: application/json{0}")]
     UnsupportedMediaType(String),
+    /// The body of a batch route (query, samples) is declared neither JSON nor msgpack.
+    #[error("expected Content-Type: application/json or application/msgpack{0}")]
+    UnsupportedBatchMediaType(String),
+    /// The request's `Accept` names no media type a batch route answers in.
+    #[error("cannot answer in any type of Accept: {0:?}; accept application/json or application/msgpack")]
+    NotAcceptable(String),
     /// The body is sent in a `Content-Encoding` the server does not decode.
     #[error("unsupported Content-Encoding {0:?}: send gzip or an uncompressed body")]
     UnsupportedEncoding(String),
@@ -159,8 +170,10 @@ impl ApiError {
                 | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
             },
             ApiError::MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json"),
+            ApiError::MalformedBody(_) => (StatusCode::BAD_REQUEST, "malformed_body"),
             ApiError::InvalidBody(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
-            ApiError::UnsupportedMediaType(_) => {
+            ApiError::NotAcceptable(_) => (StatusCode::NOT_ACCEPTABLE, "not_acceptable"),
+            ApiError::UnsupportedMediaType(_) | ApiError::UnsupportedBatchMediaType(_) => {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
             }
             ApiError::UnsupportedEncoding(_) => {

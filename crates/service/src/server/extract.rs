@@ -6,13 +6,20 @@
 //! (serde's derived structs would also take an array of the fields), and a refused content type
 //! drains the body first, so that a client still uploading gets the 415 and keeps its
 //! connection.
+//!
+//! [`Batch`] takes the body of the batch routes (`POST .../query`, `POST .../samples`) as JSON
+//! (through [`ApiJson`]) or msgpack ([`clearance_api::binary`]) by `Content-Type`, and the
+//! answer's [`Encoding`] by `Accept`; [`Encoding::respond`] writes the answer in it.
 
 use super::error::ApiError;
+use axum::body::Bytes;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::{FromRequest, FromRequestParts, Path, Request};
-use axum::http::{header, request::Parts};
+use axum::http::{header, request::Parts, HeaderMap, HeaderValue};
+use axum::response::{IntoResponse, Response};
+use clearance_api::binary::{is_msgpack, Binary, DecodeError, MSGPACK};
 use serde::de::{DeserializeOwned, IgnoredAny, MapAccess, SeqAccess, Unexpected, Visitor};
-use serde::{Deserialize, Deserializer};
+use serde::{Deserialize, Deserializer, Serialize};
 use std::marker::PhantomData;
 
 /// A JSON object body: `Content-Type: application/json` (or `application/*+json`) required,
@@ -102,6 +109,158 @@ where
     }
 }
 
+/// How a batch route's answer is encoded: chosen by the request's `Accept`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Encoding {
+    /// `application/json` (the default).
+    Json,
+    /// `application/msgpack`, float64 arrays as tensors of little-endian `bin`.
+    Msgpack,
+}
+
+/// How well an `Accept` takes one representation: the `q` of its most specific matching
+/// range, and that specificity (2 the type itself, 1 `application/*`, 0 `*/*`).
+#[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
+struct Preference {
+    q: f32,
+    specificity: i8,
+}
+
+impl Preference {
+    const UNNAMED: Preference = Preference {
+        q: 0.0,
+        specificity: -1,
+    };
+
+    fn consider(&mut self, specificity: i8, q: f32) {
+        if specificity > self.specificity || (specificity == self.specificity && q > self.q) {
+            *self = Preference { q, specificity };
+        }
+    }
+}
+
+impl Encoding {
+    /// The encoding `Accept` asks for: msgpack where it prefers a msgpack type to JSON (a
+    /// higher `q`, or the same `q` and named exactly where JSON only matches a wildcard), else
+    /// JSON, also for no `Accept`, `*/*` or `application/*`; 406 `not_acceptable` when it
+    /// takes neither.
+    pub fn from_accept(headers: &HeaderMap) -> Result<Encoding, ApiError> {
+        let (mut json, mut msgpack) = (Preference::UNNAMED, Preference::UNNAMED);
+        let mut named = false;
+        let values = headers.get_all(header::ACCEPT);
+        for range in values.iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(',')) {
+            let mut parts = range.split(';');
+            let essence = parts.next().unwrap_or("").trim().to_ascii_lowercase();
+            if essence.is_empty() {
+                continue;
+            }
+            named = true;
+            let q = parts
+                .filter_map(|p| p.split_once('='))
+                .find(|(k, _)| k.trim().eq_ignore_ascii_case("q"))
+                .map_or(1.0, |(_, v)| v.trim().parse::<f32>().unwrap_or(0.0))
+                .clamp(0.0, 1.0);
+            let wildcard = match essence.as_str() {
+                "*/*" => Some(0),
+                "application/*" => Some(1),
+                _ => None,
+            };
+            if let Some(specificity) = wildcard {
+                json.consider(specificity, q);
+                msgpack.consider(specificity, q);
+            } else if is_json(&essence) {
+                json.consider(2, q);
+            } else if is_msgpack(&essence) {
+                msgpack.consider(2, q);
+            }
+        }
+        if !named {
+            return Ok(Encoding::Json);
+        }
+        if msgpack.q > 0.0 && (msgpack.q, msgpack.specificity) > (json.q, json.specificity) {
+            Ok(Encoding::Msgpack)
+        } else if json.q > 0.0 {
+            Ok(Encoding::Json)
+        } else {
+            let accept: Vec<&str> = values.iter().filter_map(|v| v.to_str().ok()).collect();
+            Err(ApiError::NotAcceptable(accept.join(", ")))
+        }
+    }
+
+    /// The 200 answer of `value` in this encoding, with `Vary: Accept`.
+    pub fn respond<T: Serialize + Binary>(self, value: &T) -> Response {
+        let mut response = match self {
+            Encoding::Json => axum::Json(value).into_response(),
+            Encoding::Msgpack => match value.to_msgpack() {
+                Ok(bytes) => {
+                    ([(header::CONTENT_TYPE, HeaderValue::from_static(MSGPACK))], bytes)
+                        .into_response()
+                }
+                Err(e) => ApiError::Internal(e.to_string()).into_response(),
+            },
+        };
+        response
+            .headers_mut()
+            .append(header::VARY, HeaderValue::from_static("accept"));
+        response
+    }
+}
+
+/// The body of a batch route, JSON or msgpack by `Content-Type`, and the encoding its answer
+/// is to have by `Accept`. JSON is read as [`ApiJson`] reads it; msgpack by
+/// [`Binary::from_msgpack`]: not msgpack 400 `malformed_body`, the wrong shape 422
+/// `invalid_body`, over the limit 413. Another content type is 415 and an `Accept` that takes
+/// neither 406, both answered after the body is drained and before any work.
+#[derive(Debug, Clone)]
+pub struct Batch<T>(pub T, pub Encoding);
+
+impl<T, S> FromRequest<S> for Batch<T>
+where
+    T: DeserializeOwned + Binary,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
+        let content_type = request
+            .headers()
+            .get(header::CONTENT_TYPE)
+            .map(|v| v.to_str().unwrap_or("?").to_string());
+        let msgpack = match &content_type {
+            Some(ct) if is_json(ct) => Ok(false),
+            Some(ct) if is_msgpack(ct) => Ok(true),
+            Some(ct) => Err(ApiError::UnsupportedBatchMediaType(format!(", got {ct:?}"))),
+            None => Err(ApiError::UnsupportedBatchMediaType(
+                ", got no Content-Type".into(),
+            )),
+        };
+        let checked = msgpack.and_then(|m| Ok((m, Encoding::from_accept(request.headers())?)));
+        let (msgpack, encoding) = match checked {
+            Ok(x) => x,
+            Err(e) => {
+                discard_body(request).await;
+                return Err(e);
+            }
+        };
+        if !msgpack {
+            let ApiJson(value) = ApiJson::<T>::from_request(request, state).await?;
+            return Ok(Batch(value, encoding));
+        }
+        let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
+        let bytes = Bytes::from_request(request, state)
+            .await
+            .map_err(|e| match e.status().as_u16() {
+                413 => ApiError::BodyTooLarge(limit),
+                _ => ApiError::MalformedBody(e.body_text()),
+            })?;
+        match T::from_msgpack(&bytes) {
+            Ok(value) => Ok(Batch(value, encoding)),
+            Err(DecodeError::Malformed(m)) => Err(ApiError::MalformedBody(m)),
+            Err(DecodeError::Invalid(m)) => Err(ApiError::InvalidBody(m)),
+        }
+    }
+}
+
 /// Reads and drops what the client is still sending, up to the body limit, so that an answer
 /// given before the body was needed (401, 415, 503) reaches a client that is still uploading,
 /// and the connection stays usable.
@@ -142,6 +301,49 @@ mod tests {
         assert!(is_json("application/merge-patch+json"));
         assert!(!is_json("text/plain"));
         assert!(!is_json("application/jsonx"));
+    }
+
+    fn accept(values: &[&str]) -> Result<Encoding, ApiError> {
+        let mut headers = HeaderMap::new();
+        for v in values {
+            headers.append(header::ACCEPT, HeaderValue::from_str(v).unwrap());
+        }
+        Encoding::from_accept(&headers)
+    }
+
+    #[test]
+    fn accept_negotiation() {
+        use Encoding::{Json, Msgpack};
+        for (values, expected) in [
+            (&[][..], Json),
+            (&[""], Json),
+            (&["*/*"], Json),
+            (&["application/*"], Json),
+            (&["application/json"], Json),
+            (&["application/msgpack"], Msgpack),
+            (&["application/x-msgpack"], Msgpack),
+            (&["Application/Vnd.Msgpack; q=0.8"], Msgpack),
+            (&["application/msgpack, application/json;q=0.5"], Msgpack),
+            (&["application/json, application/msgpack"], Json),
+            (&["application/msgpack;q=0.5, application/json"], Json),
+            (&["application/msgpack, */*"], Msgpack),
+            (&["application/msgpack;q=0.2, */*;q=0.1"], Msgpack),
+            (&["text/html", "application/msgpack"], Msgpack),
+            (&["text/html, */*;q=0.1"], Json),
+            (&["application/json;q=0, application/msgpack"], Msgpack),
+        ] {
+            assert_eq!(accept(values).unwrap(), expected, "{values:?}");
+        }
+        for values in [
+            &["text/html"][..],
+            &["application/json;q=0"],
+            &["application/msgpack;q=0, application/json;q=0"],
+            &["*/*;q=0"],
+            &["image/*"],
+        ] {
+            let e = accept(values).unwrap_err();
+            assert_eq!(e.status_and_code().1, "not_acceptable", "{values:?}");
+        }
     }
 
     #[test]

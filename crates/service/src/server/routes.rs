@@ -2,7 +2,7 @@
 //! encode.
 
 use super::error::ApiError;
-use super::extract::{ApiJson, EnvName};
+use super::extract::{ApiJson, Batch, EnvName};
 use super::metrics::environments::Operation;
 use super::middleware::RequestFacts;
 use super::AppState;
@@ -127,11 +127,11 @@ pub async fn delete_environment(
     Ok(StatusCode::NO_CONTENT)
 }
 
-/// `POST /v1/environments/{name}/query`.
+/// `POST /v1/environments/{name}/query`: JSON or msgpack both ways ([`Batch`]).
 pub async fn query(
     State(state): State<AppState>,
     EnvName(name): EnvName,
-    ApiJson(request): ApiJson<QueryRequest>,
+    Batch(request, encoding): Batch<QueryRequest>,
 ) -> Response {
     let mut facts = RequestFacts {
         mode: Some(request.mode),
@@ -141,17 +141,17 @@ pub async fn query(
     match state.registry().query(&name, request).await {
         Ok(answer) => {
             facts.model_version = Some(answer.model_version);
-            facts.attach(Json(answer).into_response())
+            facts.attach(encoding.respond(&answer))
         }
         Err(e) => facts.attach(ApiError::from(e).into_response()),
     }
 }
 
-/// `POST /v1/environments/{name}/samples`.
+/// `POST /v1/environments/{name}/samples`: JSON or msgpack both ways ([`Batch`]).
 pub async fn samples(
     State(state): State<AppState>,
     EnvName(name): EnvName,
-    ApiJson(request): ApiJson<SamplesRequest>,
+    Batch(request, encoding): Batch<SamplesRequest>,
 ) -> Response {
     let mut facts = RequestFacts {
         batch: Some(request.configurations.len()),
@@ -161,7 +161,7 @@ pub async fn samples(
     match state.registry().append(name, request).await {
         Ok(environment) => {
             facts.model_version = Some(environment.model_version);
-            facts.attach(Json(environment.state()).into_response())
+            facts.attach(encoding.respond(&environment.state()))
         }
         Err(e) => facts.attach(ApiError::from(e).into_response()),
     }

@@ -9,6 +9,7 @@
 //! request), `storage` (quarantine, full disk, orphaned log), `oracle_http` (a stub sensor
 //! over HTTP), `metrics` (with `exposition`, a strict parser of the Prometheus text format, and `scrape`, the page read by
 //! prometheus-parse), `logs` (an operator's view: request lines, drain, start-up checks),
+//! `binary` (the msgpack batch encoding: the same bits as JSON, negotiation, bad bodies),
 //! `contract` (proto/openapi.yaml against the code and the real answers), `deploy` (deploy/
 //! against the real flags of `clearance serve`, and the Grafana dashboard against a real
 //! scrape), `examples` (examples/ are valid), `compression` (gzip both ways, the zip bomb),
@@ -21,6 +22,7 @@ mod support;
 
 mod api;
 mod attacks;
+mod binary;
 mod compression;
 mod connections;
 mod contract;

@@ -1,0 +1,366 @@
+//! The msgpack batch encoding against the real server: JSON and msgpack answers carry the
+//! same f64 bits in every mode, for every model kind; msgpack uploads; negotiation by
+//! `Content-Type` and `Accept` (415, 406, JSON by default); malformed and invalid msgpack get
+//! JSON errors (400, 422, 413), never a 5xx; gzip both ways around msgpack.
+
+use crate::support::*;
+use clearance_api::binary::{Binary, MSGPACK};
+use clearance_api::query::{QueryAnswer, QueryMode, QueryRequest, SamplesRequest};
+use clearance_api::state::EnvironmentState;
+use flate2::read::GzDecoder;
+use flate2::write::GzEncoder;
+use flate2::Compression;
+use serde_json::{json, Value};
+use std::io::{Read, Write};
+use std::time::Duration;
+
+/// Status, headers (lower-case names) and raw body bytes.
+struct Raw {
+    status: u16,
+    headers: Vec<(String, String)>,
+    body: Vec<u8>,
+}
+
+impl Raw {
+    fn header(&self, name: &str) -> Option<&str> {
+        self.headers
+            .iter()
+            .find(|(k, _)| k == name)
+            .map(|(_, v)| v.as_str())
+    }
+
+    fn text(&self) -> String {
+        String::from_utf8_lossy(&self.body).into_owned()
+    }
+
+    #[track_caller]
+    fn expect(&self, status: u16, content_type: &str) -> &Self {
+        assert_eq!(self.status, status, "body: {}", self.text());
+        let ct = self.header("content-type").unwrap_or("");
+        assert!(ct.starts_with(content_type), "content-type {ct:?}");
+        self
+    }
+
+    /// The JSON error's code, after checking status and content type.
+    #[track_caller]
+    fn error(&self, status: u16) -> String {
+        self.expect(status, "application/json");
+        let v: Value = serde_json::from_slice(&self.body).expect("a JSON error body");
+        v["error"]["code"].as_str().expect("a code").to_string()
+    }
+}
+
+/// One request with raw bytes both ways (nothing decoded behind the test's back).
+fn send(app: &TestApp, path: &str, headers: &[(&str, &str)], body: &[u8]) -> Raw {
+    let agent = ureq::Agent::config_builder()
+        .http_status_as_error(false)
+        .timeout_global(Some(Duration::from_secs(120)))
+        .build()
+        .new_agent();
+    let mut builder = ureq::http::Request::builder()
+        .method("POST")
+        .uri(format!("{}{path}", app.base_url()));
+    for (k, v) in headers {
+        builder = builder.header(*k, *v);
+    }
+    let mut response = agent
+        .run(builder.body(body.to_vec()).expect("request"))
+        .unwrap_or_else(|e| panic!("POST {path}: {e}\n{}", app.stderr_tail()));
+    let headers = response
+        .headers()
+        .iter()
+        .map(|(k, v)| (k.as_str().to_string(), v.to_str().unwrap_or("").to_string()))
+        .collect();
+    let body = response
+        .body_mut()
+        .with_config()
+        .limit(256 * 1024 * 1024)
+        .read_to_vec()
+        .expect("body");
+    Raw {
+        status: response.status().as_u16(),
+        headers,
+        body,
+    }
+}
+
+const MP: (&str, &str) = ("content-type", MSGPACK);
+const ACCEPT_MP: (&str, &str) = ("accept", MSGPACK);
+const JSON_CT: (&str, &str) = ("content-type", "application/json");
+
+/// `n` configurations of `dof` angles that are short decimals (multiples of 1/16), so that
+/// their JSON text parses to the same f64 as their msgpack bits on any parser.
+fn grid(n: usize, dof: usize) -> Vec<Vec<f64>> {
+    (0..n)
+        .map(|i| {
+            (0..dof)
+                .map(|j| (((i * 7 + j * 13) % 97) as f64 - 48.0) / 16.0)
+                .collect()
+        })
+        .collect()
+}
+
+/// The f64s of `key` in a JSON answer's text, parsed by Rust's correctly rounded
+/// `str::parse` (serde_json's default float parser may be one ulp off).
+fn json_numbers(text: &str, key: &str) -> Vec<f64> {
+    let start = text
+        .find(&format!("\"{key}\":"))
+        .unwrap_or_else(|| panic!("no {key} in {text}"))
+        + key.len()
+        + 3;
+    let mut depth = 0;
+    let mut end = start;
+    for (i, c) in text[start..].char_indices() {
+        match c {
+            '[' => depth += 1,
+            ']' => depth -= 1,
+            _ => {}
+        }
+        if depth == 0 {
+            end = start + i;
+            break;
+        }
+    }
+    text[start..end]
+        .split([',', '[', ']'])
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse::<f64>().unwrap_or_else(|e| panic!("{s}: {e}")))
+        .collect()
+}
+
+fn bits(values: impl IntoIterator<Item = f64>) -> Vec<u64> {
+    values.into_iter().map(f64::to_bits).collect()
+}
+
+/// Asserts that a JSON answer's text and a msgpack answer hold the same bits.
+#[track_caller]
+fn assert_same_bits(json_text: &str, msgpack: &QueryAnswer, what: &str) {
+    let json: Value = serde_json::from_str(json_text).expect("JSON answer");
+    assert_eq!(json["model_version"], json!(msgpack.model_version), "{what}");
+    let sources: Vec<Value> = msgpack.source.iter().map(|s| json!(s.as_str())).collect();
+    assert_eq!(json["source"], json!(sources), "{what}");
+    let columns: [(&str, Vec<f64>); 3] = [
+        ("distance", msgpack.distance.clone()),
+        ("std", msgpack.std.clone()),
+        ("lower_bound", msgpack.lower_bound.clone()),
+    ];
+    for (key, values) in columns {
+        assert_eq!(bits(json_numbers(json_text, key)), bits(values), "{what}: {key}");
+    }
+    for (key, rows) in [
+        ("gradient", &msgpack.gradient),
+        ("lower_bound_gradient", &msgpack.lower_bound_gradient),
+    ] {
+        let rows = rows.as_ref().unwrap_or_else(|| panic!("{what}: no {key}"));
+        let flat = rows.iter().flatten().copied();
+        assert_eq!(bits(json_numbers(json_text, key)), bits(flat), "{what}: {key}");
+    }
+}
+
+#[test]
+fn json_and_msgpack_answers_are_the_same_bits_in_every_mode_and_kind() {
+    let app = TestApp::start();
+    for (kind, spec) in quick_specs_of_every_kind() {
+        // two environments of one spec: the simulated sensor's readings are a function of
+        // its seed and the order of calls, so both see the same readings in every mode
+        let (a, b) = (format!("{kind}-json"), format!("{kind}-msgpack"));
+        app.create_env(&a, &spec(3, 40));
+        app.create_env(&b, &spec(3, 40));
+        for mode in QueryMode::ALL {
+            let request = QueryRequest::new(grid(50, 3))
+                .mode(mode)
+                .threshold(0.3)
+                .gradient(true);
+            let json_body = serde_json::to_vec(&request).unwrap();
+            let j = send(&app, &format!("/v1/environments/{a}/query"), &[JSON_CT], &json_body);
+            j.expect(200, "application/json");
+            let m = send(
+                &app,
+                &format!("/v1/environments/{b}/query"),
+                &[MP, ACCEPT_MP],
+                &request.to_msgpack().unwrap(),
+            );
+            m.expect(200, MSGPACK);
+            assert!(m.header("vary").is_some_and(|v| v.contains("accept")));
+            let answer = QueryAnswer::from_msgpack(&m.body).expect("a msgpack answer");
+            assert_same_bits(&j.text(), &answer, &format!("{kind} {mode}"));
+            if mode == QueryMode::Hybrid {
+                assert!(answer.source.iter().any(|s| s.as_str() == "oracle"));
+                assert!(answer.source.iter().any(|s| s.as_str() == "model"));
+            }
+            // far smaller than the JSON
+            assert!(m.body.len() * 2 < j.body.len(), "{} vs {}", m.body.len(), j.body.len());
+        }
+    }
+}
+
+#[test]
+fn negotiation_by_content_type_and_accept() {
+    let app = TestApp::start();
+    app.create_env("e", &quick_spec(2, 20));
+    let path = "/v1/environments/e/query";
+    let request = QueryRequest::new(grid(4, 2)).gradient(true);
+    let (json_body, mp_body) = (
+        serde_json::to_vec(&request).unwrap(),
+        request.to_msgpack().unwrap(),
+    );
+    // JSON by default, for */* and for JSON; msgpack for a JSON request that asks for it
+    let plain = send(&app, path, &[JSON_CT], &json_body);
+    plain.expect(200, "application/json");
+    for accept in ["*/*", "application/json", "application/*", "text/html, */*;q=0.1"] {
+        send(&app, path, &[JSON_CT, ("accept", accept)], &json_body)
+            .expect(200, "application/json");
+        send(&app, path, &[MP, ("accept", accept)], &mp_body).expect(200, "application/json");
+    }
+    send(&app, path, &[MP], &mp_body).expect(200, "application/json");
+    for accept in [
+        "application/msgpack",
+        "application/x-msgpack",
+        "application/vnd.msgpack, application/json;q=0.5",
+    ] {
+        let r = send(&app, path, &[JSON_CT, ("accept", accept)], &json_body);
+        r.expect(200, MSGPACK);
+        let answer = QueryAnswer::from_msgpack(&r.body).unwrap();
+        assert_same_bits(&plain.text(), &answer, accept);
+    }
+    // the other content types of msgpack are read too
+    for ct in ["application/x-msgpack", "application/vnd.msgpack; charset=binary"] {
+        send(&app, path, &[("content-type", ct), ACCEPT_MP], &mp_body).expect(200, MSGPACK);
+    }
+    // 415 for another content type or none, 406 for an Accept of neither: JSON errors
+    let r = send(&app, path, &[("content-type", "text/plain")], &mp_body);
+    assert_eq!(r.error(415), "unsupported_media_type");
+    assert!(r.text().contains("application/msgpack"), "{}", r.text());
+    assert_eq!(send(&app, path, &[], &mp_body).error(415), "unsupported_media_type");
+    for accept in ["text/html", "application/json;q=0, application/msgpack;q=0"] {
+        let r = send(&app, path, &[MP, ("accept", accept)], &mp_body);
+        assert_eq!(r.error(406), "not_acceptable", "{accept}");
+    }
+    let r = send(&app, "/v1/environments/e/samples", &[MP, ("accept", "text/csv")], &[]);
+    assert_eq!(r.error(406), "not_acceptable");
+    // nothing was stored by the refused upload
+    assert_eq!(app.get_env("e").json()["samples"], json!(20));
+}
+
+#[test]
+fn msgpack_uploads_answer_the_state() {
+    let app = TestApp::start();
+    app.create_env("e", &quick_spec(2, 10));
+    let samples = SamplesRequest {
+        configurations: grid(5, 2),
+        distances: vec![1.0, 1.5, 2.0, 0.5, 0.25],
+        refit: false,
+    };
+    let r = send(
+        &app,
+        "/v1/environments/e/samples",
+        &[MP, ACCEPT_MP],
+        &samples.to_msgpack().unwrap(),
+    );
+    r.expect(200, MSGPACK);
+    let state = EnvironmentState::from_msgpack(&r.body).expect("a msgpack state");
+    assert_eq!((state.samples, state.model_version), (15, 2));
+    let got: EnvironmentState = serde_json::from_value(app.get_env("e").json()).unwrap();
+    assert_eq!(got, state);
+    // a msgpack upload with a JSON answer
+    let r = send(&app, "/v1/environments/e/samples", &[MP], &samples.to_msgpack().unwrap());
+    r.expect(200, "application/json");
+    assert_eq!(serde_json::from_slice::<Value>(&r.body).unwrap()["samples"], json!(20));
+}
+
+#[test]
+fn bad_msgpack_gets_json_errors_and_never_a_5xx() {
+    let app = TestApp::start_with(
+        AppOptions::default()
+            .arg("--max-batch", 8)
+            .arg("--body-limit", 4096),
+    );
+    app.create_env("e", &quick_spec(2, 10));
+    let query = "/v1/environments/e/query";
+    let samples = "/v1/environments/e/samples";
+    let good = QueryRequest::new(grid(2, 2)).to_msgpack().unwrap();
+    let mut trailing = good.clone();
+    trailing.push(0xc0);
+    let msgpack = |v: Value| rmp_serde::to_vec_named(&v).unwrap();
+    let cases: Vec<(&str, Vec<u8>, u16, &str)> = vec![
+        (query, good[..good.len() - 5].to_vec(), 400, "malformed_body"),
+        (query, trailing, 400, "malformed_body"),
+        (query, vec![0xc1], 400, "malformed_body"),
+        (query, vec![], 400, "malformed_body"),
+        (query, b"{\"configurations\": [[0, 0]]}".to_vec(), 422, "invalid_body"),
+        (query, msgpack(json!([1, 2])), 422, "invalid_body"),
+        (query, msgpack(json!({"configurations": [[0.0, 0.0]], "x": 1})), 422, "invalid_body"),
+        (query, msgpack(json!({"configurations": {"shape": [2, 2], "data": []}})), 422, "invalid_body"),
+        (query, msgpack(json!({"configurations": [[0.0, 0.0]], "mode": "fast"})), 422, "invalid_body"),
+        (query, msgpack(json!({"configurations": [[0.0]]})), 422, "invalid_configuration"),
+        (query, msgpack(json!({"configurations": []})), 422, "invalid_configuration"),
+        (query, QueryRequest::new(vec![vec![f64::NAN, 0.0]]).to_msgpack().unwrap(), 422, "invalid_configuration"),
+        (query, QueryRequest::new(vec![vec![f64::INFINITY, 0.0]]).to_msgpack().unwrap(), 422, "invalid_configuration"),
+        (query, QueryRequest::new(grid(1, 2)).threshold(f64::NAN).to_msgpack().unwrap(), 422, "invalid_argument"),
+        (query, QueryRequest::new(grid(1, 2)).confidence(f64::NAN).to_msgpack().unwrap(), 422, "invalid_argument"),
+        (query, QueryRequest::new(grid(9, 2)).to_msgpack().unwrap(), 413, "batch_too_large"),
+        (query, QueryRequest::new(grid(300, 2)).to_msgpack().unwrap(), 413, "body_too_large"),
+        (query, msgpack(json!({"configurations": {"shape": [1_000_000_000u64, 0], "data": []}})), 422, "invalid_body"),
+        (
+            samples,
+            SamplesRequest { configurations: grid(2, 2), distances: vec![1.0], refit: false }.to_msgpack().unwrap(),
+            422,
+            "invalid_samples",
+        ),
+        (
+            samples,
+            SamplesRequest { configurations: grid(1, 2), distances: vec![f64::NAN], refit: false }.to_msgpack().unwrap(),
+            422,
+            "invalid_samples",
+        ),
+        (samples, vec![0x81, 0xa1], 400, "malformed_body"),
+    ];
+    for (path, body, status, code) in cases {
+        let r = send(&app, path, &[MP, ACCEPT_MP], &body);
+        assert_eq!(r.error(status), code, "{path} {body:?}: {}", r.text());
+    }
+    // no bad upload was stored
+    assert_eq!(app.get_env("e").json()["samples"], json!(10));
+}
+
+fn gzip(bytes: &[u8]) -> Vec<u8> {
+    let mut encoder = GzEncoder::new(Vec::new(), Compression::default());
+    encoder.write_all(bytes).expect("gzip");
+    encoder.finish().expect("gzip")
+}
+
+#[test]
+fn gzip_around_msgpack_both_ways() {
+    let app = TestApp::start();
+    app.create_env("e", &quick_spec(3, 20));
+    let path = "/v1/environments/e/query";
+    let request = QueryRequest::new(grid(200, 3)).gradient(true);
+    let body = request.to_msgpack().unwrap();
+    let plain = send(&app, path, &[MP, ACCEPT_MP], &body);
+    plain.expect(200, MSGPACK);
+    assert_eq!(plain.header("content-encoding"), None);
+    let zipped = send(
+        &app,
+        path,
+        &[
+            MP,
+            ACCEPT_MP,
+            ("content-encoding", "gzip"),
+            ("accept-encoding", "gzip"),
+        ],
+        &gzip(&body),
+    );
+    zipped.expect(200, MSGPACK);
+    assert_eq!(zipped.header("content-encoding"), Some("gzip"));
+    let mut decoded = vec![];
+    GzDecoder::new(&zipped.body[..])
+        .read_to_end(&mut decoded)
+        .expect("a gzip answer");
+    assert_eq!(decoded, plain.body, "the same bytes once decoded");
+    let answer = QueryAnswer::from_msgpack(&decoded).unwrap();
+    assert_eq!(answer.distance.len(), 200);
+    // a corrupt gzip msgpack body is the gzip error, in JSON
+    let r = send(&app, path, &[MP, ("content-encoding", "gzip")], &body);
+    assert_eq!(r.error(400), "invalid_encoding");
+}
