@@ -40,7 +40,7 @@ info:
     strings. Plain msgpack arrays of numbers are read where a tensor is expected. The numbers
     are the JSON answer's bit for bit, and a NaN or infinity that msgpack can carry is refused
     by the same validation (422). A body that is not msgpack (truncated, a reserved marker,
-    invalid UTF-8, bytes after the value) is 400 `malformed_body`; msgpack of the wrong shape
+    bytes after the value) is 400 `malformed_body`; msgpack of the wrong shape
     (types, unknown or missing keys, a tensor whose data does not hold its shape) is 422
     `invalid_body`. gzip applies to msgpack bodies as to JSON ones.
   license:

@@ -158,3 +158,24 @@ def test_the_wire_form_is_documented_tensors(server):
         with urllib.request.urlopen(request) as r:  # no Accept: JSON
             assert same_bits(np.asarray(json.loads(r.read())["distance"]), distance)
         c.delete(name)
+
+
+def test_the_timing_example_runs(server):
+    """``examples/query_numpy.py`` (the benchmark of BENCHMARKS.md) on a small batch."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    example = Path(__file__).resolve().parents[1] / "examples" / "query_numpy.py"
+    name = fresh_name("example")
+    out = subprocess.run(
+        [sys.executable, str(example), "--url", server.url, "--env", name, "--n", "20",
+         "--repeats", "1"],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "x stdlib" in out.stdout and "msgpack" in out.stdout, out.stdout
+    with Client(server.url) as c:
+        c.delete(name)

@@ -46,7 +46,7 @@ fn batch(n: usize, dof: usize, gradient: bool) -> (QueryRequest, QueryAnswer) {
     let column = |rng: &mut ChaCha8Rng, lo: f64, hi: f64| -> Vec<f64> {
         (0..n).map(|_| rng.random_range(lo..hi)).collect()
     };
-    let mut rows = |rng: &mut ChaCha8Rng| -> Vec<Vec<f64>> {
+    let rows = |rng: &mut ChaCha8Rng| -> Vec<Vec<f64>> {
         (0..n)
             .map(|_| (0..dof).map(|_| rng.random_range(-1.0..1.0)).collect())
             .collect()
@@ -57,7 +57,13 @@ fn batch(n: usize, dof: usize, gradient: bool) -> (QueryRequest, QueryAnswer) {
         std: column(&mut rng, 0.0, 0.3),
         lower_bound: column(&mut rng, -1.0, 3.0),
         source: (0..n)
-            .map(|i| if i % 10 == 0 { Source::Oracle } else { Source::Model })
+            .map(|i| {
+                if i % 10 == 0 {
+                    Source::Oracle
+                } else {
+                    Source::Model
+                }
+            })
             .collect(),
         gradient: gradient.then(|| rows(&mut rng)),
         lower_bound_gradient: gradient.then(|| rows(&mut rng)),
@@ -183,7 +189,11 @@ pub fn run(args: EncodingArgs) -> Result<(), BenchError> {
     let header = format!("# Batch encodings\n\n{}\n", machine_line());
     println!("{header}\n{}", table.to_markdown());
     if let Some(dir) = &args.out {
-        write_output(dir, "encoding.md", &format!("{header}\n{}", table.to_markdown()))?;
+        write_output(
+            dir,
+            "encoding.md",
+            &format!("{header}\n{}", table.to_markdown()),
+        )?;
         write_output(
             dir,
             "encoding.json",

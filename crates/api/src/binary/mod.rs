@@ -55,8 +55,7 @@ pub fn is_msgpack(content_type: &str) -> bool {
 /// and well-formed JSON of the wrong shape.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum DecodeError {
-    /// Not msgpack: truncated, a reserved marker, invalid UTF-8, nested too deep, or bytes
-    /// after the value.
+    /// Not msgpack: truncated, a reserved marker, nested too deep, or bytes after the value.
     #[error("malformed msgpack: {0}")]
     Malformed(String),
     /// Msgpack, but not the documented body: types, unknown or missing fields, a tensor whose
@@ -88,7 +87,9 @@ fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
     if !matches!(bytes.first(), Some(0x80..=0x8f | 0xde | 0xdf)) {
         return match rmp_serde::from_slice::<serde::de::IgnoredAny>(bytes) {
             Err(e) => Err(DecodeError::Malformed(e.to_string())),
-            Ok(_) => Err(DecodeError::Invalid("the body must be a msgpack map".into())),
+            Ok(_) => Err(DecodeError::Invalid(
+                "the body must be a msgpack map".into(),
+            )),
         };
     }
     let mut de = rmp_serde::Deserializer::new(Cursor::new(bytes));

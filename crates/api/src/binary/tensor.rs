@@ -191,7 +191,9 @@ impl<'de> Deserialize<'de> for Rows {
                         ))),
                     };
                 }
-                Ok(Rows(values.chunks_exact(dof).map(<[f64]>::to_vec).collect()))
+                Ok(Rows(
+                    values.chunks_exact(dof).map(<[f64]>::to_vec).collect(),
+                ))
             }
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Rows, A::Error> {
                 let mut rows = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 16));
@@ -221,13 +223,20 @@ mod tests {
             vec![f64::NAN, f64::INFINITY, -1.5, 5e-324],
         ];
         let back = round_trip_rows(&rows);
-        let bits = |r: &[Vec<f64>]| -> Vec<u64> { r.iter().flatten().map(|v| v.to_bits()).collect() };
+        let bits =
+            |r: &[Vec<f64>]| -> Vec<u64> { r.iter().flatten().map(|v| v.to_bits()).collect() };
         assert_eq!(bits(&back), bits(&rows));
         let column = [1.0, f64::NEG_INFINITY, 3.25];
         let bytes = rmp_serde::to_vec_named(&Vector(&column)).unwrap();
-        assert_eq!(rmp_serde::from_slice::<Column>(&bytes).unwrap().0[..2], column[..2]);
+        assert_eq!(
+            rmp_serde::from_slice::<Column>(&bytes).unwrap().0[..2],
+            column[..2]
+        );
         // ragged rows travel as arrays, so that their lengths reach the validation
-        assert_eq!(round_trip_rows(&[vec![1.0], vec![2.0, 3.0]]), vec![vec![1.0], vec![2.0, 3.0]]);
+        assert_eq!(
+            round_trip_rows(&[vec![1.0], vec![2.0, 3.0]]),
+            vec![vec![1.0], vec![2.0, 3.0]]
+        );
         assert_eq!(round_trip_rows(&[]), Vec::<Vec<f64>>::new());
     }
 
@@ -253,7 +262,10 @@ mod tests {
         );
         // integers are numbers too
         let bytes = rmp_serde::to_vec(&vec![1u8, 2]).unwrap();
-        assert_eq!(rmp_serde::from_slice::<Column>(&bytes).unwrap().0, vec![1.0, 2.0]);
+        assert_eq!(
+            rmp_serde::from_slice::<Column>(&bytes).unwrap().0,
+            vec![1.0, 2.0]
+        );
     }
 
     #[test]
@@ -279,7 +291,9 @@ mod tests {
         for (shape, len, message) in cases {
             let data = vec![0u8; len];
             let bytes = rmp_serde::to_vec_named(&T { shape, data: &data }).unwrap();
-            let e = rmp_serde::from_slice::<Rows>(&bytes).unwrap_err().to_string();
+            let e = rmp_serde::from_slice::<Rows>(&bytes)
+                .unwrap_err()
+                .to_string();
             assert!(e.contains(message), "{e} should say {message}");
         }
     }

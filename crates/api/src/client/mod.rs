@@ -253,8 +253,9 @@ impl Client {
             BatchEncoding::Msgpack => body
                 .to_msgpack()
                 .map_err(|e| ClientError::InvalidArgument(e.to_string()))?,
-            BatchEncoding::Json => serde_json::to_vec(body)
-                .map_err(|e| ClientError::InvalidArgument(e.to_string()))?,
+            BatchEncoding::Json => {
+                serde_json::to_vec(body).map_err(|e| ClientError::InvalidArgument(e.to_string()))?
+            }
         };
         let media_type = self.encoding.media_type();
         let request = self

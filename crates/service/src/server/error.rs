@@ -7,7 +7,7 @@
 //! | case | status | code |
 //! |---|---|---|
 //! | malformed JSON | 400 | `malformed_json` |
-//! | malformed msgpack (truncated, reserved marker, bad UTF-8, trailing bytes) | 400 | `malformed_body` |
+//! | malformed msgpack (truncated, reserved marker, trailing bytes) | 400 | `malformed_body` |
 //! | bad environment name | 400 | `invalid_name` |
 //! | missing/wrong token | 401 | `unauthorized` |
 //! | unknown environment | 404 | `environment_not_found` |

@@ -120,7 +120,7 @@ pub enum Encoding {
 
 /// How well an `Accept` takes one representation: the `q` of its most specific matching
 /// range, and that specificity (2 the type itself, 1 `application/*`, 0 `*/*`).
-#[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Preference {
     q: f32,
     specificity: i8,
@@ -148,7 +148,11 @@ impl Encoding {
         let (mut json, mut msgpack) = (Preference::UNNAMED, Preference::UNNAMED);
         let mut named = false;
         let values = headers.get_all(header::ACCEPT);
-        for range in values.iter().filter_map(|v| v.to_str().ok()).flat_map(|v| v.split(',')) {
+        for range in values
+            .iter()
+            .filter_map(|v| v.to_str().ok())
+            .flat_map(|v| v.split(','))
+        {
             let mut parts = range.split(';');
             let essence = parts.next().unwrap_or("").trim().to_ascii_lowercase();
             if essence.is_empty() {
@@ -192,10 +196,11 @@ impl Encoding {
         let mut response = match self {
             Encoding::Json => axum::Json(value).into_response(),
             Encoding::Msgpack => match value.to_msgpack() {
-                Ok(bytes) => {
-                    ([(header::CONTENT_TYPE, HeaderValue::from_static(MSGPACK))], bytes)
-                        .into_response()
-                }
+                Ok(bytes) => (
+                    [(header::CONTENT_TYPE, HeaderValue::from_static(MSGPACK))],
+                    bytes,
+                )
+                    .into_response(),
                 Err(e) => ApiError::Internal(e.to_string()).into_response(),
             },
         };
@@ -234,7 +239,8 @@ where
                 ", got no Content-Type".into(),
             )),
         };
-        let checked = msgpack.and_then(|m| Ok((m, Encoding::from_accept(request.headers())?)));
+        let checked =
+            msgpack.and_then(|m| Encoding::from_accept(request.headers()).map(|e| (m, e)));
         let (msgpack, encoding) = match checked {
             Ok(x) => x,
             Err(e) => {
@@ -247,12 +253,13 @@ where
             return Ok(Batch(value, encoding));
         }
         let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
-        let bytes = Bytes::from_request(request, state)
-            .await
-            .map_err(|e| match e.status().as_u16() {
-                413 => ApiError::BodyTooLarge(limit),
-                _ => ApiError::MalformedBody(e.body_text()),
-            })?;
+        let bytes =
+            Bytes::from_request(request, state)
+                .await
+                .map_err(|e| match e.status().as_u16() {
+                    413 => ApiError::BodyTooLarge(limit),
+                    _ => ApiError::MalformedBody(e.body_text()),
+                })?;
         match T::from_msgpack(&bytes) {
             Ok(value) => Ok(Batch(value, encoding)),
             Err(DecodeError::Malformed(m)) => Err(ApiError::MalformedBody(m)),

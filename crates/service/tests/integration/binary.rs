@@ -137,7 +137,11 @@ fn bits(values: impl IntoIterator<Item = f64>) -> Vec<u64> {
 #[track_caller]
 fn assert_same_bits(json_text: &str, msgpack: &QueryAnswer, what: &str) {
     let json: Value = serde_json::from_str(json_text).expect("JSON answer");
-    assert_eq!(json["model_version"], json!(msgpack.model_version), "{what}");
+    assert_eq!(
+        json["model_version"],
+        json!(msgpack.model_version),
+        "{what}"
+    );
     let sources: Vec<Value> = msgpack.source.iter().map(|s| json!(s.as_str())).collect();
     assert_eq!(json["source"], json!(sources), "{what}");
     let columns: [(&str, Vec<f64>); 3] = [
@@ -146,7 +150,11 @@ fn assert_same_bits(json_text: &str, msgpack: &QueryAnswer, what: &str) {
         ("lower_bound", msgpack.lower_bound.clone()),
     ];
     for (key, values) in columns {
-        assert_eq!(bits(json_numbers(json_text, key)), bits(values), "{what}: {key}");
+        assert_eq!(
+            bits(json_numbers(json_text, key)),
+            bits(values),
+            "{what}: {key}"
+        );
     }
     for (key, rows) in [
         ("gradient", &msgpack.gradient),
@@ -154,7 +162,11 @@ fn assert_same_bits(json_text: &str, msgpack: &QueryAnswer, what: &str) {
     ] {
         let rows = rows.as_ref().unwrap_or_else(|| panic!("{what}: no {key}"));
         let flat = rows.iter().flatten().copied();
-        assert_eq!(bits(json_numbers(json_text, key)), bits(flat), "{what}: {key}");
+        assert_eq!(
+            bits(json_numbers(json_text, key)),
+            bits(flat),
+            "{what}: {key}"
+        );
     }
 }
 
@@ -173,7 +185,12 @@ fn json_and_msgpack_answers_are_the_same_bits_in_every_mode_and_kind() {
                 .threshold(0.3)
                 .gradient(true);
             let json_body = serde_json::to_vec(&request).unwrap();
-            let j = send(&app, &format!("/v1/environments/{a}/query"), &[JSON_CT], &json_body);
+            let j = send(
+                &app,
+                &format!("/v1/environments/{a}/query"),
+                &[JSON_CT],
+                &json_body,
+            );
             j.expect(200, "application/json");
             let m = send(
                 &app,
@@ -190,7 +207,12 @@ fn json_and_msgpack_answers_are_the_same_bits_in_every_mode_and_kind() {
                 assert!(answer.source.iter().any(|s| s.as_str() == "model"));
             }
             // far smaller than the JSON
-            assert!(m.body.len() * 2 < j.body.len(), "{} vs {}", m.body.len(), j.body.len());
+            assert!(
+                m.body.len() * 2 < j.body.len(),
+                "{} vs {}",
+                m.body.len(),
+                j.body.len()
+            );
         }
     }
 }
@@ -208,7 +230,12 @@ fn negotiation_by_content_type_and_accept() {
     // JSON by default, for */* and for JSON; msgpack for a JSON request that asks for it
     let plain = send(&app, path, &[JSON_CT], &json_body);
     plain.expect(200, "application/json");
-    for accept in ["*/*", "application/json", "application/*", "text/html, */*;q=0.1"] {
+    for accept in [
+        "*/*",
+        "application/json",
+        "application/*",
+        "text/html, */*;q=0.1",
+    ] {
         send(&app, path, &[JSON_CT, ("accept", accept)], &json_body)
             .expect(200, "application/json");
         send(&app, path, &[MP, ("accept", accept)], &mp_body).expect(200, "application/json");
@@ -225,19 +252,30 @@ fn negotiation_by_content_type_and_accept() {
         assert_same_bits(&plain.text(), &answer, accept);
     }
     // the other content types of msgpack are read too
-    for ct in ["application/x-msgpack", "application/vnd.msgpack; charset=binary"] {
+    for ct in [
+        "application/x-msgpack",
+        "application/vnd.msgpack; charset=binary",
+    ] {
         send(&app, path, &[("content-type", ct), ACCEPT_MP], &mp_body).expect(200, MSGPACK);
     }
     // 415 for another content type or none, 406 for an Accept of neither: JSON errors
     let r = send(&app, path, &[("content-type", "text/plain")], &mp_body);
     assert_eq!(r.error(415), "unsupported_media_type");
     assert!(r.text().contains("application/msgpack"), "{}", r.text());
-    assert_eq!(send(&app, path, &[], &mp_body).error(415), "unsupported_media_type");
+    assert_eq!(
+        send(&app, path, &[], &mp_body).error(415),
+        "unsupported_media_type"
+    );
     for accept in ["text/html", "application/json;q=0, application/msgpack;q=0"] {
         let r = send(&app, path, &[MP, ("accept", accept)], &mp_body);
         assert_eq!(r.error(406), "not_acceptable", "{accept}");
     }
-    let r = send(&app, "/v1/environments/e/samples", &[MP, ("accept", "text/csv")], &[]);
+    let r = send(
+        &app,
+        "/v1/environments/e/samples",
+        &[MP, ("accept", "text/csv")],
+        &[],
+    );
     assert_eq!(r.error(406), "not_acceptable");
     // nothing was stored by the refused upload
     assert_eq!(app.get_env("e").json()["samples"], json!(20));
@@ -249,7 +287,7 @@ fn msgpack_uploads_answer_the_state() {
     app.create_env("e", &quick_spec(2, 10));
     let samples = SamplesRequest {
         configurations: grid(5, 2),
-        distances: vec![1.0, 1.5, 2.0, 0.5, 0.25],
+        distances: vec![1.0, 0.75, 0.5, 0.4, 0.25],
         refit: false,
     };
     let r = send(
@@ -264,9 +302,17 @@ fn msgpack_uploads_answer_the_state() {
     let got: EnvironmentState = serde_json::from_value(app.get_env("e").json()).unwrap();
     assert_eq!(got, state);
     // a msgpack upload with a JSON answer
-    let r = send(&app, "/v1/environments/e/samples", &[MP], &samples.to_msgpack().unwrap());
+    let r = send(
+        &app,
+        "/v1/environments/e/samples",
+        &[MP],
+        &samples.to_msgpack().unwrap(),
+    );
     r.expect(200, "application/json");
-    assert_eq!(serde_json::from_slice::<Value>(&r.body).unwrap()["samples"], json!(20));
+    assert_eq!(
+        serde_json::from_slice::<Value>(&r.body).unwrap()["samples"],
+        json!(20)
+    );
 }
 
 #[test]
@@ -284,33 +330,125 @@ fn bad_msgpack_gets_json_errors_and_never_a_5xx() {
     trailing.push(0xc0);
     let msgpack = |v: Value| rmp_serde::to_vec_named(&v).unwrap();
     let cases: Vec<(&str, Vec<u8>, u16, &str)> = vec![
-        (query, good[..good.len() - 5].to_vec(), 400, "malformed_body"),
+        (
+            query,
+            good[..good.len() - 5].to_vec(),
+            400,
+            "malformed_body",
+        ),
         (query, trailing, 400, "malformed_body"),
         (query, vec![0xc1], 400, "malformed_body"),
         (query, vec![], 400, "malformed_body"),
-        (query, b"{\"configurations\": [[0, 0]]}".to_vec(), 422, "invalid_body"),
+        (
+            query,
+            b"{\"configurations\": [[0, 0]]}".to_vec(),
+            422,
+            "invalid_body",
+        ),
         (query, msgpack(json!([1, 2])), 422, "invalid_body"),
-        (query, msgpack(json!({"configurations": [[0.0, 0.0]], "x": 1})), 422, "invalid_body"),
-        (query, msgpack(json!({"configurations": {"shape": [2, 2], "data": []}})), 422, "invalid_body"),
-        (query, msgpack(json!({"configurations": [[0.0, 0.0]], "mode": "fast"})), 422, "invalid_body"),
-        (query, msgpack(json!({"configurations": [[0.0]]})), 422, "invalid_configuration"),
-        (query, msgpack(json!({"configurations": []})), 422, "invalid_configuration"),
-        (query, QueryRequest::new(vec![vec![f64::NAN, 0.0]]).to_msgpack().unwrap(), 422, "invalid_configuration"),
-        (query, QueryRequest::new(vec![vec![f64::INFINITY, 0.0]]).to_msgpack().unwrap(), 422, "invalid_configuration"),
-        (query, QueryRequest::new(grid(1, 2)).threshold(f64::NAN).to_msgpack().unwrap(), 422, "invalid_argument"),
-        (query, QueryRequest::new(grid(1, 2)).confidence(f64::NAN).to_msgpack().unwrap(), 422, "invalid_argument"),
-        (query, QueryRequest::new(grid(9, 2)).to_msgpack().unwrap(), 413, "batch_too_large"),
-        (query, QueryRequest::new(grid(300, 2)).to_msgpack().unwrap(), 413, "body_too_large"),
-        (query, msgpack(json!({"configurations": {"shape": [1_000_000_000u64, 0], "data": []}})), 422, "invalid_body"),
+        (
+            query,
+            msgpack(json!({"configurations": [[0.0, 0.0]], "x": 1})),
+            422,
+            "invalid_body",
+        ),
+        (
+            query,
+            msgpack(json!({"configurations": {"shape": [2, 2], "data": []}})),
+            422,
+            "invalid_body",
+        ),
+        (
+            query,
+            msgpack(json!({"configurations": [[0.0, 0.0]], "mode": "fast"})),
+            422,
+            "invalid_body",
+        ),
+        (
+            query,
+            msgpack(json!({"configurations": [[0.0]]})),
+            422,
+            "invalid_configuration",
+        ),
+        (
+            query,
+            msgpack(json!({"configurations": []})),
+            422,
+            "invalid_configuration",
+        ),
+        (
+            query,
+            QueryRequest::new(vec![vec![f64::NAN, 0.0]])
+                .to_msgpack()
+                .unwrap(),
+            422,
+            "invalid_configuration",
+        ),
+        (
+            query,
+            QueryRequest::new(vec![vec![f64::INFINITY, 0.0]])
+                .to_msgpack()
+                .unwrap(),
+            422,
+            "invalid_configuration",
+        ),
+        (
+            query,
+            QueryRequest::new(grid(1, 2))
+                .threshold(f64::NAN)
+                .to_msgpack()
+                .unwrap(),
+            422,
+            "invalid_argument",
+        ),
+        (
+            query,
+            QueryRequest::new(grid(1, 2))
+                .confidence(f64::NAN)
+                .to_msgpack()
+                .unwrap(),
+            422,
+            "invalid_argument",
+        ),
+        (
+            query,
+            QueryRequest::new(grid(9, 2)).to_msgpack().unwrap(),
+            413,
+            "batch_too_large",
+        ),
+        (
+            query,
+            QueryRequest::new(grid(300, 2)).to_msgpack().unwrap(),
+            413,
+            "body_too_large",
+        ),
+        (
+            query,
+            msgpack(json!({"configurations": {"shape": [1_000_000_000u64, 0], "data": []}})),
+            422,
+            "invalid_body",
+        ),
         (
             samples,
-            SamplesRequest { configurations: grid(2, 2), distances: vec![1.0], refit: false }.to_msgpack().unwrap(),
+            SamplesRequest {
+                configurations: grid(2, 2),
+                distances: vec![1.0],
+                refit: false,
+            }
+            .to_msgpack()
+            .unwrap(),
             422,
             "invalid_samples",
         ),
         (
             samples,
-            SamplesRequest { configurations: grid(1, 2), distances: vec![f64::NAN], refit: false }.to_msgpack().unwrap(),
+            SamplesRequest {
+                configurations: grid(1, 2),
+                distances: vec![f64::NAN],
+                refit: false,
+            }
+            .to_msgpack()
+            .unwrap(),
             422,
             "invalid_samples",
         ),
@@ -363,4 +501,49 @@ fn gzip_around_msgpack_both_ways() {
     // a corrupt gzip msgpack body is the gzip error, in JSON
     let r = send(&app, path, &[MP, ("content-encoding", "gzip")], &body);
     assert_eq!(r.error(400), "invalid_encoding");
+}
+
+#[test]
+fn the_contract_documents_the_msgpack_media_types() {
+    let doc = crate::contract::openapi();
+    for (path, request, answer) in [
+        (
+            "/v1/environments/{name}/query",
+            "QueryRequestMsgpack",
+            "QueryAnswerMsgpack",
+        ),
+        (
+            "/v1/environments/{name}/samples",
+            "SamplesRequestMsgpack",
+            "EnvironmentState",
+        ),
+    ] {
+        let op = &doc["paths"][path]["post"];
+        let body = &op["requestBody"]["content"];
+        let ok = &op["responses"]["200"]["content"];
+        assert_eq!(
+            body["application/msgpack"]["schema"]["$ref"],
+            json!(format!("#/components/schemas/{request}")),
+            "{path}"
+        );
+        assert_eq!(
+            ok["application/msgpack"]["schema"]["$ref"],
+            json!(format!("#/components/schemas/{answer}")),
+            "{path}"
+        );
+        assert!(body.get("application/json").is_some() && ok.get("application/json").is_some());
+        assert_eq!(
+            op["responses"]["406"]["$ref"],
+            json!("#/components/responses/NotAcceptable")
+        );
+    }
+    let tensor = &doc["components"]["schemas"]["Tensor"];
+    assert_eq!(tensor["required"], json!(["shape", "data"]));
+    let codes = doc["components"]["schemas"]["Error"]["properties"]["error"]["properties"]["code"]
+        ["description"]
+        .as_str()
+        .unwrap();
+    for code in ["malformed_body", "not_acceptable"] {
+        assert!(codes.contains(code), "{code} is not documented");
+    }
 }
