@@ -18,11 +18,16 @@ struct Raw {
 }
 
 impl Raw {
-    fn header(&self, name: &str) -> Option<&str> {
-        self.headers
+    /// The header's values, joined by `, ` as HTTP reads repeated fields (`Vary` comes
+    /// twice: `accept` from a batch route, `accept-encoding` from the compression).
+    fn header(&self, name: &str) -> Option<String> {
+        let values: Vec<&str> = self
+            .headers
             .iter()
-            .find(|(k, _)| k == name)
+            .filter(|(k, _)| k == name)
             .map(|(_, v)| v.as_str())
+            .collect();
+        (!values.is_empty()).then(|| values.join(", "))
     }
 
     fn json(&self) -> Value {
@@ -117,7 +122,7 @@ fn answers_are_gzip_when_asked_and_decode_to_the_same_json() {
         &body,
     );
     assert_eq!(zipped.status, 200);
-    assert_eq!(zipped.header("content-encoding"), Some("gzip"));
+    assert_eq!(zipped.header("content-encoding").as_deref(), Some("gzip"));
     assert!(
         zipped
             .header("vary")
@@ -153,7 +158,7 @@ fn answers_are_gzip_when_asked_and_decode_to_the_same_json() {
         b"",
     );
     assert_eq!(missing.status, 404);
-    let text = if missing.header("content-encoding") == Some("gzip") {
+    let text = if missing.header("content-encoding").as_deref() == Some("gzip") {
         gunzip(&missing.body)
     } else {
         missing.body.clone()
