@@ -194,9 +194,15 @@ def test_errors_are_typed_and_keep_code_and_message(server, client, env):
     with pytest.raises(cc.InvalidRequest) as e:
         client.query(env, np.zeros((2, 5)))
     assert e.value.status == 422 and e.value.code == "invalid_configuration"
-    # a non-finite number (orjson writes null): 422 invalid_body
+    # a non-finite number: msgpack (the default) carries the NaN and the service's validation
+    # refuses it (invalid_configuration); in JSON orjson writes null (invalid_body)
     with pytest.raises(cc.InvalidRequest) as e:
         client.query(env, np.array([[np.nan, 0.0, 0.0]]))
+    assert client.encoding == "msgpack"
+    assert e.value.status == 422 and e.value.code == "invalid_configuration"
+    with Client(server.url, retries=0, encoding="json") as cj:
+        with pytest.raises(cc.InvalidRequest) as e:
+            cj.query(env, np.array([[np.nan, 0.0, 0.0]]))
     assert e.value.status == 422 and e.value.code == "invalid_body"
     # a bad option
     with pytest.raises(cc.InvalidRequest) as e:
