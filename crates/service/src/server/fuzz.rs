@@ -1,5 +1,6 @@
 //! Fuzzing the request decoders and the spec validation (issue 12): arbitrary JSON values,
-//! and valid requests with one part replaced by an arbitrary value, go through the real
+//! and valid requests with one part replaced by an arbitrary value (also sent as msgpack),
+//! arbitrary bytes and valid msgpack tensors with flipped bytes, go through the real
 //! router (`oneshot` over a store in a temporary directory). No input may panic or answer a
 //! 5xx other than 504 (a request cut by its timeout: the bound on work doing its job); every
 //! refusal is a JSON error with a 4xx status.
@@ -234,12 +235,28 @@ fn fixture() -> &'static Fixture {
 
 impl Fixture {
     fn send(&self, method: &str, uri: &str, body: &Value) -> (u16, Value) {
+        self.send_bytes(
+            method,
+            uri,
+            "application/json",
+            body.to_string().into_bytes(),
+        )
+    }
+
+    fn send_bytes(
+        &self,
+        method: &str,
+        uri: &str,
+        content_type: &str,
+        body: Vec<u8>,
+    ) -> (u16, Value) {
         self.runtime.block_on(async {
             let request = Request::builder()
                 .method(method)
                 .uri(uri)
-                .header(header::CONTENT_TYPE, "application/json")
-                .body(Body::from(body.to_string()))
+                .header(header::CONTENT_TYPE, content_type)
+                .header(header::ACCEPT, "application/msgpack")
+                .body(Body::from(body))
                 .expect("request");
             let response = self.app.clone().oneshot(request).await.expect("infallible");
             let status = response.status().as_u16();
@@ -266,6 +283,23 @@ fn route(target: &str) -> (&'static str, &'static str) {
 fn check(target: &str, body: &Value) -> std::result::Result<(), String> {
     let (method, uri) = route(target);
     let (status, answer) = fixture().send(method, uri, body);
+    verdict(target, status, &answer, &body.to_string())
+}
+
+/// [`check`] for a msgpack body.
+fn check_msgpack(target: &str, body: Vec<u8>) -> std::result::Result<(), String> {
+    let (method, uri) = route(target);
+    let shown = format!("msgpack {body:02x?}");
+    let (status, answer) = fixture().send_bytes(method, uri, "application/msgpack", body);
+    verdict(target, status, &answer, &shown)
+}
+
+fn verdict(
+    target: &str,
+    status: u16,
+    answer: &Value,
+    body: &str,
+) -> std::result::Result<(), String> {
     if status >= 500 && status != 504 {
         return Err(format!("{target}: {status} for {body}: {answer}"));
     }
@@ -316,5 +350,43 @@ proptest! {
     #[test]
     fn arbitrary_uploads_never_answer_5xx(samples in body(valid_samples)) {
         check("samples", &samples).map_err(TestCaseError::fail)?;
+    }
+
+    #[test]
+    fn arbitrary_msgpack_never_answers_5xx(
+        query in body(valid_query),
+        samples in body(valid_samples),
+        bytes in prop::collection::vec(any::<u8>(), 0..200),
+    ) {
+        let msgpack = |v: &Value| rmp_serde::to_vec_named(v).expect("msgpack");
+        check_msgpack("query", msgpack(&query)).map_err(TestCaseError::fail)?;
+        check_msgpack("samples", msgpack(&samples)).map_err(TestCaseError::fail)?;
+        check_msgpack("query", bytes.clone()).map_err(TestCaseError::fail)?;
+        check_msgpack("samples", bytes).map_err(TestCaseError::fail)?;
+    }
+
+    #[test]
+    fn msgpack_tensors_with_flipped_bytes_never_answer_5xx(
+        flips in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..4),
+        samples in any::<bool>(),
+    ) {
+        use clearance_api::binary::Binary;
+        let q = vec![vec![0.1, -0.2]; 3];
+        let (target, mut bytes) = if samples {
+            let s = clearance_api::query::SamplesRequest {
+                configurations: q,
+                distances: vec![1.0, 0.5, 0.25],
+                refit: false,
+            };
+            ("samples", s.to_msgpack().expect("msgpack"))
+        } else {
+            let r = clearance_api::query::QueryRequest::new(q).gradient(true);
+            ("query", r.to_msgpack().expect("msgpack"))
+        };
+        for (at, byte) in flips {
+            let i = at.index(bytes.len());
+            bytes[i] = byte;
+        }
+        check_msgpack(target, bytes).map_err(TestCaseError::fail)?;
     }
 }
