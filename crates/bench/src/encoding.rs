@@ -72,6 +72,23 @@ fn batch(n: usize, dof: usize, gradient: bool) -> (QueryRequest, QueryAnswer) {
     (request, answer)
 }
 
+/// One untimed pass over every body in both encodings, so that the first figure is measured
+/// with the allocator in the state a running server's is (without it, the first figure of the
+/// run was 4x slower than the same figure measured later: fresh large buffers come from
+/// `mmap` until the first ones are freed).
+fn warm_up(n: usize, dof: usize) -> Result<(), BenchError> {
+    let (request, answer) = batch(n, dof, true);
+    let json: QueryRequest = serde_json::from_slice(&serde_json::to_vec(&request)?)?;
+    let msgpack = QueryRequest::from_msgpack(&request.to_msgpack()?)?;
+    black_box((
+        json,
+        msgpack,
+        serde_json::to_vec(&answer)?,
+        answer.to_msgpack()?,
+    ));
+    Ok(())
+}
+
 /// Microseconds per configuration of the fastest of `f`'s repetitions.
 fn per_config(budget: Duration, n: usize, mut f: impl FnMut()) -> f64 {
     micros_per(best_time(budget, 10_000, &mut f), n)
@@ -96,6 +113,7 @@ pub fn run(args: EncodingArgs) -> Result<(), BenchError> {
         ],
     );
     let mut json_rows = vec![];
+    warm_up(n, dof)?;
     for gradient in [false, true] {
         let (request, answer) = batch(n, dof, gradient);
         let json_request = serde_json::to_vec(&request)?;
