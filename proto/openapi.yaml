@@ -163,6 +163,29 @@ paths:
         the log marginal likelihood when they are null or omitted; a field choosing its
         smoothing by cross-validation when it is null) before answering. A replaced
         environment loses its samples and model.
+
+        Safe retries and concurrency (v1.1): `Idempotency-Key`, `If-Match`,
+        `If-None-Match: *`; the answer carries the new version's `ETag`.
+
+        Training without holding the connection (v1.1): with `Prefer: respond-async` the
+        spec is checked and admitted at once (the same 4xx as above), the training is
+        recorded in the store and the answer is 202 with the `TrainingState` (`training`);
+        `GET` then shows `training`, later `ready` (the new version) or `failed` (with the
+        error, nothing stored). An accepted training survives a restart (it is trained again:
+        the training is seeded). The latest write wins: a later `PUT` or a `DELETE` of the
+        name stops it. While it runs, queries of a name no version of which serves get 409
+        `environment_training`, and other writes to the name wait for it.
+      parameters:
+        - $ref: "#/components/parameters/IdempotencyKey"
+        - $ref: "#/components/parameters/IfMatch"
+        - $ref: "#/components/parameters/IfNoneMatch"
+        - name: Prefer
+          in: header
+          required: false
+          description: "`respond-async`: answer 202 and train in the background (RFC 7240)."
+          schema:
+            type: string
+          example: respond-async
       requestBody:
         required: true
         content:
@@ -230,12 +253,40 @@ paths:
       responses:
         "200":
           description: Replaced; the new environment's state.
+          headers:
+            ETag:
+              $ref: "#/components/headers/ETag"
+            Idempotent-Replayed:
+              $ref: "#/components/headers/IdempotentReplayed"
           content:
             application/json:
               schema:
                 $ref: "#/components/schemas/EnvironmentState"
+        "202":
+          description: |
+            Accepted with `Prefer: respond-async`: the training runs in the background. `GET`
+            the `Location` for its progress.
+          headers:
+            Location:
+              schema:
+                type: string
+            Preference-Applied:
+              schema:
+                type: string
+                enum: [respond-async]
+            Idempotent-Replayed:
+              $ref: "#/components/headers/IdempotentReplayed"
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/TrainingState"
         "201":
           description: Created; the environment's state.
+          headers:
+            ETag:
+              $ref: "#/components/headers/ETag"
+            Idempotent-Replayed:
+              $ref: "#/components/headers/IdempotentReplayed"
           content:
             application/json:
               schema:
@@ -271,6 +322,8 @@ paths:
           $ref: "#/components/responses/MethodNotAllowed"
         "413":
           $ref: "#/components/responses/PayloadTooLarge"
+        "412":
+          $ref: "#/components/responses/PreconditionFailed"
         "415":
           $ref: "#/components/responses/UnsupportedMediaType"
         "422":
@@ -291,11 +344,18 @@ paths:
       summary: The environment's state.
       responses:
         "200":
-          description: The state.
+          description: |
+            The state, with the version's `ETag`; while no version serves and an asynchronous
+            `PUT` trains or failed, its `TrainingState` (no `ETag`).
+          headers:
+            ETag:
+              $ref: "#/components/headers/ETag"
           content:
             application/json:
               schema:
-                $ref: "#/components/schemas/EnvironmentState"
+                oneOf:
+                  - $ref: "#/components/schemas/EnvironmentState"
+                  - $ref: "#/components/schemas/TrainingState"
         "400":
           $ref: "#/components/responses/BadRequest"
         "401":
@@ -316,9 +376,20 @@ paths:
       tags: [environments]
       operationId: deleteEnvironment
       summary: Removes the environment, its samples and its models.
+      description: |
+        With `Idempotency-Key` (a retry answers 204 again, with `Idempotent-Replayed: true`,
+        after the environment is gone) and `If-Match` (v1.1).
+      parameters:
+        - $ref: "#/components/parameters/IdempotencyKey"
+        - $ref: "#/components/parameters/IfMatch"
       responses:
         "204":
           description: Deleted.
+          headers:
+            Idempotent-Replayed:
+              $ref: "#/components/headers/IdempotentReplayed"
+        "412":
+          $ref: "#/components/responses/PreconditionFailed"
         "400":
           $ref: "#/components/responses/BadRequest"
         "401":
@@ -423,7 +494,7 @@ paths:
         "503":
           $ref: "#/components/responses/Overloaded"
         "409":
-          $ref: "#/components/responses/Quarantined"
+          $ref: "#/components/responses/QueryConflict"
         "500":
           $ref: "#/components/responses/Internal"
         "504":
@@ -446,6 +517,12 @@ paths:
         model that had not seen it joins the calibration (the dropped samples' residuals go).
         `refit: true` fits it again from scratch, the smoothing cross-validated again unless
         the spec gives it, and the calibration recomputed from fold models.
+
+        Safe retries and concurrency (v1.1): `Idempotency-Key` (a retried upload adds its
+        samples once) and `If-Match`; the answer carries the new version's `ETag`.
+      parameters:
+        - $ref: "#/components/parameters/IdempotencyKey"
+        - $ref: "#/components/parameters/IfMatch"
       requestBody:
         required: true
         content:
@@ -462,6 +539,11 @@ paths:
       responses:
         "200":
           description: The environment's state with the new model version and sample count.
+          headers:
+            ETag:
+              $ref: "#/components/headers/ETag"
+            Idempotent-Replayed:
+              $ref: "#/components/headers/IdempotentReplayed"
           content:
             application/json:
               schema:
@@ -565,8 +647,65 @@ components:
         minLength: 1
         maxLength: 64
       example: arm7
+    IdempotencyKey:
+      name: Idempotency-Key
+      in: header
+      required: false
+      description: |
+        Makes the write safe to retry (v1.1). 1 to 255 visible ASCII characters, chosen by
+        the client per write (a UUID). The key is recorded with the write, in the same
+        transaction, and kept 24 hours; keys are scoped to the environment. A later write
+        to the same environment with the same key and the same request (method, name and
+        decoded body) is not applied again: it is answered with the first attempt's status
+        and body and the header `Idempotent-Replayed: true`, also after a restart and on
+        any replica. The same key with another request is a 422 `idempotency_key_reused`.
+        A write answered with an error (a 504 included) stored nothing and recorded no key:
+        its retry does the work. A bad key is a 400 `invalid_idempotency_key`.
+      schema:
+        type: string
+        minLength: 1
+        maxLength: 255
+      example: 2f1c7e0a-6d8b-4c39-9e52-0c2a1b9d7f11
+    IfMatch:
+      name: If-Match
+      in: header
+      required: false
+      description: |
+        The write applies only over this version of the environment (v1.1): `*` (it
+        exists) or a comma-separated list of entity tags as given by `ETag`; otherwise 412
+        `precondition_failed` and nothing is written. Tags compare strongly (a `W/` tag
+        never matches). Malformed: 400 `invalid_header`.
+      schema:
+        type: string
+      example: '"18c1f2a3b4d-3"'
+    IfNoneMatch:
+      name: If-None-Match
+      in: header
+      required: false
+      description: |
+        `*` only: create, never replace; 412 `precondition_failed` when the environment
+        exists (v1.1). Any other value is a 400 `invalid_header`.
+      schema:
+        type: string
+        enum: ["*"]
 
   headers:
+    ETag:
+      description: |
+        The strong entity tag of the environment's current version (v1.1): it changes with
+        every new model version and when the environment is deleted and created again.
+        Send it in `If-Match` to write only over this version.
+      schema:
+        type: string
+      example: '"18c1f2a3b4d-3"'
+    IdempotentReplayed:
+      description: |
+        `true` on an answer given from the receipt of an earlier attempt with the same
+        `Idempotency-Key` (the write was not applied again). Such an answer carries the
+        first attempt's status and body, and no `ETag`.
+      schema:
+        type: string
+        enum: ["true"]
     RetryAfter:
       description: Seconds after which to try again.
       schema:
@@ -574,8 +713,18 @@ components:
         minimum: 0
 
   responses:
+    PreconditionFailed:
+      description: |
+        `If-Match` or `If-None-Match: *` does not hold over the environment's current
+        version (`precondition_failed`); nothing was written. GET the environment for its
+        current state and `ETag`.
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "precondition_failed", "message": "precondition failed: If-Match does not match the environment's current ETag \"18c1f2a3b4d-4\""}}
     BadRequest:
-      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`), a bad environment name (`invalid_name`), or a body sent with `Content-Encoding` gzip that does not decode (`invalid_encoding`).
+      description: Malformed JSON (`malformed_json`, also for non-finite number literals such as `NaN` or `1e999`), a bad environment name (`invalid_name`), a body sent with `Content-Encoding` gzip that does not decode (`invalid_encoding`), a bad `Idempotency-Key` (`invalid_idempotency_key`) or a malformed `If-Match` / `If-None-Match` (`invalid_header`).
       content:
         application/json:
           schema:
@@ -632,7 +781,8 @@ components:
         configuration of the wrong length or with a non-finite angle
         (`invalid_configuration`); unusable samples (`invalid_samples`); an option out of range
         (`invalid_argument`); exact mode for an http oracle (`unsupported_by_oracle`); data
-        that make the kernel matrix singular (`numerical_failure`).
+        that make the kernel matrix singular (`numerical_failure`); an `Idempotency-Key`
+        already used for another request on this environment (`idempotency_key_reused`).
       content:
         application/json:
           schema:
@@ -656,6 +806,17 @@ components:
           schema:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "oracle_timeout", "message": "oracle timed out: the sensor did not answer"}}
+    QueryConflict:
+      description: |
+        The query's pinned `model_version` is no longer held, or never was (`version_gone`;
+        the message gives the current and the oldest held version), or the environment is
+        quarantined (`environment_quarantined`), or its first model is still training
+        (`environment_training`, an asynchronous `PUT`).
+      content:
+        application/json:
+          schema:
+            $ref: "#/components/schemas/Error"
+          example: {"error": {"code": "version_gone", "message": "model version 3 is not held (the current version is 8; versions 5..=8 are held)"}}
     Quarantined:
       description: The environment is stored but its stored state could not be loaded at start (`environment_quarantined`; the message says why). `PUT` replaces it, `DELETE` removes it.
       content:
@@ -718,7 +879,9 @@ components:
                 too_costly,
                 environment_quarantined, storage_full, too_many_connections (503 to a
                 connection over `--max-connections` when every connection is busy),
-                uri_too_long (414), headers_too_large (431).
+                uri_too_long (414), headers_too_large (431), precondition_failed (412),
+                idempotency_key_reused, invalid_idempotency_key, invalid_header,
+                version_gone, environment_training.
             message:
               type: string
               minLength: 1
@@ -1082,17 +1245,63 @@ components:
           format: date-time
         spec:
           $ref: "#/components/schemas/EnvironmentSpec"
+        training:
+          $ref: "#/components/schemas/TrainingProgress"
+
+    TrainingProgress:
+      description: |
+        v1.1. An asynchronous `PUT`'s progress. Beside a served version (in
+        `EnvironmentState`): a replacement that trains (`status: training`) or failed
+        (`status: failed`, with `error`) while that version keeps serving.
+      type: object
+      additionalProperties: false
+      required: [accepted_at]
+      properties:
+        accepted_at:
+          type: string
+          format: date-time
+        error:
+          description: Why the training failed; `code` is the one the synchronous `PUT` would have answered.
+          type: object
+          additionalProperties: false
+          required: [code, message]
+          properties:
+            code:
+              type: string
+              pattern: "^[a-z][a-z0-9_]*$"
+            message:
+              type: string
+
+    TrainingState:
+      description: |
+        v1.1. An environment no version of which serves yet, known by its asynchronous
+        `PUT`: the 202 answer, then `GET` until the training commits (the `EnvironmentState`,
+        `ready`) or fails (`failed`, shown until the next `PUT` or `DELETE`).
+      type: object
+      additionalProperties: false
+      required: [name, status, training, spec]
+      properties:
+        name:
+          type: string
+          pattern: "^[A-Za-z0-9_.-]{1,64}$"
+        status:
+          type: string
+          enum: [training, failed]
+        training:
+          $ref: "#/components/schemas/TrainingProgress"
+        spec:
+          $ref: "#/components/schemas/EnvironmentSpec"
 
     EnvironmentStatus:
       description: |
-        The environment's readiness: `ready` when a model answers its queries (today every
-        listed environment, since a `PUT` answers once its first model serves). More values
-        will come (`training` and `failed` for an asynchronous `PUT`): a client must treat a
-        value it does not know as not ready.
+        The environment's readiness: `ready` when a model answers its queries. `training`:
+        an asynchronous `PUT` trains (no version serves yet, or a replacement trains while
+        the current version serves); `failed`: it failed. A client must treat a value it
+        does not know as not ready.
         `quarantined`: stored, but its stored state could not be loaded at start; listed under
         `quarantined` in `GET /v1/environments`, not served.
       type: string
-      enum: [ready, quarantined]
+      enum: [ready, quarantined, training, failed]
 
     EnvironmentList:
       type: object
@@ -1108,6 +1317,11 @@ components:
           type: array
           items:
             $ref: "#/components/schemas/QuarantinedEnvironment"
+        training:
+          description: v1.1. Environments no version of which serves, whose asynchronous `PUT` trains or failed; absent when there are none.
+          type: array
+          items:
+            $ref: "#/components/schemas/TrainingState"
 
     QuarantinedEnvironment:
       type: object
@@ -1157,6 +1371,14 @@ components:
           description: "Add `gradient` and `lower_bound_gradient` to the answer."
           type: boolean
           default: false
+        model_version:
+          description: |
+            Pinned version (v1.1): answer from this model version while the server still
+            holds it (`--pinned-versions`, default 4: the current version and the three
+            before it), else 409 `version_gone`; so that an optimiser's iterations see one
+            model while uploads and learning arrive. Omitted: the current version.
+          type: integer
+          minimum: 1
 
     QueryAnswer:
       type: object

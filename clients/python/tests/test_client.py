@@ -271,7 +271,7 @@ def test_oracle_failure_and_timeouts(start_server, tmp_path):
         assert time.monotonic() - t0 < 1.2
 
 
-def test_overload_is_retried_for_queries_and_not_for_writes(start_server):
+def test_overload_is_retried_for_queries_and_keyed_writes(start_server):
     """With one permit taken by a slow sensor query, the service sheds the rest with 503."""
     s = start_server("--concurrency-limit", "1")
     with Client(s.url, retries=0) as setup:
@@ -292,20 +292,22 @@ def test_overload_is_retried_for_queries_and_not_for_writes(start_server):
                 once.query("fast", np.zeros((1, 3)))
             assert (e.value.status, e.value.code) == (503, "overloaded")
             assert e.value.retry_after is not None and e.value.retry_after >= 1
-        with Client(s.url, retries=20, backoff=0.1, max_backoff=1.0) as patient:
-            # a write is not retried, even with retries left
-            t0 = time.monotonic()
+        with Client(s.url, retries=0) as once:
             with pytest.raises(cc.Unavailable):
-                patient.upload("fast", np.zeros((1, 3)), [1.0])
-            assert time.monotonic() - t0 < 0.5
+                once.upload("fast", np.zeros((1, 3)), [1.0])  # shed: stored nothing
+        with Client(s.url, retries=20, backoff=0.1, max_backoff=1.0) as patient:
             # a query is retried (honouring Retry-After) until the permit is free
+            t0 = time.monotonic()
             a = patient.query("fast", np.zeros((1, 3)))
             assert a.distance.shape == (1,)
             assert time.monotonic() - t0 > 0.5
+            # so is a write, under its idempotency key: applied once
+            state = patient.upload("fast", np.zeros((1, 3)), [1.0])
+            assert state["samples"] == samples_before + 1
     finally:
         holder.join()
     with Client(s.url) as c:
-        assert c.get("fast")["samples"] == samples_before  # the refused upload stored nothing
+        assert c.get("fast")["samples"] == samples_before + 1
 
 
 # ---------------------------------------------------------------------------------------------
@@ -354,6 +356,58 @@ def test_get_is_retried_across_a_restart(start_server):
         thread.join()
     assert restarted.is_set() and elapsed >= 0.9
     assert state["name"] == "kept" and state["samples"] == 12
+
+
+def test_a_retried_upload_applies_once(server, client, env):
+    before = client.get(env)["samples"]
+    q = configurations(4, 3, seed=11)
+    d = client.query(env, q, mode="exact").distance
+    first = client.upload(env, q, d, idempotency_key="py-upload-1")
+    again = client.upload(env, q, d, idempotency_key="py-upload-1")
+    assert again == first and first["samples"] == before + 4
+    assert client.get(env)["samples"] == before + 4
+    with pytest.raises(cc.InvalidRequest) as e:
+        client.upload(env, q[:2], d[:2], idempotency_key="py-upload-1")
+    assert (e.value.status, e.value.code) == (422, "idempotency_key_reused")
+    # without a key of the caller's, every call is a new write
+    client.upload(env, q, d)
+    assert client.get(env)["samples"] == before + 8
+
+
+def test_a_write_is_retried_across_a_restart_and_applied_once(start_server):
+    s = start_server()
+    with Client(s.url, retries=0) as c:
+        c.create("kept", small_spec(samples=12))
+    s.stop()
+
+    def restart_later() -> None:
+        time.sleep(1.0)
+        s.start()
+
+    thread = threading.Thread(target=restart_later)
+    with Client(s.url, retries=30, backoff=0.05, max_backoff=0.3) as c:
+        thread.start()
+        state = c.upload("kept", np.zeros((2, 3)), [1.0, 1.1])  # refused until it is back
+        thread.join()
+        assert state["samples"] == 14
+        assert c.get("kept")["samples"] == 14
+
+
+def test_pinned_queries_see_one_model(server, client, env):
+    q = configurations(5, 3, seed=12)
+    first = client.query(env, q, gradient=True)
+    d = client.query(env, q, mode="exact").distance
+    client.upload(env, q, d)
+    pinned = client.query(env, q, gradient=True, model_version=first.model_version)
+    assert pinned.model_version == first.model_version
+    np.testing.assert_array_equal(pinned.distance, first.distance)
+    np.testing.assert_array_equal(pinned.lower_bound_gradient, first.lower_bound_gradient)
+    assert client.query(env, q).model_version == first.model_version + 1
+    for i in range(4):  # the service holds 4 versions by default
+        client.upload(env, q[:1], d[:1])
+    with pytest.raises(cc.Conflict) as e:
+        client.query(env, q, model_version=first.model_version)
+    assert (e.value.status, e.value.code) == (409, "version_gone")
 
 
 def test_a_stopped_server_fails_fast_without_retries(start_server):

@@ -80,6 +80,10 @@ pub struct QueryRequest {
     /// Add the gradients of `distance` and of `lower_bound` per configuration.
     #[serde(default)]
     pub gradient: bool,
+    /// Answer from this model version (pinned), while the service still holds it; `None`
+    /// (the default): the current version.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub model_version: Option<u64>,
 }
 
 fn default_confidence() -> f64 {
@@ -100,6 +104,7 @@ impl QueryRequest {
             threshold: 0.0,
             oracle_samples: default_oracle_samples(),
             gradient: false,
+            model_version: None,
         }
     }
 
@@ -130,6 +135,12 @@ impl QueryRequest {
     /// With (or without) gradients.
     pub fn gradient(mut self, gradient: bool) -> Self {
         self.gradient = gradient;
+        self
+    }
+
+    /// Pinned to `model_version` (or, with `None`, the current version).
+    pub fn model_version(mut self, model_version: Option<u64>) -> Self {
+        self.model_version = model_version;
         self
     }
 }

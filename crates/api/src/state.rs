@@ -49,6 +49,38 @@ pub struct EnvironmentState {
     pub updated_at: String,
     /// The spec as given.
     pub spec: serde_json::Value,
+    /// A replacement accepted with `Prefer: respond-async`: while it trains (`status`
+    /// `training`) or after it failed (`failed`), the version above still serves. Absent
+    /// otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub training: Option<TrainingProgress>,
+}
+
+/// An asynchronous training's progress.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingProgress {
+    /// When the `PUT` was accepted (RFC 3339, UTC).
+    pub accepted_at: String,
+    /// Why it failed (`failed` only): the error the synchronous `PUT` would have answered.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub error: Option<crate::error::ErrorDetail>,
+}
+
+/// An environment known only by its asynchronous training: no version serves yet. The
+/// answer of a `PUT` with `Prefer: respond-async` (202), and of `GET` until the training
+/// commits (then the [`EnvironmentState`], `ready`) or fails (`failed`).
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct TrainingState {
+    /// The name.
+    pub name: String,
+    /// [`EnvironmentStatus::Training`] or [`EnvironmentStatus::Failed`].
+    pub status: EnvironmentStatus,
+    /// Since when, and why it failed.
+    pub training: TrainingProgress,
+    /// The spec as given.
+    pub spec: serde_json::Value,
 }
 
 /// The settings a field model is served with, as resolved by its fit.
@@ -72,9 +104,9 @@ pub struct FieldState {
 
 /// The lifecycle state of an environment.
 ///
-/// Today every environment the server lists is `ready`: a `PUT` answers only once the first
-/// model serves. The set is meant to grow (an asynchronous `PUT` will show `training` and
-/// `failed`), so a client should treat any value it does not know as "not ready".
+/// A synchronous `PUT` answers once the first model serves (`ready`); an asynchronous one
+/// (`Prefer: respond-async`) shows `training`, then `ready` or `failed`. The set may grow, so
+/// a client should treat any value it does not know as "not ready".
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Hash, Default)]
 #[serde(rename_all = "snake_case")]
 pub enum EnvironmentStatus {
@@ -85,6 +117,12 @@ pub enum EnvironmentStatus {
     /// to it answers 409 `environment_quarantined`) until it is replaced or deleted. Listed
     /// in [`EnvironmentList::quarantined`].
     Quarantined,
+    /// An asynchronous `PUT` is training: no version serves yet ([`TrainingState`]), or a
+    /// replacement trains while the current version serves ([`EnvironmentState::training`]).
+    Training,
+    /// An asynchronous `PUT` failed (nothing was stored); shown until the next `PUT` or
+    /// `DELETE` of the name.
+    Failed,
 }
 
 impl EnvironmentStatus {
@@ -98,6 +136,8 @@ impl EnvironmentStatus {
         match self {
             EnvironmentStatus::Ready => "ready",
             EnvironmentStatus::Quarantined => "quarantined",
+            EnvironmentStatus::Training => "training",
+            EnvironmentStatus::Failed => "failed",
         }
     }
 }
@@ -111,6 +151,10 @@ pub struct EnvironmentList {
     /// name; absent when there are none.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub quarantined: Vec<QuarantinedEnvironment>,
+    /// Environments with no served version whose asynchronous training runs or failed, by
+    /// name; absent when there are none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub training: Vec<TrainingState>,
 }
 
 /// A stored environment that is not served: why, and what to do about it.

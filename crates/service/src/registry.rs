@@ -13,19 +13,22 @@
 //! [`RegistryError`] to a status.
 
 pub mod admission;
+pub mod conditions;
 pub mod follow;
 mod learning;
+pub mod pending;
 pub mod quarantine;
 pub mod query;
 pub mod spec;
 mod training;
 pub mod write;
 
+pub use conditions::{WriteConditions, Written};
 pub use spec::{OracleKind, Runtime};
 
 use crate::sensor::OracleAllowlist;
 use crate::store::{
-    self, EnvironmentRecord, ModelUpdate, SampleLedger, SampleOrigin, Store, StoreError,
+    self, EnvironmentRecord, ModelUpdate, Receipt, SampleLedger, SampleOrigin, Store, StoreError,
 };
 use arc_swap::ArcSwap;
 use clearance_api::names::{validate_name, InvalidName};
@@ -95,9 +98,32 @@ pub enum RegistryError {
         /// Why it could not be loaded.
         reason: String,
     },
+    /// `If-Match` / `If-None-Match` does not hold over the environment's current version:
+    /// nothing was written.
+    #[error("precondition failed: {0}")]
+    PreconditionFailed(String),
+    /// The `Idempotency-Key` was already used for another request on this environment.
+    #[error("Idempotency-Key {0:?} was already used for a different request on this environment; use a new key for a new request")]
+    IdempotencyKeyReused(String),
+    /// The `Idempotency-Key` header is unusable.
+    #[error("{0}")]
+    InvalidIdempotencyKey(String),
+    /// The query named a model version this server no longer holds (or never held).
+    #[error("model version {requested} is not held (the current version is {current}; versions {oldest}..={current} are held)")]
+    VersionGone {
+        /// The version asked for.
+        requested: u64,
+        /// The current version.
+        current: u64,
+        /// The oldest version still held.
+        oldest: u64,
+    },
     /// The distance sensor failed.
     #[error(transparent)]
     Oracle(OracleError),
+    /// The environment's first model is still training (`PUT` with `Prefer: respond-async`).
+    #[error("environment {0:?} is training its first model; GET it for progress")]
+    Training(String),
     /// The store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
@@ -180,6 +206,7 @@ impl Environment {
             created_at: rfc3339(self.created_at_ms),
             updated_at: rfc3339(self.updated_at_ms),
             spec: (*self.runtime.spec_json).clone(),
+            training: None,
         }
     }
 
@@ -211,6 +238,9 @@ pub struct RegistryOptions {
     pub write_timeout: Duration,
     /// The cost budgets of one request.
     pub admission: admission::Admission,
+    /// How many model versions of each environment are held for queries that pin one
+    /// (`model_version`), the current one included; at least 1.
+    pub pinned_versions: usize,
 }
 
 impl Default for RegistryOptions {
@@ -221,9 +251,14 @@ impl Default for RegistryOptions {
             oracle_allow: Arc::new(OracleAllowlist::default()),
             write_timeout: Duration::from_secs(60),
             admission: admission::Admission::default(),
+            pinned_versions: DEFAULT_PINNED_VERSIONS,
         }
     }
 }
+
+/// How many versions of each environment are held by default (the current one and three
+/// before it): an optimiser that pins a version keeps it through three more writes.
+pub const DEFAULT_PINNED_VERSIONS: usize = 4;
 
 type Slot = Arc<ArcSwap<Environment>>;
 
@@ -232,9 +267,12 @@ pub struct Registry {
     store: Arc<dyn Store>,
     options: RegistryOptions,
     slots: RwLock<HashMap<String, Slot>>,
+    /// Versions before the current one, oldest first, for pinned queries.
+    history: Mutex<HashMap<String, std::collections::VecDeque<Arc<Environment>>>>,
     quarantine: quarantine::Quarantine,
     write_locks: Mutex<HashMap<String, Arc<tokio::sync::Mutex<()>>>>,
     learning: learning::Learning,
+    trainings: pending::Trainings,
 }
 
 impl std::fmt::Debug for Registry {
@@ -271,9 +309,11 @@ impl Registry {
             store,
             options,
             slots: RwLock::new(HashMap::new()),
+            history: Mutex::new(HashMap::new()),
             quarantine: quarantine::Quarantine::default(),
             write_locks: Mutex::new(HashMap::new()),
             learning: learning::Learning::default(),
+            trainings: pending::Trainings::default(),
         }
     }
 
@@ -290,7 +330,13 @@ impl Registry {
     /// The current version of `name`: `NotFound`, or `Quarantined` when it is stored but
     /// could not be loaded.
     pub fn served(&self, name: &str) -> Result<Arc<Environment>> {
-        self.get(name).ok_or_else(|| self.quarantine.missing(name))
+        self.get(name).ok_or_else(|| {
+            let training = self.trainings.get(name);
+            match training.map(|t| t.outcome) {
+                Some(pending::TrainingOutcome::Running) => RegistryError::Training(name.into()),
+                _ => self.quarantine.missing(name),
+            }
+        })
     }
 
     /// The current version of `name`.
@@ -307,18 +353,76 @@ impl Registry {
         all
     }
 
+    /// The version of `name` a query asks for: the current one, or with `pinned`, that
+    /// version while it is held (`VersionGone` once it is not).
+    pub fn version(&self, name: &str, pinned: Option<u64>) -> Result<Arc<Environment>> {
+        let current = self.served(name)?;
+        let Some(wanted) = pinned else {
+            return Ok(current);
+        };
+        if current.model_version == wanted {
+            return Ok(current);
+        }
+        let history = self.history.lock().unwrap_or_else(|p| p.into_inner());
+        let held = history.get(name);
+        if let Some(found) = held.and_then(|h| h.iter().find(|e| e.model_version == wanted)) {
+            return Ok(found.clone());
+        }
+        Err(RegistryError::VersionGone {
+            requested: wanted,
+            current: current.model_version,
+            oldest: held
+                .and_then(|h| h.front())
+                .map_or(current.model_version, |e| e.model_version),
+        })
+    }
+
     fn install(&self, environment: Arc<Environment>) {
         self.quarantine.release(&environment.name);
         let mut slots = self.slots.write().unwrap_or_else(|p| p.into_inner());
-        match slots.get(&environment.name) {
-            Some(slot) => slot.store(environment),
+        let previous = match slots.get(&environment.name) {
+            Some(slot) => Some(slot.swap(environment.clone())),
             None => {
                 slots.insert(
                     environment.name.clone(),
-                    Arc::new(ArcSwap::new(environment)),
+                    Arc::new(ArcSwap::new(environment.clone())),
                 );
+                None
             }
+        };
+        drop(slots);
+        self.remember(&environment, previous);
+    }
+
+    /// Keeps `previous` (replaced by `current`) for pinned queries, dropping the oldest beyond
+    /// [`RegistryOptions::pinned_versions`]; the versions of an environment deleted and
+    /// created again are not kept.
+    fn remember(&self, current: &Environment, previous: Option<Arc<Environment>>) {
+        let mut history = self.history.lock().unwrap_or_else(|p| p.into_inner());
+        let held = history.entry(current.name.clone()).or_default();
+        held.retain(|e| {
+            e.created_at_ms == current.created_at_ms && e.model_version < current.model_version
+        });
+        if let Some(previous) = previous.filter(|p| {
+            p.created_at_ms == current.created_at_ms && p.model_version < current.model_version
+        }) {
+            held.push_back(previous);
         }
+        while held.len() >= self.options.pinned_versions.max(1) {
+            held.pop_front();
+        }
+    }
+
+    /// Stops serving `name`: its slot and the versions held for it.
+    fn forget_served(&self, name: &str) -> Option<Slot> {
+        self.history
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(name);
+        self.slots
+            .write()
+            .unwrap_or_else(|p| p.into_inner())
+            .remove(name)
     }
 
     async fn lock(&self, name: &str) -> tokio::sync::OwnedMutexGuard<()> {
@@ -370,8 +474,38 @@ impl Registry {
         name: String,
         spec: serde_json::Value,
     ) -> Result<(Arc<Environment>, bool)> {
+        done(
+            self.put_with(name, spec, WriteConditions::default())
+                .await?,
+        )
+    }
+
+    /// [`Registry::put`] under `conditions`: the stored answer when the idempotency key's
+    /// first attempt was applied, `PreconditionFailed` when the preconditions do not hold.
+    pub async fn put_with(
+        self: &Arc<Self>,
+        name: String,
+        spec: serde_json::Value,
+        conditions: WriteConditions,
+    ) -> Result<Written<(Arc<Environment>, bool)>> {
         let deadline = self.deadline();
-        validate_name(&name)?;
+        let runtime = self.admit(&name, spec)?;
+        // the latest write wins: a running asynchronous training of the name lets go
+        self.trainings.cancel(&name);
+        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)?;
+        let this = self.clone();
+        write::run(deadline, move |ticket| {
+            let _guard = guard;
+            this.put_blocking(name, runtime, &conditions, ticket)
+        })
+        .await
+    }
+
+    /// Checks a spec for `name` and admits its training: the name, the spec, the cost.
+    fn admit(&self, name: &str, spec: serde_json::Value) -> Result<Runtime> {
+        validate_name(name)?;
         let admission = self.options.admission;
         let runtime = Runtime::from_value_admitted(spec, &self.options.oracle_allow, |spec| {
             admission.check_spec(spec)
@@ -381,15 +515,20 @@ impl Registry {
             runtime.training.samples,
             runtime.field_points(),
         )?;
-        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
-            .await
-            .map_err(|_| RegistryError::TimedOut)?;
-        let this = self.clone();
-        write::run(deadline, move |ticket| {
-            let _guard = guard;
-            this.put_blocking(name, runtime, ticket)
-        })
-        .await
+        Ok(runtime)
+    }
+
+    /// Decides a write's conditions under its name's lock, before any work: the stored
+    /// answer of its key's first attempt (to replay), a precondition that fails, or `None`
+    /// (go ahead).
+    fn decide(&self, name: &str, conditions: &WriteConditions) -> Result<Option<Receipt>> {
+        if let Some(idempotency) = &conditions.idempotency {
+            if let Some(stored) = self.store.receipt(name, &idempotency.key)? {
+                return conditions.replay(stored).map(Some);
+            }
+        }
+        conditions.check_environment(self.get(name).as_deref())?;
+        Ok(None)
     }
 
     /// When a write that starts now is abandoned.
@@ -408,8 +547,12 @@ impl Registry {
         &self,
         name: String,
         runtime: Runtime,
+        conditions: &WriteConditions,
         ticket: &WriteTicket,
-    ) -> Result<(Arc<Environment>, bool)> {
+    ) -> Result<Written<(Arc<Environment>, bool)>> {
+        if let Some(receipt) = self.decide(&name, conditions)? {
+            return Ok(Written::Replayed(receipt));
+        }
         let started = std::time::Instant::now();
         let (model, ledger) = training::train(&runtime, &self.write_options(ticket))?;
         let fit_seconds = started.elapsed().as_secs_f64();
@@ -426,11 +569,15 @@ impl Registry {
             ledger: Arc::new(ledger),
         };
         ticket.begin_commit()?;
-        let created = self.commit_put(&mut environment)?;
+        let created = match conditions.finish(self.commit_put(&mut environment, conditions))? {
+            Written::Done(created) => created,
+            Written::Replayed(receipt) => return Ok(Written::Replayed(receipt)),
+        };
         let environment = Arc::new(environment);
         self.install(environment.clone());
+        self.trainings.forget(&environment.name);
         log_fit(&environment, "put", fit_seconds, samples);
-        Ok((environment, created))
+        Ok(Written::Done((environment, created)))
     }
 
     /// Appends measured samples (dropping the oldest beyond `max_samples`), refitting the
@@ -440,6 +587,19 @@ impl Registry {
         name: String,
         request: SamplesRequest,
     ) -> Result<Arc<Environment>> {
+        done(
+            self.append_with(name, request, WriteConditions::default())
+                .await?,
+        )
+    }
+
+    /// [`Registry::append`] under `conditions` (see [`Registry::put_with`]).
+    pub async fn append_with(
+        self: &Arc<Self>,
+        name: String,
+        request: SamplesRequest,
+        conditions: WriteConditions,
+    ) -> Result<Written<Arc<Environment>>> {
         let deadline = self.deadline();
         validate_name(&name)?;
         let batch = request.configurations.len();
@@ -457,7 +617,7 @@ impl Registry {
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;
-            this.append_following(&name, &request, ticket)
+            this.append_following(&name, &request, &conditions, ticket)
         })
         .await
     }
@@ -466,17 +626,22 @@ impl Registry {
         &self,
         name: &str,
         request: &SamplesRequest,
+        conditions: &WriteConditions,
         ticket: &WriteTicket,
-    ) -> Result<Arc<Environment>> {
+    ) -> Result<Written<Arc<Environment>>> {
+        if let Some(receipt) = self.decide(name, conditions)? {
+            return Ok(Written::Replayed(receipt));
+        }
         let current = self
             .get(name)
             .ok_or_else(|| RegistryError::NotFound(name.to_string()))?;
         training::check_samples(&current.runtime, request)?;
-        self.commit_samples(
+        conditions.finish(self.commit_samples(
             &current,
             training::NewSamples::uploaded(request.clone()),
+            conditions,
             ticket,
-        )
+        ))
     }
 
     /// Builds the next version of `current` with `new` samples, commits it and serves it.
@@ -484,6 +649,7 @@ impl Registry {
         &self,
         current: &Environment,
         new: training::NewSamples,
+        conditions: &WriteConditions,
         ticket: &WriteTicket,
     ) -> Result<Arc<Environment>> {
         let started = std::time::Instant::now();
@@ -499,8 +665,9 @@ impl Registry {
             model: Arc::new(model),
             ledger: Arc::new(ledger),
         };
+        let receipt = conditions.receipt(&current.name, 200, conditions::state_body(&environment));
         ticket.begin_commit()?;
-        self.store.append_samples(
+        self.store.append_samples_with_receipt(
             &current.name,
             &new.configurations,
             &new.distances,
@@ -511,6 +678,7 @@ impl Registry {
                 updated_at_ms: environment.updated_at_ms,
                 refactorised,
             },
+            receipt.as_ref(),
         )?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
@@ -521,27 +689,47 @@ impl Registry {
 
     /// Removes `name` and everything of it; `NotFound` when it does not exist.
     pub async fn delete(self: &Arc<Self>, name: String) -> Result<()> {
+        done(self.delete_with(name, WriteConditions::default()).await?)
+    }
+
+    /// [`Registry::delete`] under `conditions` (see [`Registry::put_with`]).
+    pub async fn delete_with(
+        self: &Arc<Self>,
+        name: String,
+        conditions: WriteConditions,
+    ) -> Result<Written<()>> {
         let deadline = self.deadline();
         validate_name(&name)?;
+        // a running asynchronous training of the name stops (and lets go of the lock)
+        self.trainings.cancel(&name);
         let guard = tokio::time::timeout_at(deadline, self.lock(&name))
             .await
             .map_err(|_| RegistryError::TimedOut)?;
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;
+            if let Some(receipt) = this.decide(&name, &conditions)? {
+                return Ok(Written::Replayed(receipt));
+            }
             ticket.begin_commit()?;
-            let existed = this.store.delete_environment(&name)?;
+            let receipt = conditions.receipt(&name, 204, Vec::new());
+            let deleted = this
+                .store
+                .delete_environment_with_receipt(&name, receipt.as_ref())
+                .map_err(RegistryError::from);
+            let existed = match conditions.finish(deleted)? {
+                Written::Done(existed) => existed,
+                Written::Replayed(receipt) => return Ok(Written::Replayed(receipt)),
+            };
             this.quarantine.release(&name);
-            let removed = this
-                .slots
-                .write()
-                .unwrap_or_else(|p| p.into_inner())
-                .remove(&name);
+            let removed = this.forget_served(&name);
             this.learning.forget(&name);
-            if !existed && removed.is_none() {
+            let trained = this.trainings.get(&name).is_some();
+            this.trainings.forget(&name);
+            if !existed && removed.is_none() && !trained {
                 return Err(RegistryError::NotFound(name));
             }
-            Ok(())
+            Ok(Written::Done(()))
         })
         .await
     }
@@ -551,7 +739,7 @@ impl Registry {
     /// learner (the answer does not wait for them to be learned).
     pub async fn query(self: &Arc<Self>, name: &str, request: QueryRequest) -> Result<QueryAnswer> {
         validate_name(name)?;
-        let environment = self.served(name)?;
+        let environment = self.version(name, request.model_version)?;
         admission::check_query_request(&self.options.admission, &environment, &request)?;
         let max_batch = self.options.max_batch;
         let this = self.clone();
@@ -681,7 +869,8 @@ impl Registry {
                 ledger,
                 refit: false,
             };
-            learning::pool().install(|| this.commit_samples(&current, new, ticket))
+            let unconditional = WriteConditions::default();
+            learning::pool().install(|| this.commit_samples(&current, new, &unconditional, ticket))
         })
         .await
     }
@@ -729,6 +918,16 @@ fn wire_name<T: serde::Serialize>(value: &T) -> String {
         Ok(serde_json::Value::String(s)) => s,
         Ok(other) => other.to_string(),
         Err(_) => String::new(),
+    }
+}
+
+/// The outcome of a write without conditions (never a replay: it has no key).
+fn done<T>(written: Written<T>) -> Result<T> {
+    match written {
+        Written::Done(done) => Ok(done),
+        Written::Replayed(_) => Err(RegistryError::Internal(
+            "a write without an idempotency key was answered from a receipt".into(),
+        )),
     }
 }
 

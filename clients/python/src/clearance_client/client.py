@@ -8,6 +8,7 @@ import os
 import random
 import threading
 import time
+import uuid
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Tuple, Union
 from urllib.parse import quote
@@ -134,16 +135,15 @@ class Client:
     Connections are kept alive and reused (a pool of ``pool_size`` per client). Bodies are
     encoded and decoded with orjson straight from and to numpy arrays.
 
-    Retries: a *safe* request (``GET``, and ``POST .../query``, which changes nothing stored)
-    is sent again, with exponential backoff and jitter (honouring ``Retry-After``), when the
-    service answers 503 (``overloaded``, ``not_ready``: it did no work) or the connection
-    fails or breaks before an answer, up to ``retries`` times. A *write* (``PUT``,
-    ``DELETE``, ``POST .../samples``) is sent again only when the connection could not even
-    be opened (nothing was sent); never after it may have reached the service, because the
-    service does not accept an ``Idempotency-Key`` yet: a retried upload could add its samples
-    twice. A write that fails with :class:`~clearance_client.ConnectionFailed` or a
-    client-side :class:`~clearance_client.Timeout` may or may not have been stored; read the
-    environment's state (``model_version``, ``samples``) before writing again.
+    Retries: a request is sent again, with exponential backoff and jitter (honouring
+    ``Retry-After``), up to ``retries`` times, when the service answers 503 (``overloaded``,
+    ``not_ready``, ...: it did no work), or the connection fails or breaks before an answer.
+    Queries and ``GET`` change nothing stored, so that is always safe. Every write (``PUT``,
+    ``DELETE``, ``POST .../samples``) carries a fresh ``Idempotency-Key`` (a UUID, the same
+    for all its tries), so it is safe too: the service applies a write once, and answers a
+    retry of a write it already applied with the first answer (``Idempotent-Replayed``). A
+    write is also retried after a 504 ``request_timeout`` (the service stored nothing) and
+    after a client-side timeout (the retry waits for the first try's outcome).
 
     Args:
         base_url: the service, e.g. ``"http://127.0.0.1:8080"`` (a path prefix is kept).
@@ -240,10 +240,15 @@ class Client:
         path: str,
         body: Optional[bytes] = None,
         safe: bool = False,
+        key: Optional[str] = None,
     ) -> Tuple[int, bytes]:
         """Sends one request (with the retries its kind allows); returns (status, body) of
-        a 2xx answer, raises the typed error otherwise."""
+        a 2xx answer, raises the typed error otherwise. ``safe``: it stores nothing;
+        ``key``: a write's ``Idempotency-Key`` (which makes it safe to send again)."""
         headers = dict(self._headers)
+        if key is not None:
+            headers["idempotency-key"] = key
+        repeatable = safe or key is not None
         if body is not None:
             headers["content-type"] = _JSON
             if self.compress and len(body) > 1024:
@@ -268,14 +273,17 @@ class Client:
                 error: ClearanceError = ConnectionFailed(f"{method} {self.base_url}{path}: {e}")
                 retryable = True
             except ReadTimeoutError:
-                raise Timeout(
+                error = Timeout(
                     None,
                     "client_timeout",
                     f"{method} {self.base_url}{path}: no answer within {self.timeout} s",
-                ) from None
+                )
+                # a query is not sent again after the full timeout; a keyed write is (its
+                # retry waits for the first try's outcome and answers it)
+                retryable = key is not None
             except (ProtocolError, HTTPError, OSError) as e:  # broken after sending
                 error = ConnectionFailed(f"{method} {self.base_url}{path}: {e}")
-                retryable = safe
+                retryable = repeatable
             else:
                 status = response.status
                 data = response.data
@@ -283,15 +291,30 @@ class Client:
                     return status, data
                 error = error_from_response(status, data, response.headers.get("retry-after"))
                 retry_after = getattr(error, "retry_after", None)
-                retryable = safe and status == 503
+                # 503: no work done; a write's 504 request_timeout: nothing stored
+                retryable = repeatable and (
+                    status == 503 or (key is not None and status == 504 and error.code == "request_timeout")
+                )
             if not retryable or attempt >= self.retries:
                 raise error
             time.sleep(self._delay(attempt, retry_after))
             attempt += 1
 
-    def _json(self, method: str, path: str, body: Optional[bytes] = None, safe: bool = False) -> Any:
-        status, data = self._request(method, path, body, safe)
+    def _json(
+        self,
+        method: str,
+        path: str,
+        body: Optional[bytes] = None,
+        safe: bool = False,
+        key: Optional[str] = None,
+    ) -> Any:
+        status, data = self._request(method, path, body, safe, key)
         return orjson.loads(data) if data else None
+
+    @staticmethod
+    def _key(key: Optional[str]) -> str:
+        """A write's idempotency key: the caller's, or a fresh UUID."""
+        return key if key is not None else str(uuid.uuid4())
 
     @staticmethod
     def _env_path(name: str) -> str:
@@ -312,17 +335,16 @@ class Client:
         except ClearanceError:
             return False
 
-    def create(self, name: str, spec: Spec) -> Dict[str, Any]:
+    def create(self, name: str, spec: Spec, idempotency_key: Optional[str] = None) -> Dict[str, Any]:
         """Creates (or replaces) an environment and trains its first model:
-        ``PUT /v1/environments/{name}``.
-
-        Not retried once sent (the service has no ``Idempotency-Key`` yet): a replaced
-        environment's training would run again.
+        ``PUT /v1/environments/{name}``. Retried safely (an ``Idempotency-Key``).
 
         Args:
             name: 1-64 of ``[A-Za-z0-9_.-]``.
             spec: the environment spec as a dict (see the service's ``proto/openapi.yaml``),
                 or the path of a JSON file holding it (sent as it is).
+            idempotency_key: the write's key (default: a fresh UUID). Pass your own to make
+                the write safe to repeat across processes, e.g. after a crash.
 
         Returns:
             The environment's state (``name``, ``dof``, ``model_version``, ``samples``,
@@ -336,7 +358,7 @@ class Client:
         else:
             with open(os.fspath(spec), "rb") as f:
                 body = f.read()
-        return self._json("PUT", self._env_path(name), body)
+        return self._json("PUT", self._env_path(name), body, key=self._key(idempotency_key))
 
     def get(self, name: str) -> Dict[str, Any]:
         """The environment's state: ``GET /v1/environments/{name}``.
@@ -350,15 +372,14 @@ class Client:
         """Every environment's state, by name: ``GET /v1/environments``."""
         return self._json("GET", "/v1/environments", safe=True)["environments"]
 
-    def delete(self, name: str) -> None:
+    def delete(self, name: str, idempotency_key: Optional[str] = None) -> None:
         """Deletes an environment, its samples and models: ``DELETE /v1/environments/{name}``.
-
-        Not retried once sent.
+        Retried safely (an ``Idempotency-Key``: a retry after a lost answer succeeds too).
 
         Raises:
             NotFound: no such environment.
         """
-        self._request("DELETE", self._env_path(name))
+        self._request("DELETE", self._env_path(name), key=self._key(idempotency_key))
 
     def query(
         self,
@@ -369,6 +390,7 @@ class Client:
         threshold: float = 0.0,
         oracle_samples: int = 5,
         gradient: bool = False,
+        model_version: Optional[int] = None,
     ) -> QueryResult:
         """Distances, standard deviations and lower bounds of a batch of configurations:
         ``POST /v1/environments/{env}/query``. Retried like a ``GET`` (it stores nothing).
@@ -384,6 +406,9 @@ class Client:
             threshold: the hybrid mode's threshold on the lower bound.
             oracle_samples: sensor readings averaged per sensor answer.
             gradient: also return ``gradient`` and ``lower_bound_gradient``, ``(n, dof)``.
+            model_version: answer from this (pinned) model version, e.g. the
+                ``model_version`` of an earlier answer, so that an optimiser's iterations see
+                one model while uploads arrive; ``None``: the current version.
 
         Returns:
             A :class:`QueryResult` of numpy arrays.
@@ -394,39 +419,48 @@ class Client:
             NotFound: no such environment.
             PayloadTooLarge: more configurations than the service's ``--max-batch``.
             OracleError, Timeout: the sensor failed or was too slow.
+            Conflict: ``model_version`` is no longer held by the service (409
+                ``version_gone``).
         """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         configurations = _configurations(q)
-        body = orjson.dumps(
-            {
-                "configurations": configurations,
-                "mode": mode,
-                "confidence": float(confidence),
-                "threshold": float(threshold),
-                "oracle_samples": int(oracle_samples),
-                "gradient": bool(gradient),
-            },
-            option=_NUMPY,
-        )
+        request: Dict[str, Any] = {
+            "configurations": configurations,
+            "mode": mode,
+            "confidence": float(confidence),
+            "threshold": float(threshold),
+            "oracle_samples": int(oracle_samples),
+            "gradient": bool(gradient),
+        }
+        if model_version is not None:
+            request["model_version"] = int(model_version)
+        body = orjson.dumps(request, option=_NUMPY)
         answer = self._json("POST", self._env_path(env) + "/query", body, safe=True)
         return QueryResult.from_json(answer, configurations.shape[1])
 
-    def upload(self, env: str, q: Any, d: Any, refit: bool = False) -> Dict[str, Any]:
+    def upload(
+        self,
+        env: str,
+        q: Any,
+        d: Any,
+        refit: bool = False,
+        idempotency_key: Optional[str] = None,
+    ) -> Dict[str, Any]:
         """Appends measured samples and updates the model:
         ``POST /v1/environments/{env}/samples``. Answers once the samples are durable and the
         new model serves; its ``model_version`` is one higher.
 
-        Not retried once sent: the service has no ``Idempotency-Key`` yet, so a second try
-        after a lost answer would add the samples twice. After a
-        :class:`~clearance_client.ConnectionFailed` or client-side
-        :class:`~clearance_client.Timeout`, compare ``get(env)["samples"]`` with what it was.
+        Retried safely: the upload carries an ``Idempotency-Key``, so a retry after a lost
+        answer, a broken connection or a timeout adds the samples once.
 
         Args:
             env: the environment's name.
             q: ``(n, dof)`` configurations.
             d: ``(n,)`` measured distances.
             refit: fit the hyperparameters again on every kept sample.
+            idempotency_key: the write's key (default: a fresh UUID); the same key with
+                other samples is refused (``idempotency_key_reused``).
 
         Returns:
             The environment's new state.
@@ -442,7 +476,9 @@ class Client:
             {"configurations": configurations, "distances": distances, "refit": bool(refit)},
             option=_NUMPY,
         )
-        return self._json("POST", self._env_path(env) + "/samples", body)
+        return self._json(
+            "POST", self._env_path(env) + "/samples", body, key=self._key(idempotency_key)
+        )
 
     def suggest(self, env: str, count: int, near: Optional[float] = None) -> np.ndarray:
         """Configurations the model would most like labelled:

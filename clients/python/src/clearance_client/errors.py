@@ -94,8 +94,10 @@ class NotFound(ApiError):
 
 
 class Conflict(ApiError):
-    """A conflict with the environment's state (409 or 412); reserved for pinned model
-    versions (``version_gone``) and ``If-Match``, which this service does not answer yet."""
+    """A conflict with the environment's state: a pinned ``model_version`` the service no
+    longer holds (409 ``version_gone``: query the current version), a quarantined
+    environment (409 ``environment_quarantined``) or a precondition that failed (412
+    ``precondition_failed``: another client wrote first)."""
 
 
 class PayloadTooLarge(ApiError):
@@ -121,8 +123,8 @@ class Timeout(ApiError):
     timed out stored nothing) or the sensor's (``oracle_timeout``). ``status`` 408: the
     request body did not arrive in time (``body_timeout``). ``status`` ``None``, code
     ``client_timeout``: the client's own ``timeout`` passed before an answer came; the
-    service may still complete the request (for a write: it may or may not be stored, so
-    read the environment's state before writing again).
+    service may still complete the request (a write is retried with its idempotency key
+    first, so this is raised only once the retries are spent).
     """
 
 
@@ -132,8 +134,8 @@ class ServerError(ApiError):
 
 class ConnectionFailed(ClearanceError):
     """No answer: the connection could not be opened or broke before the answer came
-    (code ``connection_failed``). For a write whose request may have been sent, whether it
-    was stored is unknown: read the environment's state before writing again."""
+    (code ``connection_failed``), after the retries. A write sent again later with the same
+    ``idempotency_key`` is applied at most once."""
 
     def __init__(self, message: str) -> None:
         super().__init__(None, "connection_failed", message)

@@ -21,7 +21,8 @@
 
 use super::training;
 use super::write::WriteTicket;
-use super::{blocking, Environment, Registry, RegistryError, Result};
+use super::{blocking, conditions, Environment, Registry, RegistryError, Result};
+use super::{WriteConditions, Written};
 use crate::store::{StoreError, StoreEvent, StoredEnvironment};
 use clearance_api::query::SamplesRequest;
 use std::collections::BTreeSet;
@@ -80,10 +81,7 @@ impl Registry {
         let stored = match (stored, current.as_ref()) {
             (None, None) => return Ok(Synced::Unchanged),
             (None, Some(_)) => {
-                self.slots
-                    .write()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .remove(name);
+                self.forget_served(name);
                 tracing::info!(environment = %name, "removed in the store; no longer served");
                 return Ok(Synced::Removed);
             }
@@ -160,17 +158,36 @@ impl Registry {
     /// replica created, replaced, changed or removed the name first), the replacement, which
     /// does not depend on the old model, is committed again as the next version of what is
     /// stored. Returns whether the name was new to the store.
-    pub(super) fn commit_put(&self, environment: &mut Environment) -> Result<bool> {
+    ///
+    /// With preconditions (`If-Match`, `If-None-Match`), a refused write is committed again
+    /// only when they hold over the stored version too; `PreconditionFailed` otherwise. The
+    /// receipt of an idempotent write is stored with it.
+    pub(super) fn commit_put(
+        &self,
+        environment: &mut Environment,
+        conditions: &WriteConditions,
+    ) -> Result<bool> {
         let mut attempts = 0;
         loop {
-            let outcome = self.store.put_environment(
+            let created = environment.model_version == 1;
+            let status = if created { 201 } else { 200 };
+            let receipt = conditions.receipt(
+                &environment.name,
+                status,
+                conditions::state_body(environment),
+            );
+            let outcome = self.store.put_environment_with_receipt(
                 &super::record(environment),
                 environment.model.configurations(),
                 environment.model.distances(),
+                receipt.as_ref(),
             );
             match outcome {
-                Ok(()) => return Ok(environment.model_version == 1),
+                Ok(()) => return Ok(created),
                 Err(StoreError::Conflict { found, .. }) if attempts < MAX_CONFLICT_RETRIES => {
+                    if conditions.asks_version() {
+                        conditions.check_stored(found.as_ref())?;
+                    }
                     attempts += 1;
                     environment.model_version = found.as_ref().map_or(1, |f| f.model_version + 1);
                     environment.created_at_ms = found
@@ -187,11 +204,12 @@ impl Registry {
         &self,
         name: &str,
         request: &SamplesRequest,
+        conditions: &WriteConditions,
         ticket: &WriteTicket,
-    ) -> Result<Arc<Environment>> {
+    ) -> Result<Written<Arc<Environment>>> {
         let mut attempts = 0;
         loop {
-            match self.append_blocking(name, request, ticket) {
+            match self.append_blocking(name, request, conditions, ticket) {
                 Err(RegistryError::Store(StoreError::Conflict { .. }))
                     if attempts < MAX_CONFLICT_RETRIES =>
                 {

@@ -35,6 +35,7 @@ fn query(mode: QueryMode, threshold: f64) -> QueryRequest {
         threshold,
         oracle_samples: 4,
         gradient: true,
+        model_version: None,
     }
 }
 

@@ -60,6 +60,12 @@ pub struct ServeArgs {
     /// Most configurations in one request.
     #[arg(long, env = "CLEARANCE_MAX_BATCH", default_value_t = 10_000)]
     pub max_batch: usize,
+    /// Model versions of each environment held in memory for queries that pin one
+    /// (`"model_version"` in the query), the current one included; a query naming an older
+    /// version gets 409 `version_gone`. Each held version keeps its model's memory (a GP of
+    /// N samples about 8 N^2 bytes).
+    #[arg(long, env = "CLEARANCE_PINNED_VERSIONS", default_value_t = crate::registry::DEFAULT_PINNED_VERSIONS)]
+    pub pinned_versions: usize,
     /// Largest request body in bytes.
     #[arg(long, env = "CLEARANCE_BODY_LIMIT", default_value_t = 16 * 1024 * 1024)]
     pub body_limit: usize,
@@ -230,6 +236,7 @@ pub enum ServeError {
 /// is refused unless `--allow-unauthenticated` is given.
 pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
     if args.max_batch == 0
+        || args.pinned_versions == 0
         || args.concurrency_limit == 0
         || args.request_timeout_ms == 0
         || args.body_timeout_ms == 0
@@ -242,7 +249,7 @@ pub fn checked(args: &ServeArgs) -> Result<ServeArgs, ServeError> {
         || args.max_store_mb == Some(0)
     {
         return Err(ServeError::Config(
-            "--max-batch, --concurrency-limit, --max-connections, the cost limits \
+            "--max-batch, --pinned-versions, --concurrency-limit, --max-connections, the cost limits \
              (--max-request-memory-mb, --max-distance-evaluations, --max-store-mb), \
              --reconcile-interval-ms and the timeouts (--request-timeout-ms, \
              --body-timeout-ms, --header-timeout-ms, --write-timeout-ms) must be > 0"

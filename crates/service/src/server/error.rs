@@ -16,11 +16,17 @@
 //! | body too large (after decompression, and before it) | 413 | `body_too_large` |
 //! | batch over `--max-batch` | 413 | `batch_too_large` |
 //! | estimated memory or geometry over `--max-request-memory-mb` / `--max-distance-evaluations` | 413 | `too_costly` |
+//! | `If-Match` / `If-None-Match` does not hold (nothing stored) | 412 | `precondition_failed` |
+//! | `Idempotency-Key` reused for another request | 422 | `idempotency_key_reused` |
+//! | unusable `Idempotency-Key` header | 400 | `invalid_idempotency_key` |
+//! | a query's `model_version` no longer held | 409 | `version_gone` |
+//! | an environment whose first model is still training (`Prefer: respond-async`) | 409 | `environment_training` |
 //! | environment stored but not loadable (quarantined at start) | 409 | `environment_quarantined` |
 //! | the disk or `--max-store-mb` is full (nothing stored) | 507 | `storage_full` |
 //! | wrong content type | 415 | `unsupported_media_type` |
 //! | `Content-Encoding` other than `gzip` / `identity` | 415 | `unsupported_encoding` |
 //! | a gzip body that does not decode | 400 | `invalid_encoding` |
+//! | malformed `If-Match` / `If-None-Match`, a repeated condition header | 400 | `invalid_header` |
 //! | wrong types, unknown or missing fields | 422 | `invalid_body` |
 //! | bad spec / obstacle | 422 | `invalid_spec` / `invalid_obstacle` |
 //! | bad query configuration | 422 | `invalid_configuration` |
@@ -71,6 +77,9 @@ pub enum ApiError {
     /// A gzip request body that does not decode.
     #[error("the gzip request body does not decode: {0}")]
     InvalidEncoding(String),
+    /// A request header is malformed (`If-Match`, `If-None-Match`, a repeated header).
+    #[error("invalid header: {0}")]
+    InvalidHeader(String),
     /// The body is over the limit.
     #[error("request body too large (limit {0} bytes)")]
     BodyTooLarge(usize),
@@ -106,58 +115,8 @@ pub enum ApiError {
 impl ApiError {
     /// Status and code: the one mapping of errors to HTTP.
     pub fn status_and_code(&self) -> (StatusCode, &'static str) {
-        use RegistryError as R;
         match self {
-            ApiError::Registry(e) => match e {
-                R::NotFound(_) | R::Store(StoreError::NotFound(_)) => {
-                    (StatusCode::NOT_FOUND, "environment_not_found")
-                }
-                R::InvalidName(_) => (StatusCode::BAD_REQUEST, "invalid_name"),
-                R::Spec(SpecError::Obstacle { .. }) => {
-                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_obstacle")
-                }
-                R::Spec(SpecError::Shape(_) | SpecError::Robot(_) | SpecError::Value(_)) => {
-                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
-                }
-                R::InvalidConfiguration(_) => {
-                    (StatusCode::UNPROCESSABLE_ENTITY, "invalid_configuration")
-                }
-                R::InvalidSamples(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_samples"),
-                R::InvalidArgument(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_argument"),
-                R::Unsupported(_) => (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle"),
-                R::Numerical(_) => (StatusCode::UNPROCESSABLE_ENTITY, "numerical_failure"),
-                R::BatchTooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "batch_too_large"),
-                R::Oracle(OracleError::Timeout(_)) => {
-                    (StatusCode::GATEWAY_TIMEOUT, "oracle_timeout")
-                }
-                R::Oracle(OracleError::BadResponse(_)) => {
-                    (StatusCode::BAD_GATEWAY, "oracle_bad_response")
-                }
-                R::Oracle(OracleError::Unavailable(_)) => {
-                    (StatusCode::BAD_GATEWAY, "oracle_unavailable")
-                }
-                R::Oracle(OracleError::Unsupported(_)) => {
-                    (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle")
-                }
-                R::TimedOut => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
-                R::TooCostly(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too_costly"),
-                R::Quarantined { .. } => (StatusCode::CONFLICT, "environment_quarantined"),
-                R::Store(StoreError::Full(_)) => (StatusCode::INSUFFICIENT_STORAGE, "storage_full"),
-                R::Store(StoreError::Unavailable(_)) => {
-                    (StatusCode::SERVICE_UNAVAILABLE, "store_unavailable")
-                }
-                R::Store(StoreError::Conflict { .. }) => {
-                    (StatusCode::SERVICE_UNAVAILABLE, "write_conflict")
-                }
-                R::Store(
-                    StoreError::Directory { .. }
-                    | StoreError::Sqlite(_)
-                    | StoreError::Corrupt(_)
-                    | StoreError::Postgres(_)
-                    | StoreError::Config(_),
-                )
-                | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
-            },
+            ApiError::Registry(e) => registry_status_and_code(e),
             ApiError::MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json"),
             ApiError::InvalidBody(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
             ApiError::UnsupportedMediaType(_) => {
@@ -167,6 +126,7 @@ impl ApiError {
                 (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_encoding")
             }
             ApiError::InvalidEncoding(_) => (StatusCode::BAD_REQUEST, "invalid_encoding"),
+            ApiError::InvalidHeader(_) => (StatusCode::BAD_REQUEST, "invalid_header"),
             ApiError::BodyTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "body_too_large"),
             ApiError::BodyTimeout(_) => (StatusCode::REQUEST_TIMEOUT, "body_timeout"),
             ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized"),
@@ -178,6 +138,74 @@ impl ApiError {
             ApiError::Timeout => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
             ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
         }
+    }
+}
+
+/// Status and code of a registry error (also the code an asynchronous training's failure
+/// shows in the environment's state).
+pub fn registry_status_and_code(e: &RegistryError) -> (StatusCode, &'static str) {
+    use RegistryError as R;
+    match e {
+        R::NotFound(_) | R::Store(StoreError::NotFound(_)) => {
+            (StatusCode::NOT_FOUND, "environment_not_found")
+        }
+        R::InvalidName(_) => (StatusCode::BAD_REQUEST, "invalid_name"),
+        R::Spec(SpecError::Obstacle { .. }) => {
+            (StatusCode::UNPROCESSABLE_ENTITY, "invalid_obstacle")
+        }
+        R::Spec(SpecError::Shape(_) | SpecError::Robot(_) | SpecError::Value(_)) => {
+            (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
+        }
+        R::InvalidConfiguration(_) => {
+            (StatusCode::UNPROCESSABLE_ENTITY, "invalid_configuration")
+        }
+        R::InvalidSamples(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_samples"),
+        R::InvalidArgument(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_argument"),
+        R::Unsupported(_) => (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle"),
+        R::Numerical(_) => (StatusCode::UNPROCESSABLE_ENTITY, "numerical_failure"),
+        R::BatchTooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "batch_too_large"),
+        R::Oracle(OracleError::Timeout(_)) => {
+            (StatusCode::GATEWAY_TIMEOUT, "oracle_timeout")
+        }
+        R::Oracle(OracleError::BadResponse(_)) => {
+            (StatusCode::BAD_GATEWAY, "oracle_bad_response")
+        }
+        R::Oracle(OracleError::Unavailable(_)) => {
+            (StatusCode::BAD_GATEWAY, "oracle_unavailable")
+        }
+        R::Oracle(OracleError::Unsupported(_)) => {
+            (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle")
+        }
+        R::TimedOut => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
+        R::TooCostly(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too_costly"),
+        R::Quarantined { .. } => (StatusCode::CONFLICT, "environment_quarantined"),
+        R::PreconditionFailed(_) => {
+            (StatusCode::PRECONDITION_FAILED, "precondition_failed")
+        }
+        R::IdempotencyKeyReused(_) => {
+            (StatusCode::UNPROCESSABLE_ENTITY, "idempotency_key_reused")
+        }
+        R::InvalidIdempotencyKey(_) => (StatusCode::BAD_REQUEST, "invalid_idempotency_key"),
+        R::VersionGone { .. } => (StatusCode::CONFLICT, "version_gone"),
+        R::Training(_) => (StatusCode::CONFLICT, "environment_training"),
+        R::Store(StoreError::Full(_)) => (StatusCode::INSUFFICIENT_STORAGE, "storage_full"),
+        R::Store(StoreError::Unavailable(_)) => {
+            (StatusCode::SERVICE_UNAVAILABLE, "store_unavailable")
+        }
+        R::Store(StoreError::Conflict { .. }) => {
+            (StatusCode::SERVICE_UNAVAILABLE, "write_conflict")
+        }
+        R::Store(
+            StoreError::Directory { .. }
+            | StoreError::Sqlite(_)
+            | StoreError::Corrupt(_)
+            | StoreError::Postgres(_)
+            | StoreError::Config(_)
+            // answered by the registry (a replay; a superseded training is dropped)
+            | StoreError::Receipted(_)
+            | StoreError::Superseded(_),
+        )
+        | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
     }
 }
 

@@ -199,6 +199,7 @@ fn fixture() -> &'static Fixture {
             oracle_allow: OracleAllowlist::default(),
             allow_unauthenticated: false,
             max_batch: 64,
+            pinned_versions: 2,
             body_limit: 64 * 1024,
             max_request_memory_mb: 16,
             max_distance_evaluations: 100_000,

@@ -23,7 +23,9 @@
 //! global concurrency limit (JSON 503 with `Retry-After`) and the per-request timeout (JSON
 //! 504).
 
+pub mod asynchronous;
 pub mod background;
+pub mod conditional;
 pub mod config;
 pub mod conn;
 pub mod error;
@@ -121,6 +123,7 @@ impl AppState {
         };
         let options = RegistryOptions {
             max_batch: args.max_batch,
+            pinned_versions: args.pinned_versions,
             oracle_allow: Arc::new(args.oracle_allow.clone()),
             write_timeout: Duration::from_millis(args.request_timeout_ms),
             admission: crate::registry::admission::Admission {
@@ -438,7 +441,12 @@ async fn serve_state(
         let registry = rebuild_state.registry().clone();
         let rebuilt = tokio::task::spawn_blocking(move || rebuild_state.rebuild()).await;
         match rebuilt {
-            Ok(Ok(())) => {}
+            Ok(Ok(())) => {
+                // trainings accepted with `Prefer: respond-async` before the restart
+                if let Err(e) = registry.resume_trainings().await {
+                    tracing::error!(error = %e, "the pending trainings could not be read");
+                }
+            }
             Ok(Err(e)) => {
                 tracing::error!(error = %e, "start-up rebuild failed; /readyz stays 503");
                 return;

@@ -1,17 +1,28 @@
 //! The handlers: thin, they decode, call the [`Registry`](crate::registry::Registry) and
 //! encode.
 
+use super::asynchronous::{self, accepted_state, training_state, wants_async, with_training};
+use super::conditional::{conditions, replayed, with_entity_tag};
 use super::error::ApiError;
 use super::extract::{ApiJson, EnvName};
 use super::metrics::environments::Operation;
 use super::middleware::RequestFacts;
 use super::AppState;
+use crate::registry::Written;
+use crate::store::Receipt;
 use axum::extract::State;
-use axum::http::{header, HeaderValue, Method, StatusCode, Uri};
+use axum::http::{header, HeaderMap, HeaderValue, Method, StatusCode, Uri};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use clearance_api::query::{QueryRequest, SamplesRequest, SuggestRequest};
 use clearance_api::state::{EnvironmentList, EnvironmentStatus, QuarantinedEnvironment};
+
+/// The fingerprint of a write: its operation, the environment and the decoded body (so that
+/// the same content is the same request however it was encoded or compressed).
+fn fingerprint<T: serde::Serialize>(operation: &str, name: &str, body: &T) -> [u8; 32] {
+    let body = serde_json::to_vec(body).unwrap_or_default();
+    Receipt::fingerprint(operation, &[name.as_bytes(), &body])
+}
 
 /// `GET /healthz`: 200 while the process runs.
 pub async fn healthz() -> Json<serde_json::Value> {
@@ -58,9 +69,23 @@ pub async fn metrics(State(state): State<AppState>) -> Response {
 
 /// `GET /v1/environments`.
 pub async fn list_environments(State(state): State<AppState>) -> Json<EnvironmentList> {
-    let quarantined = state.registry().quarantine().list();
+    let registry = state.registry();
+    let quarantined = registry.quarantine().list();
+    let environments: Vec<_> = registry
+        .list()
+        .iter()
+        .map(|e| with_training(e.state(), registry.trainings().get(&e.name).as_ref()))
+        .collect();
+    let training = registry
+        .trainings()
+        .all()
+        .into_iter()
+        .filter(|(name, _)| registry.get(name).is_none())
+        .map(|(name, t)| training_state(&name, &t))
+        .collect();
     Json(EnvironmentList {
-        environments: state.registry().list().iter().map(|e| e.state()).collect(),
+        environments,
+        training,
         quarantined: quarantined
             .into_iter()
             .map(|(name, reason)| QuarantinedEnvironment {
@@ -72,32 +97,79 @@ pub async fn list_environments(State(state): State<AppState>) -> Json<Environmen
     })
 }
 
-/// `GET /v1/environments/{name}`.
+/// `GET /v1/environments/{name}`: the served version's state (with a replacement's
+/// asynchronous training beside it), or, while no version serves, the training's state.
 pub async fn get_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
 ) -> Result<Response, ApiError> {
     clearance_api::names::validate_name(&name).map_err(crate::registry::RegistryError::from)?;
-    let environment = state.registry().served(&name)?;
+    let training = state.registry().trainings().get(&name);
+    let environment = match (state.registry().get(&name), &training) {
+        (Some(environment), _) => environment,
+        (None, Some(t)) => return Ok(Json(training_state(&name, t)).into_response()),
+        (None, None) => state.registry().served(&name)?,
+    };
     let facts = RequestFacts {
         model_version: Some(environment.model_version),
         ..RequestFacts::default()
     };
-    Ok(facts.attach(Json(environment.state()).into_response()))
+    let shown = with_training(environment.state(), training.as_ref());
+    let response = Json(shown).into_response();
+    Ok(facts.attach(with_entity_tag(response, &environment)))
 }
 
-/// `PUT /v1/environments/{name}`: 201 when created, 200 when replaced.
+/// `PUT /v1/environments/{name}`: 201 when created, 200 when replaced; 202 with
+/// `Prefer: respond-async` (trained in the background, see
+/// [`pending`](crate::registry::pending)); with an
+/// `Idempotency-Key`, `If-Match` or `If-None-Match: *` (see [`conditional`](super::conditional)).
 pub async fn put_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
+    headers: HeaderMap,
     ApiJson(spec): ApiJson<serde_json::Value>,
 ) -> Response {
     let mut facts = RequestFacts {
         operation: Some(Operation::Put),
         ..RequestFacts::default()
     };
-    let (environment, created) = match state.registry().put(name, spec).await {
-        Ok(x) => x,
+    let asynchronous = wants_async(&headers);
+    let operation = if asynchronous { "PUT async" } else { "PUT" };
+    let conditions = match conditions(&headers, || fingerprint(operation, &name, &spec)) {
+        Ok(c) => c,
+        Err(e) => return facts.attach(e.into_response()),
+    };
+    if asynchronous {
+        let body = |a: &crate::registry::pending::Accepted| {
+            serde_json::to_vec(&accepted_state(a)).unwrap_or_default()
+        };
+        return match state
+            .registry()
+            .put_async(name, spec, conditions, body)
+            .await
+        {
+            Ok(Written::Done(accepted)) => {
+                let mut response =
+                    (StatusCode::ACCEPTED, Json(accepted_state(&accepted))).into_response();
+                let headers = response.headers_mut();
+                headers.insert(
+                    asynchronous::PREFERENCE_APPLIED,
+                    asynchronous::respond_async(),
+                );
+                if let Ok(location) =
+                    HeaderValue::from_str(&format!("/v1/environments/{}", accepted.name))
+                {
+                    headers.insert(header::LOCATION, location);
+                }
+                facts.attach(response)
+            }
+            Ok(Written::Replayed(receipt)) => facts.attach(replayed(receipt)),
+            Err(e) => facts.attach(ApiError::from(e).into_response()),
+        };
+    }
+    let (environment, created) = match state.registry().put_with(name, spec, conditions).await {
+        Ok(Written::Done(x)) => x,
+        Ok(Written::Replayed(receipt)) => return facts.attach(replayed(receipt)),
         Err(e) => return facts.attach(ApiError::from(e).into_response()),
     };
     facts.model_version = Some(environment.model_version);
@@ -106,7 +178,10 @@ pub async fn put_environment(
     } else {
         StatusCode::OK
     };
-    let mut response = (status, Json(environment.state())).into_response();
+    let mut response = with_entity_tag(
+        (status, Json(environment.state())).into_response(),
+        &environment,
+    );
     if created {
         if let Ok(location) =
             HeaderValue::from_str(&format!("/v1/environments/{}", environment.name))
@@ -117,14 +192,25 @@ pub async fn put_environment(
     facts.attach(response)
 }
 
-/// `DELETE /v1/environments/{name}`: 204; the environment's metrics go with it.
+/// `DELETE /v1/environments/{name}`: 204; the environment's metrics go with it. With an
+/// `Idempotency-Key` or `If-Match` (see [`conditional`](super::conditional)).
 pub async fn delete_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
-) -> Result<StatusCode, ApiError> {
-    state.registry().delete(name.clone()).await?;
-    state.environment_metrics().remove(&name);
-    Ok(StatusCode::NO_CONTENT)
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    let conditions = conditions(&headers, || fingerprint("DELETE", &name, &()))?;
+    match state
+        .registry()
+        .delete_with(name.clone(), conditions)
+        .await?
+    {
+        Written::Done(()) => {
+            state.environment_metrics().remove(&name);
+            Ok(StatusCode::NO_CONTENT.into_response())
+        }
+        Written::Replayed(receipt) => Ok(replayed(receipt)),
+    }
 }
 
 /// `POST /v1/environments/{name}/query`.
@@ -147,10 +233,12 @@ pub async fn query(
     }
 }
 
-/// `POST /v1/environments/{name}/samples`.
+/// `POST /v1/environments/{name}/samples`; with an `Idempotency-Key` or `If-Match` (see
+/// [`conditional`](super::conditional)).
 pub async fn samples(
     State(state): State<AppState>,
     EnvName(name): EnvName,
+    headers: HeaderMap,
     ApiJson(request): ApiJson<SamplesRequest>,
 ) -> Response {
     let mut facts = RequestFacts {
@@ -158,11 +246,21 @@ pub async fn samples(
         operation: Some(Operation::Samples),
         ..RequestFacts::default()
     };
-    match state.registry().append(name, request).await {
-        Ok(environment) => {
+    let conditions = match conditions(&headers, || fingerprint("samples", &name, &request)) {
+        Ok(c) => c,
+        Err(e) => return facts.attach(e.into_response()),
+    };
+    match state
+        .registry()
+        .append_with(name, request, conditions)
+        .await
+    {
+        Ok(Written::Done(environment)) => {
             facts.model_version = Some(environment.model_version);
-            facts.attach(Json(environment.state()).into_response())
+            let response = Json(environment.state()).into_response();
+            facts.attach(with_entity_tag(response, &environment))
         }
+        Ok(Written::Replayed(receipt)) => facts.attach(replayed(receipt)),
         Err(e) => facts.attach(ApiError::from(e).into_response()),
     }
 }

@@ -20,6 +20,7 @@ fn args(dir: &std::path::Path) -> ServeArgs {
         oracle_allow: OracleAllowlist::any(),
         allow_unauthenticated: false,
         max_batch: 100,
+        pinned_versions: 4,
         body_limit: 64 * 1024,
         request_timeout_ms: 20_000,
         body_timeout_ms: 10_000,

@@ -20,10 +20,12 @@
 
 mod ledger;
 mod postgres;
+pub mod receipt;
 mod sqlite;
 
 pub use ledger::{Run, SampleLedger, SampleOrigin};
 pub use postgres::{PostgresStore, PG_SCHEMA_VERSION};
+pub use receipt::Receipt;
 pub use sqlite::{SqliteStore, DATABASE_FILE, SCHEMA_VERSION};
 
 use clearance_core::calibration::Calibration;
@@ -85,6 +87,14 @@ pub enum StoreError {
     /// The store's settings are unusable (a malformed connection string).
     #[error("store configuration: {0}")]
     Config(String),
+    /// The accepted training this commit completes is no longer pending (a later `PUT` or a
+    /// `DELETE` superseded it, or another replica completed it): nothing was written.
+    #[error("the training of {0:?} was superseded")]
+    Superseded(String),
+    /// The write carried an idempotency key already recorded for the environment: nothing
+    /// was written; this is the stored receipt of the first write with that key.
+    #[error("idempotency key {:?} was already used for {:?}", .0.key, .0.environment)]
+    Receipted(Box<Receipt>),
 }
 
 impl From<tokio_postgres::Error> for StoreError {
@@ -228,6 +238,18 @@ pub struct StoredEnvironment {
     pub segments: Vec<usize>,
 }
 
+/// A `PUT` accepted with `Prefer: respond-async` whose training has not committed yet: kept
+/// so that a restart trains it again (the training is seeded, so it gives the same model).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct PendingTraining {
+    /// The environment.
+    pub name: String,
+    /// The spec JSON as given.
+    pub spec: String,
+    /// When it was accepted, unix ms (identifies this training among the name's).
+    pub accepted_at_ms: i64,
+}
+
 /// The model state written together with appended samples.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelUpdate {
@@ -270,16 +292,76 @@ pub trait Store: Send + Sync + std::fmt::Debug {
     fn load(&self, name: &str) -> Result<Option<StoredEnvironment>>;
 
     /// Creates or replaces an environment: its record and its whole training set (one
-    /// segment). A replaced environment keeps its stored creation time.
+    /// segment). A replaced environment keeps its stored creation time. With a `receipt`, it
+    /// is stored in the same transaction, or, when its key is already recorded for the
+    /// environment, nothing is written and [`StoreError::Receipted`] returned.
+    fn put_environment_with_receipt(
+        &self,
+        record: &EnvironmentRecord,
+        configurations: &[Vec<f64>],
+        distances: &[f64],
+        receipt: Option<&Receipt>,
+    ) -> Result<()>;
+
+    /// Appends samples as one segment, drops the oldest so that at most `keep_at_most` remain,
+    /// and writes the new model state; a `receipt` as for
+    /// [`Store::put_environment_with_receipt`].
+    fn append_samples_with_receipt(
+        &self,
+        name: &str,
+        configurations: &[Vec<f64>],
+        distances: &[f64],
+        keep_at_most: usize,
+        update: &ModelUpdate,
+        receipt: Option<&Receipt>,
+    ) -> Result<()>;
+
+    /// Removes an environment and all its samples (not its receipts: a retried `DELETE`
+    /// learns it succeeded); `false` when it did not exist. A `receipt` as for
+    /// [`Store::put_environment_with_receipt`].
+    fn delete_environment_with_receipt(
+        &self,
+        name: &str,
+        receipt: Option<&Receipt>,
+    ) -> Result<bool>;
+
+    /// The receipt recorded for `key` on `environment` within the window, if any.
+    fn receipt(&self, environment: &str, key: &str) -> Result<Option<Receipt>>;
+
+    /// Records an accepted asynchronous training (replacing a pending one of the same name),
+    /// with its `receipt` as for [`Store::put_environment_with_receipt`].
+    fn accept_training(&self, pending: &PendingTraining, receipt: Option<&Receipt>) -> Result<()>;
+
+    /// Every accepted training that has not committed, by name.
+    fn pending_trainings(&self) -> Result<Vec<PendingTraining>>;
+
+    /// Commits the model of the pending training accepted at `accepted_at_ms`, as
+    /// [`Store::put_environment`] does, and removes it from the pending ones; when it is no
+    /// longer pending, nothing is written and [`StoreError::Superseded`] returned. (Every
+    /// `PUT` and `DELETE` of the name removes its pending training.)
+    fn complete_training(
+        &self,
+        record: &EnvironmentRecord,
+        configurations: &[Vec<f64>],
+        distances: &[f64],
+        accepted_at_ms: i64,
+    ) -> Result<()>;
+
+    /// Removes the pending training accepted at `accepted_at_ms` (it failed), if it is
+    /// still the name's.
+    fn abandon_training(&self, name: &str, accepted_at_ms: i64) -> Result<()>;
+
+    /// [`Store::put_environment_with_receipt`] without a receipt.
     fn put_environment(
         &self,
         record: &EnvironmentRecord,
         configurations: &[Vec<f64>],
         distances: &[f64],
-    ) -> Result<()>;
+    ) -> Result<()> {
+        self.put_environment_with_receipt(record, configurations, distances, None)
+    }
 
-    /// Appends samples as one segment, drops the oldest so that at most `keep_at_most` remain,
-    /// and writes the new model state.
+    /// [`Store::append_samples_with_receipt`] without a receipt.
     fn append_samples(
         &self,
         name: &str,
@@ -287,10 +369,21 @@ pub trait Store: Send + Sync + std::fmt::Debug {
         distances: &[f64],
         keep_at_most: usize,
         update: &ModelUpdate,
-    ) -> Result<()>;
+    ) -> Result<()> {
+        self.append_samples_with_receipt(
+            name,
+            configurations,
+            distances,
+            keep_at_most,
+            update,
+            None,
+        )
+    }
 
-    /// Removes an environment and all its samples; `false` when it did not exist.
-    fn delete_environment(&self, name: &str) -> Result<bool>;
+    /// [`Store::delete_environment_with_receipt`] without a receipt.
+    fn delete_environment(&self, name: &str) -> Result<bool> {
+        self.delete_environment_with_receipt(name, None)
+    }
 
     /// Number of stored samples of an environment.
     fn sample_count(&self, name: &str) -> Result<usize>;

@@ -28,7 +28,8 @@ pub use schema::SCHEMA_VERSION as PG_SCHEMA_VERSION;
 
 use super::{
     check_lengths, decode_floats, encode_floats, EnvironmentRecord, ModelState, ModelUpdate,
-    Result, Store, StoreError, StoreEvent, StoredEnvironment, StoredVersion,
+    PendingTraining, Receipt, Result, Store, StoreError, StoreEvent, StoredEnvironment,
+    StoredVersion,
 };
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod};
 use std::future::Future;
@@ -241,6 +242,73 @@ async fn notify(tx: &Tx<'_>, name: &str, stored: Option<(u64, i64)>) -> Result<(
     Ok(())
 }
 
+/// The receipt of `key` on `environment`, unless it is older than the window.
+async fn stored_receipt(tx: &Tx<'_>, environment: &str, key: &str) -> Result<Option<Receipt>> {
+    let row = tx
+        .query_opt(
+            "SELECT fingerprint, status, body, created_at_ms FROM receipts
+             WHERE environment = $1 AND key = $2",
+            &[&environment, &key],
+        )
+        .await?;
+    let Some(row) = row else {
+        return Ok(None);
+    };
+    let fingerprint: Vec<u8> = row.get(0);
+    let receipt = Receipt {
+        environment: environment.to_string(),
+        key: key.to_string(),
+        fingerprint: fingerprint
+            .try_into()
+            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad fingerprint")))?,
+        status: u16::try_from(row.get::<_, i32>(1))
+            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad status")))?,
+        body: row.get(2),
+        created_at_ms: row.get(3),
+    };
+    Ok((!receipt.expired(super::now_ms())).then_some(receipt))
+}
+
+/// Refuses the write when its receipt's key is already recorded for `environment` (the
+/// environment's advisory lock is held, so two replicas cannot both record one key).
+async fn check_receipt(tx: &Tx<'_>, environment: &str, receipt: Option<&Receipt>) -> Result<()> {
+    let Some(receipt) = receipt else {
+        return Ok(());
+    };
+    match stored_receipt(tx, environment, &receipt.key).await? {
+        Some(stored) => Err(StoreError::Receipted(Box::new(stored))),
+        None => Ok(()),
+    }
+}
+
+/// Records the write's receipt, removing the receipts that left the window.
+async fn record_receipt(tx: &Tx<'_>, receipt: Option<&Receipt>) -> Result<()> {
+    let Some(r) = receipt else {
+        return Ok(());
+    };
+    tx.execute(
+        "DELETE FROM receipts WHERE created_at_ms < $1",
+        &[&(r.created_at_ms - super::receipt::RECEIPT_WINDOW_MS)],
+    )
+    .await?;
+    tx.execute(
+        "INSERT INTO receipts (environment, key, fingerprint, status, body, created_at_ms)
+         VALUES ($1, $2, $3, $4, $5, $6)
+         ON CONFLICT (environment, key) DO UPDATE SET fingerprint = EXCLUDED.fingerprint,
+         status = EXCLUDED.status, body = EXCLUDED.body, created_at_ms = EXCLUDED.created_at_ms",
+        &[
+            &r.environment,
+            &r.key,
+            &r.fingerprint.as_slice(),
+            &i32::from(r.status),
+            &r.body,
+            &r.created_at_ms,
+        ],
+    )
+    .await?;
+    Ok(())
+}
+
 /// Inserts samples with sequence numbers from `first`, all in `segment`, in one statement.
 async fn insert_samples(
     tx: &Tx<'_>,
@@ -331,6 +399,73 @@ async fn snapshot(
         .await?)
 }
 
+impl PostgresStore {
+    /// Creates or replaces an environment; with `pending`, only while that accepted training
+    /// is still pending ([`StoreError::Superseded`] otherwise). Every pending training of the
+    /// name is done with by the commit.
+    fn put(
+        &self,
+        record: &EnvironmentRecord,
+        configurations: &[Vec<f64>],
+        distances: &[f64],
+        receipt: Option<&Receipt>,
+        pending: Option<i64>,
+    ) -> Result<()> {
+        check_lengths(configurations, distances)?;
+        let state = record.state.encode()?;
+        let blobs: Vec<Vec<u8>> = configurations.iter().map(|q| encode_floats(q)).collect();
+        let (pool, record, distances) = (self.pool.clone(), record.clone(), distances.to_vec());
+        let receipt = receipt.cloned();
+        self.block(async move {
+            let mut client = pool.get().await?;
+            let tx = client.transaction().await?;
+            let name = record.name.as_str();
+            lock(&tx, name).await?;
+            check_receipt(&tx, name, receipt.as_ref()).await?;
+            let done = tx
+                .execute(
+                    "DELETE FROM pending_trainings WHERE environment = $1 AND
+                     ($2::BIGINT IS NULL OR accepted_at_ms = $2)",
+                    &[&name, &pending],
+                )
+                .await?;
+            if pending.is_some() && done == 0 {
+                return Err(StoreError::Superseded(name.to_string()));
+            }
+            let found = stored_version(&tx, name).await?;
+            let created = found
+                .as_ref()
+                .map_or(record.created_at_ms, |f| f.created_at_ms);
+            check_version(name, record.model_version, found)?;
+            tx.execute("DELETE FROM samples WHERE environment = $1", &[&name])
+                .await?;
+            let version = record.model_version as i64;
+            tx.execute(
+                "INSERT INTO environments (name, spec, model_state, model_version, max_samples,
+                 created_at_ms, updated_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)
+                 ON CONFLICT (name) DO UPDATE SET spec = EXCLUDED.spec,
+                 model_state = EXCLUDED.model_state, model_version = EXCLUDED.model_version,
+                 max_samples = EXCLUDED.max_samples, updated_at_ms = EXCLUDED.updated_at_ms",
+                &[
+                    &name,
+                    &record.spec,
+                    &state,
+                    &version,
+                    &(record.max_samples as i64),
+                    &record.created_at_ms,
+                    &record.updated_at_ms,
+                ],
+            )
+            .await?;
+            insert_samples(&tx, name, 0, version, &blobs, &distances).await?;
+            record_receipt(&tx, receipt.as_ref()).await?;
+            notify(&tx, name, Some((record.model_version, created))).await?;
+            tx.commit().await?;
+            Ok(())
+        })
+    }
+}
+
 impl Store for PostgresStore {
     fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
         let pool = self.pool.clone();
@@ -365,71 +500,109 @@ impl Store for PostgresStore {
         })
     }
 
-    fn put_environment(
+    fn put_environment_with_receipt(
         &self,
         record: &EnvironmentRecord,
         configurations: &[Vec<f64>],
         distances: &[f64],
+        receipt: Option<&Receipt>,
     ) -> Result<()> {
-        check_lengths(configurations, distances)?;
-        let state = record.state.encode()?;
-        let blobs: Vec<Vec<u8>> = configurations.iter().map(|q| encode_floats(q)).collect();
-        let (pool, record, distances) = (self.pool.clone(), record.clone(), distances.to_vec());
+        self.put(record, configurations, distances, receipt, None)
+    }
+
+    fn complete_training(
+        &self,
+        record: &EnvironmentRecord,
+        configurations: &[Vec<f64>],
+        distances: &[f64],
+        accepted_at_ms: i64,
+    ) -> Result<()> {
+        self.put(
+            record,
+            configurations,
+            distances,
+            None,
+            Some(accepted_at_ms),
+        )
+    }
+
+    fn accept_training(&self, pending: &PendingTraining, receipt: Option<&Receipt>) -> Result<()> {
+        let (pool, pending, receipt) = (self.pool.clone(), pending.clone(), receipt.cloned());
         self.block(async move {
             let mut client = pool.get().await?;
             let tx = client.transaction().await?;
-            let name = record.name.as_str();
-            lock(&tx, name).await?;
-            let found = stored_version(&tx, name).await?;
-            let created = found
-                .as_ref()
-                .map_or(record.created_at_ms, |f| f.created_at_ms);
-            check_version(name, record.model_version, found)?;
-            tx.execute("DELETE FROM samples WHERE environment = $1", &[&name])
-                .await?;
-            let version = record.model_version as i64;
+            lock(&tx, &pending.name).await?;
+            check_receipt(&tx, &pending.name, receipt.as_ref()).await?;
             tx.execute(
-                "INSERT INTO environments (name, spec, model_state, model_version, max_samples,
-                 created_at_ms, updated_at_ms) VALUES ($1, $2, $3, $4, $5, $6, $7)
-                 ON CONFLICT (name) DO UPDATE SET spec = EXCLUDED.spec,
-                 model_state = EXCLUDED.model_state, model_version = EXCLUDED.model_version,
-                 max_samples = EXCLUDED.max_samples, updated_at_ms = EXCLUDED.updated_at_ms",
-                &[
-                    &name,
-                    &record.spec,
-                    &state,
-                    &version,
-                    &(record.max_samples as i64),
-                    &record.created_at_ms,
-                    &record.updated_at_ms,
-                ],
+                "INSERT INTO pending_trainings (environment, spec, accepted_at_ms)
+                 VALUES ($1, $2, $3) ON CONFLICT (environment) DO UPDATE SET
+                 spec = EXCLUDED.spec, accepted_at_ms = EXCLUDED.accepted_at_ms",
+                &[&pending.name, &pending.spec, &pending.accepted_at_ms],
             )
             .await?;
-            insert_samples(&tx, name, 0, version, &blobs, &distances).await?;
-            notify(&tx, name, Some((record.model_version, created))).await?;
+            record_receipt(&tx, receipt.as_ref()).await?;
             tx.commit().await?;
             Ok(())
         })
     }
 
-    fn append_samples(
+    fn pending_trainings(&self) -> Result<Vec<PendingTraining>> {
+        let pool = self.pool.clone();
+        self.block(async move {
+            let client = pool.get().await?;
+            let rows = client
+                .query(
+                    "SELECT environment, spec, accepted_at_ms FROM pending_trainings
+                     ORDER BY environment",
+                    &[],
+                )
+                .await?;
+            Ok(rows
+                .iter()
+                .map(|r| PendingTraining {
+                    name: r.get(0),
+                    spec: r.get(1),
+                    accepted_at_ms: r.get(2),
+                })
+                .collect())
+        })
+    }
+
+    fn abandon_training(&self, name: &str, accepted_at_ms: i64) -> Result<()> {
+        let (pool, name) = (self.pool.clone(), name.to_string());
+        self.block(async move {
+            let client = pool.get().await?;
+            client
+                .execute(
+                    "DELETE FROM pending_trainings WHERE environment = $1 AND accepted_at_ms = $2",
+                    &[&name, &accepted_at_ms],
+                )
+                .await?;
+            Ok(())
+        })
+    }
+
+    fn append_samples_with_receipt(
         &self,
         name: &str,
         configurations: &[Vec<f64>],
         distances: &[f64],
         keep_at_most: usize,
         update: &ModelUpdate,
+        receipt: Option<&Receipt>,
     ) -> Result<()> {
         check_lengths(configurations, distances)?;
         let state = update.state.encode()?;
         let blobs: Vec<Vec<u8>> = configurations.iter().map(|q| encode_floats(q)).collect();
         let (pool, name, distances) = (self.pool.clone(), name.to_string(), distances.to_vec());
         let update = update.clone();
+        let receipt = receipt.cloned();
         self.block(async move {
             let mut client = pool.get().await?;
             let tx = client.transaction().await?;
             let name = name.as_str();
             lock(&tx, name).await?;
+            check_receipt(&tx, name, receipt.as_ref()).await?;
             let Some(found) = stored_version(&tx, name).await? else {
                 return Err(StoreError::NotFound(name.to_string()));
             };
@@ -474,28 +647,56 @@ impl Store for PostgresStore {
                 )
                 .await?;
             }
+            record_receipt(&tx, receipt.as_ref()).await?;
             notify(&tx, name, Some((update.model_version, created))).await?;
             tx.commit().await?;
             Ok(())
         })
     }
 
-    fn delete_environment(&self, name: &str) -> Result<bool> {
+    fn delete_environment_with_receipt(
+        &self,
+        name: &str,
+        receipt: Option<&Receipt>,
+    ) -> Result<bool> {
         let (pool, name) = (self.pool.clone(), name.to_string());
+        let receipt = receipt.cloned();
         self.block(async move {
             let mut client = pool.get().await?;
             let tx = client.transaction().await?;
             lock(&tx, &name).await?;
+            check_receipt(&tx, &name, receipt.as_ref()).await?;
             tx.execute("DELETE FROM samples WHERE environment = $1", &[&name])
+                .await?;
+            let pending = tx
+                .execute(
+                    "DELETE FROM pending_trainings WHERE environment = $1",
+                    &[&name],
+                )
                 .await?;
             let removed = tx
                 .execute("DELETE FROM environments WHERE name = $1", &[&name])
-                .await?;
+                .await?
+                + pending;
+            // a delete of nothing is answered 404: no receipt, so that a retry is answered so too
             if removed > 0 {
                 notify(&tx, &name, None).await?;
+                record_receipt(&tx, receipt.as_ref()).await?;
             }
             tx.commit().await?;
             Ok(removed > 0)
+        })
+    }
+
+    fn receipt(&self, environment: &str, key: &str) -> Result<Option<Receipt>> {
+        let (pool, environment, key) =
+            (self.pool.clone(), environment.to_string(), key.to_string());
+        self.block(async move {
+            let mut client = pool.get().await?;
+            let tx = client.transaction().await?;
+            let receipt = stored_receipt(&tx, &environment, &key).await?;
+            tx.commit().await?;
+            Ok(receipt)
         })
     }
 

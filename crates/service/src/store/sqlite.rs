@@ -3,20 +3,23 @@
 //! It runs in WAL mode with `synchronous = FULL`, so a write that returned `Ok` has been
 //! committed and survives a crash or a power loss. Every write is one transaction.
 //!
-//! Schema (version 2, kept in `PRAGMA user_version`; older files are migrated at open):
+//! Schema (version 3, kept in `PRAGMA user_version`; older files are migrated at open):
 //! - `environments`: name, the spec JSON as given, the model state (MessagePack of
 //!   [`ModelState`]), model version, `max_samples`, timestamps (unix ms).
 //! - `samples`: environment, sequence number (increasing per environment, oldest first),
 //!   configuration (blob of little-endian `f64`), distance, and segment: the model version whose
 //!   append added the sample to the current model. Every training sample, including those
 //!   drawn when the environment was created.
+//! - `receipts` (version 3): the [`Receipt`]s of idempotent writes, by environment and key.
+//! - `pending_trainings` (version 3): `PUT`s accepted with `Prefer: respond-async` whose
+//!   training has not committed ([`PendingTraining`]); resumed at start.
 //!
 //! Version 1 kept the GP's kernel, hyperparameters and calibration in columns of their own;
 //! [`migrate`] turns them into the model state in one transaction.
 
 use super::{
     check_lengths, decode_floats, encode_floats, EnvironmentRecord, ModelState, ModelUpdate,
-    Result, Store, StoreError, StoredEnvironment,
+    PendingTraining, Receipt, Result, Store, StoreError, StoredEnvironment,
 };
 use clearance_core::calibration::Calibration;
 use clearance_core::gp::Hyperparameters;
@@ -28,7 +31,7 @@ use std::sync::Mutex;
 /// Name of the database file inside the data directory.
 pub const DATABASE_FILE: &str = "clearance.sqlite3";
 /// The schema version this code writes.
-pub const SCHEMA_VERSION: i64 = 2;
+pub const SCHEMA_VERSION: i64 = 3;
 
 /// The SQLite store. Methods block: call them from blocking threads, not async workers.
 #[derive(Debug)]
@@ -57,6 +60,26 @@ CREATE TABLE samples (
     segment INTEGER NOT NULL,
     PRIMARY KEY (environment, sequence)
 ) WITHOUT ROWID;";
+
+/// Receipts of idempotent writes ([`Receipt`]): not tied to the environment's row, so that a
+/// retried `DELETE` still finds its own; and the trainings accepted with `Prefer:
+/// respond-async` that have not committed ([`PendingTraining`]).
+const RECEIPTS: &str = "
+CREATE TABLE receipts (
+    environment TEXT NOT NULL,
+    key TEXT NOT NULL,
+    fingerprint BLOB NOT NULL,
+    status INTEGER NOT NULL,
+    body BLOB NOT NULL,
+    created_at_ms INTEGER NOT NULL,
+    PRIMARY KEY (environment, key)
+) WITHOUT ROWID;
+CREATE INDEX receipts_by_age ON receipts (created_at_ms);
+CREATE TABLE pending_trainings (
+    environment TEXT PRIMARY KEY NOT NULL,
+    spec TEXT NOT NULL,
+    accepted_at_ms INTEGER NOT NULL
+);";
 
 impl SqliteStore {
     /// Opens (creating when needed, migrating when older) the store in `dir`, creating the
@@ -139,6 +162,64 @@ fn check_not_orphaned(path: &Path) -> Result<()> {
     Ok(())
 }
 
+impl SqliteStore {
+    /// Creates or replaces an environment; with `pending`, only while that accepted training
+    /// is still pending ([`StoreError::Superseded`] otherwise). Every pending training of the
+    /// name is done with by the commit.
+    fn put(
+        &self,
+        record: &EnvironmentRecord,
+        configurations: &[Vec<f64>],
+        distances: &[f64],
+        receipt: Option<&Receipt>,
+        pending: Option<i64>,
+    ) -> Result<()> {
+        check_lengths(configurations, distances)?;
+        let state = record.state.encode()?;
+        self.with(|c| {
+            let tx = c.transaction()?;
+            check_receipt(&tx, &record.name, receipt)?;
+            let done = tx.execute(
+                "DELETE FROM pending_trainings WHERE environment = ?1 AND
+                 (?2 IS NULL OR accepted_at_ms = ?2)",
+                params![record.name, pending],
+            )?;
+            if pending.is_some() && done == 0 {
+                return Err(StoreError::Superseded(record.name.clone()));
+            }
+            tx.execute(
+                "DELETE FROM samples WHERE environment = ?1",
+                params![record.name],
+            )?;
+            let created: Option<i64> = tx
+                .query_row(
+                    "SELECT created_at_ms FROM environments WHERE name = ?1",
+                    params![record.name],
+                    |r| r.get(0),
+                )
+                .optional()?;
+            tx.execute(
+                "INSERT OR REPLACE INTO environments (name, spec, model_state, model_version,
+                 max_samples, created_at_ms, updated_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+                params![
+                    record.name,
+                    record.spec,
+                    state,
+                    record.model_version as i64,
+                    record.max_samples as i64,
+                    created.unwrap_or(record.created_at_ms),
+                    record.updated_at_ms,
+                ],
+            )?;
+            let segment = record.model_version as i64;
+            insert_samples(&tx, &record.name, 0, segment, configurations, distances)?;
+            record_receipt(&tx, receipt)?;
+            tx.commit()?;
+            Ok(())
+        })
+    }
+}
+
 impl Store for SqliteStore {
     fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
         self.with(|c| {
@@ -174,59 +255,90 @@ impl Store for SqliteStore {
         self.with(|c| load_one(c, name))
     }
 
-    fn put_environment(
+    fn put_environment_with_receipt(
         &self,
         record: &EnvironmentRecord,
         configurations: &[Vec<f64>],
         distances: &[f64],
+        receipt: Option<&Receipt>,
     ) -> Result<()> {
-        check_lengths(configurations, distances)?;
-        let state = record.state.encode()?;
+        self.put(record, configurations, distances, receipt, None)
+    }
+
+    fn complete_training(
+        &self,
+        record: &EnvironmentRecord,
+        configurations: &[Vec<f64>],
+        distances: &[f64],
+        accepted_at_ms: i64,
+    ) -> Result<()> {
+        self.put(
+            record,
+            configurations,
+            distances,
+            None,
+            Some(accepted_at_ms),
+        )
+    }
+
+    fn accept_training(&self, pending: &PendingTraining, receipt: Option<&Receipt>) -> Result<()> {
         self.with(|c| {
             let tx = c.transaction()?;
+            check_receipt(&tx, &pending.name, receipt)?;
             tx.execute(
-                "DELETE FROM samples WHERE environment = ?1",
-                params![record.name],
+                "INSERT OR REPLACE INTO pending_trainings (environment, spec, accepted_at_ms)
+                 VALUES (?1, ?2, ?3)",
+                params![pending.name, pending.spec, pending.accepted_at_ms],
             )?;
-            let created: Option<i64> = tx
-                .query_row(
-                    "SELECT created_at_ms FROM environments WHERE name = ?1",
-                    params![record.name],
-                    |r| r.get(0),
-                )
-                .optional()?;
-            tx.execute(
-                "INSERT OR REPLACE INTO environments (name, spec, model_state, model_version,
-                 max_samples, created_at_ms, updated_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
-                params![
-                    record.name,
-                    record.spec,
-                    state,
-                    record.model_version as i64,
-                    record.max_samples as i64,
-                    created.unwrap_or(record.created_at_ms),
-                    record.updated_at_ms,
-                ],
-            )?;
-            let segment = record.model_version as i64;
-            insert_samples(&tx, &record.name, 0, segment, configurations, distances)?;
+            record_receipt(&tx, receipt)?;
             tx.commit()?;
             Ok(())
         })
     }
 
-    fn append_samples(
+    fn pending_trainings(&self) -> Result<Vec<PendingTraining>> {
+        self.with(|c| {
+            let rows = c
+                .prepare(
+                    "SELECT environment, spec, accepted_at_ms FROM pending_trainings
+                     ORDER BY environment",
+                )?
+                .query_map([], |r| {
+                    Ok(PendingTraining {
+                        name: r.get(0)?,
+                        spec: r.get(1)?,
+                        accepted_at_ms: r.get(2)?,
+                    })
+                })?
+                .collect::<rusqlite::Result<_>>()?;
+            Ok(rows)
+        })
+    }
+
+    fn abandon_training(&self, name: &str, accepted_at_ms: i64) -> Result<()> {
+        self.with(|c| {
+            c.execute(
+                "DELETE FROM pending_trainings WHERE environment = ?1 AND accepted_at_ms = ?2",
+                params![name, accepted_at_ms],
+            )?;
+            Ok(())
+        })
+    }
+
+    fn append_samples_with_receipt(
         &self,
         name: &str,
         configurations: &[Vec<f64>],
         distances: &[f64],
         keep_at_most: usize,
         update: &ModelUpdate,
+        receipt: Option<&Receipt>,
     ) -> Result<()> {
         check_lengths(configurations, distances)?;
         let state = update.state.encode()?;
         self.with(|c| {
             let tx = c.transaction()?;
+            check_receipt(&tx, name, receipt)?;
             let changed = tx.execute(
                 "UPDATE environments SET model_state = ?2, model_version = ?3, updated_at_ms = ?4
                  WHERE name = ?1",
@@ -267,19 +379,38 @@ impl Store for SqliteStore {
                     params![name, segment],
                 )?;
             }
+            record_receipt(&tx, receipt)?;
             tx.commit()?;
             Ok(())
         })
     }
 
-    fn delete_environment(&self, name: &str) -> Result<bool> {
+    fn delete_environment_with_receipt(
+        &self,
+        name: &str,
+        receipt: Option<&Receipt>,
+    ) -> Result<bool> {
         self.with(|c| {
             let tx = c.transaction()?;
+            check_receipt(&tx, name, receipt)?;
             tx.execute("DELETE FROM samples WHERE environment = ?1", params![name])?;
-            let removed = tx.execute("DELETE FROM environments WHERE name = ?1", params![name])?;
+            let pending = tx.execute(
+                "DELETE FROM pending_trainings WHERE environment = ?1",
+                params![name],
+            )?;
+            let removed =
+                tx.execute("DELETE FROM environments WHERE name = ?1", params![name])? + pending;
+            // a delete of nothing is answered 404: no receipt, so that a retry is answered so too
+            if removed > 0 {
+                record_receipt(&tx, receipt)?;
+            }
             tx.commit()?;
             Ok(removed > 0)
         })
+    }
+
+    fn receipt(&self, environment: &str, key: &str) -> Result<Option<Receipt>> {
+        self.with(|c| stored_receipt(c, environment, key))
     }
 
     fn sample_count(&self, name: &str) -> Result<usize> {
@@ -307,11 +438,17 @@ fn migrate(connection: &mut Connection) -> Result<()> {
             0 => {
                 tx.execute_batch(ENVIRONMENTS)?;
                 tx.execute_batch(SAMPLES)?;
+                tx.execute_batch(RECEIPTS)?;
                 tx.pragma_update(None, "user_version", SCHEMA_VERSION)?;
             }
             1 => {
                 migrate_v1(&tx)?;
                 tx.pragma_update(None, "user_version", 2)?;
+            }
+            // version 2 to 3: receipts of idempotent writes
+            2 => {
+                tx.execute_batch(RECEIPTS)?;
+                tx.pragma_update(None, "user_version", 3)?;
             }
             SCHEMA_VERSION => return Ok(()),
             v => {
@@ -323,6 +460,75 @@ fn migrate(connection: &mut Connection) -> Result<()> {
         }
         tx.commit()?;
     }
+}
+
+/// The receipt of `key` on `environment`, unless it is older than the window.
+fn stored_receipt(c: &Connection, environment: &str, key: &str) -> Result<Option<Receipt>> {
+    let row = c
+        .query_row(
+            "SELECT fingerprint, status, body, created_at_ms FROM receipts
+             WHERE environment = ?1 AND key = ?2",
+            params![environment, key],
+            |r| {
+                Ok((
+                    r.get::<_, Vec<u8>>(0)?,
+                    r.get::<_, i64>(1)?,
+                    r.get::<_, Vec<u8>>(2)?,
+                    r.get::<_, i64>(3)?,
+                ))
+            },
+        )
+        .optional()?;
+    let Some((fingerprint, status, body, created_at_ms)) = row else {
+        return Ok(None);
+    };
+    let receipt = Receipt {
+        environment: environment.to_string(),
+        key: key.to_string(),
+        fingerprint: fingerprint
+            .try_into()
+            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad fingerprint")))?,
+        status: u16::try_from(status)
+            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad status")))?,
+        body,
+        created_at_ms,
+    };
+    Ok((!receipt.expired(super::now_ms())).then_some(receipt))
+}
+
+/// Refuses the write when its receipt's key is already recorded for `environment`.
+fn check_receipt(tx: &Transaction<'_>, environment: &str, receipt: Option<&Receipt>) -> Result<()> {
+    let Some(receipt) = receipt else {
+        return Ok(());
+    };
+    match stored_receipt(tx, environment, &receipt.key)? {
+        Some(stored) => Err(StoreError::Receipted(Box::new(stored))),
+        None => Ok(()),
+    }
+}
+
+/// Records the write's receipt, removing the receipts that left the window.
+fn record_receipt(tx: &Transaction<'_>, receipt: Option<&Receipt>) -> Result<()> {
+    let Some(r) = receipt else {
+        return Ok(());
+    };
+    tx.execute(
+        "DELETE FROM receipts WHERE created_at_ms < ?1",
+        params![r.created_at_ms - super::receipt::RECEIPT_WINDOW_MS],
+    )?;
+    tx.execute(
+        "INSERT OR REPLACE INTO receipts (environment, key, fingerprint, status, body,
+         created_at_ms) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+        params![
+            r.environment,
+            r.key,
+            r.fingerprint.as_slice(),
+            i64::from(r.status),
+            r.body,
+            r.created_at_ms
+        ],
+    )?;
+    Ok(())
 }
 
 /// Version 1 to 2: the GP's kernel, hyperparameters and calibration columns become the model
@@ -668,6 +874,56 @@ mod tests {
         assert!(store.load("a").unwrap().is_none());
         assert_eq!(store.sample_count("a").unwrap(), 0);
         assert_eq!(store.sample_count("b").unwrap(), 3);
+    }
+
+    #[test]
+    fn a_receipt_is_stored_with_its_write_and_refuses_the_key_again() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = SqliteStore::open(dir.path()).unwrap();
+        let (qs, ys) = samples(3, 0.0);
+        let receipt = |key: &str, status: u16| Receipt {
+            environment: "a".into(),
+            key: key.into(),
+            fingerprint: [7; 32],
+            status,
+            body: b"{\"ok\":1}".to_vec(),
+            created_at_ms: crate::store::now_ms(),
+        };
+        let first = receipt("k1", 201);
+        store
+            .put_environment_with_receipt(&record("a", 1), &qs, &ys, Some(&first))
+            .unwrap();
+        assert_eq!(store.receipt("a", "k1").unwrap(), Some(first.clone()));
+        assert_eq!(store.receipt("b", "k1").unwrap(), None);
+        // the same key again: nothing written, the first receipt returned
+        let again = store.put_environment_with_receipt(&record("a", 2), &qs[..1], &ys[..1], {
+            Some(&receipt("k1", 200))
+        });
+        match again {
+            Err(StoreError::Receipted(r)) => assert_eq!(*r, first),
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(store.load("a").unwrap().unwrap().record.model_version, 1);
+        // a delete keeps its receipt after the environment is gone
+        let gone = receipt("k2", 204);
+        assert!(store
+            .delete_environment_with_receipt("a", Some(&gone))
+            .unwrap());
+        assert_eq!(store.receipt("a", "k2").unwrap(), Some(gone));
+        // receipts older than the window are not answered, and are removed by the next write
+        let mut old = receipt("k3", 200);
+        old.created_at_ms -= 2 * super::super::receipt::RECEIPT_WINDOW_MS;
+        store
+            .put_environment_with_receipt(&record("b", 1), &qs, &ys, Some(&old))
+            .unwrap();
+        assert_eq!(store.receipt("b", "k3").unwrap(), None);
+        store
+            .put_environment_with_receipt(&record("b", 2), &qs, &ys, Some(&receipt("k4", 200)))
+            .unwrap();
+        let left: i64 = store
+            .with(|c| Ok(c.query_row("SELECT COUNT(*) FROM receipts", [], |r| r.get(0))?))
+            .unwrap();
+        assert_eq!(left, 3, "k1, k2 and k4 stay, k3 is removed");
     }
 
     #[test]

@@ -763,6 +763,66 @@ fn real_error_answers_match_the_documented_statuses_and_error_schema() {
     for s in [404, 405, 413, 415] {
         assert!(statuses.contains(&s), "no case produced {s}: {statuses:?}");
     }
+    // v1.1: conditions on writes and pinned versions
+    let upload = json!({"configurations": [[0.1, 0.2]], "distances": [1.5]});
+    let keyed = |body: &Value| {
+        app.call("POST", "/v1/environments/e/samples")
+            .header("Idempotency-Key", "contract-1")
+            .json(body)
+            .send()
+    };
+    keyed(&upload).expect(200);
+    let v11: Vec<(&str, &str, Reply, u16)> = vec![
+        (
+            "PUT",
+            env_path,
+            app.call("PUT", "/v1/environments/e")
+                .header("If-Match", "\"stale-1\"")
+                .json(&quick_spec(2, 10))
+                .send(),
+            412,
+        ),
+        (
+            "DELETE",
+            env_path,
+            app.call("DELETE", "/v1/environments/e")
+                .header("If-Match", "\"stale-1\"")
+                .send(),
+            412,
+        ),
+        (
+            "POST",
+            samples_path,
+            keyed(&json!({"configurations": [[0.3, 0.2]], "distances": [1.5]})),
+            422,
+        ),
+        (
+            "POST",
+            samples_path,
+            app.call("POST", "/v1/environments/e/samples")
+                .header("If-Match", "unquoted")
+                .json(&upload)
+                .send(),
+            400,
+        ),
+        (
+            "POST",
+            query_path,
+            app.query(
+                "e",
+                &json!({"configurations": [[0.0, 0.0]], "model_version": 99}),
+            ),
+            409,
+        ),
+    ];
+    for (method, path, reply, status) in &v11 {
+        let code = reply.expect_error(&[*status]);
+        assert!(
+            codes.contains(&code),
+            "error code {code} is not documented: {codes:?}"
+        );
+        assert_documented(&doc, method, path, reply);
+    }
     let token_app = AppOptions::default().token("t").start();
     let r = token_app.call("GET", "/v1/environments").no_token().send();
     let code = r.expect_error(&[401]);

@@ -14,8 +14,9 @@
 //! scrape), `examples` (examples/ are valid), `compression` (gzip both ways, the zip bomb),
 //! `plan` (`clearance plan` against the real server), `readme` (every README command),
 //! `python_client` (the Python client's pytest suite), `pg` (a throwaway PostgreSQL cluster),
-//! `postgres_store` (the PostgreSQL store against it) and `replicas` (several servers on one
-//! database: following, outages, SIGKILL).
+//! `postgres_store` (the PostgreSQL store against it), `replicas` (several servers on one
+//! database: following, outages, SIGKILL), `retries` (idempotency keys, `If-Match`, pinned
+//! versions) and `training_async` (`PUT` with `Prefer: respond-async`).
 
 mod support;
 
@@ -41,5 +42,7 @@ mod python_client;
 mod readme;
 mod recovery;
 mod replicas;
+mod retries;
 mod scrape;
 mod storage;
+mod training_async;

@@ -11,13 +11,14 @@ use crate::store::{Result, StoreError};
 use deadpool_postgres::Pool;
 
 /// The schema version this code writes (the last migration).
-pub const SCHEMA_VERSION: i32 = 1;
+pub const SCHEMA_VERSION: i32 = 2;
 
 /// The second key of the migrations' advisory lock (environments use hashes of their names).
 const MIGRATION_LOCK: i32 = 0;
 
 /// The migrations, in order: `MIGRATIONS[i]` brings the schema from version `i` to `i + 1`.
-const MIGRATIONS: &[&str] = &["
+const MIGRATIONS: &[&str] = &[
+    "
 CREATE TABLE environments (
     name TEXT PRIMARY KEY,
     spec TEXT NOT NULL,
@@ -34,7 +35,24 @@ CREATE TABLE samples (
     distance DOUBLE PRECISION NOT NULL,
     segment BIGINT NOT NULL,
     PRIMARY KEY (environment, sequence)
-);"];
+);",
+    "
+CREATE TABLE receipts (
+    environment TEXT NOT NULL,
+    key TEXT NOT NULL,
+    fingerprint BYTEA NOT NULL,
+    status INTEGER NOT NULL,
+    body BYTEA NOT NULL,
+    created_at_ms BIGINT NOT NULL,
+    PRIMARY KEY (environment, key)
+);
+CREATE INDEX receipts_by_age ON receipts (created_at_ms);
+CREATE TABLE pending_trainings (
+    environment TEXT PRIMARY KEY,
+    spec TEXT NOT NULL,
+    accepted_at_ms BIGINT NOT NULL
+);",
+];
 
 /// Brings the database to [`SCHEMA_VERSION`] in one transaction.
 pub(super) async fn migrate(pool: &Pool) -> Result<()> {
