@@ -743,8 +743,12 @@ impl Registry {
         admission::check_query_request(&self.options.admission, &environment, &request)?;
         let max_batch = self.options.max_batch;
         let this = self.clone();
+        // raised when this future is dropped (the request timed out or its client left): the
+        // computation stops within a slice instead of running on for nobody
+        let cancel = clearance_core::cancel::Cancel::new();
+        let _stop_when_dropped = write::CancelOnDrop(cancel.clone());
         blocking(move || {
-            let answer = query::answer(&environment, &request, max_batch)?;
+            let answer = query::answer(&environment, &request, max_batch, &cancel)?;
             if environment.runtime.learn_from_oracle {
                 this.offer_readings(&environment, &request, &answer);
             }

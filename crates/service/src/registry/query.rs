@@ -14,7 +14,8 @@
 
 use super::{Environment, RegistryError, Result, Runtime};
 use clearance_api::query::{QueryAnswer, QueryMode, QueryRequest, MAX_ORACLE_SAMPLES};
-use clearance_core::hybrid::{self, HybridPolicy, Source};
+use clearance_core::cancel::Cancel;
+use clearance_core::hybrid::{self, Answers, HybridPolicy, Source};
 use clearance_core::model::Model;
 use clearance_core::oracle::Oracle;
 use clearance_core::{CoreError, OracleError};
@@ -167,46 +168,101 @@ fn gradients(
     Ok((out, bound))
 }
 
-/// Answers `request` from `environment` (blocking; the maths runs on rayon). The model, the
-/// hybrid and the oracle answers all come from [`hybrid`]; gradients follow the source of each
-/// answer.
+/// Configurations answered between two looks at the query's cancellation flag: a query
+/// whose caller went away (its request timed out, the client left) stops within one such
+/// slice. Slicing changes no answer beyond the rounding batching has anyway (the GP's
+/// standard deviations come from one triangular solve per chunk of rows).
+pub const QUERY_SLICE: usize = 256;
+
+/// Answers `request` from `environment` (blocking; the maths runs on rayon), in slices of
+/// [`QUERY_SLICE`] configurations, stopping with `TimedOut` once `cancel` is raised. The
+/// model, the hybrid and the oracle answers all come from [`hybrid`]; gradients follow the
+/// source of each answer.
 pub fn answer(
     environment: &Environment,
     request: &QueryRequest,
     max_batch: usize,
+    cancel: &Cancel,
 ) -> Result<QueryAnswer> {
+    let (z, policy) = check_request(&environment.model, request, max_batch)?;
+    let n = request.configurations.len();
+    let mut whole = Answers {
+        distance: Vec::with_capacity(n),
+        std: Vec::with_capacity(n),
+        lower_bound: Vec::with_capacity(n),
+        source: Vec::with_capacity(n),
+    };
+    let (mut gradient, mut lower_bound_gradient) = (Vec::new(), Vec::new());
+    for qs in request.configurations.chunks(QUERY_SLICE) {
+        if cancel.is_cancelled() {
+            return Err(RegistryError::TimedOut);
+        }
+        let (answers, gradients) = answer_slice(environment, request, qs, z, &policy)?;
+        whole.distance.extend(answers.distance);
+        whole.std.extend(answers.std);
+        whole.lower_bound.extend(answers.lower_bound);
+        whole.source.extend(answers.source);
+        if let Some((g, b)) = gradients {
+            gradient.extend(g);
+            lower_bound_gradient.extend(b);
+        }
+    }
+    count_sources(request.mode, &whole.source);
+    let gradients = request.gradient;
+    Ok(QueryAnswer {
+        model_version: environment.model_version,
+        distance: whole.distance,
+        std: whole.std,
+        lower_bound: whole.lower_bound,
+        source: whole.source,
+        gradient: gradients.then_some(gradient),
+        lower_bound_gradient: gradients.then_some(lower_bound_gradient),
+    })
+}
+
+/// The answers (and, when asked, gradients) of one slice `qs` of the request.
+fn answer_slice(
+    environment: &Environment,
+    request: &QueryRequest,
+    qs: &[Vec<f64>],
+    z: f64,
+    policy: &HybridPolicy,
+) -> Result<(Answers, Option<(Gradients, Gradients)>)> {
     let model = &environment.model;
     let oracle = MeteredOracle::new(&environment.runtime);
-    let qs = &request.configurations;
-    let (z, policy) = check_request(model, request, max_batch)?;
     let answers = match request.mode {
         QueryMode::Model => {
             hybrid::model_answers(model.predict(qs, policy.confidence).map_err(query_error)?)
         }
-        QueryMode::Hybrid => hybrid::answer(model, &oracle, qs, &policy).map_err(query_error)?,
+        QueryMode::Hybrid => hybrid::answer(model, &oracle, qs, policy).map_err(query_error)?,
         QueryMode::Oracle => {
             hybrid::oracle_answers(&oracle, qs, policy.oracle_samples, z).map_err(query_error)?
         }
         QueryMode::Exact => hybrid::exact_answers(&oracle, qs).map_err(query_error)?,
     };
-    let (gradient, lower_bound_gradient) = if request.gradient {
-        let (g, b) = gradients(environment, qs, &answers.source, request.confidence)?;
-        (Some(g), Some(b))
+    let gradients = if request.gradient {
+        Some(gradients(
+            environment,
+            qs,
+            &answers.source,
+            request.confidence,
+        )?)
     } else {
-        (None, None)
+        None
     };
-    let from_model = answers
-        .source
-        .iter()
-        .filter(|s| **s == Source::Model)
-        .count();
-    let from_oracle = answers.source.len() - from_model;
+    Ok((answers, gradients))
+}
+
+/// Counts the answers by who gave them (metrics).
+fn count_sources(mode: QueryMode, source: &[Source]) {
+    let from_model = source.iter().filter(|s| **s == Source::Model).count();
+    let from_oracle = source.len() - from_model;
     if from_model > 0 {
         metrics::counter!("clearance_configurations_answered_total", "source" => "model")
             .increment(from_model as u64);
     }
     if from_oracle > 0 {
-        let source = if request.mode == QueryMode::Exact {
+        let source = if mode == QueryMode::Exact {
             "exact"
         } else {
             "oracle"
@@ -214,13 +270,4 @@ pub fn answer(
         metrics::counter!("clearance_configurations_answered_total", "source" => source)
             .increment(from_oracle as u64);
     }
-    Ok(QueryAnswer {
-        model_version: environment.model_version,
-        distance: answers.distance,
-        std: answers.std,
-        lower_bound: answers.lower_bound,
-        source: answers.source,
-        gradient,
-        lower_bound_gradient,
-    })
 }

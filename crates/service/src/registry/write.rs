@@ -69,6 +69,16 @@ impl WriteTicket {
     }
 }
 
+/// Raises a cancellation flag when dropped: held by the future awaiting blocking work, so that
+/// the work stops when nobody waits for it any more.
+pub struct CancelOnDrop(pub Cancel);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.cancel();
+    }
+}
+
 /// Abandons the write when the future awaiting it is dropped before it finished.
 struct AbandonOnDrop(Option<Arc<WriteTicket>>);
 

@@ -110,3 +110,39 @@ fn a_field_fit_that_outlives_its_request_stops_computing() {
     );
     app.get_env("field").expect_error(&[404]);
 }
+
+#[test]
+fn a_query_that_outlives_its_request_stops_computing() {
+    // 3000 samples with fixed hyperparameters, created under the default timeout; a batch of
+    // 10,000 configurations with standard deviations is then a triangular solve of 3000 x
+    // 3000 per configuration: far longer than the short timeout the server restarts with
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
+    let mut spec = quick_spec(2, 3000);
+    spec["model"]["max_samples"] = json!(3000);
+    let mut setup = AppOptions::default().data_dir(&data).start();
+    setup.create_env("big", &spec);
+    assert!(setup.stop());
+    let app = AppOptions::default()
+        .data_dir(&data)
+        .arg("--request-timeout-ms", 1500)
+        .start();
+    let batch: Vec<Vec<f64>> = (0..10_000)
+        .map(|i| vec![-3.0 + 0.0006 * i as f64, 0.5])
+        .collect();
+    let started = Instant::now();
+    let r = app.query("big", &json!({"configurations": batch, "gradient": true}));
+    assert_eq!(r.expect_error(&[504]), "request_timeout");
+    assert!(started.elapsed() < Duration::from_secs(10));
+    let spent = cpu_spent(
+        &app,
+        Duration::from_millis(1000),
+        Duration::from_millis(1500),
+    );
+    assert!(
+        spent < Duration::from_millis(400),
+        "the abandoned query kept computing: {spent:?} of CPU in 1.5 s"
+    );
+    // the server answers as before
+    app.query_ok("big", &json!({"configurations": [[0.1, 0.2]]}));
+}

@@ -4,8 +4,8 @@
 
 use crate::pg::Cluster;
 use clearance::store::{
-    EnvironmentRecord, ModelState, ModelUpdate, PostgresStore, SampleLedger, Store, StoreError,
-    StoreEvent,
+    EnvironmentRecord, ModelState, ModelUpdate, PendingTraining, PostgresStore, Receipt,
+    SampleLedger, Store, StoreError, StoreEvent,
 };
 use clearance_core::calibration::Calibration;
 use clearance_core::gp::Hyperparameters;
@@ -230,6 +230,72 @@ fn writers_on_two_connections_are_serialised_by_the_database() {
 }
 
 #[test]
+fn receipts_and_pending_trainings_are_kept_with_their_writes() {
+    let Some((_cluster, url)) = database("receipts_and_pending_trainings") else {
+        return;
+    };
+    let store = PostgresStore::open(&url).unwrap();
+    let (qs, ys) = samples(3, 0.0);
+    let receipt = |key: &str, status: u16| Receipt {
+        environment: "a".into(),
+        key: key.into(),
+        fingerprint: [3; 32],
+        status,
+        body: b"{}".to_vec(),
+        created_at_ms: clearance::store::now_ms(),
+    };
+    let first = receipt("k1", 201);
+    store
+        .put_environment_with_receipt(&record("a", 1), &qs, &ys, Some(&first))
+        .unwrap();
+    assert_eq!(store.receipt("a", "k1").unwrap(), Some(first.clone()));
+    // the key again (another replica's retry): refused before anything is written
+    match store.append_samples_with_receipt("a", &qs, &ys, 10, &update(2, false), Some(&first)) {
+        Err(StoreError::Receipted(r)) => assert_eq!(*r, first),
+        other => panic!("{other:?}"),
+    }
+    assert_eq!(store.load("a").unwrap().unwrap().record.model_version, 1);
+    // a pending training: listed, completed only while it is pending
+    let pending = PendingTraining {
+        name: "b".into(),
+        spec: "{}".into(),
+        accepted_at_ms: 42,
+    };
+    store.accept_training(&pending, None).unwrap();
+    assert_eq!(store.pending_trainings().unwrap(), vec![pending.clone()]);
+    assert!(matches!(
+        store.complete_training(&record("b", 1), &qs, &ys, 41),
+        Err(StoreError::Superseded(_))
+    ));
+    assert!(store.load("b").unwrap().is_none());
+    store
+        .complete_training(&record("b", 1), &qs, &ys, 42)
+        .unwrap();
+    assert!(store.pending_trainings().unwrap().is_empty());
+    assert_eq!(store.load("b").unwrap().unwrap().record.model_version, 1);
+    // a delete removes a pending training and keeps its own receipt
+    store
+        .accept_training(
+            &PendingTraining {
+                accepted_at_ms: 43,
+                ..pending
+            },
+            None,
+        )
+        .unwrap();
+    let gone = Receipt {
+        environment: "b".into(),
+        ..receipt("k2", 204)
+    };
+    assert!(store
+        .delete_environment_with_receipt("b", Some(&gone))
+        .unwrap());
+    assert!(store.pending_trainings().unwrap().is_empty());
+    assert_eq!(store.receipt("b", "k2").unwrap(), Some(gone));
+    store.abandon_training("b", 43).unwrap();
+}
+
+#[test]
 fn migrations_are_applied_once_and_a_newer_schema_is_refused() {
     let Some((cluster, url)) = database("migrations_are_applied_once") else {
         return;
@@ -270,7 +336,10 @@ fn migrations_are_applied_once_and_a_newer_schema_is_refused() {
         );
         String::from_utf8_lossy(&out.stdout).trim().to_string()
     };
-    assert_eq!(psql("SELECT COUNT(*) FROM clearance_migrations"), "1");
+    assert_eq!(
+        psql("SELECT COUNT(*) FROM clearance_migrations"),
+        clearance::store::PG_SCHEMA_VERSION.to_string()
+    );
     psql("INSERT INTO clearance_migrations (version) VALUES (99)");
     match PostgresStore::open(&url) {
         Err(StoreError::Corrupt(m)) => assert!(m.contains("99"), "{m}"),
