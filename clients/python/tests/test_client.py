@@ -410,6 +410,18 @@ def test_pinned_queries_see_one_model(server, client, env):
     assert (e.value.status, e.value.code) == (409, "version_gone")
 
 
+def test_create_async_then_wait_until_ready(server, client):
+    name = fresh_name("async")
+    accepted = client.create_async(name, small_spec(dof=3, samples=30))
+    assert accepted["status"] == "training" and accepted["name"] == name
+    state = client.wait_until_ready(name, timeout=60)
+    assert state["status"] == "ready" and state["samples"] == 30
+    assert client.query(name, np.zeros((2, 3))).distance.shape == (2,)
+    with pytest.raises(cc.InvalidRequest):
+        client.create_async(fresh_name("bad"), {"robot": {"links": []}})
+    client.delete(name)
+
+
 def test_a_stopped_server_fails_fast_without_retries(start_server):
     s = start_server()
     url = s.url

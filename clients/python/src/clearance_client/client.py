@@ -24,7 +24,13 @@ from urllib3.exceptions import (
 )
 
 from . import __version__
-from .errors import ClearanceError, ConnectionFailed, Timeout, error_from_response
+from .errors import (
+    ClearanceError,
+    ConnectionFailed,
+    Timeout,
+    TrainingFailed,
+    error_from_response,
+)
 
 __all__ = ["Client", "QueryResult", "MODES"]
 
@@ -241,11 +247,14 @@ class Client:
         body: Optional[bytes] = None,
         safe: bool = False,
         key: Optional[str] = None,
+        extra: Optional[Dict[str, str]] = None,
     ) -> Tuple[int, bytes]:
         """Sends one request (with the retries its kind allows); returns (status, body) of
         a 2xx answer, raises the typed error otherwise. ``safe``: it stores nothing;
         ``key``: a write's ``Idempotency-Key`` (which makes it safe to send again)."""
         headers = dict(self._headers)
+        if extra:
+            headers.update(extra)
         if key is not None:
             headers["idempotency-key"] = key
         repeatable = safe or key is not None
@@ -307,8 +316,9 @@ class Client:
         body: Optional[bytes] = None,
         safe: bool = False,
         key: Optional[str] = None,
+        extra: Optional[Dict[str, str]] = None,
     ) -> Any:
-        status, data = self._request(method, path, body, safe, key)
+        status, data = self._request(method, path, body, safe, key, extra)
         return orjson.loads(data) if data else None
 
     @staticmethod
@@ -505,6 +515,60 @@ class Client:
             "POST", self._env_path(env) + "/suggest", orjson.dumps(body), safe=True
         )
         return np.asarray(answer["configurations"], dtype=np.float64).reshape(int(count), -1)
+
+    def create_async(
+        self, name: str, spec: Spec, idempotency_key: Optional[str] = None
+    ) -> Dict[str, Any]:
+        """Accepts an environment and trains it in the background: ``PUT`` with
+        ``Prefer: respond-async``. Answers at once (202) with the state
+        ``{"name", "status": "training", "training": {"accepted_at"}, "spec"}``; follow it
+        with :meth:`wait_until_ready`. The accepted training survives a restart of the
+        service; a later :meth:`create` or :meth:`delete` of the name wins over it.
+
+        Raises:
+            InvalidRequest: a bad name or spec, refused before anything is accepted.
+        """
+        if isinstance(spec, dict):
+            body = orjson.dumps(spec, option=_NUMPY)
+        else:
+            with open(os.fspath(spec), "rb") as f:
+                body = f.read()
+        return self._json(
+            "PUT",
+            self._env_path(name),
+            body,
+            key=self._key(idempotency_key),
+            extra={"prefer": "respond-async"},
+        )
+
+    def wait_until_ready(
+        self, name: str, timeout: float = 600.0, poll: float = 0.2
+    ) -> Dict[str, Any]:
+        """Polls the state of ``name`` until its status is ``ready`` and returns it.
+
+        Raises:
+            TrainingFailed: the asynchronous training failed (``.code`` and ``.message`` are
+                the error the synchronous ``PUT`` would have answered).
+            Timeout: not ready within ``timeout`` seconds (code ``client_timeout``).
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            state = self.get(name)
+            status = state.get("status")
+            if status == "ready":
+                return state
+            if status == "failed":
+                error = (state.get("training") or {}).get("error") or {}
+                raise TrainingFailed(
+                    None,
+                    str(error.get("code") or "training_failed"),
+                    str(error.get("message") or f"the training of {name!r} failed"),
+                )
+            if time.monotonic() >= deadline:
+                raise Timeout(
+                    None, "client_timeout", f"{name!r} not ready within {timeout} s ({status})"
+                )
+            time.sleep(poll)
 
     # the names of the contract's sketch (api.md, v1.1)
     def create_environment(self, name: str, spec: Spec) -> Dict[str, Any]:

@@ -30,6 +30,7 @@ __all__ = [
     "Unauthorized",
     "NotFound",
     "Conflict",
+    "TrainingFailed",
     "PayloadTooLarge",
     "OracleError",
     "Unavailable",
@@ -126,6 +127,12 @@ class Timeout(ApiError):
     service may still complete the request (a write is retried with its idempotency key
     first, so this is raised only once the retries are spent).
     """
+
+
+class TrainingFailed(ApiError):
+    """An asynchronous training (``create_async``) failed; nothing was stored. ``code`` and
+    ``message`` are the error the synchronous ``PUT`` would have answered; ``status`` is
+    ``None`` (the ``GET`` that saw it succeeded)."""
 
 
 class ServerError(ApiError):
