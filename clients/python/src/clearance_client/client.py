@@ -8,6 +8,7 @@ import os
 import random
 import threading
 import time
+import uuid
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Tuple, Union
 from urllib.parse import quote
@@ -24,7 +25,13 @@ from urllib3.exceptions import (
 )
 
 from . import __version__
-from .errors import ClearanceError, ConnectionFailed, Timeout, error_from_response
+from .errors import (
+    ClearanceError,
+    ConnectionFailed,
+    Timeout,
+    TrainingFailed,
+    error_from_response,
+)
 
 __all__ = ["Client", "QueryResult", "MODES", "ENCODINGS"]
 
@@ -168,16 +175,15 @@ class Client:
     them. ``encoding="json"`` sends and asks for JSON instead (orjson straight from and to numpy
     arrays), as do every other request.
 
-    Retries: a *safe* request (``GET``, and ``POST .../query``, which changes nothing stored)
-    is sent again, with exponential backoff and jitter (honouring ``Retry-After``), when the
-    service answers 503 (``overloaded``, ``not_ready``: it did no work) or the connection
-    fails or breaks before an answer, up to ``retries`` times. A *write* (``PUT``,
-    ``DELETE``, ``POST .../samples``) is sent again only when the connection could not even
-    be opened (nothing was sent); never after it may have reached the service, because the
-    service does not accept an ``Idempotency-Key`` yet: a retried upload could add its samples
-    twice. A write that fails with :class:`~clearance_client.ConnectionFailed` or a
-    client-side :class:`~clearance_client.Timeout` may or may not have been stored; read the
-    environment's state (``model_version``, ``samples``) before writing again.
+    Retries: a request is sent again, with exponential backoff and jitter (honouring
+    ``Retry-After``), up to ``retries`` times, when the service answers 503 (``overloaded``,
+    ``not_ready``, ...: it did no work), or the connection fails or breaks before an answer.
+    Queries and ``GET`` change nothing stored, so that is always safe. Every write (``PUT``,
+    ``DELETE``, ``POST .../samples``) carries a fresh ``Idempotency-Key`` (a UUID, the same
+    for all its tries), so it is safe too: the service applies a write once, and answers a
+    retry of a write it already applied with the first answer (``Idempotent-Replayed``). A
+    write is also retried after a 504 ``request_timeout`` (the service stored nothing) and
+    after a client-side timeout (the retry waits for the first try's outcome).
 
     Args:
         base_url: the service, e.g. ``"http://127.0.0.1:8080"`` (a path prefix is kept).
@@ -280,14 +286,23 @@ class Client:
         path: str,
         body: Optional[bytes] = None,
         safe: bool = False,
+        key: Optional[str] = None,
+        extra: Optional[Dict[str, str]] = None,
         msgpack_body: bool = False,
     ) -> Tuple[int, bytes, bool]:
         """Sends one request (with the retries its kind allows); returns (status, body,
         whether the body is msgpack) of a 2xx answer, raises the typed error otherwise.
-        ``msgpack_body``: the body is msgpack, and a msgpack answer is asked for."""
+        ``safe``: it stores nothing; ``key``: a write's ``Idempotency-Key`` (which makes it
+        safe to send again); ``msgpack_body``: the body is msgpack, and a msgpack answer is
+        asked for."""
         headers = dict(self._headers)
         if msgpack_body:
             headers["accept"] = _ACCEPT_MSGPACK
+        if extra:
+            headers.update(extra)
+        if key is not None:
+            headers["idempotency-key"] = key
+        repeatable = safe or key is not None
         if body is not None:
             headers["content-type"] = _MSGPACK if msgpack_body else _JSON
             if self.compress and len(body) > 1024:
@@ -312,14 +327,17 @@ class Client:
                 error: ClearanceError = ConnectionFailed(f"{method} {self.base_url}{path}: {e}")
                 retryable = True
             except ReadTimeoutError:
-                raise Timeout(
+                error = Timeout(
                     None,
                     "client_timeout",
                     f"{method} {self.base_url}{path}: no answer within {self.timeout} s",
-                ) from None
+                )
+                # a query is not sent again after the full timeout; a keyed write is (its
+                # retry waits for the first try's outcome and answers it)
+                retryable = key is not None
             except (ProtocolError, HTTPError, OSError) as e:  # broken after sending
                 error = ConnectionFailed(f"{method} {self.base_url}{path}: {e}")
-                retryable = safe
+                retryable = repeatable
             else:
                 status = response.status
                 data = response.data
@@ -329,31 +347,50 @@ class Client:
                     return status, data, is_msgpack
                 error = error_from_response(status, data, response.headers.get("retry-after"))
                 retry_after = getattr(error, "retry_after", None)
-                retryable = safe and status == 503
+                # 503: no work done; a write's 504 request_timeout: nothing stored
+                retryable = repeatable and (
+                    status == 503 or (key is not None and status == 504 and error.code == "request_timeout")
+                )
             if not retryable or attempt >= self.retries:
                 raise error
             time.sleep(self._delay(attempt, retry_after))
             attempt += 1
 
-    def _json(self, method: str, path: str, body: Optional[bytes] = None, safe: bool = False) -> Any:
+    def _json(
+        self,
+        method: str,
+        path: str,
+        body: Optional[bytes] = None,
+        safe: bool = False,
+        key: Optional[str] = None,
+        extra: Optional[Dict[str, str]] = None,
+    ) -> Any:
         """A JSON request (no body, or a JSON one); the answer decoded."""
-        return self._decoded(*self._request(method, path, body, safe))
+        return self._decoded(*self._request(method, path, body, safe, key, extra))
 
-    def _batch(self, path: str, fields: Dict[str, Any], safe: bool) -> Any:
+    def _batch(
+        self, path: str, fields: Dict[str, Any], safe: bool, key: Optional[str] = None
+    ) -> Any:
         """``POST``s a batch body (numpy arrays among ``fields``) in the client's encoding;
         the answer decoded (msgpack or JSON, by its content type)."""
         if self.encoding == "msgpack":
             body = msgpack.packb(
                 {k: _tensor(v) if isinstance(v, np.ndarray) else v for k, v in fields.items()}
             )
-            return self._decoded(*self._request("POST", path, body, safe, msgpack_body=True))
-        return self._json("POST", path, orjson.dumps(fields, option=_NUMPY), safe)
+            answer = self._request("POST", path, body, safe, key, msgpack_body=True)
+            return self._decoded(*answer)
+        return self._json("POST", path, orjson.dumps(fields, option=_NUMPY), safe, key)
 
     @staticmethod
     def _decoded(status: int, data: bytes, is_msgpack: bool) -> Any:
         if not data:
             return None
         return msgpack.unpackb(data) if is_msgpack else orjson.loads(data)
+
+    @staticmethod
+    def _key(key: Optional[str]) -> str:
+        """A write's idempotency key: the caller's, or a fresh UUID."""
+        return key if key is not None else str(uuid.uuid4())
 
     @staticmethod
     def _env_path(name: str) -> str:
@@ -374,17 +411,16 @@ class Client:
         except ClearanceError:
             return False
 
-    def create(self, name: str, spec: Spec) -> Dict[str, Any]:
+    def create(self, name: str, spec: Spec, idempotency_key: Optional[str] = None) -> Dict[str, Any]:
         """Creates (or replaces) an environment and trains its first model:
-        ``PUT /v1/environments/{name}``.
-
-        Not retried once sent (the service has no ``Idempotency-Key`` yet): a replaced
-        environment's training would run again.
+        ``PUT /v1/environments/{name}``. Retried safely (an ``Idempotency-Key``).
 
         Args:
             name: 1-64 of ``[A-Za-z0-9_.-]``.
             spec: the environment spec as a dict (see the service's ``proto/openapi.yaml``),
                 or the path of a JSON file holding it (sent as it is).
+            idempotency_key: the write's key (default: a fresh UUID). Pass your own to make
+                the write safe to repeat across processes, e.g. after a crash.
 
         Returns:
             The environment's state (``name``, ``dof``, ``model_version``, ``samples``,
@@ -398,7 +434,7 @@ class Client:
         else:
             with open(os.fspath(spec), "rb") as f:
                 body = f.read()
-        return self._json("PUT", self._env_path(name), body)
+        return self._json("PUT", self._env_path(name), body, key=self._key(idempotency_key))
 
     def get(self, name: str) -> Dict[str, Any]:
         """The environment's state: ``GET /v1/environments/{name}``.
@@ -412,15 +448,14 @@ class Client:
         """Every environment's state, by name: ``GET /v1/environments``."""
         return self._json("GET", "/v1/environments", safe=True)["environments"]
 
-    def delete(self, name: str) -> None:
+    def delete(self, name: str, idempotency_key: Optional[str] = None) -> None:
         """Deletes an environment, its samples and models: ``DELETE /v1/environments/{name}``.
-
-        Not retried once sent.
+        Retried safely (an ``Idempotency-Key``: a retry after a lost answer succeeds too).
 
         Raises:
             NotFound: no such environment.
         """
-        self._request("DELETE", self._env_path(name))
+        self._request("DELETE", self._env_path(name), key=self._key(idempotency_key))
 
     def query(
         self,
@@ -431,6 +466,7 @@ class Client:
         threshold: float = 0.0,
         oracle_samples: int = 5,
         gradient: bool = False,
+        model_version: Optional[int] = None,
     ) -> QueryResult:
         """Distances, standard deviations and lower bounds of a batch of configurations:
         ``POST /v1/environments/{env}/query``. Retried like a ``GET`` (it stores nothing).
@@ -446,6 +482,9 @@ class Client:
             threshold: the hybrid mode's threshold on the lower bound.
             oracle_samples: sensor readings averaged per sensor answer.
             gradient: also return ``gradient`` and ``lower_bound_gradient``, ``(n, dof)``.
+            model_version: answer from this (pinned) model version, e.g. the
+                ``model_version`` of an earlier answer, so that an optimiser's iterations see
+                one model while uploads arrive; ``None``: the current version.
 
         Returns:
             A :class:`QueryResult` of numpy arrays.
@@ -456,11 +495,13 @@ class Client:
             NotFound: no such environment.
             PayloadTooLarge: more configurations than the service's ``--max-batch``.
             OracleError, Timeout: the sensor failed or was too slow.
+            Conflict: ``model_version`` is no longer held by the service (409
+                ``version_gone``).
         """
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         configurations = _configurations(q)
-        fields = {
+        fields: Dict[str, Any] = {
             "configurations": configurations,
             "mode": mode,
             "confidence": float(confidence),
@@ -468,24 +509,33 @@ class Client:
             "oracle_samples": int(oracle_samples),
             "gradient": bool(gradient),
         }
+        if model_version is not None:
+            fields["model_version"] = int(model_version)
         answer = self._batch(self._env_path(env) + "/query", fields, safe=True)
         return QueryResult.from_json(answer, configurations.shape[1])
 
-    def upload(self, env: str, q: Any, d: Any, refit: bool = False) -> Dict[str, Any]:
+    def upload(
+        self,
+        env: str,
+        q: Any,
+        d: Any,
+        refit: bool = False,
+        idempotency_key: Optional[str] = None,
+    ) -> Dict[str, Any]:
         """Appends measured samples and updates the model:
         ``POST /v1/environments/{env}/samples``. Answers once the samples are durable and the
         new model serves; its ``model_version`` is one higher.
 
-        Not retried once sent: the service has no ``Idempotency-Key`` yet, so a second try
-        after a lost answer would add the samples twice. After a
-        :class:`~clearance_client.ConnectionFailed` or client-side
-        :class:`~clearance_client.Timeout`, compare ``get(env)["samples"]`` with what it was.
+        Retried safely: the upload carries an ``Idempotency-Key``, so a retry after a lost
+        answer, a broken connection or a timeout adds the samples once.
 
         Args:
             env: the environment's name.
             q: ``(n, dof)`` configurations.
             d: ``(n,)`` measured distances.
             refit: fit the hyperparameters again on every kept sample.
+            idempotency_key: the write's key (default: a fresh UUID); the same key with
+                other samples is refused (``idempotency_key_reused``).
 
         Returns:
             The environment's new state.
@@ -498,7 +548,9 @@ class Client:
         configurations = _configurations(q)
         distances = np.ascontiguousarray(d, dtype=np.float64).reshape(-1)
         fields = {"configurations": configurations, "distances": distances, "refit": bool(refit)}
-        return self._batch(self._env_path(env) + "/samples", fields, safe=False)
+        return self._batch(
+            self._env_path(env) + "/samples", fields, safe=False, key=self._key(idempotency_key)
+        )
 
     def suggest(self, env: str, count: int, near: Optional[float] = None) -> np.ndarray:
         """Configurations the model would most like labelled:
@@ -525,6 +577,60 @@ class Client:
             "POST", self._env_path(env) + "/suggest", orjson.dumps(body), safe=True
         )
         return np.asarray(answer["configurations"], dtype=np.float64).reshape(int(count), -1)
+
+    def create_async(
+        self, name: str, spec: Spec, idempotency_key: Optional[str] = None
+    ) -> Dict[str, Any]:
+        """Accepts an environment and trains it in the background: ``PUT`` with
+        ``Prefer: respond-async``. Answers at once (202) with the state
+        ``{"name", "status": "training", "training": {"accepted_at"}, "spec"}``; follow it
+        with :meth:`wait_until_ready`. The accepted training survives a restart of the
+        service; a later :meth:`create` or :meth:`delete` of the name wins over it.
+
+        Raises:
+            InvalidRequest: a bad name or spec, refused before anything is accepted.
+        """
+        if isinstance(spec, dict):
+            body = orjson.dumps(spec, option=_NUMPY)
+        else:
+            with open(os.fspath(spec), "rb") as f:
+                body = f.read()
+        return self._json(
+            "PUT",
+            self._env_path(name),
+            body,
+            key=self._key(idempotency_key),
+            extra={"prefer": "respond-async"},
+        )
+
+    def wait_until_ready(
+        self, name: str, timeout: float = 600.0, poll: float = 0.2
+    ) -> Dict[str, Any]:
+        """Polls the state of ``name`` until its status is ``ready`` and returns it.
+
+        Raises:
+            TrainingFailed: the asynchronous training failed (``.code`` and ``.message`` are
+                the error the synchronous ``PUT`` would have answered).
+            Timeout: not ready within ``timeout`` seconds (code ``client_timeout``).
+        """
+        deadline = time.monotonic() + timeout
+        while True:
+            state = self.get(name)
+            status = state.get("status")
+            if status == "ready":
+                return state
+            if status == "failed":
+                error = (state.get("training") or {}).get("error") or {}
+                raise TrainingFailed(
+                    None,
+                    str(error.get("code") or "training_failed"),
+                    str(error.get("message") or f"the training of {name!r} failed"),
+                )
+            if time.monotonic() >= deadline:
+                raise Timeout(
+                    None, "client_timeout", f"{name!r} not ready within {timeout} s ({status})"
+                )
+            time.sleep(poll)
 
     # the names of the contract's sketch (api.md, v1.1)
     def create_environment(self, name: str, spec: Spec) -> Dict[str, Any]:

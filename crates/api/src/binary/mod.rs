@@ -124,6 +124,8 @@ struct QueryRequestOut<'a> {
     threshold: f64,
     oracle_samples: usize,
     gradient: bool,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    model_version: Option<u64>,
 }
 
 #[derive(Deserialize)]
@@ -138,6 +140,8 @@ struct QueryRequestIn {
     oracle_samples: Option<usize>,
     #[serde(default)]
     gradient: bool,
+    #[serde(default)]
+    model_version: Option<u64>,
 }
 
 impl Binary for QueryRequest {
@@ -149,6 +153,7 @@ impl Binary for QueryRequest {
             threshold: self.threshold,
             oracle_samples: self.oracle_samples,
             gradient: self.gradient,
+            model_version: self.model_version,
         })
     }
 
@@ -162,6 +167,7 @@ impl Binary for QueryRequest {
             threshold: wire.threshold,
             oracle_samples: wire.oracle_samples.unwrap_or(defaults.oracle_samples),
             gradient: wire.gradient,
+            model_version: wire.model_version,
         })
     }
 }

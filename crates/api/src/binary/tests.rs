@@ -20,7 +20,8 @@ fn query_requests_round_trip() {
         .confidence(0.9)
         .threshold(0.25)
         .oracle_samples(7)
-        .gradient(true);
+        .gradient(true)
+        .model_version(Some(3));
     let back = QueryRequest::from_msgpack(&request.to_msgpack().unwrap()).unwrap();
     assert_eq!(back, request);
     assert_eq!(bits(&back.configurations), bits(&request.configurations));
