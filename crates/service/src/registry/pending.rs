@@ -123,9 +123,9 @@ impl Trainings {
     /// superseded, kept as failed otherwise.
     fn end(&self, name: &str, accepted_at_ms: i64, failure: Option<RegistryError>) {
         let mut all = self.lock();
-        if !all
+        if all
             .get(name)
-            .is_some_and(|t| t.accepted_at_ms == accepted_at_ms)
+            .is_none_or(|t| t.accepted_at_ms != accepted_at_ms)
         {
             return;
         }

@@ -110,6 +110,16 @@ fn replicas_serve_each_others_writes_bit_for_bit() {
         wait_version(&a, name, 3);
         wait_version(&b, name, 3);
         assert_same_answers(&[&c, &a, &b], name, dof, 3);
+        // a query pinned to version 2 is answered by it on every replica, with the same bits
+        let pinned = json!({
+            "configurations": configurations(dof, 40, 99),
+            "gradient": true,
+            "model_version": 2
+        });
+        let at_2 = answer_bits(&a, name, &pinned);
+        assert_eq!(at_2.0, 2);
+        assert_eq!(answer_bits(&b, name, &pinned), at_2);
+        assert_eq!(answer_bits(&c, name, &pinned), at_2);
         // a replacement on the first, answered as a replacement (200) at the next version
         let replaced = a.put_env(name, &spec(dof, 40));
         replaced.expect(200);
@@ -117,10 +127,26 @@ fn replicas_serve_each_others_writes_bit_for_bit() {
         wait_version(&b, name, 4);
         assert_eq!(wait_version(&c, name, 4)["samples"], 40);
         assert_same_answers(&[&b, &c, &a], name, dof, 4);
+        // an upload retried on another replica with its key is applied once
+        let keyed = |app: &TestApp| {
+            app.call("POST", &format!("/v1/environments/{name}/samples"))
+                .header("Idempotency-Key", &format!("{name}-upload"))
+                .json(&upload_body(dof, 2, 3, false))
+                .send()
+        };
+        let first = keyed(&b);
+        first.expect(200);
+        assert_eq!(first.json()["model_version"], 5);
+        let again = keyed(&c);
+        again.expect(200);
+        assert_eq!(again.header("idempotent-replayed"), Some("true"));
+        assert_eq!(again.json(), first.json());
+        wait_version(&a, name, 5);
+        assert_eq!(wait_version(&c, name, 5)["samples"], 42);
     }
     // a replica started now serves what is stored
     let d = replica(&url);
-    assert_same_answers(&[&d, &a], "gp", dof, 4);
+    assert_same_answers(&[&d, &a], "gp", dof, 5);
     // deletes propagate
     a.delete_env("field").expect(204);
     wait_gone(&b, "field");
@@ -146,7 +172,20 @@ fn concurrent_uploads_on_different_replicas_are_all_kept() {
             s.spawn(move || {
                 for round in 0..rounds {
                     let body = upload_body(dof, 3, 100 * i as u64 + round, false);
-                    app.upload("race", &body).expect(200);
+                    // a write that kept meeting newer versions is refused with 503
+                    // write_conflict, nothing stored (on a loaded machine the other replica
+                    // can win several times in a row): sent again, as a client does
+                    let mut tries = 0;
+                    loop {
+                        let r = app.upload("race", &body);
+                        if r.status == 503 && tries < 20 {
+                            assert_eq!(r.expect_error(&[503]), "write_conflict");
+                            tries += 1;
+                            continue;
+                        }
+                        r.expect(200);
+                        break;
+                    }
                 }
             });
         }
