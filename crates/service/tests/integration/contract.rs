@@ -829,3 +829,91 @@ fn real_error_answers_match_the_documented_statuses_and_error_schema() {
     assert!(codes.contains(&code), "error code {code} is not documented");
     assert_documented(&doc, "GET", "/v1/environments", &r);
 }
+
+/// The header names an operation documents for `status`.
+fn documented_headers(doc: &Value, method: &str, path: &str, status: u16) -> BTreeSet<String> {
+    response(doc, method, path, status)["headers"]
+        .as_object()
+        .map(|h| h.keys().map(|k| k.to_ascii_lowercase()).collect())
+        .unwrap_or_default()
+}
+
+#[test]
+fn the_headers_of_retries_concurrency_and_async_training_are_documented_and_sent() {
+    let doc = openapi();
+    let app = TestApp::start();
+    let env_path = "/v1/environments/{name}";
+    let samples_path = "/v1/environments/{name}/samples";
+    // the request headers of v1.1 are documented parameters of the writes
+    for (method, path, names) in [
+        (
+            "PUT",
+            env_path,
+            &["Idempotency-Key", "If-Match", "If-None-Match", "Prefer"][..],
+        ),
+        ("POST", samples_path, &["Idempotency-Key", "If-Match"][..]),
+        ("DELETE", env_path, &["Idempotency-Key", "If-Match"][..]),
+    ] {
+        let params: Vec<Value> = operation(&doc, method, path)["parameters"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default()
+            .iter()
+            .map(|p| match p.get("$ref").and_then(Value::as_str) {
+                Some(r) => resolve(&doc, r).clone(),
+                None => p.clone(),
+            })
+            .collect();
+        for name in names {
+            assert!(
+                params
+                    .iter()
+                    .any(|p| p["name"] == *name && p["in"] == "header"),
+                "{method} {path} does not document the header {name}"
+            );
+        }
+    }
+    // and what the answers send is documented
+    let created = app
+        .call("PUT", "/v1/environments/e")
+        .header("Idempotency-Key", "h-1")
+        .json(&quick_spec(2, 10))
+        .send();
+    created.expect(201);
+    assert!(created.header("etag").is_some());
+    assert!(documented_headers(&doc, "PUT", env_path, 201).contains("etag"));
+    assert_documented(&doc, "PUT", env_path, &created);
+    let replayed = app
+        .call("PUT", "/v1/environments/e")
+        .header("Idempotency-Key", "h-1")
+        .json(&quick_spec(2, 10))
+        .send();
+    assert_eq!(replayed.header("idempotent-replayed"), Some("true"));
+    assert!(documented_headers(&doc, "PUT", env_path, 201).contains("idempotent-replayed"));
+    let got = app.get_env("e");
+    assert!(got.header("etag").is_some());
+    assert!(documented_headers(&doc, "GET", env_path, 200).contains("etag"));
+    let uploaded = app.upload(
+        "e",
+        &json!({"configurations": [[0.1, 0.2]], "distances": [1.5]}),
+    );
+    assert!(uploaded.header("etag").is_some());
+    assert!(documented_headers(&doc, "POST", samples_path, 200).contains("etag"));
+    let accepted = app
+        .call("PUT", "/v1/environments/later")
+        .header("Prefer", "respond-async")
+        .json(&quick_spec(2, 10))
+        .send();
+    accepted.expect(202);
+    let documented = documented_headers(&doc, "PUT", env_path, 202);
+    for name in ["location", "preference-applied"] {
+        assert!(accepted.header(name).is_some(), "no {name} on the 202");
+        assert!(
+            documented.contains(name),
+            "{name} of the 202 is not documented"
+        );
+    }
+    assert_documented(&doc, "PUT", env_path, &accepted);
+    // the training's state, while it lasts, and the state after it, match the GET schema
+    assert_documented(&doc, "GET", env_path, &app.get_env("later"));
+}
