@@ -574,6 +574,10 @@ paths:
         "200":
           description: The environment's state with the new model version and sample count (msgpack when `Accept` prefers it, the same map as the JSON; a replayed answer is the stored JSON).
           headers:
+            Vary:
+              description: "`Accept` (and `Accept-Encoding` when compressed)."
+              schema:
+                type: string
             ETag:
               $ref: "#/components/headers/ETag"
             Idempotent-Replayed:
