@@ -14,6 +14,8 @@
 
 pub mod admission;
 pub mod conditions;
+mod environment;
+mod error;
 pub mod follow;
 mod learning;
 pub mod pending;
@@ -21,209 +23,30 @@ pub mod quarantine;
 pub mod query;
 pub mod spec;
 mod training;
+mod versions;
 pub mod write;
 
 pub use conditions::{WriteConditions, Written};
+pub use environment::{rfc3339, Environment};
+pub use error::{RegistryError, Result};
 pub use spec::{OracleKind, Runtime};
 
 use crate::sensor::OracleAllowlist;
 use crate::store::{
-    self, EnvironmentRecord, ModelUpdate, Receipt, SampleLedger, SampleOrigin, Store, StoreError,
+    self, EnvironmentRecord, ModelUpdate, Receipt, SampleLedger, SampleOrigin, Store,
 };
 use arc_swap::ArcSwap;
-use clearance_api::names::{validate_name, InvalidName};
+use clearance_api::names::validate_name;
 use clearance_api::query::{
     QueryAnswer, QueryRequest, SamplesRequest, SuggestAnswer, SuggestRequest,
 };
-use clearance_api::spec::SpecError;
-use clearance_api::state::{EnvironmentState, EnvironmentStatus, FieldState};
 use clearance_core::active::{self, Target};
-use clearance_core::error::OracleError;
 use clearance_core::gp::FitOptions;
-use clearance_core::model::Model;
 use rayon::prelude::*;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, RwLock};
 use std::time::Duration;
-use thiserror::Error;
 use write::WriteTicket;
-
-/// Everything an operation on the registry can fail with. Variants up to `BatchTooLarge` are
-/// the client's mistakes; `Oracle` is the sensor's failure; `Store` and `Internal` are ours.
-#[derive(Debug, Error)]
-pub enum RegistryError {
-    /// No environment of that name.
-    #[error("environment {0:?} not found")]
-    NotFound(String),
-    /// The name breaks the naming rule.
-    #[error(transparent)]
-    InvalidName(#[from] InvalidName),
-    /// The spec is unusable (its shape, the robot, an obstacle, the oracle, model or training
-    /// section).
-    #[error(transparent)]
-    Spec(#[from] SpecError),
-    /// A query configuration has the wrong length or a non-finite angle.
-    #[error("{0}")]
-    InvalidConfiguration(String),
-    /// Uploaded samples are unusable.
-    #[error("invalid samples: {0}")]
-    InvalidSamples(String),
-    /// A query option is outside its domain.
-    #[error("{0}")]
-    InvalidArgument(String),
-    /// The request asks something the environment's oracle cannot do.
-    #[error("{0}")]
-    Unsupported(String),
-    /// The data given make the kernel matrix numerically singular.
-    #[error("the model cannot be fitted to these data: {0}")]
-    Numerical(String),
-    /// More configurations than the configured maximum.
-    #[error("{got} configurations in one request; the maximum is {max}")]
-    BatchTooLarge {
-        /// How many were sent.
-        got: usize,
-        /// The maximum.
-        max: usize,
-    },
-    /// The request's estimated memory or geometric work is over this server's budget
-    /// ([`admission`]); nothing was done.
-    #[error("too costly: {0}")]
-    TooCostly(String),
-    /// The environment is stored but its stored state could not be read or rebuilt at start;
-    /// it is not served until it is replaced (`PUT`) or deleted.
-    #[error("environment {name:?} is quarantined: its stored state could not be loaded ({reason}); PUT it again or DELETE it")]
-    Quarantined {
-        /// The environment.
-        name: String,
-        /// Why it could not be loaded.
-        reason: String,
-    },
-    /// `If-Match` / `If-None-Match` does not hold over the environment's current version:
-    /// nothing was written.
-    #[error("precondition failed: {0}")]
-    PreconditionFailed(String),
-    /// The `Idempotency-Key` was already used for another request on this environment.
-    #[error("Idempotency-Key {0:?} was already used for a different request on this environment; use a new key for a new request")]
-    IdempotencyKeyReused(String),
-    /// The `Idempotency-Key` header is unusable.
-    #[error("{0}")]
-    InvalidIdempotencyKey(String),
-    /// The query named a model version this server no longer holds (or never held).
-    #[error("model version {requested} is not held (the current version is {current}; versions {oldest}..={current} are held)")]
-    VersionGone {
-        /// The version asked for.
-        requested: u64,
-        /// The current version.
-        current: u64,
-        /// The oldest version still held.
-        oldest: u64,
-    },
-    /// The distance sensor failed.
-    #[error(transparent)]
-    Oracle(OracleError),
-    /// The environment's first model is still training (`PUT` with `Prefer: respond-async`).
-    #[error("environment {0:?} is training its first model; GET it for progress")]
-    Training(String),
-    /// The store failed.
-    #[error(transparent)]
-    Store(#[from] StoreError),
-    /// The write passed its deadline (or its caller went away) before it committed:
-    /// nothing was stored.
-    #[error("the request took longer than the server's timeout; nothing was stored")]
-    TimedOut,
-    /// A bug or a crashed worker.
-    #[error("internal error: {0}")]
-    Internal(String),
-}
-
-/// Shorthand for registry results.
-pub type Result<T, E = RegistryError> = std::result::Result<T, E>;
-
-impl From<OracleError> for RegistryError {
-    fn from(e: OracleError) -> Self {
-        match e {
-            OracleError::Unsupported(m) => RegistryError::Unsupported(m),
-            e => RegistryError::Oracle(e),
-        }
-    }
-}
-
-/// One model version of a named environment. Immutable.
-#[derive(Debug)]
-pub struct Environment {
-    /// The name.
-    pub name: String,
-    /// Validated spec: arm, scene, oracle.
-    pub runtime: Arc<Runtime>,
-    /// The model of this version.
-    pub model: Arc<Model>,
-    /// Where each of the model's samples came from, oldest first.
-    pub ledger: Arc<SampleLedger>,
-    /// Starts at 1, +1 with every change of the model.
-    pub model_version: u64,
-    /// Creation time, unix ms.
-    pub created_at_ms: i64,
-    /// Time of this version, unix ms.
-    pub updated_at_ms: i64,
-}
-
-impl Environment {
-    /// The state shown by the API.
-    pub fn state(&self) -> EnvironmentState {
-        let (kernel, hyperparameters, field, calibrated) = match &*self.model {
-            Model::Gp(gp) => (
-                Some(gp.kernel_kind()),
-                Some(gp.hyperparameters()),
-                None,
-                !gp.calibration().is_identity(),
-            ),
-            Model::Field(f) => {
-                let params = f.params();
-                let state = FieldState {
-                    resolution: params.resolution,
-                    smoothing: params.smoothing,
-                    smoothing_source: params.smoothing_source,
-                    calibration_residuals: f.calibration_len(),
-                    points_per_configuration: f.points_per_configuration(),
-                };
-                (None, None, Some(state), f.calibration_len() > 0)
-            }
-        };
-        EnvironmentState {
-            name: self.name.clone(),
-            status: self.status(),
-            dof: self.runtime.arm.dof(),
-            model_version: self.model_version,
-            samples: self.model.len(),
-            samples_from_queries: self.ledger.count(SampleOrigin::Query),
-            kind: self.model.kind(),
-            kernel,
-            hyperparameters,
-            field,
-            oracle: self.runtime.oracle_kind.as_str().to_string(),
-            max_samples: self.runtime.max_samples,
-            calibrated,
-            created_at: rfc3339(self.created_at_ms),
-            updated_at: rfc3339(self.updated_at_ms),
-            spec: (*self.runtime.spec_json).clone(),
-            training: None,
-        }
-    }
-
-    /// Whether it answers queries: a served version always does.
-    pub fn status(&self) -> EnvironmentStatus {
-        EnvironmentStatus::Ready
-    }
-}
-
-/// Unix milliseconds as RFC 3339 in UTC with millisecond precision (times outside jiff's range,
-/// which no clock gives, print as the epoch).
-pub fn rfc3339(ms: i64) -> String {
-    jiff::Timestamp::from_millisecond(ms)
-        .unwrap_or(jiff::Timestamp::UNIX_EPOCH)
-        .strftime("%Y-%m-%dT%H:%M:%S%.3fZ")
-        .to_string()
-}
 
 /// Tunables of the registry.
 #[derive(Debug, Clone)]
@@ -351,78 +174,6 @@ impl Registry {
         let mut all: Vec<_> = slots.values().map(|s| s.load_full()).collect();
         all.sort_by(|a, b| a.name.cmp(&b.name));
         all
-    }
-
-    /// The version of `name` a query asks for: the current one, or with `pinned`, that
-    /// version while it is held (`VersionGone` once it is not).
-    pub fn version(&self, name: &str, pinned: Option<u64>) -> Result<Arc<Environment>> {
-        let current = self.served(name)?;
-        let Some(wanted) = pinned else {
-            return Ok(current);
-        };
-        if current.model_version == wanted {
-            return Ok(current);
-        }
-        let history = self.history.lock().unwrap_or_else(|p| p.into_inner());
-        let held = history.get(name);
-        if let Some(found) = held.and_then(|h| h.iter().find(|e| e.model_version == wanted)) {
-            return Ok(found.clone());
-        }
-        Err(RegistryError::VersionGone {
-            requested: wanted,
-            current: current.model_version,
-            oldest: held
-                .and_then(|h| h.front())
-                .map_or(current.model_version, |e| e.model_version),
-        })
-    }
-
-    fn install(&self, environment: Arc<Environment>) {
-        self.quarantine.release(&environment.name);
-        let mut slots = self.slots.write().unwrap_or_else(|p| p.into_inner());
-        let previous = match slots.get(&environment.name) {
-            Some(slot) => Some(slot.swap(environment.clone())),
-            None => {
-                slots.insert(
-                    environment.name.clone(),
-                    Arc::new(ArcSwap::new(environment.clone())),
-                );
-                None
-            }
-        };
-        drop(slots);
-        self.remember(&environment, previous);
-    }
-
-    /// Keeps `previous` (replaced by `current`) for pinned queries, dropping the oldest beyond
-    /// [`RegistryOptions::pinned_versions`]; the versions of an environment deleted and
-    /// created again are not kept.
-    fn remember(&self, current: &Environment, previous: Option<Arc<Environment>>) {
-        let mut history = self.history.lock().unwrap_or_else(|p| p.into_inner());
-        let held = history.entry(current.name.clone()).or_default();
-        held.retain(|e| {
-            e.created_at_ms == current.created_at_ms && e.model_version < current.model_version
-        });
-        if let Some(previous) = previous.filter(|p| {
-            p.created_at_ms == current.created_at_ms && p.model_version < current.model_version
-        }) {
-            held.push_back(previous);
-        }
-        while held.len() >= self.options.pinned_versions.max(1) {
-            held.pop_front();
-        }
-    }
-
-    /// Stops serving `name`: its slot and the versions held for it.
-    fn forget_served(&self, name: &str) -> Option<Slot> {
-        self.history
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(name);
-        self.slots
-            .write()
-            .unwrap_or_else(|p| p.into_inner())
-            .remove(name)
     }
 
     async fn lock(&self, name: &str) -> tokio::sync::OwnedMutexGuard<()> {
@@ -700,7 +451,9 @@ impl Registry {
     ) -> Result<Written<()>> {
         let deadline = self.deadline();
         validate_name(&name)?;
-        // a running asynchronous training of the name stops (and lets go of the lock)
+        // a running asynchronous training of the name stops (and lets go of the lock); it
+        // counts as the name existing even if it ends before this write takes the lock
+        let had_training = self.trainings.get(&name).is_some();
         self.trainings.cancel(&name);
         let guard = tokio::time::timeout_at(deadline, self.lock(&name))
             .await
@@ -724,9 +477,8 @@ impl Registry {
             this.quarantine.release(&name);
             let removed = this.forget_served(&name);
             this.learning.forget(&name);
-            let trained = this.trainings.get(&name).is_some();
             this.trainings.forget(&name);
-            if !existed && removed.is_none() && !trained {
+            if !existed && removed.is_none() && !had_training {
                 return Err(RegistryError::NotFound(name));
             }
             Ok(Written::Done(()))

@@ -1,0 +1,84 @@
+//! One immutable model version of a named environment, and the state the API shows of it.
+
+use super::Runtime;
+use crate::store::{SampleLedger, SampleOrigin};
+use clearance_api::state::{EnvironmentState, EnvironmentStatus, FieldState};
+use clearance_core::model::Model;
+use std::sync::Arc;
+
+/// One model version of a named environment. Immutable.
+#[derive(Debug)]
+pub struct Environment {
+    /// The name.
+    pub name: String,
+    /// Validated spec: arm, scene, oracle.
+    pub runtime: Arc<Runtime>,
+    /// The model of this version.
+    pub model: Arc<Model>,
+    /// Where each of the model's samples came from, oldest first.
+    pub ledger: Arc<SampleLedger>,
+    /// Starts at 1, +1 with every change of the model.
+    pub model_version: u64,
+    /// Creation time, unix ms.
+    pub created_at_ms: i64,
+    /// Time of this version, unix ms.
+    pub updated_at_ms: i64,
+}
+
+impl Environment {
+    /// The state shown by the API.
+    pub fn state(&self) -> EnvironmentState {
+        let (kernel, hyperparameters, field, calibrated) = match &*self.model {
+            Model::Gp(gp) => (
+                Some(gp.kernel_kind()),
+                Some(gp.hyperparameters()),
+                None,
+                !gp.calibration().is_identity(),
+            ),
+            Model::Field(f) => {
+                let params = f.params();
+                let state = FieldState {
+                    resolution: params.resolution,
+                    smoothing: params.smoothing,
+                    smoothing_source: params.smoothing_source,
+                    calibration_residuals: f.calibration_len(),
+                    points_per_configuration: f.points_per_configuration(),
+                };
+                (None, None, Some(state), f.calibration_len() > 0)
+            }
+        };
+        EnvironmentState {
+            name: self.name.clone(),
+            status: self.status(),
+            dof: self.runtime.arm.dof(),
+            model_version: self.model_version,
+            samples: self.model.len(),
+            samples_from_queries: self.ledger.count(SampleOrigin::Query),
+            kind: self.model.kind(),
+            kernel,
+            hyperparameters,
+            field,
+            oracle: self.runtime.oracle_kind.as_str().to_string(),
+            max_samples: self.runtime.max_samples,
+            calibrated,
+            created_at: rfc3339(self.created_at_ms),
+            updated_at: rfc3339(self.updated_at_ms),
+            spec: (*self.runtime.spec_json).clone(),
+            training: None,
+        }
+    }
+
+    /// Whether it answers queries: a served version always does.
+    pub fn status(&self) -> EnvironmentStatus {
+        EnvironmentStatus::Ready
+    }
+}
+
+/// Unix milliseconds as RFC 3339 in UTC with millisecond precision (times outside jiff's range,
+/// which no clock gives, print as the epoch).
+pub fn rfc3339(ms: i64) -> String {
+    jiff::Timestamp::from_millisecond(ms)
+        .unwrap_or(jiff::Timestamp::UNIX_EPOCH)
+        .strftime("%Y-%m-%dT%H:%M:%S%.3fZ")
+        .to_string()
+}
