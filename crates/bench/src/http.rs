@@ -1,12 +1,14 @@
 //! Query throughput over HTTP for the speed section: the same model as in-process (paper
-//! environment, given hyperparameters, the same 500 samples uploaded), queried with JSON
-//! batches of 1000 over two keep-alive connections on 127.0.0.1.
+//! environment, given hyperparameters, the same 500 samples uploaded), queried with batches of
+//! 1000 over two keep-alive connections on 127.0.0.1, as JSON or as MessagePack (`Wire`).
 //!
 //! Without a `--server` URL, the `clearance serve` of this very executable is started as a
 //! child process on a free port of 127.0.0.1 with a temporary data directory, and stopped
 //! afterwards.
 
 use super::BenchError;
+use clearance_api::binary::{Binary, MSGPACK};
+use clearance_api::query::{QueryAnswer, QueryRequest};
 use clearance_core::gp::Hyperparameters;
 use clearance_core::scenario::paper_scene;
 use std::process::{Child, Command, Stdio};
@@ -77,6 +79,7 @@ pub struct HttpBench {
     environment: String,
     query: String,
     body: Vec<u8>,
+    msgpack_body: Vec<u8>,
     batch: usize,
 }
 
@@ -140,17 +143,44 @@ impl HttpBench {
                 format!("the server answered {answered} of {} distances", test.len()).into(),
             );
         }
+        let msgpack_body = QueryRequest::new(test.to_vec())
+            .to_msgpack()
+            .map_err(|e| format!("msgpack request: {e}"))?;
+        // and that the msgpack answer decodes to as many
+        let bytes = agent
+            .post(&query)
+            .header("content-type", MSGPACK)
+            .header("accept", MSGPACK)
+            .send(&msgpack_body[..])?
+            .body_mut()
+            .read_to_vec()?;
+        let decoded =
+            QueryAnswer::from_msgpack(&bytes).map_err(|e| format!("msgpack answer: {e}"))?;
+        if decoded.distance.len() != test.len() {
+            return Err("the msgpack answer has the wrong length".into());
+        }
         Ok(Self {
             _process: process,
             environment,
             query,
             body,
+            msgpack_body,
             batch: test.len(),
         })
     }
 
-    /// Configurations per second over `connections` keep-alive connections for `duration`.
-    pub fn rate(&self, connections: usize, duration: Duration) -> Result<f64, BenchError> {
+    /// Configurations per second over `connections` keep-alive connections for `duration`,
+    /// requests and answers encoded as `wire`, each answer read whole and decoded.
+    pub fn rate(
+        &self,
+        connections: usize,
+        duration: Duration,
+        wire: Wire,
+    ) -> Result<f64, BenchError> {
+        let (body, media) = match wire {
+            Wire::Json => (&self.body, "application/json"),
+            Wire::Msgpack => (&self.msgpack_body, MSGPACK),
+        };
         let done = AtomicUsize::new(0);
         let failed = AtomicBool::new(false);
         let started = Instant::now();
@@ -161,10 +191,14 @@ impl HttpBench {
                     while started.elapsed() < duration {
                         let ok = agent
                             .post(&self.query)
-                            .header("content-type", "application/json")
-                            .send(&self.body[..])
+                            .header("content-type", media)
+                            .header("accept", media)
+                            .send(&body[..])
                             .and_then(|mut r| r.body_mut().read_to_vec())
-                            .is_ok();
+                            .is_ok_and(|bytes| match wire {
+                                Wire::Json => serde_json::from_slice::<QueryAnswer>(&bytes).is_ok(),
+                                Wire::Msgpack => QueryAnswer::from_msgpack(&bytes).is_ok(),
+                            });
                         if !ok {
                             failed.store(true, Ordering::Relaxed);
                             return;
@@ -180,6 +214,15 @@ impl HttpBench {
         }
         Ok(done.load(Ordering::Relaxed) as f64 * self.batch as f64 / elapsed)
     }
+}
+
+/// How the measured queries travel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wire {
+    /// `application/json` both ways.
+    Json,
+    /// `application/msgpack` both ways (float64 tensors as bin).
+    Msgpack,
 }
 
 impl Drop for HttpBench {

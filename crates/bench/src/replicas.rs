@@ -12,7 +12,7 @@
 
 mod soak;
 
-use super::http::HttpBench;
+use super::http::{HttpBench, Wire};
 use super::BenchError;
 use rand::{RngExt, SeedableRng};
 use std::process::{Child, Command, Stdio};
@@ -181,8 +181,8 @@ fn measure(args: &ReplicasArgs, store_flags: &[&str]) -> Result<(), BenchError> 
     println!("| round | SQLite store (configurations/s) | PostgreSQL store (configurations/s) |");
     println!("|---|---|---|");
     for round in 0..args.rounds {
-        let s = sqlite.rate(2, duration)?;
-        let p = pg.rate(2, duration)?;
+        let s = sqlite.rate(2, duration, Wire::Json)?;
+        let p = pg.rate(2, duration, Wire::Json)?;
         best_sqlite = best_sqlite.max(s);
         best_pg = best_pg.max(p);
         println!("| {} | {s:.0} | {p:.0} |", round + 1);

@@ -7,8 +7,8 @@
 //!   as its dense part (`N^2/2` for the triangular solve plus `2N` for the two dot products per
 //!   query), timed in the same run with the same matrix code (`matrixmultiply`);
 //! - appending 100 samples to N = 5000: at least 20x faster than a full refactorisation;
-//! - over HTTP on both cores (JSON, batch 1000): at least 80% of the in-process two-core
-//!   throughput.
+//! - over HTTP on both cores (batch 1000, JSON and msgpack in the same rounds): at least 80%
+//!   of the in-process two-core throughput.
 
 use super::measure::{best_time, micros_per, sig, Table};
 use super::scaling::{paper_samples, two_threads, BATCH};
@@ -236,29 +236,37 @@ pub fn speed_table(
     let http = super::http::HttpBench::new(server, hyper, &qs, &ys, &test);
     match http {
         Ok(http) => {
-            let (mut inproc_rate, mut http_rate) = (0.0f64, 0.0f64);
+            use super::http::Wire;
+            let (mut inproc_rate, mut json_rate, mut msgpack_rate) = (0.0f64, 0.0f64, 0.0f64);
             let mut failure = None;
             for _ in 0..3 {
                 inproc_rate = inproc_rate.max(in_process_round(&model));
-                match http.rate(2, Duration::from_millis(1500)) {
-                    Ok(r) => http_rate = http_rate.max(r),
-                    Err(e) => failure = Some(e.to_string()),
+                for (wire, best) in [
+                    (Wire::Json, &mut json_rate),
+                    (Wire::Msgpack, &mut msgpack_rate),
+                ] {
+                    match http.rate(2, Duration::from_millis(1500), wire) {
+                        Ok(r) => *best = best.max(r),
+                        Err(e) => failure = Some(e.to_string()),
+                    }
                 }
             }
-            let share = http_rate / inproc_rate;
-            t.row(vec![
-                format!(
-                    "HTTP (JSON, batch 1000, 2 keep-alive connections, client in this process): {} configurations/s vs in-process 2 threads {} /s -> share",
-                    sig(http_rate, 3),
-                    sig(inproc_rate, 3)
-                ),
-                sig(share, 3),
-                ">= 0.8".into(),
-                match failure {
-                    Some(e) => format!("{} (a round failed: {e})", verdict(share >= 0.8)),
-                    None => verdict(share >= 0.8),
-                },
-            ]);
+            for (name, rate) in [("JSON", json_rate), ("msgpack", msgpack_rate)] {
+                let share = rate / inproc_rate;
+                t.row(vec![
+                    format!(
+                        "HTTP ({name}, batch 1000, 2 keep-alive connections, client in this process): {} configurations/s vs in-process 2 threads {} /s -> share",
+                        sig(rate, 3),
+                        sig(inproc_rate, 3)
+                    ),
+                    sig(share, 3),
+                    ">= 0.8".into(),
+                    match &failure {
+                        Some(e) => format!("{} (a round failed: {e})", verdict(share >= 0.8)),
+                        None => verdict(share >= 0.8),
+                    },
+                ]);
+            }
         }
         Err(e) => t.row(vec![
             format!(

@@ -2,6 +2,7 @@ use super::*;
 use crate::store::SqliteStore;
 use clearance_api::query::QueryMode;
 use clearance_core::cancel::Cancel;
+use clearance_core::model::Model;
 use clearance_core::hybrid::Source;
 use serde_json::json;
 
