@@ -2,8 +2,8 @@ use super::*;
 use crate::store::SqliteStore;
 use clearance_api::query::QueryMode;
 use clearance_core::cancel::Cancel;
-use clearance_core::model::Model;
 use clearance_core::hybrid::Source;
+use clearance_core::model::Model;
 use serde_json::json;
 
 fn spec(samples: usize) -> serde_json::Value {
