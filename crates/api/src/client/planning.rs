@@ -28,6 +28,9 @@ struct Endpoint {
     env: String,
     max_batch: usize,
     requests: Arc<AtomicUsize>,
+    /// The model version every query is pinned to (`None`: the next answer's), shared by the
+    /// clones of the model, so that one plan's queries see one model while uploads arrive.
+    pinned: Arc<std::sync::Mutex<Option<u64>>>,
 }
 
 impl Endpoint {
@@ -38,7 +41,39 @@ impl Endpoint {
             env,
             max_batch: DEFAULT_MAX_BATCH,
             requests: Arc::new(AtomicUsize::new(0)),
+            pinned: Arc::new(std::sync::Mutex::new(None)),
         })
+    }
+
+    fn pinned(&self) -> Option<u64> {
+        *self.pinned.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    fn pin(&self, version: Option<u64>) {
+        *self.pinned.lock().unwrap_or_else(|p| p.into_inner()) = version;
+    }
+
+    /// One request, pinned to the version of the answers before it: the first answer's
+    /// version is kept, and when the service no longer holds it (409 `version_gone`, many
+    /// uploads since) the request goes to the current version, which is kept from then on.
+    fn query_pinned(&self, request: QueryRequest) -> Result<QueryAnswer, PlanningError> {
+        self.requests.fetch_add(1, Ordering::Relaxed);
+        let pinned = self.pinned();
+        let answer = match self
+            .client
+            .query(&self.env, &request.clone().model_version(pinned))
+        {
+            Err(ClientError::Api {
+                status: 409, code, ..
+            }) if code == "version_gone" && pinned.is_some() => {
+                self.requests.fetch_add(1, Ordering::Relaxed);
+                self.client.query(&self.env, &request.model_version(None))
+            }
+            other => other,
+        }
+        .map_err(PlanningError::model)?;
+        self.pin(Some(answer.model_version));
+        Ok(answer)
     }
 
     /// `request` over `configurations`, split into requests of at most `max_batch`, answers
@@ -50,11 +85,7 @@ impl Endpoint {
     ) -> Result<QueryAnswer, PlanningError> {
         let mut out: Option<QueryAnswer> = None;
         for chunk in configurations.chunks(self.max_batch.max(1)) {
-            self.requests.fetch_add(1, Ordering::Relaxed);
-            let answer = self
-                .client
-                .query(&self.env, &request(chunk.to_vec()))
-                .map_err(PlanningError::model)?;
+            let answer = self.query_pinned(request(chunk.to_vec()))?;
             match &mut out {
                 None => out = Some(answer),
                 Some(all) => {
@@ -102,6 +133,11 @@ pub fn arm_of(client: &Client, state: &EnvironmentState) -> Result<Arm, Planning
 }
 
 /// A distance model served over HTTP.
+///
+/// Its queries are pinned (`model_version`) to the version of its first answer, so that the
+/// iterations of one plan see one model while uploads or learned readings arrive; when the
+/// service no longer holds that version the queries move to the current one. Call
+/// [`HttpDistanceModel::unpin`] between plans to start from the current version.
 #[derive(Debug, Clone)]
 pub struct HttpDistanceModel {
     endpoint: Endpoint,
@@ -139,6 +175,16 @@ impl HttpDistanceModel {
     /// The environment's name.
     pub fn env(&self) -> &str {
         &self.endpoint.env
+    }
+
+    /// The model version the queries are pinned to (`None` before the first answer).
+    pub fn pinned_version(&self) -> Option<u64> {
+        self.endpoint.pinned()
+    }
+
+    /// Answers from the current version from the next query on (and pins that one).
+    pub fn unpin(&self) {
+        self.endpoint.pin(None);
     }
 
     /// The most configurations per request (default [`DEFAULT_MAX_BATCH`]).

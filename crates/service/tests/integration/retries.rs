@@ -353,3 +353,30 @@ fn every_write_retried_three_times_across_drops_and_timeouts_applies_once() {
     );
     eprintln!("{timeouts} upload attempts timed out");
 }
+
+#[test]
+fn the_planning_client_pins_its_model_version_until_it_is_gone() {
+    use clearance_api::client::{Client, HttpDistanceModel};
+    use clearance_api::query::QueryMode;
+    use clearance_core::planning::DistanceModel;
+    let app = TestApp::start_with(AppOptions::default().arg("--pinned-versions", 2));
+    app.create_env("e", &quick_spec(2, 20));
+    let client = Client::new(app.base_url(), None).unwrap();
+    let model = HttpDistanceModel::new(client, "e", QueryMode::Model).unwrap();
+    let qs = vec![vec![0.1, 0.2], vec![1.0, -0.5]];
+    let first = model.distances(&qs).unwrap();
+    assert_eq!(model.pinned_version(), Some(1));
+    upload_keyed(&app, "e", "p1", &samples(6, 0.0)).expect(200);
+    // the plan goes on with the model it started on
+    assert_eq!(model.distances(&qs).unwrap(), first);
+    assert_eq!(model.pinned_version(), Some(1));
+    // two more versions: 1 is no longer held, the queries move to the current one
+    upload_keyed(&app, "e", "p2", &samples(6, 1.0)).expect(200);
+    let moved = model.distances(&qs).unwrap();
+    assert_eq!(model.pinned_version(), Some(3));
+    assert_ne!(moved, first);
+    let current = app.query_ok("e", &json!({"configurations": qs}));
+    assert_eq!(json!(moved), current["distance"]);
+    model.unpin();
+    assert_eq!(model.pinned_version(), None);
+}
