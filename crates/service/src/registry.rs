@@ -176,6 +176,17 @@ impl Registry {
         all
     }
 
+    /// The name's write lock, or `TimedOut` when it is not free by `deadline`.
+    async fn lock_until(
+        &self,
+        name: &str,
+        deadline: tokio::time::Instant,
+    ) -> Result<tokio::sync::OwnedMutexGuard<()>> {
+        tokio::time::timeout_at(deadline, self.lock(name))
+            .await
+            .map_err(|_| RegistryError::TimedOut)
+    }
+
     async fn lock(&self, name: &str) -> tokio::sync::OwnedMutexGuard<()> {
         let lock = {
             let mut locks = self.write_locks.lock().unwrap_or_else(|p| p.into_inner());
@@ -243,9 +254,7 @@ impl Registry {
         let runtime = self.admit(&name, spec)?;
         // the latest write wins: a running asynchronous training of the name lets go
         self.trainings.cancel(&name);
-        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
-            .await
-            .map_err(|_| RegistryError::TimedOut)?;
+        let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;
@@ -309,16 +318,8 @@ impl Registry {
         let fit_seconds = started.elapsed().as_secs_f64();
         let samples = model.len();
         let previous = self.get(&name);
-        let now = store::now_ms();
-        let mut environment = Environment {
-            name,
-            model_version: previous.as_ref().map_or(1, |p| p.model_version + 1),
-            created_at_ms: previous.as_ref().map_or(now, |p| p.created_at_ms),
-            updated_at_ms: now,
-            runtime: Arc::new(runtime),
-            model: Arc::new(model),
-            ledger: Arc::new(ledger),
-        };
+        let mut environment =
+            Environment::replacing(name, runtime, model, ledger, previous.as_deref());
         ticket.begin_commit()?;
         let created = match conditions.finish(self.commit_put(&mut environment, conditions))? {
             Written::Done(created) => created,
@@ -362,9 +363,7 @@ impl Registry {
         }
         let current = self.served(&name)?;
         admission::check_upload(&self.options.admission, &current, &request)?;
-        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
-            .await
-            .map_err(|_| RegistryError::TimedOut)?;
+        let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;
@@ -455,9 +454,7 @@ impl Registry {
         // counts as the name existing even if it ends before this write takes the lock
         let had_training = self.trainings.get(&name).is_some();
         self.trainings.cancel(&name);
-        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
-            .await
-            .map_err(|_| RegistryError::TimedOut)?;
+        let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;
@@ -599,9 +596,7 @@ impl Registry {
         batch: learning::Batch,
     ) -> Result<Arc<Environment>> {
         let deadline = self.deadline();
-        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
-            .await
-            .map_err(|_| RegistryError::TimedOut)?;
+        let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         write::run(deadline, move |ticket| {
             let _guard = guard;

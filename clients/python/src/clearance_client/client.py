@@ -154,6 +154,14 @@ def _counting(base: type) -> type:
     return Counting
 
 
+def _spec_body(spec: Spec) -> bytes:
+    """A spec's JSON body: a dict encoded, or a JSON file's bytes as they are."""
+    if isinstance(spec, dict):
+        return orjson.dumps(spec, option=_NUMPY)
+    with open(os.fspath(spec), "rb") as f:
+        return f.read()
+
+
 def _configurations(q: Any, what: str = "q") -> np.ndarray:
     """``q`` as a C-contiguous native float64 ``(n, dof)`` array (a 1-D array is one
     configuration)."""
@@ -429,11 +437,7 @@ class Client:
         Raises:
             InvalidRequest: a bad name (400) or spec (422, ``invalid_spec``/``invalid_obstacle``).
         """
-        if isinstance(spec, dict):
-            body = orjson.dumps(spec, option=_NUMPY)
-        else:
-            with open(os.fspath(spec), "rb") as f:
-                body = f.read()
+        body = _spec_body(spec)
         return self._json("PUT", self._env_path(name), body, key=self._key(idempotency_key))
 
     def get(self, name: str) -> Dict[str, Any]:
@@ -590,11 +594,7 @@ class Client:
         Raises:
             InvalidRequest: a bad name or spec, refused before anything is accepted.
         """
-        if isinstance(spec, dict):
-            body = orjson.dumps(spec, option=_NUMPY)
-        else:
-            with open(os.fspath(spec), "rb") as f:
-                body = f.read()
+        body = _spec_body(spec)
         return self._json(
             "PUT",
             self._env_path(name),

@@ -1,7 +1,7 @@
 //! One immutable model version of a named environment, and the state the API shows of it.
 
 use super::Runtime;
-use crate::store::{SampleLedger, SampleOrigin};
+use crate::store::{now_ms, SampleLedger, SampleOrigin, StoredVersion};
 use clearance_api::state::{EnvironmentState, EnvironmentStatus, FieldState};
 use clearance_core::model::Model;
 use std::sync::Arc;
@@ -26,6 +26,34 @@ pub struct Environment {
 }
 
 impl Environment {
+    /// A new environment built from a spec (a `PUT`): the next version of `previous` (keeping
+    /// its creation time), or version 1.
+    pub(super) fn replacing(
+        name: String,
+        runtime: Runtime,
+        model: Model,
+        ledger: SampleLedger,
+        previous: Option<&Environment>,
+    ) -> Self {
+        let now = now_ms();
+        Environment {
+            name,
+            model_version: previous.map_or(1, |p| p.model_version + 1),
+            created_at_ms: previous.map_or(now, |p| p.created_at_ms),
+            updated_at_ms: now,
+            runtime: Arc::new(runtime),
+            model: Arc::new(model),
+            ledger: Arc::new(ledger),
+        }
+    }
+
+    /// Makes a replacement refused as stale the next version of what the store holds
+    /// (`found`; `None`: nothing stored, so version 1 created now).
+    pub(super) fn rebase(&mut self, found: Option<&StoredVersion>) {
+        self.model_version = found.map_or(1, |f| f.model_version + 1);
+        self.created_at_ms = found.map_or(self.updated_at_ms, |f| f.created_at_ms);
+    }
+
     /// The state shown by the API.
     pub fn state(&self) -> EnvironmentState {
         let (kernel, hyperparameters, field, calibrated) = match &*self.model {

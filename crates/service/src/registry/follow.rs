@@ -189,10 +189,7 @@ impl Registry {
                         conditions.check_stored(found.as_ref())?;
                     }
                     attempts += 1;
-                    environment.model_version = found.as_ref().map_or(1, |f| f.model_version + 1);
-                    environment.created_at_ms = found
-                        .as_ref()
-                        .map_or(environment.updated_at_ms, |f| f.created_at_ms);
+                    environment.rebase(found.as_ref());
                 }
                 Err(e) => return Err(e.into()),
             }

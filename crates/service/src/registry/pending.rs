@@ -173,9 +173,7 @@ impl Registry {
         let runtime = self.admit(&name, spec)?;
         // the latest write wins: a running training of the name lets go of the lock
         self.trainings.cancel(&name);
-        let guard = tokio::time::timeout_at(deadline, self.lock(&name))
-            .await
-            .map_err(|_| RegistryError::TimedOut)?;
+        let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         let accepted = super::write::run(deadline, move |ticket| {
             let _guard = guard;
@@ -282,16 +280,13 @@ impl Registry {
         let fit_seconds = started.elapsed().as_secs_f64();
         let samples = model.len();
         let previous = self.get(name);
-        let now = store::now_ms();
-        let mut environment = Environment {
-            name: name.to_string(),
-            model_version: previous.as_ref().map_or(1, |p| p.model_version + 1),
-            created_at_ms: previous.as_ref().map_or(now, |p| p.created_at_ms),
-            updated_at_ms: now,
-            runtime: Arc::new(runtime),
-            model: Arc::new(model),
-            ledger: Arc::new(ledger),
-        };
+        let mut environment = Environment::replacing(
+            name.to_string(),
+            runtime,
+            model,
+            ledger,
+            previous.as_deref(),
+        );
         if cancel.is_cancelled() {
             return Err(RegistryError::Store(StoreError::Superseded(
                 name.to_string(),
@@ -321,10 +316,7 @@ impl Registry {
                     if attempts < super::follow::MAX_CONFLICT_RETRIES =>
                 {
                     attempts += 1;
-                    environment.model_version = found.as_ref().map_or(1, |f| f.model_version + 1);
-                    environment.created_at_ms = found
-                        .as_ref()
-                        .map_or(environment.updated_at_ms, |f| f.created_at_ms);
+                    environment.rebase(found.as_ref());
                 }
                 Err(e) => return Err(e.into()),
             }
