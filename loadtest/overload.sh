@@ -7,14 +7,19 @@
 # The load generator is `clearance-bench overload` (it keeps the latency of the successes
 # apart from the 503s, which wrk cannot).
 #
+# SLOW_BODIES=0,300 repeats the runs beside that many connections that send their body one byte
+# every two seconds (the slow-body attack), to compare the clients' goodput with and without.
+#
 # Usage: loadtest/overload.sh     (env: SECONDS_PER_RUN=10 CONNECTIONS=16,300,2000 BATCH=100
-#                                       SERVER_FLAGS="--concurrency-limit 16" SKIP_BUILD=1)
+#                                       SLOW_BODIES=0 SERVER_FLAGS="--concurrency-limit 16"
+#                                       SKIP_BUILD=1)
 set -euo pipefail
 
 cd "$(dirname "$0")/.."
 SECONDS_PER_RUN=${SECONDS_PER_RUN:-10}
 CONNECTIONS=${CONNECTIONS:-16,300,2000}
 BATCH=${BATCH:-100}
+SLOW_BODIES=${SLOW_BODIES:-0}
 SERVER_FLAGS=${SERVER_FLAGS:-}
 HOST=127.0.0.1
 # 2000 client sockets and as many on the server
@@ -67,4 +72,4 @@ echo
 echo "Closed loop, ${SECONDS_PER_RUN} s per row, server flags: ${SERVER_FLAGS:-defaults}."
 echo
 "$BENCH" overload --address "$HOST:$PORT" --path /v1/environments/paper/query \
-  --body "$WORK/body.json" --connections "$CONNECTIONS" --seconds "$SECONDS_PER_RUN"
+  --body "$WORK/body.json" --connections "$CONNECTIONS" --slow-bodies "$SLOW_BODIES" --seconds "$SECONDS_PER_RUN"

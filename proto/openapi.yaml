@@ -890,7 +890,8 @@ components:
           example: {"error": {"code": "internal", "message": "internal error; see the server log"}}
     Overloaded:
       description: |
-        More requests than `--concurrency-limit` (`overloaded`); or, for a write with a shared
+        More requests than `--concurrency-limit`, and no turn came within `--queue-wait-ms`
+        (`overloaded`); or, for a write with a shared
         store (`--store`), the database cannot be reached (`store_unavailable`) or other
         replicas kept writing the same environment first (`write_conflict`): nothing was
         stored. Retry after `Retry-After` seconds.

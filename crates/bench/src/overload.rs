@@ -6,7 +6,8 @@
 //! closes. Unlike wrk it keeps the latency of every answer by status, so that it reports the
 //! goodput (2xx answers per second), the p50 and p99 of the *successful* answers, and the share
 //! of 503s; a 503 is not retried later, the next request is simply sent (a worst case: clients
-//! that honour `Retry-After` shed load themselves).
+//! that honour `Retry-After` shed load themselves). `--slow-bodies` adds connections that
+//! dribble their bodies, to measure what real clients keep beside them.
 
 use crate::BenchError;
 use std::time::{Duration, Instant};
@@ -34,6 +35,11 @@ pub struct OverloadArgs {
     /// Bearer token, when the server needs one.
     #[arg(long, env = "CLEARANCE_API_TOKEN", hide_env_values = true)]
     pub token: Option<String>,
+    /// Slow-body connections beside the clients in every run (comma separated: the runs are
+    /// repeated for each value): each sends a request head, then its body one byte every two
+    /// seconds, and opens a new connection when the server closes it.
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    pub slow_bodies: Vec<usize>,
 }
 
 /// What one connection saw.
@@ -70,12 +76,16 @@ pub fn run(args: OverloadArgs) -> Result<(), BenchError> {
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .build()?;
-    println!("| connections | goodput (2xx/s) | p50 of 2xx (ms) | p99 of 2xx (ms) | 503 share | other | reconnects |");
-    println!("|---|---|---|---|---|---|---|");
-    for &c in &args.connections {
-        let figures = runtime.block_on(measure(&args, &body, c))?;
+    println!("| connections | slow bodies | goodput (2xx/s) | p50 of 2xx (ms) | p99 of 2xx (ms) | 503 share | other | reconnects |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for (&slow, &c) in args
+        .slow_bodies
+        .iter()
+        .flat_map(|s| args.connections.iter().map(move |c| (s, c)))
+    {
+        let figures = runtime.block_on(measure(&args, &body, c, slow))?;
         println!(
-            "| {} | {:.1} | {:.1} | {:.1} | {:.1}% | {} | {} |",
+            "| {} | {slow} | {:.1} | {:.1} | {:.1} | {:.1}% | {} | {} |",
             figures.connections,
             figures.goodput,
             figures.p50_ms,
@@ -90,11 +100,12 @@ pub fn run(args: OverloadArgs) -> Result<(), BenchError> {
     Ok(())
 }
 
-/// One run with `connections` connections.
+/// One run with `connections` connections and `slow` slow-body ones.
 async fn measure(
     args: &OverloadArgs,
     body: &[u8],
     connections: usize,
+    slow: usize,
 ) -> Result<Figures, BenchError> {
     let mut head = format!(
         "POST {} HTTP/1.1\r\nHost: {}\r\nContent-Type: application/json\r\nContent-Length: {}\r\n",
@@ -106,9 +117,26 @@ async fn measure(
         head.push_str(&format!("Authorization: Bearer {token}\r\n"));
     }
     head.push_str("\r\n");
-    let mut request = head.into_bytes();
+    let head = std::sync::Arc::new(head.into_bytes());
+    let mut request = head.to_vec();
     request.extend_from_slice(body);
     let request = std::sync::Arc::new(request);
+    let body = std::sync::Arc::new(body.to_vec());
+    let end = Instant::now() + Duration::from_secs(args.seconds + 2);
+    let dribblers: Vec<_> = (0..slow)
+        .map(|_| {
+            tokio::spawn(dribble(
+                args.address.clone(),
+                head.clone(),
+                body.clone(),
+                end,
+            ))
+        })
+        .collect();
+    if slow > 0 {
+        // let the slow bodies take their connections before the clients start
+        tokio::time::sleep(Duration::from_secs(2)).await;
+    }
     let started = Instant::now();
     let end = started + Duration::from_secs(args.seconds);
     let tasks: Vec<_> = (0..connections)
@@ -123,6 +151,9 @@ async fn measure(
         all.failures += t.failures;
     }
     let seconds = started.elapsed().as_secs_f64();
+    for dribbler in dribblers {
+        dribbler.abort();
+    }
     all.ok.sort();
     let pick = |q: f64| {
         all.ok
@@ -174,6 +205,31 @@ async fn connection(address: String, request: std::sync::Arc<Vec<u8>>, end: Inst
         }
     }
     tally
+}
+
+/// A slow-body connection until `end`: the head, then the body one byte every two seconds;
+/// a new connection whenever the server closes this one (408 at its body deadline).
+async fn dribble(
+    address: String,
+    head: std::sync::Arc<Vec<u8>>,
+    body: std::sync::Arc<Vec<u8>>,
+    end: Instant,
+) {
+    while Instant::now() < end {
+        let Ok(mut stream) = TcpStream::connect(&address).await else {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+            continue;
+        };
+        if stream.write_all(&head).await.is_err() {
+            continue;
+        }
+        for byte in body.iter() {
+            tokio::time::sleep(Duration::from_secs(2)).await;
+            if Instant::now() >= end || stream.write_all(&[*byte]).await.is_err() {
+                break;
+            }
+        }
+    }
 }
 
 /// Reads one answer: its status and whether the server closes the connection after it.

@@ -92,10 +92,16 @@ pub struct ServeArgs {
     /// How long a client may take to send its request body, in milliseconds (408 after).
     #[arg(long, env = "CLEARANCE_BODY_TIMEOUT_MS", default_value_t = 10_000)]
     pub body_timeout_ms: u64,
-    /// Requests handled at once (default eight per core); more are shed at once with 503 and
-    /// `Retry-After`.
+    /// Requests handled at once (default eight per core); more wait for a turn (see
+    /// `--queue-wait-ms`).
     #[arg(long, env = "CLEARANCE_CONCURRENCY_LIMIT", default_value_t = default_concurrency())]
     pub concurrency_limit: usize,
+    /// How long a request past the concurrency limit waits for a turn, in milliseconds, before
+    /// it is refused with 503 `overloaded` and `Retry-After`. The newest waiter is served
+    /// first, so that under overload the answers stay fast and the refusals come to the
+    /// requests that waited longest; 0 refuses at once.
+    #[arg(long, env = "CLEARANCE_QUEUE_WAIT_MS", default_value_t = 1_000)]
+    pub queue_wait_ms: u64,
     /// After SIGTERM, how long to keep accepting requests while `/readyz` answers 503
     /// `draining` (so that load balancers stop sending), before finishing in-flight requests
     /// and exiting.
@@ -157,7 +163,7 @@ pub fn parse_store(text: &str) -> Result<StoreUrl, String> {
 }
 
 /// The default concurrency limit: eight requests per core. The work is CPU-bound, so more in
-/// flight only adds latency; past the limit, requests are refused at once with 503.
+/// flight only adds latency; past the limit, requests wait (`--queue-wait-ms`) or get 503.
 fn default_concurrency() -> usize {
     8 * std::thread::available_parallelism().map_or(2, |n| n.get())
 }

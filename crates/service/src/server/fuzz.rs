@@ -208,6 +208,7 @@ fn fixture() -> &'static Fixture {
             request_timeout_ms: 2_000,
             body_timeout_ms: 2_000,
             concurrency_limit: 32,
+            queue_wait_ms: 1_000,
             drain_delay_ms: 0,
             drain_timeout_ms: 1_000,
             header_timeout_ms: 1_000,

@@ -14,6 +14,8 @@
 //!      path) and `status`; 404s and 405s included;
 //!    - `clearance_http_requests_in_flight` (gauge): requests being answered now;
 //!    - `clearance_requests_shed_total`: `/v1` requests refused with 503 `overloaded`;
+//!      `clearance_requests_waiting` (gauge): requests waiting for a turn
+//!      ([`super::concurrency`]);
 //!    - `clearance_connections_open` (gauge), `clearance_connections_evicted_total` and
 //!      `clearance_connections_refused_total`: the connection cap of [`super::conn`];
 //!    - `clearance_configurations_answered_total` by `source` (`model`, `oracle`, `exact`);
@@ -204,9 +206,14 @@ fn describe_and_zero() {
     gauge!("clearance_http_requests_in_flight").set(0.0);
     describe_counter!(
         "clearance_requests_shed_total",
-        "/v1 requests refused with 503 overloaded because the concurrency limit was reached."
+        "/v1 requests refused with 503 overloaded: no turn under the concurrency limit came within --queue-wait-ms."
     );
     counter!("clearance_requests_shed_total").absolute(0);
+    describe_gauge!(
+        "clearance_requests_waiting",
+        "/v1 requests waiting for a turn under the concurrency limit (at most --queue-wait-ms)."
+    );
+    gauge!("clearance_requests_waiting").set(0.0);
     describe_counter!(
         "clearance_configurations_answered_total",
         "Configurations answered by queries, by who answered: model, oracle (averaged sensor \

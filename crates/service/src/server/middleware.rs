@@ -1,6 +1,7 @@
 //! Middleware: the request span, metrics and log line ([`observe`]), bearer-token check,
 //! readiness gate, and the JSON answers for overload, timeouts and panics.
 
+use super::concurrency::ConcurrencyLimit;
 use super::error::{error_response, ApiError};
 use super::metrics::environments::{Operation, QueryRecord};
 use super::metrics::{method_label, route_label};
@@ -10,7 +11,8 @@ use axum::http::{header, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
 use clearance_api::query::QueryMode;
-use std::time::Instant;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
 use subtle::ConstantTimeEq;
 use tracing::Instrument;
 
@@ -216,7 +218,8 @@ fn environment_of(route: &str, path: &str) -> Option<String> {
 /// blocking threads too), the in-flight gauge, the HTTP metrics (bounded labels: a fixed set
 /// of methods, the route table's templates), the per-environment metrics of
 /// [`super::metrics::environments`], and one log line when the answer is ready: DEBUG for
-/// probes and scrapes, INFO otherwise, WARN for a 5xx and ERROR for a 500, with `status`,
+/// probes, scrapes and 503 `overloaded`, INFO otherwise, WARN for a 5xx and ERROR for a 500,
+/// with `status`,
 /// `latency_us`, `route`, and where known `environment`, `mode`, `batch`, `model_version`,
 /// `error_code` and (5xx) `error`.
 pub async fn observe(State(state): State<AppState>, request: Request, next: Next) -> Response {
@@ -304,6 +307,10 @@ pub async fn observe(State(state): State<AppState>, request: Request, next: Next
         }
         if status == StatusCode::INTERNAL_SERVER_ERROR {
             request_line!(tracing::Level::ERROR);
+        } else if error.is_some_and(|e| e.code == "overloaded") {
+            // counted in clearance_requests_shed_total; a line each would cost the CPU that
+            // overload leaves least of
+            request_line!(tracing::Level::DEBUG);
         } else if status.is_server_error() && !QUIET_ROUTES.contains(&route) {
             request_line!(tracing::Level::WARN);
         } else if QUIET_ROUTES.contains(&route) {
@@ -317,12 +324,30 @@ pub async fn observe(State(state): State<AppState>, request: Request, next: Next
     .await
 }
 
-/// Turns the errors of tower's load shedding and timeout into JSON answers.
+/// Runs the request under a concurrency permit ([`ConcurrencyLimit`]): at once if one is free, else
+/// after waiting for one at most the given time; 503 `overloaded` with `Retry-After` if none
+/// came. Placed after [`read_body`], so that only requests whose body is in wait.
+pub async fn admit(
+    State((limit, wait)): State<(Arc<ConcurrencyLimit>, Duration)>,
+    request: Request,
+    next: Next,
+) -> Response {
+    match limit.admit(wait).await {
+        Some(permit) => {
+            let response = next.run(request).await;
+            drop(permit);
+            response
+        }
+        None => {
+            metrics::counter!("clearance_requests_shed_total").increment(1);
+            ApiError::Overloaded.into_response()
+        }
+    }
+}
+
+/// Turns the error of tower's timeout into a JSON answer.
 pub async fn middleware_error(error: tower::BoxError) -> ApiError {
-    if error.is::<tower::load_shed::error::Overloaded>() {
-        metrics::counter!("clearance_requests_shed_total").increment(1);
-        ApiError::Overloaded
-    } else if error.is::<tower::timeout::error::Elapsed>() {
+    if error.is::<tower::timeout::error::Elapsed>() {
         ApiError::Timeout
     } else {
         ApiError::Internal(error.to_string())

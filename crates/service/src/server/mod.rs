@@ -19,12 +19,13 @@
 //! answer), gzip answers by `Accept-Encoding`, [`middleware::observe`] (the request's span,
 //! metrics and one log line), panic -> JSON 500, gzip request bodies by `Content-Encoding`
 //! ([`middleware::content_encoding`]; decoded bytes count against the body limit), body
-//! limit; then on `/v1` routes the bearer token, the readiness gate, load shedding over a
-//! global concurrency limit (JSON 503 with `Retry-After`) and the per-request timeout (JSON
-//! 504).
+//! limit; then on `/v1` routes the bearer token, the readiness gate, the body read under its
+//! deadline, admission under the global concurrency limit ([`concurrency`]: a bounded wait,
+//! newest first, then JSON 503 with `Retry-After`) and the per-request timeout (JSON 504).
 
 pub mod asynchronous;
 pub mod background;
+pub mod concurrency;
 pub mod conditional;
 pub mod config;
 pub mod conn;
@@ -253,7 +254,10 @@ pub fn app(state: AppState) -> Router {
     // the request timeout here; writes end at the same timeout inside the registry, where a
     // write that times out is abandoned before it commits (`registry::write`); the layer's
     // timeout for writes is only a backstop, later by the time a commit under way may take.
-    let permits = Arc::new(tokio::sync::Semaphore::new(args.concurrency_limit));
+    let turns = (
+        concurrency::ConcurrencyLimit::new(args.concurrency_limit),
+        Duration::from_millis(args.queue_wait_ms),
+    );
     let layers = |timeout: Duration| {
         ServiceBuilder::new()
             .layer(axum::middleware::from_fn_with_state(
@@ -268,11 +272,11 @@ pub fn app(state: AppState) -> Router {
                 state.clone(),
                 middleware::read_body,
             ))
-            .layer(HandleErrorLayer::new(middleware::middleware_error))
-            .load_shed()
-            .layer(tower::limit::GlobalConcurrencyLimitLayer::with_semaphore(
-                permits.clone(),
+            .layer(axum::middleware::from_fn_with_state(
+                turns.clone(),
+                middleware::admit,
             ))
+            .layer(HandleErrorLayer::new(middleware::middleware_error))
             .timeout(timeout)
     };
     let timeout = Duration::from_millis(args.request_timeout_ms);

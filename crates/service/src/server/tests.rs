@@ -25,6 +25,7 @@ fn args(dir: &std::path::Path) -> ServeArgs {
         request_timeout_ms: 20_000,
         body_timeout_ms: 10_000,
         concurrency_limit: 16,
+        queue_wait_ms: 1_000,
         drain_delay_ms: 0,
         drain_timeout_ms: 30_000,
         header_timeout_ms: 10_000,
@@ -623,6 +624,8 @@ async fn overload_is_shed_with_retry_after() {
     let dir = tempfile::tempdir().unwrap();
     let mut a = args(dir.path());
     a.concurrency_limit = 1;
+    // refused after waiting 100 ms, while the first request still holds the only turn
+    a.queue_wait_ms = 100;
     let (app, _) = ready_app(&a);
     call(&app, "PUT", "/v1/environments/slow", Some(slow_spec(400))).await;
     let body = json!({"configurations": [[0.0, 0.0]], "mode": "oracle"});

@@ -235,3 +235,79 @@ fn a_stalled_log_reader_does_not_freeze_the_server() {
         "no dropped-lines counter in /metrics"
     );
 }
+
+#[test]
+fn clients_retrying_at_once_past_the_limit_wait_instead_of_spinning_the_server() {
+    // one turn, held 300 ms by each oracle query; 12 clients that send again as soon as they
+    // are answered, 503 or not, for 1.5 s
+    let wait_ms = 250u64;
+    let app = AppOptions::default()
+        .arg("--concurrency-limit", 1)
+        .arg("--queue-wait-ms", wait_ms)
+        .start();
+    let mut spec = quick_spec(2, 0);
+    spec["oracle"]["latency_ms"] = json!(300);
+    app.create_env("slow", &spec);
+    let (clients, run) = (12usize, Duration::from_millis(1500));
+    let body = json!({"configurations": [[0.1, 0.2]], "mode": "oracle"});
+    let started = Instant::now();
+    let outcomes: Vec<(usize, usize, Vec<String>)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..clients)
+            .map(|_| {
+                scope.spawn(|| {
+                    let (mut served, mut refused, mut other) = (0, 0, vec![]);
+                    while started.elapsed() < run {
+                        let r = app
+                            .call("POST", "/v1/environments/slow/query")
+                            .json(&body)
+                            .send();
+                        match r.status {
+                            200 => served += 1,
+                            503 => {
+                                assert_eq!(r.json()["error"]["code"], "overloaded");
+                                assert!(r.header("retry-after").is_some());
+                                refused += 1;
+                            }
+                            s => other.push(format!("{s}: {}", r.body)),
+                        }
+                    }
+                    (served, refused, other)
+                })
+            })
+            .collect();
+        workers
+            .into_iter()
+            .map(|w| w.join().expect("client"))
+            .collect()
+    });
+    let elapsed = started.elapsed().as_millis() as usize;
+    let served: usize = outcomes.iter().map(|o| o.0).sum();
+    let refused: usize = outcomes.iter().map(|o| o.1).sum();
+    let other: Vec<&String> = outcomes.iter().flat_map(|o| &o.2).collect();
+    assert!(
+        other.is_empty(),
+        "answers other than 200 and 503: {other:?}"
+    );
+    // a refusal comes only after a wait, so each client is refused at most once per wait
+    // (plus the one under way when the run ended); refused at once, they would spin
+    // thousands of times
+    let most = clients * (elapsed / wait_ms as usize + 1);
+    assert!(
+        refused <= most,
+        "{refused} refusals in {elapsed} ms from {clients} clients: more than one per \
+         {wait_ms} ms wait each ({most})"
+    );
+    assert!(refused > 0, "12 clients on one turn were never refused");
+    // the one turn kept working: about one answer per 300 ms
+    assert!(served >= 3, "only {served} queries served in {elapsed} ms");
+    // and a request that arrives while the turn is busy waits for it instead of a 503
+    let first = std::thread::scope(|scope| {
+        let busy = scope.spawn(|| app.query("slow", &body));
+        // (the busy query ends about 100 ms later, within the second one's wait)
+        std::thread::sleep(Duration::from_millis(200));
+        let second = app.query("slow", &body);
+        assert_eq!(second.status, 200, "{}", second.body);
+        busy.join().expect("first")
+    });
+    assert_eq!(first.status, 200, "{}", first.body);
+}

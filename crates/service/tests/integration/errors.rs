@@ -715,7 +715,10 @@ fn early_rejections_close_cleanly_or_keep_the_connection() {
 
 #[test]
 fn overload_is_503_with_retry_after() {
-    let app = AppOptions::default().arg("--concurrency-limit", 1).start();
+    let app = AppOptions::default()
+        .arg("--concurrency-limit", 1)
+        .arg("--queue-wait-ms", 200)
+        .start();
     let mut spec = quick_spec(2, 0);
     spec["oracle"]["latency_ms"] = json!(1500);
     app.create_env("slow", &spec);
