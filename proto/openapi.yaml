@@ -442,7 +442,11 @@ paths:
         For a `field` model (v1.1), `lower_bound` is the cross-conformal bound at
         `confidence` (the mean minus a quantile of out-of-fold residuals) and `std` the root
         mean square of those residuals, a documented spread estimate: the bound is not
-        `distance - z * std`, and the hybrid decides on `lower_bound >= threshold`. A
+        `distance - z * std`, and the hybrid decides on `lower_bound >= threshold`. Where a
+        configuration's links reach workspace cells that fewer than two training
+        configurations reached, the mean in that bound is capped by the field continued
+        1-Lipschitz from the reached cells (the field knows nothing of obstacles beyond its
+        data), so such configurations get a low bound and the hybrid reads the sensor. A
         confidence too high for the model's calibration residuals (see
         `field.calibration_residuals` in the state; a field without samples has none) is a 422
         `invalid_argument` that says how many are needed, in the `model` and `hybrid` modes.

@@ -100,8 +100,6 @@ pub struct Fitted {
     pub stacked: Arc<Model>,
     /// The workspace field model (cross-conformal bound).
     pub field: Arc<Model>,
-    /// The GP(FK) itself (the hybrid needs the GP).
-    pub fk_gp: Arc<GpModel>,
     /// Kernel regression.
     pub kr: Arc<KernelRegression>,
     /// Sensor noise.
@@ -273,9 +271,24 @@ pub const ROWS: &[Row] = &[
                 threshold: f.threshold,
                 oracle_samples: f.oracle_samples,
             };
-            let hybrid = HybridDistanceModel::new(f.fk_gp.clone(), f.sensor(0x2EF1)?, policy)?
+            let hybrid = HybridDistanceModel::new(f.fk.clone(), f.sensor(0x2EF1)?, policy)?
                 .with_geometric_gradient(f.scene.clone());
             Ok((Box::new(hybrid), f.certifier(Some(&f.fk), 0xC7)?))
+        },
+    },
+    Row {
+        key: "field-hybrid",
+        label: "Hybrid field + sensor",
+        about: "plans on the hybrid of the workspace field (its mean where its bound at                 --plan-confidence clears d_min + margin, 5 sensor readings elsewhere, geometric                 gradient for sensor answers), certifies with the field's bound and the sensor",
+        build: |f| {
+            let policy = HybridPolicy {
+                confidence: f.confidence,
+                threshold: f.threshold,
+                oracle_samples: f.oracle_samples,
+            };
+            let hybrid = HybridDistanceModel::new(f.field.clone(), f.sensor(0x2EF2)?, policy)?
+                .with_geometric_gradient(f.scene.clone());
+            Ok((Box::new(hybrid), f.certifier(Some(&f.field), 0xC9)?))
         },
     },
 ];
@@ -416,10 +429,9 @@ fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 5]), BenchError>
         scene,
         arm,
         gaussian: Arc::new(Model::from(gaussian)),
-        fk: Arc::new(Model::from(fk.clone())),
+        fk: Arc::new(Model::from(fk)),
         stacked: Arc::new(Model::from(stacked)),
         field: Arc::new(Model::from(field)),
-        fk_gp: Arc::new(fk),
         kr,
         noise: args.noise,
         seed,

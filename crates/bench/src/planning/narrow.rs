@@ -1,9 +1,12 @@
 //! The narrow passage (the paper's Fig. 5): the arm reaches straight out between two
 //! obstacles 1.2 apart. The hybrid (P = 95%, N_d = 5, threshold d_min) plans with the GP(FK)
 //! where its lower bound clears `d_min` and with averaged sensor readings elsewhere; the figure
-//! shows the arm along the optimised path coloured by who answered.
+//! shows the arm along the optimised path coloured by who answered. The same hybrid over the
+//! workspace field model (trained on the same readings) is the field's row: how much of the
+//! passage it answers itself instead of the sensor.
 
 use super::{BenchError, PlanningArgs};
+use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::geometry::{Obstacle, Scene};
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::hybrid::{HybridPolicy, Source};
@@ -11,7 +14,7 @@ use clearance_core::kernel::KernelKind;
 use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::planning::model::{
-    DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel,
+    DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, LearnedModel,
 };
 use clearance_core::planning::rrt::resample;
 use clearance_core::planning::sco::{optimize, Formulation, OptimizedPath, OptimizerOptions};
@@ -23,6 +26,9 @@ use clearance_core::scenario::paper_arm;
 use plotters::prelude::*;
 use std::sync::Arc;
 use std::time::Duration;
+
+/// Rounds of the field's learning from its sensor readings in the passage.
+const LEARNING_ROUNDS: usize = 3;
 
 /// The experiment's markdown section and JSON record.
 pub struct NarrowResult {
@@ -63,6 +69,12 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
     )?);
     let qs = uniform_configurations(&arm, args.samples, 0x5A11);
     let ys = sensor.read(&qs, 1)?;
+    let field = Arc::new(Model::from(FieldModel::fit(
+        arm.clone(),
+        &FieldSettings::default(),
+        qs.clone(),
+        ys.clone(),
+    )?));
     let gp = Arc::new(GpModel::fit_auto(
         arm.clone(),
         KernelKind::Fk,
@@ -75,7 +87,9 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
         threshold: flags.d_min,
         oracle_samples: 5,
     };
-    let hybrid = HybridDistanceModel::new(gp.clone(), sensor.clone(), policy)?;
+    let hybrid =
+        HybridDistanceModel::new(Arc::new(Model::from((*gp).clone())), sensor.clone(), policy)?;
+    let field_hybrid = HybridDistanceModel::new(field.clone(), sensor.clone(), policy)?;
     let exact = ExactModel::new(scene.clone());
     // the seed is the straight joint-space line: an RRT rarely finds the passage's entrance
     // (a slot 1.2 wide for a 7-link arm), and the optimiser's L1 penalty pulls a seed out of
@@ -95,13 +109,72 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
     let planned = optimize(&hybrid, &arm, &seed, &options)?;
     let (model_queries, oracle_queries) = hybrid.counts();
     let answers = hybrid.answer(&planned.path)?;
-    let oracle_waypoints: Vec<usize> = answers
-        .source
-        .iter()
-        .enumerate()
-        .filter(|(_, s)| **s == Source::Oracle)
-        .map(|(i, _)| i)
-        .collect();
+    let sensor_answered = |sources: &[Source]| -> Vec<usize> {
+        sources
+            .iter()
+            .enumerate()
+            .filter(|(_, s)| **s == Source::Oracle)
+            .map(|(i, _)| i)
+            .collect()
+    };
+    let oracle_waypoints = sensor_answered(&answers.source);
+    let field_planned = optimize(&field_hybrid, &arm, &seed, &options)?;
+    let (field_model_queries, field_oracle_queries) = field_hybrid.counts();
+    let field_oracle_waypoints = sensor_answered(&field_hybrid.answer(&field_planned.path)?.source);
+    let field_truth = dense_min_distance(&scene, &field_planned.path, 0.01).0;
+    let field_only = optimize(
+        &LearnedModel::lower_bound(field.clone(), flags.confidence)?,
+        &arm,
+        &seed,
+        &options,
+    )?;
+    let field_only_truth = dense_min_distance(&scene, &field_only.path, 0.01).0;
+    // the field learning from its own sensor readings, as the service does (issue 11): after
+    // each plan, the configurations the hybrid sent to the sensor along the path (waypoints
+    // and the optimiser's segment points) join the training set with their 5-reading means
+    // (never as calibration residuals: they are not drawn like the queries), and the
+    // passage is planned again from the same seed
+    let mut learning = vec![];
+    let mut learned = field.clone();
+    let mut previous = field_planned.path.clone();
+    for round in 1..=LEARNING_ROUNDS {
+        let dense = resample(&previous, 4 * previous.len(), flags.dq)?;
+        let before = HybridDistanceModel::new(learned.clone(), sensor.clone(), policy)?;
+        let answers = before.answer(&dense)?;
+        let read: Vec<usize> = sensor_answered(&answers.source);
+        let qs: Vec<Vec<f64>> = read.iter().map(|&i| dense[i].clone()).collect();
+        let ys: Vec<f64> = read.iter().map(|&i| answers.distance[i]).collect();
+        let n = qs.len();
+        if n > 0 {
+            let weights = clearance_core::sampling::SampleWeights {
+                readings: vec![5; n],
+                calibrate: vec![false; n],
+            };
+            learned = Arc::new(learned.append_weighted(
+                qs,
+                ys,
+                &weights,
+                None,
+                &clearance_core::cancel::Cancel::new(),
+            )?);
+        }
+        let hybrid = HybridDistanceModel::new(learned.clone(), sensor.clone(), policy)?;
+        let planned = optimize(&hybrid, &arm, &seed, &options)?;
+        let (m, o) = hybrid.counts();
+        let waypoints = sensor_answered(&hybrid.answer(&planned.path)?.source).len();
+        let truth = dense_min_distance(&scene, &planned.path, 0.01).0;
+        learning.push(serde_json::json!({
+            "round": round,
+            "learned_readings": n,
+            "samples": learned.len(),
+            "sensor_waypoints": waypoints,
+            "waypoints": planned.path.len(),
+            "sensor_share_queries": o as f64 / (m + o).max(1) as f64,
+            "true_min_distance": truth,
+            "length": planned.length,
+        }));
+        previous = planned.path;
+    }
     let (truth, at) = dense_min_distance(&scene, &planned.path, 0.01);
     let truth_at_waypoints = exact.distances(&planned.path)?;
     let switch = oracle_waypoints.first().copied();
@@ -126,11 +199,18 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
         max_check_points: flags.check_points,
         ..CertifyOptions::default()
     };
+    let field_certifier =
+        ModelCertifier::new(arm.clone(), Some(field.clone()), Some((sensor.clone(), 5)))?;
     let lipschitz = Lipschitz::of_arm(&arm);
     let mut certificates = vec![];
-    for path in [&planned.path, &gp_only.path] {
+    for (path, certifier) in [
+        (&planned.path, &certifier),
+        (&gp_only.path, &certifier),
+        (&field_planned.path, &field_certifier),
+        (&field_only.path, &field_certifier),
+    ] {
         certificates.push(certify(
-            &certifier,
+            certifier,
             &lipschitz,
             path,
             &certify_options,
@@ -164,16 +244,28 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
         flags.d_min, flags.margin
     ));
     md.push_str(
-        "| | time (s) | L | true min d | model min d | QPs | certified (GP (FK) bound + sensor) \
-         | min lower bound | sensor answers |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| | time (s) | L | true min d | model min d | QPs | certified (the row's model's bound \
+         + sensor) | min lower bound | sensor answers |\n|---|---|---|---|---|---|---|---|---|\n",
     );
     for (name, out, t, c) in [
-        ("hybrid", &planned, truth, &certificates[0]),
+        ("hybrid GP (FK)", &planned, truth, &certificates[0]),
         (
             "GP (FK), lower bound only",
             &gp_only,
             gp_truth,
             &certificates[1],
+        ),
+        (
+            "hybrid field",
+            &field_planned,
+            field_truth,
+            &certificates[2],
+        ),
+        (
+            "field, lower bound only",
+            &field_only,
+            field_only_truth,
+            &certificates[3],
         ),
     ] {
         md.push_str(&format!(
@@ -200,12 +292,22 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
          - share of final waypoints answered by the oracle: {}/{t} ({:.0}%); of all {} \
          configurations queried while optimising: {:.0}%\n\
          - true min distance along the hybrid path {truth:.3} at waypoint {at:.1}\n\
+         - hybrid field: final waypoints answered by the sensor {}/{} ({:.0}%; oracle \
+         waypoints {:?}); of all {} configurations queried while optimising: {:.0}%; true min \
+         distance {field_truth:.3}\n\
          - figure: {}{}\n",
         oracle_waypoints,
         oracle_waypoints.len(),
         100.0 * share,
         model_queries + oracle_queries,
         100.0 * query_share,
+        field_oracle_waypoints.len(),
+        field_planned.path.len(),
+        100.0 * field_oracle_waypoints.len() as f64 / field_planned.path.len() as f64,
+        field_oracle_waypoints,
+        field_model_queries + field_oracle_queries,
+        100.0 * field_oracle_queries as f64
+            / (field_model_queries + field_oracle_queries).max(1) as f64,
         figure.display(),
         if text {
             ""
@@ -213,6 +315,27 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
             " (no font found: drawn without text)"
         }
     ));
+    md.push_str(
+        "\nThe hybrid field learning from its own sensor readings (the readings it took along \
+         the previous plan's path, 5 each, appended uncalibrated; planned again from the same \
+         seed):\n\n| round | readings learned | samples | sensor waypoints | sensor share of \
+         queries | true min d | L |\n|---|---|---|---|---|---|---|\n",
+    );
+    for r in &learning {
+        md.push_str(&format!(
+            "| {} | {} | {} | {}/{} ({:.0}%) | {:.0}% | {:.3} | {:.2} |\n",
+            r["round"],
+            r["learned_readings"],
+            r["samples"],
+            r["sensor_waypoints"],
+            r["waypoints"],
+            100.0 * r["sensor_waypoints"].as_f64().unwrap_or(0.0)
+                / r["waypoints"].as_f64().unwrap_or(1.0),
+            100.0 * r["sensor_share_queries"].as_f64().unwrap_or(0.0),
+            r["true_min_distance"].as_f64().unwrap_or(f64::NAN),
+            r["length"].as_f64().unwrap_or(f64::NAN),
+        ));
+    }
     let json = serde_json::json!({
         "waypoints": t,
         "seed_true_min_distance": seed_truth,
@@ -227,6 +350,17 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
         "gp_lower_bound_only": {"length": gp_only.length, "true_min_distance": gp_truth},
         "certificates": certificates,
         "exact": {"length": with_exact.length, "true_min_distance": exact_truth},
+        "field_hybrid": {
+            "path": field_planned,
+            "oracle_waypoints": field_oracle_waypoints,
+            "oracle_share_waypoints":
+                field_oracle_waypoints.len() as f64 / field_planned.path.len() as f64,
+            "oracle_share_queries": field_oracle_queries as f64
+                / (field_model_queries + field_oracle_queries).max(1) as f64,
+            "true_min_distance": field_truth,
+        },
+        "field_lower_bound_only": {"length": field_only.length, "true_min_distance": field_only_truth},
+        "field_learning": learning,
     });
     Ok(NarrowResult { markdown: md, json })
 }

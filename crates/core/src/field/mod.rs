@@ -51,6 +51,7 @@ mod points;
 mod settings;
 mod snapshot;
 mod softmin;
+mod support;
 #[cfg(test)]
 mod tests;
 #[cfg(test)]
@@ -61,6 +62,11 @@ pub use fit::FitStats;
 pub use model::{FieldModel, FieldPrediction, FitReport};
 pub use settings::{FieldParams, FieldSettings, SmoothingSource};
 pub use snapshot::{CalibrationEntry, FieldSnapshot, SNAPSHOT_FORMAT};
+
+/// The least support ([`FieldModel::support`]) for which the field claims a clearance: a
+/// configuration whose links pass through a workspace cell that fewer training
+/// configurations reached gets no lower bound of the field's own (see [`FieldModel::predict`]).
+pub const MIN_SUPPORT: u32 = 2;
 
 /// The fewest calibration residuals for which a lower bound at `confidence` exists: the
 /// smallest `n` with `ceil((n + 1) * confidence) <= n` (19 at 0.95, 99 at 0.99). Meaningful

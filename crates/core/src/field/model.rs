@@ -9,6 +9,7 @@ use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
 use super::points::BoundaryPoints;
 use super::settings::{FieldParams, FieldSettings, SmoothingSource, MIN_CV_SAMPLES};
 use super::snapshot::CalibrationEntry;
+use super::support::Support;
 use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::robot::Arm;
@@ -32,7 +33,8 @@ pub struct FieldPrediction {
     /// number; the bound is `lower_bound`, not `mean - z * std`.
     pub std: Vec<f64>,
     /// The conformal lower bound `mean - Q_P`, less [`FieldModel::contact_margin`] for the
-    /// smallest predictions (never above the mean).
+    /// smallest predictions, with the mean capped by the field's continuation where the links
+    /// leave the training data ([`FieldModel::predict`]); never above the mean.
     pub lower_bound: Vec<f64>,
 }
 
@@ -74,14 +76,23 @@ pub(crate) struct QueryTables {
     cells: CellTable,
     /// The calibration residuals, sorted per band.
     conformal: Conformal,
+    /// Where the training configurations' links have been.
+    support: Support,
 }
 
 impl QueryTables {
-    fn new(grid: &Grid, coefficients: &[f64], conformal: Conformal) -> Arc<Self> {
+    fn new(
+        grid: &Grid,
+        coefficients: &[f64],
+        conformal: Conformal,
+        arm: &Arm,
+        configurations: &[Vec<f64>],
+    ) -> Arc<Self> {
         Arc::new(Self {
             cell_minima: cells::cell_minima(grid, coefficients),
             cells: CellTable::new(grid, coefficients),
             conformal,
+            support: Support::new(grid, coefficients, arm, configurations, super::MIN_SUPPORT),
         })
     }
 }
@@ -193,7 +204,7 @@ impl FieldModel {
             let conformal = Conformal::new(&[], &[], &params.bands, params.min_per_band);
             let coefficients = vec![0.0; grid.len()];
             return Ok(Self {
-                tables: QueryTables::new(&grid, &coefficients, conformal),
+                tables: QueryTables::new(&grid, &coefficients, conformal, &arm, &configurations),
                 coefficients,
                 arm,
                 settings: settings.clone(),
@@ -323,7 +334,7 @@ impl FieldModel {
             .unzip();
         let conformal = Conformal::new(&mu, &r, &params.bands, params.min_per_band);
         Ok(Self {
-            tables: QueryTables::new(&grid, &coefficients, conformal),
+            tables: QueryTables::new(&grid, &coefficients, conformal, &arm, &configurations),
             arm,
             settings,
             params,
@@ -541,6 +552,13 @@ impl FieldModel {
 
     /// Mean, spread and conformal lower bound at `confidence` for a batch.
     ///
+    /// The bound is `min(mean, continuation) - Q`: where a configuration's links pass through
+    /// workspace cells that fewer than [`super::MIN_SUPPORT`] training configurations reached
+    /// (see [`Self::support`]), the field there was never constrained by a label, so the mean
+    /// is replaced by what the field's values at the reached cells allow a distance field
+    /// (1-Lipschitz) to be at those cells (`support.rs`): an obstacle beyond the data can be
+    /// no nearer than that. Configurations inside the data are unaffected.
+    ///
     /// Errors when a configuration is invalid, when `confidence` is outside `(0, 1)`, and
     /// when the model has too few calibration residuals for it (see
     /// [`super::residuals_needed`]): an empty model has none.
@@ -548,12 +566,13 @@ impl FieldModel {
         self.check_configurations(configurations)?;
         let plan = self.bound_plan(confidence)?;
         let mean = self.predict_mean(configurations);
+        let continuation = self.continuations(configurations);
         let mut std = Vec::with_capacity(mean.len());
         let mut lower_bound = Vec::with_capacity(mean.len());
-        for &mu in &mean {
+        for (&mu, &beyond) in mean.iter().zip(&continuation) {
             let band = plan.band(mu);
             std.push(plan.rms[band]);
-            lower_bound.push(mu - plan.offset[band]);
+            lower_bound.push(mu.min(beyond) - plan.offset[band]);
         }
         Ok(FieldPrediction {
             mean,
@@ -578,7 +597,9 @@ impl FieldModel {
 
     /// Gradients of the lower bound at `confidence`. The bound is the mean minus a constant
     /// per band, so within a band this is the mean's gradient; at a band edge (banded
-    /// calibration only) the bound steps and has no gradient. Errors as [`Self::predict`].
+    /// calibration only) the bound steps and has no gradient. Where the continuation beyond
+    /// the data is below the mean ([`Self::predict`]) the bound is constant per workspace
+    /// cell: its gradient there is 0. Errors as [`Self::predict`].
     pub fn lower_bound_gradients(
         &self,
         configurations: &[Vec<f64>],
@@ -586,7 +607,45 @@ impl FieldModel {
     ) -> Result<Vec<Vec<f64>>> {
         self.check_configurations(configurations)?;
         self.bound_plan(confidence)?;
-        Ok(self.mean_gradients(configurations))
+        let mean = self.predict_mean(configurations);
+        let continuation = self.continuations(configurations);
+        let mut gradients = self.mean_gradients(configurations);
+        for ((g, mu), beyond) in gradients.iter_mut().zip(&mean).zip(&continuation) {
+            if beyond < mu {
+                g.iter_mut().for_each(|x| *x = 0.0);
+            }
+        }
+        Ok(gradients)
+    }
+
+    /// Per configuration, the field's continuation beyond the training data where its links
+    /// leave it (`+inf` where they do not): see [`Self::predict`].
+    fn continuations(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
+        let support = &self.tables.support;
+        configurations
+            .par_chunks(QUERY_CHUNK)
+            .flat_map_iter(|qs| {
+                qs.iter()
+                    .map(|q| support.continuation(&self.arm, q))
+                    .collect::<Vec<_>>()
+            })
+            .collect()
+    }
+
+    /// The support of each configuration: how many training configurations had a link in the
+    /// least-visited workspace cell its links pass through (see [`super::MIN_SUPPORT`]).
+    /// Configurations are not checked (see [`Self::check_configurations`]).
+    pub fn support(&self, configurations: &[Vec<f64>]) -> Vec<u32> {
+        let support = &self.tables.support;
+        configurations
+            .par_chunks(QUERY_CHUNK)
+            .flat_map_iter(|qs| {
+                let mut scratch = Vec::new();
+                qs.iter()
+                    .map(|q| support.of(&self.arm, q, &mut scratch))
+                    .collect::<Vec<_>>()
+            })
+            .collect()
     }
 
     /// The field `g` itself at workspace points (for plots and diagnostics).

@@ -71,8 +71,74 @@ fn mean_gradient_matches_central_differences() {
             );
         }
     }
+    // the bound's gradient is the mean's, or 0 where the continuation beyond the data caps
+    // the mean (constant per workspace cell)
     let lb = model.lower_bound_gradients(&probes, 0.9).unwrap();
-    assert_eq!(lb, grads);
+    let mut same = 0;
+    for (i, (l, g)) in lb.iter().zip(&grads).enumerate() {
+        if l == g {
+            same += 1;
+        } else {
+            assert!(l.iter().all(|x| *x == 0.0), "probe {i}: {l:?} vs {g:?}");
+        }
+    }
+    assert!(same > 0, "no probe inside the data");
+}
+
+/// Three unit links; training configurations that keep the arm in the right half-plane.
+fn half_plane_data(scene: &Scene) -> (Arc<Arm>, Vec<Vec<f64>>, Vec<f64>) {
+    let arm = Arc::new(scene.arm().clone());
+    let qs: Vec<Vec<f64>> = uniform_configurations(&arm, 4000, 5)
+        .into_iter()
+        .filter(|q| arm.joint_positions(q).iter().all(|p| p[0] >= 0.0))
+        .take(300)
+        .collect();
+    let ys = qs.iter().map(|q| scene.signed_distance(q)).collect();
+    (arm, qs, ys)
+}
+
+#[test]
+fn an_obstacle_where_no_training_configuration_reached_is_never_called_safe() {
+    // one obstacle on each side; the training data only ever saw the right one
+    let arm = crate::robot::Arm::uniform(3, 1.0, 0.1).unwrap();
+    let right = Obstacle::rectangle(0, [2.2, 0.0], [0.2, 0.4]).unwrap();
+    let left = Obstacle::rectangle(1, [-2.2, 0.0], [0.2, 0.4]).unwrap();
+    let scene = Scene::new(arm, vec![right, left]);
+    let (arm, qs, ys) = half_plane_data(&scene);
+    assert_eq!(qs.len(), 300);
+    let model = FieldModel::fit(arm.clone(), &fast(), qs, ys).unwrap();
+    // the arm straight into the left obstacle, and straight into the right one
+    let into_left = vec![std::f64::consts::PI, 0.0, 0.0];
+    let into_right = vec![0.0, 0.0, 0.0];
+    let truth: Vec<f64> = [&into_left, &into_right]
+        .iter()
+        .map(|q| scene.signed_distance(q))
+        .collect();
+    assert!(truth.iter().all(|d| *d < 0.0), "{truth:?}");
+    let support = model.support(&[into_left.clone(), into_right.clone()]);
+    assert!(support[0] < MIN_SUPPORT, "{support:?}");
+    let p = model
+        .predict(&[into_left.clone(), into_right.clone()], 0.9)
+        .unwrap();
+    // the field was never told of the left obstacle: its mean there is the extrapolation of
+    // the right half's field, but its bound claims no clearance
+    assert!(
+        p.mean[0] > 0.5,
+        "mean {} (the point of the test)",
+        p.mean[0]
+    );
+    assert!(p.lower_bound[0] < 0.0, "left bound {}", p.lower_bound[0]);
+    assert!(p.lower_bound[1] < 0.0, "right bound {}", p.lower_bound[1]);
+    // inside the data the bound is the conformal one: a small offset below the mean
+    let inside = vec![0.3, 2.0, -2.0];
+    assert!(model.support(std::slice::from_ref(&inside))[0] >= MIN_SUPPORT);
+    let q = model.predict(std::slice::from_ref(&inside), 0.9).unwrap();
+    let offset = q.mean[0] - q.lower_bound[0];
+    assert!(offset > 0.0 && offset < 0.3, "offset {offset}");
+    assert!(
+        p.mean[0] - p.lower_bound[0] > p.mean[0],
+        "left: no clearance claimed"
+    );
 }
 
 #[test]

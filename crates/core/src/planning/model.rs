@@ -7,7 +7,7 @@
 //! | [`KernelRegressionModel`] | Nadaraya-Watson estimate | its analytic gradient |
 //! | [`GpDistanceModel`] | posterior mean, or `mean - z std` | analytic, of the same quantity |
 //! | [`LearnedModel`] | any trained [`Model`] kind: its mean, or its calibrated lower bound | analytic, of the same quantity |
-//! | [`HybridDistanceModel`] | GP where `mean - z std >= threshold`, else sensor mean | GP mean, or geometry for sensor answers |
+//! | [`HybridDistanceModel`] | GP or field where its lower bound `>= threshold`, else sensor mean | model mean, or geometry for sensor answers |
 //!
 //! A sensor gives no gradient. [`OracleModel`] differentiates its own readings (a step of
 //! `step` radians, so that the noise of a difference, `sqrt(2) eta / (2 step)`, stays moderate)
@@ -310,12 +310,12 @@ impl DistanceModel for LearnedModel {
     }
 }
 
-/// The hybrid: the GP mean where its lower bound is at least the policy's threshold, the mean of
-/// `oracle_samples` sensor readings elsewhere; gradients from the GP mean (or, for oracle
-/// answers, from the geometry: [`HybridDistanceModel::with_geometric_gradient`]). Counts who
-/// answered.
+/// The hybrid: the model's mean where its lower bound is at least the policy's threshold, the
+/// mean of `oracle_samples` sensor readings elsewhere; gradients from the model's mean (or, for
+/// oracle answers, from the geometry: [`HybridDistanceModel::with_geometric_gradient`]). Either
+/// model kind (GP or workspace field). Counts who answered.
 pub struct HybridDistanceModel {
-    gp: Arc<GpModel>,
+    model: Arc<Model>,
     oracle: Arc<dyn Oracle>,
     policy: HybridPolicy,
     geometry: Option<Arc<Scene>>,
@@ -324,15 +324,15 @@ pub struct HybridDistanceModel {
 }
 
 impl HybridDistanceModel {
-    /// The hybrid of `gp` and `oracle` under `policy` (validated here).
+    /// The hybrid of `model` and `oracle` under `policy` (validated here).
     pub fn new(
-        gp: Arc<GpModel>,
+        model: Arc<Model>,
         oracle: Arc<dyn Oracle>,
         policy: HybridPolicy,
     ) -> Result<Self, PlanningError> {
         policy.validate()?;
         Ok(Self {
-            gp,
+            model,
             oracle,
             policy,
             geometry: None,
@@ -351,7 +351,7 @@ impl HybridDistanceModel {
 
     /// The full hybrid answers (distance, std, lower bound and source) for a batch.
     pub fn answer(&self, configurations: &[Vec<f64>]) -> Result<Answers, PlanningError> {
-        let answers = hybrid::answer(&self.gp, &*self.oracle, configurations, &self.policy)?;
+        let answers = hybrid::answer(&*self.model, &*self.oracle, configurations, &self.policy)?;
         let oracle = answers
             .source
             .iter()
@@ -382,7 +382,7 @@ impl DistanceModel for HybridDistanceModel {
         configurations: &[Vec<f64>],
     ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
         let answers = self.answer(configurations)?;
-        let mut grads = self.gp.mean_gradients(configurations);
+        let mut grads = self.model.mean_gradients(configurations);
         if let Some(scene) = &self.geometry {
             for (i, source) in answers.source.iter().enumerate() {
                 if *source == Source::Oracle {

@@ -1,0 +1,321 @@
+//! Where the training data has been: per workspace cell, how many training configurations
+//! had a link pass through it.
+//!
+//! The field learns the obstacles only from labels, and a label says something about the
+//! field only where that configuration's links were: where no training configuration ever
+//! reached, the fitted field is the thin-plate penalty's extrapolation (it grows linearly
+//! away from the data), and an obstacle there is invisible to it. The conformal bound cannot
+//! see that either: its residuals come from configurations drawn like the training ones, so
+//! a region they rarely reach (an obstacle at the edge of the reach, a slot the arm must be
+//! straight to enter) is rare among the residuals too. A planner, though, goes exactly
+//! there. So the support of a configuration, the count of its least-visited cell, decides
+//! whether the field may claim a clearance for it at all ([`super::MIN_SUPPORT`]).
+//!
+//! Cells are the field's grid cells (spacing `h`); a link visits the cells of points along
+//! its axis at most `h / 2` apart, ends included.
+
+use super::bspline::Grid;
+use crate::robot::Arm;
+
+/// Visit counts per grid cell, and the field's continuation beyond the visited cells.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Support {
+    origin: f64,
+    inverse_spacing: f64,
+    spacing: f64,
+    size: usize,
+    counts: Vec<u32>,
+    /// Per cell: `+inf` where at least [`super::MIN_SUPPORT`] configurations were, else the
+    /// field at the cell's centre continued 1-Lipschitz from the visited cells (see
+    /// [`Support::continuation`]); `-inf` when no cell was visited.
+    continuation: Vec<f64>,
+    /// Every cell within this distance of the base is supported (0 when the base's is not).
+    supported_radius: f64,
+}
+
+impl Support {
+    /// The counts of `configurations` (each one angle per joint of `arm`) on `grid`'s cells
+    /// and the continuation of the field of `coefficients` beyond the supported cells.
+    pub fn new(
+        grid: &Grid,
+        coefficients: &[f64],
+        arm: &Arm,
+        configurations: &[Vec<f64>],
+        min_support: u32,
+    ) -> Self {
+        let (n, h) = (grid.size, grid.spacing);
+        let mut support = Self {
+            origin: grid.origin,
+            inverse_spacing: 1.0 / h,
+            spacing: h,
+            size: n,
+            counts: vec![0; n * n],
+            continuation: vec![f64::INFINITY; n * n],
+            supported_radius: 0.0,
+        };
+        let mut cells = Vec::new();
+        for q in configurations {
+            support.cells_of(arm, q, &mut cells);
+            cells.sort_unstable();
+            cells.dedup();
+            for &c in &cells {
+                if let Some(count) = support.counts.get_mut(c) {
+                    *count = count.saturating_add(1);
+                }
+            }
+        }
+        // the field's value at the supported cells' centres, continued to the others by a
+        // chamfer distance transform (8 neighbours, steps h and h sqrt 2: never shorter than
+        // the Euclidean distance, so the continuation is never above the 1-Lipschitz one)
+        let mut value = vec![f64::NEG_INFINITY; n * n];
+        for u in 0..n {
+            for v in 0..n {
+                let c = u * n + v;
+                if support.counts[c] >= min_support {
+                    let centre = [
+                        grid.origin + (u as f64 + 0.5) * h,
+                        grid.origin + (v as f64 + 0.5) * h,
+                    ];
+                    value[c] = grid.value(coefficients, centre);
+                }
+            }
+        }
+        let diagonal = h * std::f64::consts::SQRT_2;
+        let relax = |value: &mut Vec<f64>, c: usize, u: isize, v: isize, step: f64| {
+            if u >= 0 && v >= 0 && (u as usize) < n && (v as usize) < n {
+                let from = value[u as usize * n + v as usize] - step;
+                if from > value[c] {
+                    value[c] = from;
+                }
+            }
+        };
+        for u in 0..n as isize {
+            for v in 0..n as isize {
+                let c = u as usize * n + v as usize;
+                relax(&mut value, c, u - 1, v - 1, diagonal);
+                relax(&mut value, c, u - 1, v, h);
+                relax(&mut value, c, u - 1, v + 1, diagonal);
+                relax(&mut value, c, u, v - 1, h);
+            }
+        }
+        for u in (0..n as isize).rev() {
+            for v in (0..n as isize).rev() {
+                let c = u as usize * n + v as usize;
+                relax(&mut value, c, u + 1, v + 1, diagonal);
+                relax(&mut value, c, u + 1, v, h);
+                relax(&mut value, c, u + 1, v - 1, diagonal);
+                relax(&mut value, c, u, v + 1, h);
+            }
+        }
+        // the nearest unsupported cell to the base bounds the radius within which every
+        // cell is supported
+        let mut radius = f64::INFINITY;
+        for (c, &continued) in value.iter().enumerate() {
+            if support.counts[c] < min_support {
+                support.continuation[c] = continued;
+                let (u, v) = ((c / n) as f64, (c % n) as f64);
+                let lo = [grid.origin + u * h, grid.origin + v * h];
+                // the distance from the base to the cell [lo, lo + h] along one axis
+                let gap = |lo: f64| {
+                    if lo <= 0.0 && 0.0 <= lo + h {
+                        0.0
+                    } else {
+                        lo.abs().min((lo + h).abs())
+                    }
+                };
+                radius = radius.min(gap(lo[0]).hypot(gap(lo[1])));
+            }
+        }
+        support.supported_radius = if radius.is_finite() { radius } else { f64::MAX };
+        support
+    }
+
+    /// The cells `q`'s links pass through, with repeats; a point off the grid gives
+    /// `usize::MAX`.
+    fn cells_of(&self, arm: &Arm, q: &[f64], out: &mut Vec<usize>) {
+        out.clear();
+        let step = 0.5 * self.spacing;
+        let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
+        for (link, angle) in arm.links().iter().zip(q) {
+            theta += angle;
+            let (sin, cos) = theta.sin_cos();
+            let pieces = (link.length / step).ceil().max(1.0) as usize;
+            for k in 0..=pieces {
+                let s = link.length * k as f64 / pieces as f64;
+                out.push(self.cell([x + s * cos, y + s * sin]));
+            }
+            x += link.length * cos;
+            y += link.length * sin;
+        }
+    }
+
+    /// The index of the cell holding `p`, `usize::MAX` off the grid.
+    #[inline]
+    fn cell(&self, p: [f64; 2]) -> usize {
+        let u = ((p[0] - self.origin) * self.inverse_spacing).floor();
+        let v = ((p[1] - self.origin) * self.inverse_spacing).floor();
+        let n = self.size as f64;
+        if u >= 0.0 && v >= 0.0 && u < n && v < n {
+            u as usize * self.size + v as usize
+        } else {
+            usize::MAX
+        }
+    }
+
+    /// The support of `q`: the visit count of the least-visited cell its links pass through.
+    pub fn of(&self, arm: &Arm, q: &[f64], scratch: &mut Vec<usize>) -> u32 {
+        self.cells_of(arm, q, scratch);
+        scratch
+            .iter()
+            .map(|&c| self.counts.get(c).copied().unwrap_or(0))
+            .min()
+            .unwrap_or(0)
+    }
+
+    /// The least the distance to collision can be where `q`'s links leave the supported
+    /// cells, if the field there is what the supported cells' field values allow for a
+    /// distance field (1-Lipschitz): at each axis point in an unsupported cell, the cell
+    /// centre's continued value less the point's distance from the centre and the link's
+    /// half-width (its rectangle reaches that far from the axis). `+inf` when every cell `q`
+    /// passes through is supported; never below minus the reach (also off the grid).
+    pub fn continuation(&self, arm: &Arm, q: &[f64]) -> f64 {
+        // a quick exit: every joint (so every link, a segment between two) inside the disc of
+        // supported cells
+        let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
+        let mut inside = true;
+        for (link, angle) in arm.links().iter().zip(q) {
+            theta += angle;
+            x += link.length * theta.cos();
+            y += link.length * theta.sin();
+            if x.hypot(y) >= self.supported_radius {
+                inside = false;
+                break;
+            }
+        }
+        if inside {
+            return f64::INFINITY;
+        }
+        let floor = -arm.reach();
+        let step = 0.5 * self.spacing;
+        let mut least = f64::INFINITY;
+        let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
+        for (link, angle) in arm.links().iter().zip(q) {
+            theta += angle;
+            let (sin, cos) = theta.sin_cos();
+            let pieces = (link.length / step).ceil().max(1.0) as usize;
+            for k in 0..=pieces {
+                let s = link.length * k as f64 / pieces as f64;
+                let p = [x + s * cos, y + s * sin];
+                let c = self.cell(p);
+                let Some(&value) = self.continuation.get(c) else {
+                    least = floor;
+                    continue;
+                };
+                if value.is_finite() || value == f64::NEG_INFINITY {
+                    let (u, v) = (c / self.size, c % self.size);
+                    let centre = [
+                        self.origin + (u as f64 + 0.5) * self.spacing,
+                        self.origin + (v as f64 + 0.5) * self.spacing,
+                    ];
+                    let off = (p[0] - centre[0]).hypot(p[1] - centre[1]);
+                    least = least.min(value - off - 0.5 * link.width);
+                }
+            }
+            x += link.length * cos;
+            y += link.length * sin;
+        }
+        least.max(floor)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::Link;
+
+    fn arm() -> Arm {
+        Arm::new(
+            vec![
+                Link {
+                    length: 1.0,
+                    width: 0.1
+                };
+                2
+            ],
+            None,
+        )
+        .unwrap()
+    }
+
+    fn grid() -> Grid {
+        // cells of 0.25 over [-3, 3]^2
+        Grid {
+            origin: -3.0,
+            spacing: 0.25,
+            size: 24,
+        }
+    }
+
+    #[test]
+    fn a_configuration_supports_the_cells_it_passes_once_each() {
+        let arm = arm();
+        let support = Support::new(
+            &grid(),
+            &vec![0.0; 24 * 24],
+            &arm,
+            &[vec![0.0, 0.0], vec![0.0, 0.0]],
+            1,
+        );
+        let mut scratch = vec![];
+        // the same straight arm twice: every cell on its axis seen by two configurations
+        assert_eq!(support.of(&arm, &[0.0, 0.0], &mut scratch), 2);
+        // folded back on itself: the same cells, still two
+        assert_eq!(
+            support.of(&arm, &[0.0, std::f64::consts::PI], &mut scratch),
+            2
+        );
+        // pointing up: only the base cells were visited
+        assert_eq!(
+            support.of(&arm, &[std::f64::consts::FRAC_PI_2, 0.0], &mut scratch),
+            0
+        );
+        let total: u32 = support.counts.iter().sum();
+        // 2 m of arm over 0.25 cells, the base cell on the corner of four: 9 cells, twice
+        assert_eq!(total, 2 * 9);
+    }
+
+    #[test]
+    fn the_quick_exit_agrees_with_the_cell_by_cell_answer() {
+        let arm = arm();
+        let grid = grid();
+        let trained: Vec<Vec<f64>> = (0..40)
+            .map(|i| vec![0.15 * i as f64, 0.9 - 0.05 * i as f64])
+            .collect();
+        let support = Support::new(&grid, &vec![1.0; 24 * 24], &arm, &trained, 1);
+        assert!(support.supported_radius > 0.0 && support.supported_radius < 2.0);
+        let mut scratch = vec![];
+        for i in 0..200 {
+            let q = vec![0.031 * i as f64, -1.3 + 0.017 * i as f64];
+            let beyond = support.continuation(&arm, &q);
+            // +inf exactly when every cell the links pass through is supported
+            assert_eq!(
+                beyond == f64::INFINITY,
+                support.of(&arm, &q, &mut scratch) >= 1,
+                "{q:?}: {beyond}"
+            );
+        }
+    }
+
+    #[test]
+    fn points_off_the_grid_have_no_support() {
+        let arm = arm();
+        let small = Grid {
+            origin: -1.0,
+            spacing: 0.25,
+            size: 8,
+        };
+        let support = Support::new(&small, &vec![0.0; 64], &arm, &[vec![0.0, 0.0]], 1);
+        let mut scratch = vec![];
+        assert_eq!(support.of(&arm, &[0.0, 0.0], &mut scratch), 0);
+    }
+}
