@@ -9,7 +9,7 @@ use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
 use super::points::BoundaryPoints;
 use super::settings::{FieldParams, FieldSettings, SmoothingSource, MIN_CV_SAMPLES};
 use super::snapshot::CalibrationEntry;
-use super::support::Support;
+use super::support::{Beyond, Support};
 use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::robot::Arm;
@@ -569,10 +569,11 @@ impl FieldModel {
         let continuation = self.continuations(configurations);
         let mut std = Vec::with_capacity(mean.len());
         let mut lower_bound = Vec::with_capacity(mean.len());
-        for (&mu, &beyond) in mean.iter().zip(&continuation) {
+        for (&mu, beyond) in mean.iter().zip(&continuation) {
             let band = plan.band(mu);
             std.push(plan.rms[band]);
-            lower_bound.push(mu.min(beyond) - plan.offset[band]);
+            let capped = beyond.map_or(mu, |b| mu.min(b.value));
+            lower_bound.push(capped - plan.offset[band]);
         }
         Ok(FieldPrediction {
             mean,
@@ -598,8 +599,9 @@ impl FieldModel {
     /// Gradients of the lower bound at `confidence`. The bound is the mean minus a constant
     /// per band, so within a band this is the mean's gradient; at a band edge (banded
     /// calibration only) the bound steps and has no gradient. Where the continuation beyond
-    /// the data is below the mean ([`Self::predict`]) the bound is constant per workspace
-    /// cell: its gradient there is 0. Errors as [`Self::predict`].
+    /// the data is below the mean ([`Self::predict`]) it is the continuation's gradient: the
+    /// point that gives it moving away from its source (0 at the floor). Errors as
+    /// [`Self::predict`].
     pub fn lower_bound_gradients(
         &self,
         configurations: &[Vec<f64>],
@@ -610,17 +612,22 @@ impl FieldModel {
         let mean = self.predict_mean(configurations);
         let continuation = self.continuations(configurations);
         let mut gradients = self.mean_gradients(configurations);
-        for ((g, mu), beyond) in gradients.iter_mut().zip(&mean).zip(&continuation) {
-            if beyond < mu {
-                g.iter_mut().for_each(|x| *x = 0.0);
+        for (((g, mu), beyond), q) in gradients
+            .iter_mut()
+            .zip(&mean)
+            .zip(&continuation)
+            .zip(configurations)
+        {
+            if let Some(b) = beyond.filter(|b| b.value < *mu) {
+                *g = b.gradient(&self.arm, q);
             }
         }
         Ok(gradients)
     }
 
     /// Per configuration, the field's continuation beyond the training data where its links
-    /// leave it (`+inf` where they do not): see [`Self::predict`].
-    fn continuations(&self, configurations: &[Vec<f64>]) -> Vec<f64> {
+    /// leave it (`None` where they do not): see [`Self::predict`].
+    fn continuations(&self, configurations: &[Vec<f64>]) -> Vec<Option<Beyond>> {
         let support = &self.tables.support;
         configurations
             .par_chunks(QUERY_CHUNK)

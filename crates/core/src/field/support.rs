@@ -25,10 +25,10 @@ pub(crate) struct Support {
     spacing: f64,
     size: usize,
     counts: Vec<u32>,
-    /// Per cell: `+inf` where at least [`super::MIN_SUPPORT`] configurations were, else the
-    /// field at the cell's centre continued 1-Lipschitz from the visited cells (see
-    /// [`Support::continuation`]); `-inf` when no cell was visited.
-    continuation: Vec<f64>,
+    /// Per cell: `None` where at least [`super::MIN_SUPPORT`] configurations were, else the
+    /// supported cell the continuation comes from: its centre and the field's value there
+    /// (see [`Support::continuation`]); `Some((-inf, _))` when no cell was supported.
+    continuation: Vec<Option<(f64, [f64; 2])>>,
     /// Every cell within this distance of the base is supported (0 when the base's is not).
     supported_radius: f64,
 }
@@ -50,7 +50,7 @@ impl Support {
             spacing: h,
             size: n,
             counts: vec![0; n * n],
-            continuation: vec![f64::INFINITY; n * n],
+            continuation: vec![None; n * n],
             supported_radius: 0.0,
         };
         let mut cells = Vec::new();
@@ -64,55 +64,63 @@ impl Support {
                 }
             }
         }
-        // the field's value at the supported cells' centres, continued to the others by a
-        // chamfer distance transform (8 neighbours, steps h and h sqrt 2: never shorter than
-        // the Euclidean distance, so the continuation is never above the 1-Lipschitz one)
+        // every unsupported cell gets a supported source cell by a chamfer propagation (8
+        // neighbours, steps h and h sqrt 2, never shorter than the Euclidean distance): the
+        // source maximising, as far as the propagation finds, the field's value at its
+        // centre less the distance to it; any source gives a valid continuation, the exact
+        // distance to it is taken at query time
+        let centre = |c: usize| {
+            [
+                grid.origin + ((c / n) as f64 + 0.5) * h,
+                grid.origin + ((c % n) as f64 + 0.5) * h,
+            ]
+        };
         let mut value = vec![f64::NEG_INFINITY; n * n];
-        for u in 0..n {
-            for v in 0..n {
-                let c = u * n + v;
-                if support.counts[c] >= min_support {
-                    let centre = [
-                        grid.origin + (u as f64 + 0.5) * h,
-                        grid.origin + (v as f64 + 0.5) * h,
-                    ];
-                    value[c] = grid.value(coefficients, centre);
-                }
+        let mut source = vec![usize::MAX; n * n];
+        for c in 0..n * n {
+            if support.counts[c] >= min_support {
+                value[c] = grid.value(coefficients, centre(c));
+                source[c] = c;
             }
         }
         let diagonal = h * std::f64::consts::SQRT_2;
-        let relax = |value: &mut Vec<f64>, c: usize, u: isize, v: isize, step: f64| {
+        let mut relax = |c: usize, u: isize, v: isize, step: f64| {
             if u >= 0 && v >= 0 && (u as usize) < n && (v as usize) < n {
-                let from = value[u as usize * n + v as usize] - step;
-                if from > value[c] {
-                    value[c] = from;
+                let from = u as usize * n + v as usize;
+                if value[from] - step > value[c] {
+                    value[c] = value[from] - step;
+                    source[c] = source[from];
                 }
             }
         };
         for u in 0..n as isize {
             for v in 0..n as isize {
                 let c = u as usize * n + v as usize;
-                relax(&mut value, c, u - 1, v - 1, diagonal);
-                relax(&mut value, c, u - 1, v, h);
-                relax(&mut value, c, u - 1, v + 1, diagonal);
-                relax(&mut value, c, u, v - 1, h);
+                relax(c, u - 1, v - 1, diagonal);
+                relax(c, u - 1, v, h);
+                relax(c, u - 1, v + 1, diagonal);
+                relax(c, u, v - 1, h);
             }
         }
         for u in (0..n as isize).rev() {
             for v in (0..n as isize).rev() {
                 let c = u as usize * n + v as usize;
-                relax(&mut value, c, u + 1, v + 1, diagonal);
-                relax(&mut value, c, u + 1, v, h);
-                relax(&mut value, c, u + 1, v - 1, diagonal);
-                relax(&mut value, c, u, v + 1, h);
+                relax(c, u + 1, v + 1, diagonal);
+                relax(c, u + 1, v, h);
+                relax(c, u + 1, v - 1, diagonal);
+                relax(c, u, v + 1, h);
             }
         }
         // the nearest unsupported cell to the base bounds the radius within which every
         // cell is supported
         let mut radius = f64::INFINITY;
-        for (c, &continued) in value.iter().enumerate() {
+        for (c, &from) in source.iter().enumerate() {
             if support.counts[c] < min_support {
-                support.continuation[c] = continued;
+                support.continuation[c] = Some(if from == usize::MAX {
+                    (f64::NEG_INFINITY, [0.0, 0.0])
+                } else {
+                    (grid.value(coefficients, centre(from)), centre(from))
+                });
                 let (u, v) = ((c / n) as f64, (c % n) as f64);
                 let lo = [grid.origin + u * h, grid.origin + v * h];
                 // the distance from the base to the cell [lo, lo + h] along one axis
@@ -174,11 +182,11 @@ impl Support {
 
     /// The least the distance to collision can be where `q`'s links leave the supported
     /// cells, if the field there is what the supported cells' field values allow for a
-    /// distance field (1-Lipschitz): at each axis point in an unsupported cell, the cell
-    /// centre's continued value less the point's distance from the centre and the link's
-    /// half-width (its rectangle reaches that far from the axis). `+inf` when every cell `q`
-    /// passes through is supported; never below minus the reach (also off the grid).
-    pub fn continuation(&self, arm: &Arm, q: &[f64]) -> f64 {
+    /// distance field (1-Lipschitz): over the axis points in unsupported cells, the least of
+    /// the source's value (see [`Support::new`]) less the point's distance from the source and
+    /// the link's half-width (its rectangle reaches that far from the axis). `None` when every
+    /// cell `q` passes through is supported; never below minus the reach (also off the grid).
+    pub fn continuation(&self, arm: &Arm, q: &[f64]) -> Option<Beyond> {
         // a quick exit: every joint (so every link, a segment between two) inside the disc of
         // supported cells
         let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
@@ -193,38 +201,79 @@ impl Support {
             }
         }
         if inside {
-            return f64::INFINITY;
+            return None;
         }
         let floor = -arm.reach();
         let step = 0.5 * self.spacing;
-        let mut least = f64::INFINITY;
+        let mut least: Option<Beyond> = None;
         let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
-        for (link, angle) in arm.links().iter().zip(q) {
+        for (i, (link, angle)) in arm.links().iter().zip(q).enumerate() {
             theta += angle;
             let (sin, cos) = theta.sin_cos();
             let pieces = (link.length / step).ceil().max(1.0) as usize;
             for k in 0..=pieces {
                 let s = link.length * k as f64 / pieces as f64;
                 let p = [x + s * cos, y + s * sin];
-                let c = self.cell(p);
-                let Some(&value) = self.continuation.get(c) else {
-                    least = floor;
-                    continue;
+                let here = match self.continuation.get(self.cell(p)) {
+                    None => Beyond::floor(floor),
+                    Some(None) => continue,
+                    Some(Some((value, from))) => {
+                        let (dx, dy) = (p[0] - from[0], p[1] - from[1]);
+                        let r = dx.hypot(dy);
+                        let value = value - r - 0.5 * link.width;
+                        if value <= floor {
+                            Beyond::floor(floor)
+                        } else {
+                            Beyond {
+                                value,
+                                at: Some((i, p, if r > 0.0 { [dx / r, dy / r] } else { [0.0; 2] })),
+                            }
+                        }
+                    }
                 };
-                if value.is_finite() || value == f64::NEG_INFINITY {
-                    let (u, v) = (c / self.size, c % self.size);
-                    let centre = [
-                        self.origin + (u as f64 + 0.5) * self.spacing,
-                        self.origin + (v as f64 + 0.5) * self.spacing,
-                    ];
-                    let off = (p[0] - centre[0]).hypot(p[1] - centre[1]);
-                    least = least.min(value - off - 0.5 * link.width);
+                if least.as_ref().is_none_or(|l| here.value < l.value) {
+                    least = Some(here);
                 }
             }
             x += link.length * cos;
             y += link.length * sin;
         }
-        least.max(floor)
+        least
+    }
+}
+
+/// The continuation's value at a configuration, and where it is taken.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Beyond {
+    /// The continued lower bound of the distance.
+    pub value: f64,
+    /// The link and the axis point that give it, and the unit vector from the source to the
+    /// point (the value falls along it); `None` at the floor.
+    pub at: Option<(usize, [f64; 2], [f64; 2])>,
+}
+
+impl Beyond {
+    fn floor(floor: f64) -> Self {
+        Self {
+            value: floor,
+            at: None,
+        }
+    }
+
+    /// The gradient of [`Self::value`] in the joint angles of `q`: the point moves by
+    /// `perp(p - joint_j)` per radian of each joint `j` up to its link's, and the value falls
+    /// by the component of that along the unit vector from the source.
+    pub fn gradient(&self, arm: &Arm, q: &[f64]) -> Vec<f64> {
+        let mut g = vec![0.0; q.len()];
+        let Some((link, p, u)) = self.at else {
+            return g;
+        };
+        let joints = arm.joint_positions(q);
+        for (j, joint) in joints.iter().enumerate().take(link + 1) {
+            let dp = [-(p[1] - joint[1]), p[0] - joint[0]];
+            g[j] = -(u[0] * dp[0] + u[1] * dp[1]);
+        }
+        g
     }
 }
 
@@ -297,11 +346,11 @@ mod tests {
         for i in 0..200 {
             let q = vec![0.031 * i as f64, -1.3 + 0.017 * i as f64];
             let beyond = support.continuation(&arm, &q);
-            // +inf exactly when every cell the links pass through is supported
+            // none exactly when every cell the links pass through is supported
             assert_eq!(
-                beyond == f64::INFINITY,
+                beyond.is_none(),
                 support.of(&arm, &q, &mut scratch) >= 1,
-                "{q:?}: {beyond}"
+                "{q:?}: {beyond:?}"
             );
         }
     }

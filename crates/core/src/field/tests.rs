@@ -73,16 +73,30 @@ fn mean_gradient_matches_central_differences() {
     }
     // the bound's gradient is the mean's, or 0 where the continuation beyond the data caps
     // the mean (constant per workspace cell)
+    // the bound's gradient: the mean's inside the data, the continuation's beyond it; both
+    // against central differences of the bound itself
     let lb = model.lower_bound_gradients(&probes, 0.9).unwrap();
-    let mut same = 0;
-    for (i, (l, g)) in lb.iter().zip(&grads).enumerate() {
-        if l == g {
+    let (mut same, mut beyond) = (0, 0);
+    for (i, (q, l)) in probes.iter().zip(&lb).enumerate() {
+        if *l == grads[i] {
             same += 1;
         } else {
-            assert!(l.iter().all(|x| *x == 0.0), "probe {i}: {l:?} vs {g:?}");
+            beyond += 1;
+        }
+        for j in 0..3 {
+            let (mut a, mut b) = (q.clone(), q.clone());
+            a[j] += h;
+            b[j] -= h;
+            let m = model.predict(&[a, b], 0.9).unwrap().lower_bound;
+            let fd = (m[0] - m[1]) / (2.0 * h);
+            assert!(
+                (l[j] - fd).abs() <= 1e-5 * (1.0 + fd.abs()),
+                "probe {i}, joint {j}: bound gradient {} vs fd {fd} at {q:?}",
+                l[j]
+            );
         }
     }
-    assert!(same > 0, "no probe inside the data");
+    assert!(same > 0 && beyond > 0, "inside {same}, beyond {beyond}");
 }
 
 /// Three unit links; training configurations that keep the arm in the right half-plane.

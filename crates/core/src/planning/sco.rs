@@ -37,6 +37,9 @@ use clarabel::solver::{
 };
 use std::time::Instant;
 
+/// The relative excess over `dq` a seed's steps may have (the QP solver's accuracy).
+const SEED_STEP_TOLERANCE: f64 = 1e-4;
+
 /// Which problem is solved.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[cfg_attr(feature = "serde", derive(serde::Serialize))]
@@ -628,9 +631,11 @@ pub fn optimize_with(
         ));
     }
     let worst = super::max_step(seed);
-    if worst > options.dq + 1e-6 {
+    // the QP solver meets the step bounds to about 1e-6: a repair starts from the previous
+    // optimum, whose steps may exceed dq by that much
+    if worst > options.dq * (1.0 + SEED_STEP_TOLERANCE) {
         return Err(PlanningError::InvalidArgument(format!(
-            "the seed has a joint step of {worst:.4} > dq = {}",
+            "the seed has a joint step of {worst:.6} > dq = {}",
             options.dq
         )));
     }
