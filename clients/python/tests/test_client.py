@@ -278,8 +278,9 @@ def test_oracle_failure_and_timeouts(start_server, tmp_path):
 
 
 def test_overload_is_retried_for_queries_and_keyed_writes(start_server):
-    """With one permit taken by a slow sensor query, the service sheds the rest with 503."""
-    s = start_server("--concurrency-limit", "1")
+    """With one permit taken by a slow sensor query, the service sheds the rest with 503
+    (after waiting 100 ms for a turn)."""
+    s = start_server("--concurrency-limit", "1", "--queue-wait-ms", "100")
     with Client(s.url, retries=0) as setup:
         setup.create("slow", small_spec(samples=0, latency_ms=1500))
         setup.create("fast", small_spec(samples=10))
