@@ -187,29 +187,21 @@ impl Support {
     /// the link's half-width (its rectangle reaches that far from the axis). `None` when every
     /// cell `q` passes through is supported; never below minus the reach (also off the grid).
     pub fn continuation(&self, arm: &Arm, q: &[f64]) -> Option<Beyond> {
-        // a quick exit: every joint (so every link, a segment between two) inside the disc of
-        // supported cells
-        let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
-        let mut inside = true;
-        for (link, angle) in arm.links().iter().zip(q) {
-            theta += angle;
-            x += link.length * theta.cos();
-            y += link.length * theta.sin();
-            if x.hypot(y) >= self.supported_radius {
-                inside = false;
-                break;
-            }
-        }
-        if inside {
-            return None;
-        }
         let floor = -arm.reach();
         let step = 0.5 * self.spacing;
         let mut least: Option<Beyond> = None;
+        // a link whose two ends lie inside the disc of supported cells lies inside it (a
+        // segment), so its axis points need no look-up
+        let inside = self.supported_radius * self.supported_radius;
         let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
         for (i, (link, angle)) in arm.links().iter().zip(q).enumerate() {
             theta += angle;
             let (sin, cos) = theta.sin_cos();
+            let (nx, ny) = (x + link.length * cos, y + link.length * sin);
+            if x * x + y * y < inside && nx * nx + ny * ny < inside {
+                (x, y) = (nx, ny);
+                continue;
+            }
             let pieces = (link.length / step).ceil().max(1.0) as usize;
             for k in 0..=pieces {
                 let s = link.length * k as f64 / pieces as f64;
@@ -235,8 +227,7 @@ impl Support {
                     least = Some(here);
                 }
             }
-            x += link.length * cos;
-            y += link.length * sin;
+            (x, y) = (nx, ny);
         }
         least
     }
