@@ -125,6 +125,27 @@ impl Fitted {
         )?))
     }
 
+    /// The hybrid of `model` and a sensor (`sensor_salt`) under the problem's policy, geometric
+    /// gradients for sensor answers, and its certifier (`certifier_salt`): a hybrid row.
+    pub fn hybrid(
+        &self,
+        model: &Arc<Model>,
+        sensor_salt: u64,
+        certifier_salt: u64,
+    ) -> Result<Built, PlanningError> {
+        let policy = HybridPolicy {
+            confidence: self.confidence,
+            threshold: self.threshold,
+            oracle_samples: self.oracle_samples,
+        };
+        let hybrid = HybridDistanceModel::new(model.clone(), self.sensor(sensor_salt)?, policy)?
+            .with_geometric_gradient(self.scene.clone());
+        Ok((
+            Box::new(hybrid),
+            self.certifier(Some(model), certifier_salt)?,
+        ))
+    }
+
     /// A certifier of `model`'s bounds (none: the sensor alone) and a sensor.
     pub fn certifier(
         &self,
@@ -265,31 +286,15 @@ pub const ROWS: &[Row] = &[
         about: "plans on the hybrid (GP (FK) mean where its bound at --plan-confidence clears \
                 d_min + margin, 5 sensor readings elsewhere, geometric gradient for sensor \
                 answers), certifies with the GP (FK) bound and the sensor",
-        build: |f| {
-            let policy = HybridPolicy {
-                confidence: f.confidence,
-                threshold: f.threshold,
-                oracle_samples: f.oracle_samples,
-            };
-            let hybrid = HybridDistanceModel::new(f.fk.clone(), f.sensor(0x2EF1)?, policy)?
-                .with_geometric_gradient(f.scene.clone());
-            Ok((Box::new(hybrid), f.certifier(Some(&f.fk), 0xC7)?))
-        },
+        build: |f| f.hybrid(&f.fk, 0x2EF1, 0xC7),
     },
     Row {
         key: "field-hybrid",
         label: "Hybrid field + sensor",
-        about: "plans on the hybrid of the workspace field (its mean where its bound at                 --plan-confidence clears d_min + margin, 5 sensor readings elsewhere, geometric                 gradient for sensor answers), certifies with the field's bound and the sensor",
-        build: |f| {
-            let policy = HybridPolicy {
-                confidence: f.confidence,
-                threshold: f.threshold,
-                oracle_samples: f.oracle_samples,
-            };
-            let hybrid = HybridDistanceModel::new(f.field.clone(), f.sensor(0x2EF2)?, policy)?
-                .with_geometric_gradient(f.scene.clone());
-            Ok((Box::new(hybrid), f.certifier(Some(&f.field), 0xC9)?))
-        },
+        about: "plans on the hybrid of the workspace field (its mean where its bound at \
+                --plan-confidence clears d_min + margin, 5 sensor readings elsewhere, geometric \
+                gradient for sensor answers), certifies with the field's bound and the sensor",
+        build: |f| f.hybrid(&f.field, 0x2EF2, 0xC9),
     },
 ];
 

@@ -15,7 +15,7 @@
 //! its axis at most `h / 2` apart, ends included.
 
 use super::bspline::Grid;
-use crate::robot::Arm;
+use crate::robot::{Arm, Link};
 
 /// Visit counts per grid cell, and the field's continuation beyond the visited cells.
 #[derive(Debug, Clone, PartialEq)]
@@ -138,23 +138,39 @@ impl Support {
         support
     }
 
+    /// Calls `visit(link index, link, point)` for the points along each link's axis at most
+    /// `h / 2` apart, ends included, skipping the links whose two ends lie within `skip_within`
+    /// of the base (0: none skipped).
+    fn axis_points(
+        &self,
+        arm: &Arm,
+        q: &[f64],
+        skip_within: f64,
+        mut visit: impl FnMut(usize, &Link, [f64; 2]),
+    ) {
+        let step = 0.5 * self.spacing;
+        let inside = skip_within * skip_within;
+        let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
+        for (i, (link, angle)) in arm.links().iter().zip(q).enumerate() {
+            theta += angle;
+            let (sin, cos) = theta.sin_cos();
+            let (nx, ny) = (x + link.length * cos, y + link.length * sin);
+            if !(x * x + y * y < inside && nx * nx + ny * ny < inside) {
+                let pieces = (link.length / step).ceil().max(1.0) as usize;
+                for k in 0..=pieces {
+                    let s = link.length * k as f64 / pieces as f64;
+                    visit(i, link, [x + s * cos, y + s * sin]);
+                }
+            }
+            (x, y) = (nx, ny);
+        }
+    }
+
     /// The cells `q`'s links pass through, with repeats; a point off the grid gives
     /// `usize::MAX`.
     fn cells_of(&self, arm: &Arm, q: &[f64], out: &mut Vec<usize>) {
         out.clear();
-        let step = 0.5 * self.spacing;
-        let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
-        for (link, angle) in arm.links().iter().zip(q) {
-            theta += angle;
-            let (sin, cos) = theta.sin_cos();
-            let pieces = (link.length / step).ceil().max(1.0) as usize;
-            for k in 0..=pieces {
-                let s = link.length * k as f64 / pieces as f64;
-                out.push(self.cell([x + s * cos, y + s * sin]));
-            }
-            x += link.length * cos;
-            y += link.length * sin;
-        }
+        self.axis_points(arm, q, 0.0, |_, _, p| out.push(self.cell(p)));
     }
 
     /// The index of the cell holding `p`, `usize::MAX` off the grid.
@@ -188,47 +204,32 @@ impl Support {
     /// cell `q` passes through is supported; never below minus the reach (also off the grid).
     pub fn continuation(&self, arm: &Arm, q: &[f64]) -> Option<Beyond> {
         let floor = -arm.reach();
-        let step = 0.5 * self.spacing;
         let mut least: Option<Beyond> = None;
         // a link whose two ends lie inside the disc of supported cells lies inside it (a
         // segment), so its axis points need no look-up
-        let inside = self.supported_radius * self.supported_radius;
-        let (mut x, mut y, mut theta) = (0.0f64, 0.0f64, 0.0f64);
-        for (i, (link, angle)) in arm.links().iter().zip(q).enumerate() {
-            theta += angle;
-            let (sin, cos) = theta.sin_cos();
-            let (nx, ny) = (x + link.length * cos, y + link.length * sin);
-            if x * x + y * y < inside && nx * nx + ny * ny < inside {
-                (x, y) = (nx, ny);
-                continue;
-            }
-            let pieces = (link.length / step).ceil().max(1.0) as usize;
-            for k in 0..=pieces {
-                let s = link.length * k as f64 / pieces as f64;
-                let p = [x + s * cos, y + s * sin];
-                let here = match self.continuation.get(self.cell(p)) {
-                    None => Beyond::floor(floor),
-                    Some(None) => continue,
-                    Some(Some((value, from))) => {
-                        let (dx, dy) = (p[0] - from[0], p[1] - from[1]);
-                        let r = dx.hypot(dy);
-                        let value = value - r - 0.5 * link.width;
-                        if value <= floor {
-                            Beyond::floor(floor)
-                        } else {
-                            Beyond {
-                                value,
-                                at: Some((i, p, if r > 0.0 { [dx / r, dy / r] } else { [0.0; 2] })),
-                            }
+        self.axis_points(arm, q, self.supported_radius, |i, link, p| {
+            let here = match self.continuation.get(self.cell(p)) {
+                None => Beyond::floor(floor),
+                Some(None) => return,
+                Some(Some((value, from))) => {
+                    let (dx, dy) = (p[0] - from[0], p[1] - from[1]);
+                    let r = dx.hypot(dy);
+                    let value = value - r - 0.5 * link.width;
+                    if value <= floor {
+                        Beyond::floor(floor)
+                    } else {
+                        let away = if r > 0.0 { [dx / r, dy / r] } else { [0.0; 2] };
+                        Beyond {
+                            value,
+                            at: Some((i, p, away)),
                         }
                     }
-                };
-                if least.as_ref().is_none_or(|l| here.value < l.value) {
-                    least = Some(here);
                 }
+            };
+            if least.as_ref().is_none_or(|l| here.value < l.value) {
+                least = Some(here);
             }
-            (x, y) = (nx, ny);
-        }
+        });
         least
     }
 }
