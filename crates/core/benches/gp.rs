@@ -78,6 +78,22 @@ fn predict(c: &mut Criterion) {
     g.bench_function("point_with_gradients", |b| {
         b.iter(|| black_box(model.predict_point(black_box(&q))))
     });
+    // a planner's batch (40 waypoints and 3 points inside each segment): one point at a
+    // time against the batched solves, both on one thread
+    let planner_batch = uniform_configurations(&arm, 160, 5);
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("a one-thread pool");
+    g.bench_function("points_with_gradients_one_by_one/160", |b| {
+        b.iter(|| {
+            let t = black_box(&planner_batch);
+            black_box(t.iter().map(|q| model.predict_point(q)).collect::<Vec<_>>())
+        })
+    });
+    g.bench_function("points_with_gradients_batched/160", |b| {
+        b.iter(|| one_thread.install(|| black_box(model.predict_points(black_box(&planner_batch)))))
+    });
     g.finish();
 }
 

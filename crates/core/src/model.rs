@@ -15,7 +15,6 @@ use crate::field::FieldModel;
 use crate::gp::GpModel;
 use crate::robot::Arm;
 use crate::sampling::SampleWeights;
-use rayon::prelude::*;
 use statrs::distribution::{ContinuousCDF, Normal};
 use std::sync::Arc;
 
@@ -254,12 +253,10 @@ impl Model {
         match self {
             Model::Gp(gp) => {
                 let z = z_for_confidence(confidence)?;
-                Ok(configurations
-                    .par_iter()
-                    .map(|q| {
-                        let p = gp.predict_point(q);
-                        (p.lower_bound(z), p.lower_bound_gradient(z))
-                    })
+                Ok(gp
+                    .predict_points(configurations)
+                    .into_iter()
+                    .map(|p| (p.lower_bound(z), p.lower_bound_gradient(z)))
                     .collect())
             }
             Model::Field(field) => {

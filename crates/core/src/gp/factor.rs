@@ -212,6 +212,67 @@ impl CholeskyFactor {
         }
     }
 
+    /// In place, every row `v` of the row-major `rows x n` matrix becomes `v L^-1` (that is,
+    /// the solution `y` of `L^T y = v^T`): the batched [`Self::backward`], so that
+    /// [`Self::solve_rows`] then this give `A^-1 x` for many right-hand sides in matrix
+    /// products.
+    pub fn solve_rows_transposed(&self, x: &mut [f64], rows: usize) {
+        let ld = self.n;
+        if rows == 0 {
+            return;
+        }
+        if rows < SMALL_BATCH {
+            for r in 0..rows {
+                self.backward(&mut x[r * ld..(r + 1) * ld]);
+            }
+            return;
+        }
+        let most = self.blocks.iter().map(|b| b.rows).max().unwrap_or(0);
+        let mut t = vec![0.0; rows * most];
+        let mut y = vec![0.0; rows * most];
+        // last block first: y_J = (v_J - sum_{I > J} y_I L_IJ) L_JJ^-1, the sum subtracted
+        // from every earlier column as soon as y_I is known
+        for block in self.blocks.iter().rev() {
+            let (s, b, bw) = (block.start, block.rows, block.width());
+            let (t, y) = (&mut t[..rows * b], &mut y[..rows * b]);
+            for r in 0..rows {
+                t[r * b..(r + 1) * b].copy_from_slice(&x[r * ld + s..r * ld + s + b]);
+            }
+            gemm(
+                rows,
+                b,
+                b,
+                1.0,
+                t,
+                (b as isize, 1),
+                &block.inverse,
+                (b as isize, 1),
+                0.0,
+                y,
+                b as isize,
+            );
+            for r in 0..rows {
+                x[r * ld + s..r * ld + s + b].copy_from_slice(&y[r * b..(r + 1) * b]);
+            }
+            if s > 0 {
+                // x[:, 0..s] -= y L[s..s+b, 0..s]
+                gemm(
+                    rows,
+                    b,
+                    s,
+                    -1.0,
+                    y,
+                    (b as isize, 1),
+                    &block.data,
+                    (bw as isize, 1),
+                    1.0,
+                    x,
+                    ld as isize,
+                );
+            }
+        }
+    }
+
     /// Solves `L v = b` for one vector, in place.
     pub fn forward(&self, b: &mut [f64]) {
         self.forward_from(b, 0);
@@ -438,6 +499,48 @@ mod tests {
         let inv = f.inverse();
         let e: f64 = (0..n).map(|k| a[3 * n + k] * inv[k * n + 3]).sum();
         assert_relative_eq!(e, 1.0, epsilon = 1e-9);
+    }
+
+    #[test]
+    fn batched_backward_solve_agrees_with_the_vector_one_and_solves_the_system() {
+        // 200 rows: blocks of 64 and a partial one, after an append of 37 more
+        let n = 237;
+        let a = spd(n, 9);
+        let head: Vec<f64> = (0..200)
+            .flat_map(|i| a[i * n..i * n + 200].to_vec())
+            .collect();
+        let cross: Vec<f64> = (200..n)
+            .flat_map(|i| a[i * n..i * n + 200].to_vec())
+            .collect();
+        let diag: Vec<f64> = (200..n)
+            .flat_map(|i| a[i * n + 200..i * n + n].to_vec())
+            .collect();
+        let f = CholeskyFactor::factorize(&head, 200)
+            .unwrap()
+            .append(&cross, &diag, n - 200)
+            .unwrap();
+        for rows in [1, 3, 4, 9] {
+            let x: Vec<f64> = (0..rows * n).map(|i| (i as f64 * 0.37).sin()).collect();
+            let mut batched = x.clone();
+            f.solve_rows_transposed(&mut batched, rows);
+            for r in 0..rows {
+                let mut one = x[r * n..(r + 1) * n].to_vec();
+                f.backward(&mut one);
+                for (p, q) in batched[r * n..(r + 1) * n].iter().zip(&one) {
+                    assert_relative_eq!(*p, *q, epsilon = 1e-12, max_relative = 1e-10);
+                }
+            }
+            // forward then backward, both batched: A^-1 x
+            let mut solved = x.clone();
+            f.solve_rows(&mut solved, rows);
+            f.solve_rows_transposed(&mut solved, rows);
+            for r in 0..rows {
+                for i in (0..n).step_by(11) {
+                    let ax: f64 = (0..n).map(|k| a[i * n + k] * solved[r * n + k]).sum();
+                    assert_relative_eq!(ax, x[r * n + i], epsilon = 1e-9);
+                }
+            }
+        }
     }
 
     #[test]

@@ -664,42 +664,77 @@ impl GpModel {
 
     /// Mean, calibrated standard deviation and their gradients at one configuration.
     pub fn predict_point(&self, q: &[f64]) -> PointPrediction {
+        self.predict_points_chunk(std::slice::from_ref(&q))
+            .pop()
+            .expect("one prediction per configuration")
+    }
+
+    /// [`Self::predict_point`] for a batch (parallel over chunks): the two triangular solves
+    /// of every configuration (`L v = k`, then `L^T u = v`) are done together, as matrix
+    /// products, which is what makes the gradients of a planner's batch cheap.
+    /// Configurations are not checked (see [`Self::check_configurations`]).
+    pub fn predict_points(&self, configurations: &[Vec<f64>]) -> Vec<PointPrediction> {
+        configurations
+            .par_chunks(chunk_size(configurations.len()))
+            .flat_map_iter(|qs| self.predict_points_chunk(qs))
+            .collect()
+    }
+
+    fn predict_points_chunk<Q: AsRef<[f64]>>(&self, qs: &[Q]) -> Vec<PointPrediction> {
         let n = self.len();
         let kind = self.kernel.kind;
         let dim = self.features.dim();
         let dof = self.arm.dof();
-        let f = kind.features(&self.arm, q);
-        let jac = kind.feature_jacobian(&self.arm, q);
-        let mut row = vec![0.0; n];
-        self.kernel.row(&self.features, &f, &mut row);
-        let mean = self.hyper.mean + dot(&row, &self.alpha);
-        let mut fg = vec![0.0; dim];
-        self.kernel
-            .weighted_feature_gradient(&self.features, &f, &self.alpha, &mut fg);
-        let mean_gradient = pull_back(&fg, &jac, dof);
-        // variance: k** - k*^T A^-1 k*, gradient -2 sum_i u_i dk_i/dq with u = A^-1 k*
-        let mut v = row.clone();
-        self.factor.forward(&mut v);
-        let latent_var = (self.kernel.diagonal(dim) - dot(&v, &v)).max(0.0);
-        let mut u = v;
-        self.factor.backward(&mut u);
-        self.kernel
-            .weighted_feature_gradient(&self.features, &f, &u, &mut fg);
-        let var_gradient: Vec<f64> = pull_back(&fg, &jac, dof).iter().map(|g| -2.0 * g).collect();
-        let noise = self.hyper.noise_std * self.hyper.noise_std;
-        let base = (latent_var + noise).sqrt();
-        let (c, dc) = self.calibration.scale(mean);
-        let std_gradient = mean_gradient
+        let features: Vec<Vec<f64>> = qs
             .iter()
-            .zip(&var_gradient)
-            .map(|(gm, gv)| dc * gm * base + c * gv / (2.0 * base))
+            .map(|q| kind.features(&self.arm, q.as_ref()))
             .collect();
-        PointPrediction {
-            mean,
-            std: c * base,
-            mean_gradient,
-            std_gradient,
+        let mut rows = vec![0.0; qs.len() * n];
+        let mut means = Vec::with_capacity(qs.len());
+        for (r, f) in features.iter().enumerate() {
+            let row = &mut rows[r * n..(r + 1) * n];
+            self.kernel.row(&self.features, f, row);
+            means.push(self.hyper.mean + dot(row, &self.alpha));
         }
+        // v = L^-1 k: the variance; then u = L^-T v = A^-1 k: its gradient
+        self.factor.solve_rows(&mut rows, qs.len());
+        let prior = self.kernel.diagonal(dim);
+        let latent: Vec<f64> = (0..qs.len())
+            .map(|r| {
+                let v = &rows[r * n..(r + 1) * n];
+                (prior - dot(v, v)).max(0.0)
+            })
+            .collect();
+        self.factor.solve_rows_transposed(&mut rows, qs.len());
+        let noise = self.hyper.noise_std * self.hyper.noise_std;
+        let mut fg = vec![0.0; dim];
+        qs.iter()
+            .zip(&features)
+            .enumerate()
+            .map(|(r, (q, f))| {
+                let jac = kind.feature_jacobian(&self.arm, q.as_ref());
+                self.kernel
+                    .weighted_feature_gradient(&self.features, f, &self.alpha, &mut fg);
+                let mean_gradient = pull_back(&fg, &jac, dof);
+                // variance k** - k*^T A^-1 k*, gradient -2 sum_i u_i dk_i/dq
+                let u = &rows[r * n..(r + 1) * n];
+                self.kernel
+                    .weighted_feature_gradient(&self.features, f, u, &mut fg);
+                let base = (latent[r] + noise).sqrt();
+                let (c, dc) = self.calibration.scale(means[r]);
+                let std_gradient = mean_gradient
+                    .iter()
+                    .zip(pull_back(&fg, &jac, dof))
+                    .map(|(gm, gu)| dc * gm * base + c * (-2.0 * gu) / (2.0 * base))
+                    .collect();
+                PointPrediction {
+                    mean: means[r],
+                    std: c * base,
+                    mean_gradient,
+                    std_gradient,
+                }
+            })
+            .collect()
     }
 
     /// Gradients of the mean for a batch (parallel).

@@ -92,6 +92,36 @@ fn gradients_match_central_differences() {
     }
 }
 
+/// The batched predictions with gradients (matrix-product solves, parallel chunks) agree with
+/// the one-configuration path (vector substitutions) on a batch large enough to use both.
+#[test]
+fn batched_points_agree_with_single_points() {
+    let (arm, qs, ys) = data(300, 4);
+    let test = uniform_configurations(&arm, 150, 91);
+    for kind in [KernelKind::Fk, KernelKind::Gaussian] {
+        let model = GpModel::fit(arm.clone(), kind, hyper(), qs.clone(), ys.clone()).unwrap();
+        let batch = model.predict_points(&test);
+        assert_eq!(batch.len(), test.len());
+        let std = model.predict(&test).std;
+        for ((q, b), s) in test.iter().zip(&batch).zip(&std) {
+            let one = model.predict_point(q);
+            assert_relative_eq!(b.mean, one.mean, epsilon = 1e-12, max_relative = 1e-12);
+            assert_relative_eq!(b.std, one.std, epsilon = 1e-10, max_relative = 1e-9);
+            assert_relative_eq!(b.std, *s, epsilon = 1e-10, max_relative = 1e-9);
+            for (x, y) in b.mean_gradient.iter().zip(&one.mean_gradient) {
+                assert_relative_eq!(*x, *y, epsilon = 1e-12, max_relative = 1e-12);
+            }
+            for (x, y) in b.std_gradient.iter().zip(&one.std_gradient) {
+                assert_relative_eq!(*x, *y, epsilon = 1e-9, max_relative = 1e-7);
+            }
+        }
+    }
+    assert!(GpModel::fit(arm, KernelKind::Fk, hyper(), qs, ys)
+        .unwrap()
+        .predict_points(&[])
+        .is_empty());
+}
+
 #[test]
 fn appending_agrees_with_a_full_refit() {
     let (arm, qs, ys) = data(300, 3);

@@ -242,12 +242,11 @@ impl DistanceModel for GpDistanceModel {
             let grads = self.gp.mean_gradients(configurations);
             return Ok(mean.into_iter().zip(grads).collect());
         }
-        Ok(configurations
-            .par_iter()
-            .map(|q| {
-                let p = self.gp.predict_point(q);
-                (p.lower_bound(self.z), p.lower_bound_gradient(self.z))
-            })
+        Ok(self
+            .gp
+            .predict_points(configurations)
+            .into_iter()
+            .map(|p| (p.lower_bound(self.z), p.lower_bound_gradient(self.z)))
             .collect())
     }
 }

@@ -5,14 +5,18 @@
 //! **Batches.** Every round grows one tree towards `batch` random targets (a share
 //! `goal_bias` of them the other tree's root) and then tries to connect the other tree to
 //! every new node along the whole straight segment; each of the two steps checks all of its
-//! edges in one call of the model (one HTTP request for a remote one). A 7-DOF arm in
+//! edges together, in at most two calls of the model (two HTTP requests for a remote one: see
+//! below). A 7-DOF arm in
 //! `[-pi, pi]^7` has a lot of free space: the connection along whole segments usually finds a
 //! path in a few rounds.
 //!
 //! **Edge checks.** An edge is checked at points spaced `resolution` apart in the arm's
 //! Lipschitz metric `L(q, q') = sum_i r_i |q_i - q'_i|` ([`Lipschitz`]): the most any point of
 //! the arm moves between two checked points. A joint near the base moves the arm far and gets
-//! many points; a wrist joint few.
+//! many points; a wrist joint few. The first call checks every eighth point of every edge,
+//! the second only the points before the first blocked one found: the same answer as checking
+//! every point, at about an eighth of the cost for an edge through an obstacle, which most
+//! connection attempts along whole segments are.
 
 use super::certify::Lipschitz;
 use super::model::DistanceModel;
@@ -36,10 +40,10 @@ pub struct RrtOptions {
     /// The search gives up after this many nodes in both trees together, or after twice as
     /// many attempted extensions.
     pub max_nodes: usize,
-    /// Random targets per round (one model call for their extensions, one for the
-    /// connections).
+    /// Random targets per round (one edge check of their extensions, one of the
+    /// connections; each at most two model calls).
     pub batch: usize,
-    /// Rounds of random shortcuts after the greedy one (one model call each).
+    /// Rounds of random shortcuts after the greedy one (one edge check each).
     pub shortcuts: usize,
     /// Seed of the ChaCha RNG.
     pub seed: u64,
@@ -117,7 +121,7 @@ fn check_inputs(arm: &Arm, start: &[f64], goal: &[f64]) -> Result<(), PlanningEr
     Ok(())
 }
 
-/// A batched edge checker: all points of many edges in one model call.
+/// A batched edge checker: the points of many edges in two model calls (coarse, then fine).
 struct Checker<'a> {
     model: &'a dyn DistanceModel,
     lipschitz: Lipschitz,
@@ -137,32 +141,77 @@ impl Checker<'_> {
 
     /// For every edge, the share `s` of it (from `a`) that is free: 1 when the whole edge is,
     /// else the position of the last free point before the first blocked one (0: none).
+    ///
+    /// Two model calls, coarse then fine, with the same answer as checking every point: the
+    /// first call checks every [`COARSE_STRIDE`]-th point of every edge (and its last); the
+    /// second only the points before the first blocked one the first call found, which are
+    /// all that can move the answer. An edge through an obstacle (most connection attempts)
+    /// then costs about one point in [`COARSE_STRIDE`].
     fn free_prefix(&mut self, edges: &[(&[f64], &[f64])]) -> Result<Vec<f64>, PlanningError> {
-        let mut all = vec![];
-        let mut spans = vec![];
-        for (a, b) in edges {
-            let pts = self.points(a, b);
-            spans.push((all.len(), pts.len()));
-            all.extend(pts);
-        }
-        if all.is_empty() {
-            return Ok(vec![]);
-        }
-        let d = self.model.distances(&all)?;
-        self.stats.batches += 1;
-        self.stats.checked += all.len();
-        Ok(spans
-            .into_iter()
-            .map(|(from, n)| {
-                let blocked = d[from..from + n].iter().position(|x| !(*x >= self.margin));
-                match blocked {
-                    None => 1.0,
-                    Some(i) => i as f64 / n as f64,
+        let points: Vec<Vec<Vec<f64>>> = edges.iter().map(|(a, b)| self.points(a, b)).collect();
+        let coarse = |i: usize, n: usize| (i + 1) % COARSE_STRIDE == 0 || i + 1 == n;
+        // the first blocked point of every edge (its point count when none is)
+        let mut blocked: Vec<usize> = points.iter().map(Vec::len).collect();
+        let first: Vec<(usize, usize)> = points
+            .iter()
+            .enumerate()
+            .flat_map(|(e, pts)| {
+                (0..pts.len())
+                    .filter(move |&i| coarse(i, pts.len()))
+                    .map(move |i| (e, i))
+            })
+            .collect();
+        self.mark_blocked(&points, &first, &mut blocked)?;
+        let second: Vec<(usize, usize)> = points
+            .iter()
+            .enumerate()
+            .flat_map(|(e, pts)| {
+                (0..blocked[e])
+                    .filter(move |&i| !coarse(i, pts.len()))
+                    .map(move |i| (e, i))
+            })
+            .collect();
+        self.mark_blocked(&points, &second, &mut blocked)?;
+        Ok(points
+            .iter()
+            .zip(blocked)
+            .map(|(pts, i)| {
+                if i >= pts.len() {
+                    1.0
+                } else {
+                    i as f64 / pts.len() as f64
                 }
             })
             .collect())
     }
+
+    /// Checks the points `which` (edge, index) in one model call and lowers every edge's
+    /// first blocked index to the earliest blocked point found.
+    fn mark_blocked(
+        &mut self,
+        points: &[Vec<Vec<f64>>],
+        which: &[(usize, usize)],
+        blocked: &mut [usize],
+    ) -> Result<(), PlanningError> {
+        if which.is_empty() {
+            return Ok(());
+        }
+        let qs: Vec<Vec<f64>> = which.iter().map(|&(e, i)| points[e][i].clone()).collect();
+        let d = self.model.distances(&qs)?;
+        self.stats.batches += 1;
+        self.stats.checked += qs.len();
+        for (&(e, i), x) in which.iter().zip(d) {
+            if !(x >= self.margin) {
+                blocked[e] = blocked[e].min(i);
+            }
+        }
+        Ok(())
+    }
 }
+
+/// The coarse pass of an edge check looks at every this-many-th point (see
+/// `Checker::free_prefix`).
+const COARSE_STRIDE: usize = 8;
 
 struct Tree {
     nodes: Vec<(Vec<f64>, usize)>,
@@ -268,7 +317,7 @@ pub fn rrt_with_progress(
     {
         checker.stats.rounds += 1;
         let b = 1 - a;
-        // 1. extend tree a towards random targets, all edges in one call
+        // 1. extend tree a towards random targets, all edges in one check
         let mut proposals: Vec<(usize, Vec<f64>)> = vec![];
         for _ in 0..options.batch {
             let target: Vec<f64> = if rng.random_range(0.0..1.0) < options.goal_bias {
@@ -308,7 +357,7 @@ pub fn rrt_with_progress(
             trees[a].nodes.push((reach, *near));
             added.push(trees[a].nodes.len() - 1);
         }
-        // 2. connect tree b to every new node along the whole segment, in one call
+        // 2. connect tree b to every new node along the whole segment, in one check
         if !added.is_empty() {
             let targets: Vec<(usize, usize)> = added
                 .iter()
@@ -370,8 +419,8 @@ pub fn rrt_with_progress(
 }
 
 /// Shortcuts: first greedily (from every kept waypoint, the farthest later one reachable by a
-/// free straight edge; all candidates of one waypoint in one model call), then `shortcuts`
-/// rounds of random shortcuts (one call each). Start and goal stay.
+/// free straight edge; all candidates of one waypoint in one edge check), then `shortcuts`
+/// rounds of random shortcuts (one check each). Start and goal stay.
 pub fn shortcut(
     model: &dyn DistanceModel,
     arm: &Arm,
@@ -420,7 +469,7 @@ pub fn shortcut(
         if out.len() < 3 {
             break;
         }
-        // shortcuts between random points on two segments, disjoint, all in one call
+        // shortcuts between random points on two segments, disjoint, all in one check
         let mut pairs: Vec<(usize, f64, usize, f64)> = vec![];
         for _ in 0..8 {
             let s = rng.random_range(0..out.len() - 1);
@@ -577,6 +626,58 @@ mod tests {
         }
     }
 
+    /// The coarse-then-fine edge check gives the free share that checking every point gives,
+    /// on random edges that cross the wall, graze it, or stay clear, and checks fewer points.
+    #[test]
+    fn the_two_pass_edge_check_answers_as_checking_every_point() {
+        let scene = wall_scene();
+        let model = ExactModel::new(scene.clone());
+        let arm = scene.arm();
+        let mut checker = Checker {
+            model: &model,
+            lipschitz: Lipschitz::of_arm(arm),
+            resolution: 0.05,
+            margin: 0.1,
+            stats: RrtStats::default(),
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let ends: Vec<(Vec<f64>, Vec<f64>)> = (0..200)
+            .map(|_| {
+                let mut q = || {
+                    (0..3)
+                        .map(|_| rng.random_range(-1.5..1.5))
+                        .collect::<Vec<f64>>()
+                };
+                (q(), q())
+            })
+            .collect();
+        let edges: Vec<(&[f64], &[f64])> = ends
+            .iter()
+            .map(|(a, b)| (a.as_slice(), b.as_slice()))
+            .collect();
+        let got = checker.free_prefix(&edges).unwrap();
+        let (mut every, mut partial) = (0, 0);
+        for ((a, b), s) in edges.iter().zip(&got) {
+            let pts = checker.points(a, b);
+            every += pts.len();
+            let d = model.distances(&pts).unwrap();
+            let want = match d.iter().position(|x| !(*x >= checker.margin)) {
+                None => 1.0,
+                Some(i) => i as f64 / pts.len() as f64,
+            };
+            assert_eq!(*s, want, "edge {a:?} -> {b:?}");
+            partial += usize::from(want > 0.0 && want < 1.0);
+        }
+        assert!(partial >= 20, "too few edges end blocked midway: {partial}");
+        assert!(got.iter().filter(|s| **s >= 1.0).count() >= 20);
+        assert_eq!(checker.stats.batches, 2);
+        assert!(
+            checker.stats.checked * 10 < every * 8,
+            "{} of {every}",
+            checker.stats.checked
+        );
+    }
+
     #[test]
     fn a_free_straight_line_needs_no_tree() {
         let scene = wall_scene();
@@ -585,7 +686,8 @@ mod tests {
         let (path, stats) =
             rrt(&model, scene.arm(), &start, &goal, &RrtOptions::default()).unwrap();
         assert_eq!(path, vec![start, goal]);
-        assert_eq!(stats.batches, 1);
+        // one edge check: the coarse pass, then the points between its points
+        assert_eq!(stats.batches, 2);
     }
 
     #[test]
