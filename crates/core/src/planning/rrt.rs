@@ -5,18 +5,19 @@
 //! **Batches.** Every round grows one tree towards `batch` random targets (a share
 //! `goal_bias` of them the other tree's root) and then tries to connect the other tree to
 //! every new node along the whole straight segment; each of the two steps checks all of its
-//! edges together, in at most two calls of the model (two HTTP requests for a remote one: see
-//! below). A 7-DOF arm in
+//! edges together, the extensions in one call of the model (one HTTP request for a remote
+//! one), the connections in two (see below). A 7-DOF arm in
 //! `[-pi, pi]^7` has a lot of free space: the connection along whole segments usually finds a
 //! path in a few rounds.
 //!
 //! **Edge checks.** An edge is checked at points spaced `resolution` apart in the arm's
 //! Lipschitz metric `L(q, q') = sum_i r_i |q_i - q'_i|` ([`Lipschitz`]): the most any point of
 //! the arm moves between two checked points. A joint near the base moves the arm far and gets
-//! many points; a wrist joint few. The first call checks every eighth point of every edge,
-//! the second only the points before the first blocked one found: the same answer as checking
-//! every point, at about an eighth of the cost for an edge through an obstacle, which most
-//! connection attempts along whole segments are.
+//! many points; a wrist joint few. The connections along whole segments (and the direct
+//! start-goal edge) are checked in two calls: every eighth point of every edge, then only the
+//! points before the first blocked one found: the same answer as checking every point, at
+//! about an eighth of the cost for an edge through an obstacle, which most of them are. The
+//! extensions and shortcuts are checked in one call.
 
 use super::certify::Lipschitz;
 use super::model::DistanceModel;
@@ -40,8 +41,8 @@ pub struct RrtOptions {
     /// The search gives up after this many nodes in both trees together, or after twice as
     /// many attempted extensions.
     pub max_nodes: usize,
-    /// Random targets per round (one edge check of their extensions, one of the
-    /// connections; each at most two model calls).
+    /// Random targets per round (one model call for their extensions, two for the
+    /// connections).
     pub batch: usize,
     /// Rounds of random shortcuts after the greedy one (one edge check each).
     pub shortcuts: usize,
@@ -121,7 +122,8 @@ fn check_inputs(arm: &Arm, start: &[f64], goal: &[f64]) -> Result<(), PlanningEr
     Ok(())
 }
 
-/// A batched edge checker: the points of many edges in two model calls (coarse, then fine).
+/// A batched edge checker: the points of many edges in one model call, or two (coarse, then
+/// fine).
 struct Checker<'a> {
     model: &'a dyn DistanceModel,
     lipschitz: Lipschitz,
@@ -142,14 +144,18 @@ impl Checker<'_> {
     /// For every edge, the share `s` of it (from `a`) that is free: 1 when the whole edge is,
     /// else the position of the last free point before the first blocked one (0: none).
     ///
-    /// Two model calls, coarse then fine, with the same answer as checking every point: the
-    /// first call checks every [`COARSE_STRIDE`]-th point of every edge (and its last); the
-    /// second only the points before the first blocked one the first call found, which are
-    /// all that can move the answer. An edge through an obstacle (most connection attempts)
-    /// then costs about one point in [`COARSE_STRIDE`].
-    fn free_prefix(&mut self, edges: &[(&[f64], &[f64])]) -> Result<Vec<f64>, PlanningError> {
+    /// With `stride > 1`, two model calls, coarse then fine, with the same answer as checking
+    /// every point: the first call checks every `stride`-th point of every edge (and its
+    /// last); the second only the points before the first blocked one the first call found,
+    /// which are all that can move the answer. An edge through an obstacle then costs about
+    /// one point in `stride`, for one more call; `stride = 1` is one call with every point.
+    fn free_prefix(
+        &mut self,
+        edges: &[(&[f64], &[f64])],
+        stride: usize,
+    ) -> Result<Vec<f64>, PlanningError> {
         let points: Vec<Vec<Vec<f64>>> = edges.iter().map(|(a, b)| self.points(a, b)).collect();
-        let coarse = |i: usize, n: usize| (i + 1) % COARSE_STRIDE == 0 || i + 1 == n;
+        let coarse = |i: usize, n: usize| (i + 1) % stride.max(1) == 0 || i + 1 == n;
         // the first blocked point of every edge (its point count when none is)
         let mut blocked: Vec<usize> = points.iter().map(Vec::len).collect();
         let first: Vec<(usize, usize)> = points
@@ -209,8 +215,11 @@ impl Checker<'_> {
     }
 }
 
-/// The coarse pass of an edge check looks at every this-many-th point (see
-/// `Checker::free_prefix`).
+/// The coarse pass of a check of long edges, most of which an obstacle blocks (the direct
+/// start-goal edge and the connections along whole segments), looks at every this-many-th
+/// point (see `Checker::free_prefix`). The extensions, one step long and mostly free, and the
+/// shortcuts are checked in one pass: a second call would cost a remote model a request for
+/// few points saved.
 const COARSE_STRIDE: usize = 8;
 
 struct Tree {
@@ -303,7 +312,7 @@ pub fn rrt_with_progress(
         margin: options.margin,
         stats: RrtStats::default(),
     };
-    if checker.free_prefix(&[(start, goal)])?[0] >= 1.0 {
+    if checker.free_prefix(&[(start, goal)], COARSE_STRIDE)?[0] >= 1.0 {
         checker.stats.nodes = 2;
         return Ok((vec![start.to_vec(), goal.to_vec()], checker.stats));
     }
@@ -342,7 +351,7 @@ pub fn rrt_with_progress(
             .iter()
             .map(|(near, new)| (trees[a].nodes[*near].0.as_slice(), new.as_slice()))
             .collect();
-        let free = checker.free_prefix(&edges)?;
+        let free = checker.free_prefix(&edges, 1)?;
         let mut added = vec![];
         for ((near, new), s) in proposals.iter().zip(free) {
             if s <= 0.0 {
@@ -372,7 +381,7 @@ pub fn rrt_with_progress(
                     )
                 })
                 .collect();
-            let free = checker.free_prefix(&edges)?;
+            let free = checker.free_prefix(&edges, COARSE_STRIDE)?;
             // the shortest joined path wins among the connections that made it
             let mut best: Option<(f64, usize, usize)> = None;
             for (&(i, j), &s) in targets.iter().zip(&free) {
@@ -456,7 +465,7 @@ pub fn shortcut(
                 .iter()
                 .map(|&j| (path[i].as_slice(), path[j].as_slice()))
                 .collect();
-            let free = checker.free_prefix(&edges)?;
+            let free = checker.free_prefix(&edges, 1)?;
             if let Some(k) = free.iter().rposition(|s| *s >= 1.0) {
                 next = candidates[k];
             }
@@ -488,7 +497,7 @@ pub fn shortcut(
             .iter()
             .map(|(a, b)| (a.as_slice(), b.as_slice()))
             .collect();
-        let free = checker.free_prefix(&edges)?;
+        let free = checker.free_prefix(&edges, 1)?;
         // apply the free shortcut that saves the most, if it saves anything
         let mut best: Option<(f64, usize)> = None;
         for (k, (&(s, _, t, _), f)) in pairs.iter().zip(&free).enumerate() {
@@ -655,7 +664,7 @@ mod tests {
             .iter()
             .map(|(a, b)| (a.as_slice(), b.as_slice()))
             .collect();
-        let got = checker.free_prefix(&edges).unwrap();
+        let got = checker.free_prefix(&edges, COARSE_STRIDE).unwrap();
         let (mut every, mut partial) = (0, 0);
         for ((a, b), s) in edges.iter().zip(&got) {
             let pts = checker.points(a, b);
@@ -671,6 +680,12 @@ mod tests {
         assert!(partial >= 20, "too few edges end blocked midway: {partial}");
         assert!(got.iter().filter(|s| **s >= 1.0).count() >= 20);
         assert_eq!(checker.stats.batches, 2);
+        // stride 1: every point in one call, the same answers
+        let before = checker.stats;
+        assert_eq!(checker.free_prefix(&edges, 1).unwrap(), got);
+        assert_eq!(checker.stats.batches, before.batches + 1);
+        assert_eq!(checker.stats.checked, before.checked + every);
+        checker.stats = before;
         assert!(
             checker.stats.checked * 10 < every * 8,
             "{} of {every}",
