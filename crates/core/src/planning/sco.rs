@@ -546,6 +546,10 @@ impl Problem<'_> {
             tol_gap_abs: 1e-6,
             tol_gap_rel: 1e-6,
             tol_feas: 1e-6,
+            // the solver checks its residuals against the tolerances above whatever the
+            // accuracy of each KKT solve; refining every solve cost a third of the QP's time
+            // for the same paths on the exact geometry (BENCHMARKS.md, section 10)
+            iterative_refinement_enable: false,
             ..DefaultSettings::default()
         };
         let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
