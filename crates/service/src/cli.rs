@@ -56,7 +56,7 @@ pub struct PlannerFlags {
     /// The RRT gives up after this many nodes (both trees together).
     #[arg(long, default_value_t = 4000)]
     pub rrt_nodes: usize,
-    /// RRT extensions per round (one model call for the extensions, one for the connections).
+    /// RRT extensions per round (one model call for the extensions, two for the connections).
     #[arg(long, default_value_t = 8)]
     pub rrt_batch: usize,
 }
