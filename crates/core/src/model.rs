@@ -253,17 +253,9 @@ impl Model {
         match self {
             Model::Gp(gp) => {
                 let z = z_for_confidence(confidence)?;
-                Ok(gp
-                    .predict_points(configurations)
-                    .into_iter()
-                    .map(|p| (p.lower_bound(z), p.lower_bound_gradient(z)))
-                    .collect())
+                Ok(gp.lower_bounds_with_gradients(configurations, z))
             }
-            Model::Field(field) => {
-                let bounds = field.predict(configurations, confidence)?.lower_bound;
-                let gradients = field.lower_bound_gradients(configurations, confidence)?;
-                Ok(bounds.into_iter().zip(gradients).collect())
-            }
+            Model::Field(field) => field.lower_bounds_with_gradients(configurations, confidence),
         }
     }
 

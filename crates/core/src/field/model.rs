@@ -570,10 +570,8 @@ impl FieldModel {
         let mut std = Vec::with_capacity(mean.len());
         let mut lower_bound = Vec::with_capacity(mean.len());
         for (&mu, beyond) in mean.iter().zip(&continuation) {
-            let band = plan.band(mu);
-            std.push(plan.rms[band]);
-            let capped = beyond.map_or(mu, |b| mu.min(b.value));
-            lower_bound.push(capped - plan.offset[band]);
+            std.push(plan.rms[plan.band(mu)]);
+            lower_bound.push(bound(&plan, mu, *beyond));
         }
         Ok(FieldPrediction {
             mean,
@@ -607,22 +605,39 @@ impl FieldModel {
         configurations: &[Vec<f64>],
         confidence: f64,
     ) -> Result<Vec<Vec<f64>>> {
+        Ok(self
+            .lower_bounds_with_gradients(configurations, confidence)?
+            .into_iter()
+            .map(|(_, g)| g)
+            .collect())
+    }
+
+    /// The lower bound at `confidence` ([`Self::predict`]) and its gradient
+    /// ([`Self::lower_bound_gradients`]) together, the mean and the continuation computed
+    /// once. Errors as [`Self::predict`].
+    pub fn lower_bounds_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+        confidence: f64,
+    ) -> Result<Vec<(f64, Vec<f64>)>> {
         self.check_configurations(configurations)?;
-        self.bound_plan(confidence)?;
+        let plan = self.bound_plan(confidence)?;
         let mean = self.predict_mean(configurations);
         let continuation = self.continuations(configurations);
-        let mut gradients = self.mean_gradients(configurations);
-        for (((g, mu), beyond), q) in gradients
-            .iter_mut()
+        let gradients = self.mean_gradients(configurations);
+        Ok(gradients
+            .into_iter()
             .zip(&mean)
             .zip(&continuation)
             .zip(configurations)
-        {
-            if let Some(b) = beyond.filter(|b| b.value < *mu) {
-                *g = b.gradient(&self.arm, q);
-            }
-        }
-        Ok(gradients)
+            .map(|(((g, &mu), beyond), q)| {
+                let gradient = match beyond.filter(|b| b.value < mu) {
+                    Some(b) => b.gradient(&self.arm, q),
+                    None => g,
+                };
+                (bound(&plan, mu, *beyond), gradient)
+            })
+            .collect())
     }
 
     /// Per configuration, the field's continuation beyond the training data where its links
@@ -738,4 +753,11 @@ fn check_size(n: usize, points: usize) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// The lower bound of a configuration whose mean is `mu` and whose continuation beyond the
+/// data is `beyond`: `min(mean, continuation) - Q` of its band ([`FieldModel::predict`]).
+fn bound(plan: &Plan, mu: f64, beyond: Option<Beyond>) -> f64 {
+    let capped = beyond.map_or(mu, |b| mu.min(b.value));
+    capped - plan.offset[plan.band(mu)]
 }

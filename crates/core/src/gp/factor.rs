@@ -177,9 +177,7 @@ impl CholeskyFactor {
             let (s, b, bw) = (block.start, block.rows, block.width());
             // t = x[:, s..s+b] - x[:, 0..s] L[s..s+b, 0..s]^T
             let t = &mut scratch[..rows * b];
-            for r in 0..rows {
-                t[r * b..(r + 1) * b].copy_from_slice(&x[r * ld + s..r * ld + s + b]);
-            }
+            gather_columns(x, ld, s, t, b);
             if s > 0 {
                 gemm(
                     rows,
@@ -235,9 +233,7 @@ impl CholeskyFactor {
         for block in self.blocks.iter().rev() {
             let (s, b, bw) = (block.start, block.rows, block.width());
             let (t, y) = (&mut t[..rows * b], &mut y[..rows * b]);
-            for r in 0..rows {
-                t[r * b..(r + 1) * b].copy_from_slice(&x[r * ld + s..r * ld + s + b]);
-            }
+            gather_columns(x, ld, s, t, b);
             gemm(
                 rows,
                 b,
@@ -251,8 +247,8 @@ impl CholeskyFactor {
                 y,
                 b as isize,
             );
-            for r in 0..rows {
-                x[r * ld + s..r * ld + s + b].copy_from_slice(&y[r * b..(r + 1) * b]);
+            for (r, row) in y.chunks_exact(b).enumerate() {
+                x[r * ld + s..r * ld + s + b].copy_from_slice(row);
             }
             if s > 0 {
                 // x[:, 0..s] -= y L[s..s+b, 0..s]
@@ -386,6 +382,14 @@ dispatch! {
 
 dispatch! {
     fn backward(blocks: &[Arc<Block>], v: &mut [f64]) = backward_in;
+}
+
+/// Copies columns `s..s + b` of the rows of `x` (row stride `ld`) into `out`, row-major
+/// `rows x b` (`rows = out.len() / b`).
+fn gather_columns(x: &[f64], ld: usize, s: usize, out: &mut [f64], b: usize) {
+    for (r, row) in out.chunks_exact_mut(b).enumerate() {
+        row.copy_from_slice(&x[r * ld + s..r * ld + s + b]);
+    }
 }
 
 /// Below this many right-hand sides, [`CholeskyFactor::solve_rows`] substitutes row by row

@@ -680,6 +680,18 @@ impl GpModel {
             .collect()
     }
 
+    /// The lower bound `mean - z std` and its gradient for a batch ([`Self::predict_points`]).
+    pub fn lower_bounds_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+        z: f64,
+    ) -> Vec<(f64, Vec<f64>)> {
+        self.predict_points(configurations)
+            .into_iter()
+            .map(|p| (p.lower_bound(z), p.lower_bound_gradient(z)))
+            .collect()
+    }
+
     fn predict_points_chunk<Q: AsRef<[f64]>>(&self, qs: &[Q]) -> Vec<PointPrediction> {
         let n = self.len();
         let kind = self.kernel.kind;

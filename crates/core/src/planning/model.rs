@@ -242,12 +242,7 @@ impl DistanceModel for GpDistanceModel {
             let grads = self.gp.mean_gradients(configurations);
             return Ok(mean.into_iter().zip(grads).collect());
         }
-        Ok(self
-            .gp
-            .predict_points(configurations)
-            .into_iter()
-            .map(|p| (p.lower_bound(self.z), p.lower_bound_gradient(self.z)))
-            .collect())
+        Ok(self.gp.lower_bounds_with_gradients(configurations, self.z))
     }
 }
 
