@@ -13,13 +13,14 @@ use super::BenchError;
 use crate::planning::{quantile, PlanningArgs};
 use clearance::plan_cli::{PlanArgs, PlanOn};
 use clearance::registry::Runtime;
-use clearance_api::client::Client;
+use clearance_api::client::{Client, HttpDistanceModel};
 use clearance_api::query::{QueryMode, QueryRequest, SamplesRequest};
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::model::Model;
 use clearance_core::planning::{
-    dense_min_distance, plan, Formulation, LearnedModel, ModelCertifier,
+    dense_min_distance, plan, DistanceModel, Formulation, LearnedModel, ModelCertifier, PlanOptions,
 };
+use clearance_core::robot::Arm;
 use clearance_core::sampling::uniform_configurations;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -109,7 +110,8 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
          in-process (largest difference of the two models' means over 50 configurations: \
          {gap:.2e}; served hyperparameters gamma {:.4}, noise {:.4}). Both plan on the lower \
          bound (P = {}) and certify with the model's bound and the sensor; same RRT seed. \
-         Problem 0 is the README's example.\n\n",
+         Problem 0 is the README's example. Times are medians of {HTTP_REPEATS} plans each, \
+         in-process and HTTP alternately.\n\n",
         hyper.gamma, hyper.noise_std, options.confidence
     ));
     md.push_str(
@@ -125,9 +127,6 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
             Some((runtime.oracle.clone(), args.planner.oracle_samples)),
         )?;
         let planner = LearnedModel::lower_bound(model.clone(), options.planning_confidence)?;
-        let timer = Instant::now();
-        let local = plan(&planner, &certifier, &runtime.arm, start, goal, &options);
-        let t_local = timer.elapsed().as_secs_f64();
         let plan_args = PlanArgs {
             server: url.clone(),
             env: "paper".into(),
@@ -139,9 +138,22 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
             quiet: true,
             planner: args.planner.clone(),
         };
-        let timer = Instant::now();
-        let remote = clearance::plan_cli::plan(&plan_args);
-        let t_remote = timer.elapsed().as_secs_f64();
+        // in-process and HTTP alternately, HTTP_REPEATS times each: the medians are compared,
+        // the first run of each is reported
+        let (mut local, mut remote) = (None, None);
+        let (mut t_locals, mut t_remotes) = (vec![], vec![]);
+        for _ in 0..HTTP_REPEATS {
+            let timer = Instant::now();
+            let here = plan(&planner, &certifier, &runtime.arm, start, goal, &options);
+            t_locals.push(timer.elapsed().as_secs_f64());
+            let timer = Instant::now();
+            let there = clearance::plan_cli::plan(&plan_args);
+            t_remotes.push(timer.elapsed().as_secs_f64());
+            local.get_or_insert(here);
+            remote.get_or_insert(there);
+        }
+        let (local, remote) = (local.expect("one run"), remote.expect("one run"));
+        let (t_local, t_remote) = (quantile(&t_locals, 0.5), quantile(&t_remotes, 0.5));
         let ratio = t_remote / t_local;
         ratios.push(ratio);
         let truth = |p: &[Vec<f64>]| dense_min_distance(&runtime.scene, p, 0.01).0;
@@ -178,8 +190,66 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
         quantile(&ratios, 0.5),
         quantile(&ratios, 1.0)
     ));
+    let (costs_md, costs) = request_costs(&client, &model, &runtime.arm, &options)?;
+    md.push_str(&costs_md);
     Ok(HttpResult {
         markdown: md,
-        json: serde_json::json!({"model_gap": gap, "problems": rows}),
+        json: serde_json::json!({"model_gap": gap, "problems": rows, "request_costs": costs}),
     })
+}
+
+/// Plans of each problem, in-process and over HTTP alternately: the table compares the
+/// medians of their times (this machine's speed varies from one second to the next).
+const HTTP_REPEATS: usize = 3;
+
+/// Calls per cell of the request-cost table.
+const COST_CALLS: usize = 200;
+
+/// What one planner call costs over HTTP against in-process, by batch size: the lower bound
+/// alone (what the RRT and the certificate ask) and with its gradient (an optimiser
+/// iteration), each the median of [`COST_CALLS`] calls, in-process and HTTP interleaved.
+fn request_costs(
+    client: &Client,
+    model: &Arc<Model>,
+    arm: &Arm,
+    options: &PlanOptions,
+) -> Result<(String, serde_json::Value), BenchError> {
+    let mut remote = HttpDistanceModel::new(client.clone(), "paper", QueryMode::Model)?;
+    remote.confidence = options.planning_confidence;
+    remote.use_lower_bound = true;
+    let local = LearnedModel::lower_bound(model.clone(), options.planning_confidence)?;
+    let mut md = String::from(
+        "\nOne planner call, by batch size (median of 200 calls each, in-process and HTTP \
+         interleaved; the lower bound at the planning confidence, alone and with its gradient):\n\n\
+         | configurations | bound: in-process (ms) | bound: HTTP (ms) | difference (ms) | \
+         with gradient: in-process (ms) | with gradient: HTTP (ms) | difference (ms) |\n\
+         |---|---|---|---|---|---|---|\n",
+    );
+    let mut json = vec![];
+    for (k, batch) in [1usize, 8, 40, 160].into_iter().enumerate() {
+        let qs = uniform_configurations(arm, batch, 500 + k as u64);
+        let mut times = [vec![], vec![], vec![], vec![]];
+        for _ in 0..COST_CALLS {
+            let models: [&dyn DistanceModel; 2] = [&local, &remote];
+            for (m, model) in models.into_iter().enumerate() {
+                let timer = Instant::now();
+                model.distances(&qs)?;
+                times[m].push(timer.elapsed().as_secs_f64() * 1e3);
+                let timer = Instant::now();
+                model.distances_with_gradients(&qs)?;
+                times[2 + m].push(timer.elapsed().as_secs_f64() * 1e3);
+            }
+        }
+        let [a, b, c, d] = times.map(|t| quantile(&t, 0.5));
+        md.push_str(&format!(
+            "| {batch} | {a:.3} | {b:.3} | {:.3} | {c:.3} | {d:.3} | {:.3} |\n",
+            b - a,
+            d - c
+        ));
+        json.push(serde_json::json!({
+            "configurations": batch, "bound_in_process_ms": a, "bound_http_ms": b,
+            "gradient_in_process_ms": c, "gradient_http_ms": d,
+        }));
+    }
+    Ok((md, serde_json::Value::Array(json)))
 }

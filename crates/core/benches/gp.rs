@@ -4,6 +4,7 @@
 
 use clearance_core::gp::{GpModel, Hyperparameters};
 use clearance_core::kernel::{FeatureMatrix, Kernel, KernelKind};
+use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::sampling::uniform_configurations;
 use clearance_core::scenario::paper_scene;
@@ -93,6 +94,27 @@ fn predict(c: &mut Criterion) {
     });
     g.bench_function("points_with_gradients_batched/160", |b| {
         b.iter(|| one_thread.install(|| black_box(model.predict_points(black_box(&planner_batch)))))
+    });
+    // what a query with `"gradient": true` computes: the answers, the mean's gradients and
+    // the bound's, in three passes (the service before) or in one
+    let served = Model::from(model.clone());
+    g.bench_function("query_with_gradients_three_passes/160", |b| {
+        b.iter(|| {
+            one_thread.install(|| {
+                let t = black_box(&planner_batch);
+                let answers = served.predict(t, 0.95).expect("answers");
+                let means = served.mean_gradients(t);
+                let bounds = served.lower_bounds_with_gradients(t, 0.95).expect("bounds");
+                black_box((answers, means, bounds))
+            })
+        })
+    });
+    g.bench_function("query_with_gradients_one_pass/160", |b| {
+        b.iter(|| {
+            one_thread.install(|| {
+                black_box(served.predict_with_gradients(black_box(&planner_batch), 0.95))
+            })
+        })
     });
     g.finish();
 }

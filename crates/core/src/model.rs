@@ -63,6 +63,16 @@ pub struct Estimates {
     pub lower_bound: Vec<f64>,
 }
 
+/// The gradients of a batch's answers with respect to the joint angles, one entry per
+/// configuration (see [`Model::predict_with_gradients`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct EstimateGradients {
+    /// The gradient of the mean.
+    pub mean: Vec<Vec<f64>>,
+    /// The gradient of the lower bound at the asked confidence.
+    pub lower_bound: Vec<Vec<f64>>,
+}
+
 /// What the hybrid needs of a trained model: its calibrated answers for a batch.
 pub trait Estimator: Send + Sync {
     /// Checks that every configuration has one finite angle per joint.
@@ -259,6 +269,49 @@ impl Model {
         }
     }
 
+    /// [`Model::predict`] together with the gradients of the mean ([`Model::mean_gradients`])
+    /// and of the lower bound ([`Model::lower_bounds_with_gradients`]), in one pass: what a
+    /// query with gradients needs. Configurations are not checked for the GP (see
+    /// [`Model::check_configurations`]).
+    pub fn predict_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+        confidence: f64,
+    ) -> Result<(Estimates, EstimateGradients)> {
+        match self {
+            Model::Gp(gp) => {
+                let z = z_for_confidence(confidence)?;
+                let b = configurations.len();
+                let mut estimates = Estimates {
+                    mean: Vec::with_capacity(b),
+                    std: Vec::with_capacity(b),
+                    lower_bound: Vec::with_capacity(b),
+                };
+                let mut gradients = EstimateGradients {
+                    mean: Vec::with_capacity(b),
+                    lower_bound: Vec::with_capacity(b),
+                };
+                for p in gp.predict_points(configurations) {
+                    estimates.mean.push(p.mean);
+                    estimates.std.push(p.std);
+                    estimates.lower_bound.push(p.lower_bound(z));
+                    gradients.lower_bound.push(p.lower_bound_gradient(z));
+                    gradients.mean.push(p.mean_gradient);
+                }
+                Ok((estimates, gradients))
+            }
+            Model::Field(field) => {
+                let (p, gradients) = field.predict_with_gradients(configurations, confidence)?;
+                let estimates = Estimates {
+                    mean: p.mean,
+                    std: p.std,
+                    lower_bound: p.lower_bound,
+                };
+                Ok((estimates, gradients))
+            }
+        }
+    }
+
     /// The next version with `configurations` and `distances` appended, keeping the newest
     /// `max_samples` when given (hyperparameters and calibration as now).
     pub fn append(
@@ -372,5 +425,58 @@ mod tests {
         }
         assert!(model.predict(&q, 1.0).is_err());
         assert_eq!(model.kind().as_str(), "gp");
+    }
+
+    #[test]
+    fn one_pass_with_gradients_agrees_with_the_separate_answers_for_both_kinds() {
+        let arm = Arc::new(Arm::uniform(3, 1.0, 0.2).unwrap());
+        let square = Obstacle::rectangle(0, [2.0, 0.5], [0.3, 0.3]).unwrap();
+        let scene = Scene::new((*arm).clone(), vec![square]);
+        let qs = uniform_configurations(&arm, 150, 5);
+        let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
+        let h = Hyperparameters {
+            gamma: 1.0,
+            amplitude: 1.0,
+            noise_std: 0.05,
+            mean: 1.0,
+        };
+        let gp = GpModel::fit(arm.clone(), KernelKind::Fk, h, qs.clone(), ys.clone()).unwrap();
+        let settings = crate::field::FieldSettings {
+            smoothing: Some(5e-5),
+            ..Default::default()
+        };
+        let field = FieldModel::fit(arm.clone(), &settings, qs, ys).unwrap();
+        // more probes than one chunk, so the batched paths split them
+        let probes = uniform_configurations(&arm, 300, 9);
+        for model in [Model::from(gp), Model::from(field)] {
+            let (e, g) = model.predict_with_gradients(&probes, 0.9).unwrap();
+            let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + b.abs());
+            let separate = model.predict(&probes, 0.9).unwrap();
+            let bounds = model.lower_bounds_with_gradients(&probes, 0.9).unwrap();
+            let means = model.mean_gradients(&probes);
+            assert_eq!(e.mean.len(), probes.len());
+            for i in 0..probes.len() {
+                assert!(
+                    close(e.mean[i], separate.mean[i]),
+                    "{:?} mean {i}",
+                    model.kind()
+                );
+                assert!(
+                    close(e.std[i], separate.std[i]),
+                    "{:?} std {i}",
+                    model.kind()
+                );
+                assert!(close(e.lower_bound[i], separate.lower_bound[i]));
+                assert!(close(e.lower_bound[i], bounds[i].0));
+                assert_eq!((g.mean[i].len(), g.lower_bound[i].len()), (3, 3));
+                for (j, (a, b)) in g.mean[i].iter().zip(&means[i]).enumerate() {
+                    assert!(close(*a, *b), "{:?} {i} {j}", model.kind());
+                }
+                for (a, b) in g.lower_bound[i].iter().zip(&bounds[i].1) {
+                    assert!(close(*a, *b), "{:?} {i}", model.kind());
+                }
+            }
+            assert!(model.predict_with_gradients(&probes, 1.0).is_err());
+        }
     }
 }

@@ -12,6 +12,7 @@ use super::snapshot::CalibrationEntry;
 use super::support::{Beyond, Support};
 use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
+use crate::model::EstimateGradients;
 use crate::robot::Arm;
 use rayon::prelude::*;
 use std::sync::Arc;
@@ -620,24 +621,54 @@ impl FieldModel {
         configurations: &[Vec<f64>],
         confidence: f64,
     ) -> Result<Vec<(f64, Vec<f64>)>> {
+        let (prediction, gradients) = self.predict_with_gradients(configurations, confidence)?;
+        Ok(prediction
+            .lower_bound
+            .into_iter()
+            .zip(gradients.lower_bound)
+            .collect())
+    }
+
+    /// [`Self::predict`] together with the gradients of the mean
+    /// ([`Self::mean_gradients`]) and of the lower bound ([`Self::lower_bound_gradients`]),
+    /// the mean and the continuation computed once. Errors as [`Self::predict`].
+    pub fn predict_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+        confidence: f64,
+    ) -> Result<(FieldPrediction, EstimateGradients)> {
         self.check_configurations(configurations)?;
         let plan = self.bound_plan(confidence)?;
         let mean = self.predict_mean(configurations);
         let continuation = self.continuations(configurations);
-        let gradients = self.mean_gradients(configurations);
-        Ok(gradients
-            .into_iter()
-            .zip(&mean)
+        let mean_gradient = self.mean_gradients(configurations);
+        let b = mean.len();
+        let (mut std, mut lower_bound) = (Vec::with_capacity(b), Vec::with_capacity(b));
+        let mut bound_gradient = Vec::with_capacity(b);
+        for (((&mu, beyond), g), q) in mean
+            .iter()
             .zip(&continuation)
+            .zip(&mean_gradient)
             .zip(configurations)
-            .map(|(((g, &mu), beyond), q)| {
-                let gradient = match beyond.filter(|b| b.value < mu) {
-                    Some(b) => b.gradient(&self.arm, q),
-                    None => g,
-                };
-                (bound(&plan, mu, *beyond), gradient)
-            })
-            .collect())
+        {
+            std.push(plan.rms[plan.band(mu)]);
+            lower_bound.push(bound(&plan, mu, *beyond));
+            bound_gradient.push(match beyond.filter(|b| b.value < mu) {
+                Some(b) => b.gradient(&self.arm, q),
+                None => g.clone(),
+            });
+        }
+        Ok((
+            FieldPrediction {
+                mean,
+                std,
+                lower_bound,
+            },
+            EstimateGradients {
+                mean: mean_gradient,
+                lower_bound: bound_gradient,
+            },
+        ))
     }
 
     /// Per configuration, the field's continuation beyond the training data where its links

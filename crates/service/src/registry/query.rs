@@ -124,7 +124,8 @@ type Gradients = Vec<Vec<f64>>;
 /// Gradients of the answers' distances and of their lower bounds: for model answers the
 /// model's mean gradient and its lower bound's gradient at `confidence`; for oracle answers
 /// the geometric gradient when the oracle is simulated, else the model's mean gradient (the
-/// best estimate available: a remote sensor gives none), for both.
+/// best estimate available: a remote sensor gives none), for both. One model pass
+/// ([`Model::predict_with_gradients`]) over the configurations that need the model.
 fn gradients(
     environment: &Environment,
     qs: &[Vec<f64>],
@@ -135,12 +136,21 @@ fn gradients(
     let (by_geometry, by_model): (Vec<usize>, Vec<usize>) =
         (0..qs.len()).partition(|&i| geometric && source[i] == Source::Oracle);
     let mut out = vec![Vec::new(); qs.len()];
-    let model_qs: Vec<Vec<f64>> = by_model.iter().map(|&i| qs[i].clone()).collect();
-    for (i, g) in by_model
-        .into_iter()
-        .zip(environment.model.mean_gradients(&model_qs))
-    {
-        out[i] = g;
+    let mut bound = vec![Vec::new(); qs.len()];
+    if !by_model.is_empty() {
+        let model_qs: Vec<Vec<f64>> = by_model.iter().map(|&i| qs[i].clone()).collect();
+        let (_, model) = environment
+            .model
+            .predict_with_gradients(&model_qs, confidence)
+            .map_err(query_error)?;
+        for ((i, mean), lower) in by_model.into_iter().zip(model.mean).zip(model.lower_bound) {
+            bound[i] = if source[i] == Source::Model {
+                lower
+            } else {
+                mean.clone()
+            };
+            out[i] = mean;
+        }
     }
     let scene = &environment.runtime.scene;
     let geometry: Vec<Vec<f64>> = by_geometry
@@ -149,21 +159,8 @@ fn gradients(
         .map(|&i| scene.signed_distance_gradient(&qs[i]).1)
         .collect();
     for (i, g) in by_geometry.into_iter().zip(geometry) {
+        bound[i] = g.clone();
         out[i] = g;
-    }
-    let mut bound = out.clone();
-    let model_answers: Vec<usize> = (0..qs.len())
-        .filter(|&i| source[i] == Source::Model)
-        .collect();
-    if !model_answers.is_empty() {
-        let model_qs: Vec<Vec<f64>> = model_answers.iter().map(|&i| qs[i].clone()).collect();
-        let bounds = environment
-            .model
-            .lower_bounds_with_gradients(&model_qs, confidence)
-            .map_err(query_error)?;
-        for (i, (_, g)) in model_answers.into_iter().zip(bounds) {
-            bound[i] = g;
-        }
     }
     Ok((out, bound))
 }
@@ -230,6 +227,14 @@ fn answer_slice(
 ) -> Result<(Answers, Option<(Gradients, Gradients)>)> {
     let model = &environment.model;
     let oracle = MeteredOracle::new(&environment.runtime);
+    if request.mode == QueryMode::Model && request.gradient {
+        // every answer is the model's: answers and gradients from one pass
+        let (estimates, gradients) = model
+            .predict_with_gradients(qs, policy.confidence)
+            .map_err(query_error)?;
+        let gradients = (gradients.mean, gradients.lower_bound);
+        return Ok((hybrid::model_answers(estimates), Some(gradients)));
+    }
     let answers = match request.mode {
         QueryMode::Model => {
             hybrid::model_answers(model.predict(qs, policy.confidence).map_err(query_error)?)

@@ -407,6 +407,7 @@ fn model_gradient_matches_central_differences_of_the_served_mean() {
     let plain = app.query_ok("g", &json!({"configurations": qs}));
     assert_eq!(plain["distance"], answer["distance"]);
     assert_eq!(plain["std"], answer["std"]);
+    assert_eq!(plain["lower_bound"], answer["lower_bound"]);
 }
 
 /// API v1.1: `lower_bound_gradient` is d lower_bound / dq of the served lower bound (checked

@@ -118,24 +118,32 @@ fn every_query_mode_answers_from_the_field() {
         }
     }
     assert!(source.iter().any(|x| x == "model") && source.iter().any(|x| x == "oracle"));
-    // gradients of the served mean against central differences
+    // gradients of the served mean and of the served bound against central differences
     let few = configurations(2, 5, 32);
-    let g =
-        matrix(&app.query_ok("f", &json!({"configurations": few, "gradient": true}))["gradient"]);
+    let with = app.query_ok("f", &json!({"configurations": few, "gradient": true}));
+    let without = app.query_ok("f", &json!({"configurations": few}));
+    for column in ["distance", "std", "lower_bound", "source"] {
+        assert_eq!(with[column], without[column], "gradients changed {column}");
+    }
     let step = 1e-6;
-    for (q, g) in few.iter().zip(&g) {
-        assert_eq!(g.len(), 2);
-        for j in 0..2 {
-            let (mut a, mut b) = (q.clone(), q.clone());
-            a[j] += step;
-            b[j] -= step;
-            let v = floats(&app.query_ok("f", &json!({"configurations": [a, b]}))["distance"]);
-            let fd = (v[0] - v[1]) / (2.0 * step);
-            assert!(
-                (fd - g[j]).abs() <= 1e-4 + 1e-3 * fd.abs(),
-                "joint {j}: analytic {} vs central difference {fd}",
-                g[j]
-            );
+    for (column, gradient) in [
+        ("distance", "gradient"),
+        ("lower_bound", "lower_bound_gradient"),
+    ] {
+        for (q, g) in few.iter().zip(&matrix(&with[gradient])) {
+            assert_eq!(g.len(), 2);
+            for j in 0..2 {
+                let (mut a, mut b) = (q.clone(), q.clone());
+                a[j] += step;
+                b[j] -= step;
+                let v = floats(&app.query_ok("f", &json!({"configurations": [a, b]}))[column]);
+                let fd = (v[0] - v[1]) / (2.0 * step);
+                assert!(
+                    (fd - g[j]).abs() <= 1e-4 + 1e-3 * fd.abs(),
+                    "{gradient}, joint {j}: analytic {} vs central difference {fd}",
+                    g[j]
+                );
+            }
         }
     }
 }
