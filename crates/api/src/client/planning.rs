@@ -282,6 +282,29 @@ impl DistanceModel for HttpDistanceModel {
         }
         Ok(values.into_iter().zip(gradients).collect())
     }
+
+    /// One request: `lower_bound` and `distance` when planning on the lower bound, else
+    /// `distance` twice.
+    fn distances_with_estimates(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, f64)>, PlanningError> {
+        if configurations.is_empty() {
+            return Ok(vec![]);
+        }
+        let mut answer = self
+            .endpoint
+            .query(configurations, |c| self.request(c, false))?;
+        let values = self.values(&mut answer);
+        finite(&self.endpoint, &values)?;
+        let estimates = if self.use_lower_bound {
+            finite(&self.endpoint, &answer.distance)?;
+            std::mem::take(&mut answer.distance)
+        } else {
+            values.clone()
+        };
+        Ok(values.into_iter().zip(estimates).collect())
+    }
 }
 
 /// A service as the certifier of a path: its model's calibrated lower bound (or the exact
@@ -528,7 +551,7 @@ mod tests {
                     (200, out.to_string())
                 }
             },
-            6,
+            7,
         );
         let mut model =
             HttpDistanceModel::new(client(&url, Some("secret")), "e", QueryMode::Hybrid).unwrap();
@@ -544,12 +567,15 @@ mod tests {
         // on the lower bound, the gradient is the bound's
         let b = model.distances_with_gradients(&qs).unwrap();
         assert_eq!(b[0], (-0.5, vec![0.5, -2.0]));
+        // the bound with its estimate, the distance, from one request
+        let e = model.distances_with_estimates(&qs).unwrap();
+        assert_eq!(e, vec![(-0.5, 0.0), (0.5, 1.0), (1.5, 2.0)]);
         // batches beyond max_batch are split, answers in order
         model.set_max_batch(2);
         assert_eq!(model.distances(&qs).unwrap(), vec![-0.5, 0.5, -0.5]);
-        assert_eq!(model.requests(), 5);
+        assert_eq!(model.requests(), 6);
         let seen = handle.join().unwrap();
-        assert_eq!(seen.len(), 6);
+        assert_eq!(seen.len(), 7);
         assert!(seen.iter().all(|(_, auth, _)| auth == "Bearer secret"));
         let body: serde_json::Value = serde_json::from_str(&seen[1].2).unwrap();
         assert_eq!(body["gradient"], true);

@@ -39,6 +39,20 @@ pub trait DistanceModel: Send + Sync {
         &self,
         configurations: &[Vec<f64>],
     ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError>;
+
+    /// The distance ([`Self::distances`]) and the model's best estimate of it, per
+    /// configuration: for a lower bound its mean, which the same pass computes; by default the
+    /// distance itself.
+    fn distances_with_estimates(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, f64)>, PlanningError> {
+        Ok(self
+            .distances(configurations)?
+            .into_iter()
+            .map(|d| (d, d))
+            .collect())
+    }
 }
 
 fn check_lengths(dof: usize, configurations: &[Vec<f64>]) -> Result<(), PlanningError> {
@@ -244,6 +258,27 @@ impl DistanceModel for GpDistanceModel {
         }
         Ok(self.gp.lower_bounds_with_gradients(configurations, self.z))
     }
+
+    fn distances_with_estimates(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, f64)>, PlanningError> {
+        self.gp.check_configurations(configurations)?;
+        if self.z == 0.0 {
+            return Ok(self
+                .gp
+                .predict_mean(configurations)
+                .into_iter()
+                .map(|m| (m, m))
+                .collect());
+        }
+        let p = self.gp.predict(configurations);
+        Ok(p.mean
+            .iter()
+            .zip(&p.std)
+            .map(|(m, s)| (m - self.z * s, *m))
+            .collect())
+    }
 }
 
 /// Any trained [`Model`] (whatever its kind) as the distance model: its mean, or its
@@ -300,6 +335,25 @@ impl DistanceModel for LearnedModel {
                 Ok(mean.into_iter().zip(grads).collect())
             }
             Some(p) => Ok(self.model.lower_bounds_with_gradients(configurations, p)?),
+        }
+    }
+
+    fn distances_with_estimates(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, f64)>, PlanningError> {
+        self.model.check_configurations(configurations)?;
+        match self.confidence {
+            None => Ok(self
+                .model
+                .predict_mean(configurations)
+                .into_iter()
+                .map(|m| (m, m))
+                .collect()),
+            Some(p) => {
+                let e = self.model.predict(configurations, p)?;
+                Ok(e.lower_bound.into_iter().zip(e.mean).collect())
+            }
         }
     }
 }

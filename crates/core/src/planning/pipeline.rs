@@ -6,8 +6,9 @@
 //!    than `d_min`, ends the search with [`PlanningError::NoPath`].
 //! 3. **Seed**: a bidirectional RRT-Connect on the planning model ([`rrt`](super::rrt)), free
 //!    at `d_min + margin` (lowered to what the planning model gives the ends, when that is
-//!    less), greedy and random shortcuts, resampled to at least `waypoints` waypoints with
-//!    joint steps `<= dq`.
+//!    less; the model's estimate, a lower bound's mean, must then still be clear of collision,
+//!    [`RrtOptions::estimate_margin`]), greedy and random shortcuts, resampled to at least
+//!    `waypoints` waypoints with joint steps `<= dq`.
 //! 4. **Optimise** ([`sco`](super::sco)): the objective, with `d >= d_min + margin` at the
 //!    waypoints and `segment_points` points inside every segment; one model call per QP.
 //! 5. **Certify** ([`certify`](super::certify)): the polyline through the waypoints, at the
@@ -289,6 +290,14 @@ impl DistanceModel for Counting<'_> {
         self.calls.fetch_add(1, Ordering::Relaxed);
         self.inner.distances_with_gradients(configurations)
     }
+
+    fn distances_with_estimates(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, f64)>, PlanningError> {
+        self.calls.fetch_add(1, Ordering::Relaxed);
+        self.inner.distances_with_estimates(configurations)
+    }
 }
 
 /// Plans from `start` to `goal` on `model` and certifies the path with `certifier` (see the
@@ -441,10 +450,16 @@ pub fn plan_with_progress(
     // the seed
     let timer = Instant::now();
     let planning_clearance = options.d_min + options.margin;
-    let values = model.distances(&ends)?;
-    let margin = planning_clearance.min(values[0]).min(values[1]);
+    let values = model.distances_with_estimates(&ends)?;
+    let margin = planning_clearance.min(values[0].0).min(values[1].0);
+    // an end the model cannot clear lowers the seed's margin everywhere (the search must be
+    // able to leave it); the model's estimate must still be clear of collision, so that the
+    // seed does not cross what the model believes is an obstacle
+    let estimate_margin =
+        (margin < planning_clearance).then(|| 0f64.min(values[0].1).min(values[1].1));
     let rrt_options = RrtOptions {
         margin,
+        estimate_margin,
         ..options.rrt.clone()
     };
     let (path, rrt_stats) = rrt_with_progress(model, arm, start, goal, &rrt_options, &mut |s| {

@@ -36,6 +36,12 @@ pub struct RrtOptions {
     pub resolution: f64,
     /// A configuration is free when the model's distance is at least this.
     pub margin: f64,
+    /// When given, a free configuration's estimate
+    /// ([`DistanceModel::distances_with_estimates`]: a lower bound's mean) must also be at
+    /// least this: what keeps a search whose margin was lowered for its ends from crossing
+    /// what the model believes is an obstacle.
+    #[cfg_attr(feature = "serde", serde(skip_serializing_if = "Option::is_none"))]
+    pub estimate_margin: Option<f64>,
     /// Share of the targets that are the other tree's root.
     pub goal_bias: f64,
     /// The search gives up after this many nodes in both trees together, or after twice as
@@ -56,6 +62,7 @@ impl Default for RrtOptions {
             step: 0.6,
             resolution: 0.15,
             margin: 0.2,
+            estimate_margin: None,
             goal_bias: 0.1,
             max_nodes: 4000,
             batch: 8,
@@ -68,9 +75,13 @@ impl Default for RrtOptions {
 impl RrtOptions {
     fn validate(&self) -> Result<(), PlanningError> {
         let pos = |x: f64| x.is_finite() && x > 0.0;
-        if !pos(self.step) || !pos(self.resolution) || !self.margin.is_finite() {
+        if !pos(self.step)
+            || !pos(self.resolution)
+            || !self.margin.is_finite()
+            || self.estimate_margin.is_some_and(|m| !m.is_finite())
+        {
             return Err(PlanningError::InvalidArgument(
-                "RRT step and resolution must be > 0 and the margin finite".into(),
+                "RRT step and resolution must be > 0 and the margins finite".into(),
             ));
         }
         if !(0.0..=1.0).contains(&self.goal_bias) || self.batch == 0 || self.max_nodes < 2 {
@@ -129,6 +140,7 @@ struct Checker<'a> {
     lipschitz: Lipschitz,
     resolution: f64,
     margin: f64,
+    estimate_margin: Option<f64>,
     stats: RrtStats,
 }
 
@@ -203,11 +215,24 @@ impl Checker<'_> {
             return Ok(());
         }
         let qs: Vec<Vec<f64>> = which.iter().map(|&(e, i)| points[e][i].clone()).collect();
-        let d = self.model.distances(&qs)?;
+        let free: Vec<bool> = match self.estimate_margin {
+            None => self
+                .model
+                .distances(&qs)?
+                .into_iter()
+                .map(|d| d >= self.margin)
+                .collect(),
+            Some(at_least) => self
+                .model
+                .distances_with_estimates(&qs)?
+                .into_iter()
+                .map(|(d, estimate)| d >= self.margin && estimate >= at_least)
+                .collect(),
+        };
         self.stats.batches += 1;
         self.stats.checked += qs.len();
-        for (&(e, i), x) in which.iter().zip(d) {
-            if !(x >= self.margin) {
+        for (&(e, i), free) in which.iter().zip(free) {
+            if !free {
                 blocked[e] = blocked[e].min(i);
             }
         }
@@ -310,6 +335,7 @@ pub fn rrt_with_progress(
         lipschitz,
         resolution: options.resolution,
         margin: options.margin,
+        estimate_margin: options.estimate_margin,
         stats: RrtStats::default(),
     };
     if checker.free_prefix(&[(start, goal)], COARSE_STRIDE)?[0] >= 1.0 {
@@ -442,6 +468,7 @@ pub fn shortcut(
         lipschitz: Lipschitz::of_arm(arm),
         resolution: options.resolution,
         margin: options.margin,
+        estimate_margin: options.estimate_margin,
         stats: RrtStats::default(),
     };
     if path.len() < 3 {
@@ -635,6 +662,73 @@ mod tests {
         }
     }
 
+    /// A lower bound 1 below the truth, whose estimate is the truth.
+    struct Pessimist(ExactModel);
+
+    impl DistanceModel for Pessimist {
+        fn distances(&self, qs: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+            Ok(self.0.distances(qs)?.into_iter().map(|d| d - 1.0).collect())
+        }
+
+        fn distances_with_gradients(
+            &self,
+            qs: &[Vec<f64>],
+        ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+            let mut out = self.0.distances_with_gradients(qs)?;
+            out.iter_mut().for_each(|(d, _)| *d -= 1.0);
+            Ok(out)
+        }
+
+        fn distances_with_estimates(
+            &self,
+            qs: &[Vec<f64>],
+        ) -> Result<Vec<(f64, f64)>, PlanningError> {
+            Ok(self
+                .0
+                .distances(qs)?
+                .into_iter()
+                .map(|d| (d - 1.0, d))
+                .collect())
+        }
+    }
+
+    /// A margin lowered below the bound's values in collision lets the search through the
+    /// wall; the estimate's margin keeps it out of what the model believes is in collision.
+    #[test]
+    fn the_estimate_margin_keeps_a_lowered_search_out_of_the_obstacle() {
+        let scene = wall_scene();
+        let model = Pessimist(ExactModel::new(scene.clone()));
+        let (start, goal) = (vec![-0.6, 0.0, 0.0], vec![0.6, 0.0, 0.0]);
+        let arm = scene.arm();
+        let lowered = RrtOptions {
+            margin: -1.5,
+            ..RrtOptions::default()
+        };
+        let (path, _) = rrt(&model, arm, &start, &goal, &lowered).unwrap();
+        assert_eq!(path.len(), 2, "the straight line through the wall passes");
+        assert!(dense_min_distance(&scene, &path, 0.01).0 < 0.0);
+        let kept = RrtOptions {
+            estimate_margin: Some(0.0),
+            ..lowered
+        };
+        for seed in 0..3 {
+            let options = RrtOptions {
+                seed,
+                ..kept.clone()
+            };
+            let (path, _) = rrt(&model, arm, &start, &goal, &options).unwrap();
+            let short = shortcut(&model, arm, path, &options).unwrap();
+            // checked at the resolution: the truth between check points may dip a little
+            let (d, _) = dense_min_distance(&scene, &short, 0.01);
+            assert!(d >= -0.1, "seed {seed}: true min distance {d}");
+        }
+        let bad = RrtOptions {
+            estimate_margin: Some(f64::NAN),
+            ..RrtOptions::default()
+        };
+        assert!(rrt(&model, arm, &start, &goal, &bad).is_err());
+    }
+
     /// The coarse-then-fine edge check gives the free share that checking every point gives,
     /// on random edges that cross the wall, graze it, or stay clear, and checks fewer points.
     #[test]
@@ -647,6 +741,7 @@ mod tests {
             lipschitz: Lipschitz::of_arm(arm),
             resolution: 0.05,
             margin: 0.1,
+            estimate_margin: None,
             stats: RrtStats::default(),
         };
         let mut rng = ChaCha8Rng::seed_from_u64(7);

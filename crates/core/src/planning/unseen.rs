@@ -209,17 +209,12 @@ fn plans_unseen_scenes_on_both_model_kinds_and_never_certifies_a_bad_path() {
             certified[k] += usize::from(out.certified);
         }
     }
-    // every certified path truly meets d_min (checked above); the GP certifies both scenes.
-    // The field certified both until its bound stopped trusting its extrapolation beyond the
-    // training data (`field::support`): scene 0's start and goal are straight arms, whose far
-    // links no training configuration reached, and its plan now ends uncertified after 8
-    // repairs (returned marked so): at least one of the two must still certify
-    assert_eq!(
-        certified[0], 2,
-        "certified per kind (GP, field): {certified:?}"
-    );
-    assert!(
-        certified[1] >= 1,
-        "certified per kind (GP, field): {certified:?}"
-    );
+    // every certified path truly meets d_min (checked above), and both kinds certify both
+    // scenes. Scene 0's start and goal are straight arms, whose far links no training
+    // configuration reached: the field's bound there is its cautious continuation beyond the
+    // data (`field::support`), below the planning clearance, so the seed's margin is lowered
+    // for the ends; the seed must then keep the field's mean clear of collision
+    // (`RrtOptions::estimate_margin`), else it crosses the obstacle and 8 repairs do not
+    // undo it (what happened before)
+    assert_eq!(certified, [2, 2], "certified per kind (GP, field)");
 }
