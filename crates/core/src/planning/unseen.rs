@@ -177,7 +177,7 @@ fn plan_on(p: &Problem, model: Model, sensor: Arc<SimulatedOracle>) -> PlannedPa
 fn plans_unseen_scenes_on_both_model_kinds_and_never_certifies_a_bad_path() {
     let problems = problems();
     let mut certified = [0; 2];
-    for (i, p) in problems.iter().enumerate().take(2) {
+    for (i, p) in problems.iter().enumerate() {
         let (sensor, qs, ys) = training(p, 40 + i as u64);
         let arm = Arc::new(p.scene.arm().clone());
         let gp = GpModel::fit_auto(
@@ -209,12 +209,12 @@ fn plans_unseen_scenes_on_both_model_kinds_and_never_certifies_a_bad_path() {
             certified[k] += usize::from(out.certified);
         }
     }
-    // every certified path truly meets d_min (checked above), and both kinds certify both
-    // scenes. Scene 0's start and goal are straight arms, whose far links no training
+    // every certified path truly meets d_min (checked above), and both kinds certify every
+    // scene (the GP's scene 3 after 8 repairs). Scene 0's start and goal are straight arms, whose far links no training
     // configuration reached: the field's bound there is its cautious continuation beyond the
     // data (`field::support`), below the planning clearance, so the seed's margin is lowered
     // for the ends; the seed must then keep the field's mean clear of collision
     // (`RrtOptions::estimate_margin`), else it crosses the obstacle and 8 repairs do not
     // undo it (what happened before)
-    assert_eq!(certified, [2, 2], "certified per kind (GP, field)");
+    assert_eq!(certified, [4, 4], "certified per kind (GP, field)");
 }
