@@ -104,7 +104,8 @@ fn predict(c: &mut Criterion) {
                 let t = black_box(&planner_batch);
                 let answers = served.predict(t, 0.95).expect("answers");
                 let means = served.mean_gradients(t);
-                let bounds = served.lower_bounds_with_gradients(t, 0.95).expect("bounds");
+                // the bound and its gradient from the GP's batched points (z at 0.95)
+                let bounds = model.lower_bounds_with_gradients(t, 1.6448536269514722);
                 black_box((answers, means, bounds))
             })
         })

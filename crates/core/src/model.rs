@@ -260,13 +260,12 @@ impl Model {
         configurations: &[Vec<f64>],
         confidence: f64,
     ) -> Result<Vec<(f64, Vec<f64>)>> {
-        match self {
-            Model::Gp(gp) => {
-                let z = z_for_confidence(confidence)?;
-                Ok(gp.lower_bounds_with_gradients(configurations, z))
-            }
-            Model::Field(field) => field.lower_bounds_with_gradients(configurations, confidence),
-        }
+        let (estimates, gradients) = self.predict_with_gradients(configurations, confidence)?;
+        Ok(estimates
+            .lower_bound
+            .into_iter()
+            .zip(gradients.lower_bound)
+            .collect())
     }
 
     /// [`Model::predict`] together with the gradients of the mean ([`Model::mean_gradients`])
@@ -388,12 +387,18 @@ mod tests {
     use crate::kernel::KernelKind;
     use crate::sampling::uniform_configurations;
 
-    #[test]
-    fn the_gp_bound_is_mean_minus_z_std_and_its_gradient_matches_differences() {
-        let arm = Arc::new(Arm::uniform(2, 1.0, 0.2).unwrap());
-        let square = Obstacle::rectangle(0, [2.5, 0.0], [0.3, 0.3]).unwrap();
+    /// `n` exact labels of a `dof`-link arm with a square obstacle at `centre`, and a GP (FK)
+    /// with fixed hyperparameters on them.
+    fn labelled(
+        dof: usize,
+        centre: [f64; 2],
+        n: usize,
+        seed: u64,
+    ) -> (Arc<Arm>, Vec<Vec<f64>>, Vec<f64>, GpModel) {
+        let arm = Arc::new(Arm::uniform(dof, 1.0, 0.2).unwrap());
+        let square = Obstacle::rectangle(0, centre, [0.3, 0.3]).unwrap();
         let scene = Scene::new((*arm).clone(), vec![square]);
-        let qs = uniform_configurations(&arm, 60, 3);
+        let qs = uniform_configurations(&arm, n, seed);
         let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
         let h = Hyperparameters {
             gamma: 1.0,
@@ -401,7 +406,14 @@ mod tests {
             noise_std: 0.05,
             mean: 1.0,
         };
-        let model = Model::from(GpModel::fit(arm, KernelKind::Fk, h, qs, ys).unwrap());
+        let gp = GpModel::fit(arm.clone(), KernelKind::Fk, h, qs.clone(), ys.clone()).unwrap();
+        (arm, qs, ys, gp)
+    }
+
+    #[test]
+    fn the_gp_bound_is_mean_minus_z_std_and_its_gradient_matches_differences() {
+        let (_, _, _, gp) = labelled(2, [2.5, 0.0], 60, 3);
+        let model = Model::from(gp);
         let q = vec![vec![0.3, -0.4]];
         let e = model.predict(&q, 0.95).unwrap();
         assert!((e.lower_bound[0] - (e.mean[0] - 1.6448536269514722 * e.std[0])).abs() < 1e-12);
@@ -429,18 +441,7 @@ mod tests {
 
     #[test]
     fn one_pass_with_gradients_agrees_with_the_separate_answers_for_both_kinds() {
-        let arm = Arc::new(Arm::uniform(3, 1.0, 0.2).unwrap());
-        let square = Obstacle::rectangle(0, [2.0, 0.5], [0.3, 0.3]).unwrap();
-        let scene = Scene::new((*arm).clone(), vec![square]);
-        let qs = uniform_configurations(&arm, 150, 5);
-        let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
-        let h = Hyperparameters {
-            gamma: 1.0,
-            amplitude: 1.0,
-            noise_std: 0.05,
-            mean: 1.0,
-        };
-        let gp = GpModel::fit(arm.clone(), KernelKind::Fk, h, qs.clone(), ys.clone()).unwrap();
+        let (arm, qs, ys, gp) = labelled(3, [2.0, 0.5], 150, 5);
         let settings = crate::field::FieldSettings {
             smoothing: Some(5e-5),
             ..Default::default()

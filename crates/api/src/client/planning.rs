@@ -219,6 +219,20 @@ impl HttpDistanceModel {
             .gradient(gradient)
     }
 
+    /// One query without gradients: the answer and the values planned on (taken out of it),
+    /// checked finite.
+    fn plain_answer(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<(QueryAnswer, Vec<f64>), PlanningError> {
+        let mut answer = self
+            .endpoint
+            .query(configurations, |c| self.request(c, false))?;
+        let values = self.values(&mut answer);
+        finite(&self.endpoint, &values)?;
+        Ok((answer, values))
+    }
+
     fn values(&self, answer: &mut QueryAnswer) -> Vec<f64> {
         if self.use_lower_bound {
             std::mem::take(&mut answer.lower_bound)
@@ -240,12 +254,7 @@ impl DistanceModel for HttpDistanceModel {
         if configurations.is_empty() {
             return Ok(vec![]);
         }
-        let mut answer = self
-            .endpoint
-            .query(configurations, |c| self.request(c, false))?;
-        let values = self.values(&mut answer);
-        finite(&self.endpoint, &values)?;
-        Ok(values)
+        Ok(self.plain_answer(configurations)?.1)
     }
 
     fn distances_with_gradients(
@@ -292,11 +301,7 @@ impl DistanceModel for HttpDistanceModel {
         if configurations.is_empty() {
             return Ok(vec![]);
         }
-        let mut answer = self
-            .endpoint
-            .query(configurations, |c| self.request(c, false))?;
-        let values = self.values(&mut answer);
-        finite(&self.endpoint, &values)?;
+        let (mut answer, values) = self.plain_answer(configurations)?;
         let estimates = if self.use_lower_bound {
             finite(&self.endpoint, &answer.distance)?;
             std::mem::take(&mut answer.distance)

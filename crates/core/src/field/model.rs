@@ -568,17 +568,7 @@ impl FieldModel {
         let plan = self.bound_plan(confidence)?;
         let mean = self.predict_mean(configurations);
         let continuation = self.continuations(configurations);
-        let mut std = Vec::with_capacity(mean.len());
-        let mut lower_bound = Vec::with_capacity(mean.len());
-        for (&mu, beyond) in mean.iter().zip(&continuation) {
-            std.push(plan.rms[plan.band(mu)]);
-            lower_bound.push(bound(&plan, mu, *beyond));
-        }
-        Ok(FieldPrediction {
-            mean,
-            std,
-            lower_bound,
-        })
+        Ok(prediction(&plan, mean, &continuation))
     }
 
     /// Analytic gradients of the mean with respect to the joint angles (parallel).
@@ -639,31 +629,25 @@ impl FieldModel {
     ) -> Result<(FieldPrediction, EstimateGradients)> {
         self.check_configurations(configurations)?;
         let plan = self.bound_plan(confidence)?;
+        // the means from their own pass (the gradient pass computes them too, summed in
+        // another order): the answers stay those of a query without gradients, bit for bit
         let mean = self.predict_mean(configurations);
         let continuation = self.continuations(configurations);
         let mean_gradient = self.mean_gradients(configurations);
-        let b = mean.len();
-        let (mut std, mut lower_bound) = (Vec::with_capacity(b), Vec::with_capacity(b));
-        let mut bound_gradient = Vec::with_capacity(b);
-        for (((&mu, beyond), g), q) in mean
+        let bound_gradient = mean
             .iter()
             .zip(&continuation)
             .zip(&mean_gradient)
             .zip(configurations)
-        {
-            std.push(plan.rms[plan.band(mu)]);
-            lower_bound.push(bound(&plan, mu, *beyond));
-            bound_gradient.push(match beyond.filter(|b| b.value < mu) {
-                Some(b) => b.gradient(&self.arm, q),
-                None => g.clone(),
-            });
-        }
+            .map(
+                |(((&mu, beyond), g), q)| match beyond.filter(|b| b.value < mu) {
+                    Some(b) => b.gradient(&self.arm, q),
+                    None => g.clone(),
+                },
+            )
+            .collect();
         Ok((
-            FieldPrediction {
-                mean,
-                std,
-                lower_bound,
-            },
+            prediction(&plan, mean, &continuation),
             EstimateGradients {
                 mean: mean_gradient,
                 lower_bound: bound_gradient,
@@ -786,9 +770,22 @@ fn check_size(n: usize, points: usize) -> Result<()> {
     Ok(())
 }
 
-/// The lower bound of a configuration whose mean is `mu` and whose continuation beyond the
-/// data is `beyond`: `min(mean, continuation) - Q` of its band ([`FieldModel::predict`]).
-fn bound(plan: &Plan, mu: f64, beyond: Option<Beyond>) -> f64 {
-    let capped = beyond.map_or(mu, |b| mu.min(b.value));
-    capped - plan.offset[plan.band(mu)]
+/// The answers at the confidence of `plan` from the means and the continuations beyond the
+/// data: per configuration its band's spread, and `min(mean, continuation) - Q` of its band
+/// ([`FieldModel::predict`]).
+fn prediction(plan: &Plan, mean: Vec<f64>, continuation: &[Option<Beyond>]) -> FieldPrediction {
+    let (std, lower_bound) = mean
+        .iter()
+        .zip(continuation)
+        .map(|(&mu, beyond)| {
+            let band = plan.band(mu);
+            let capped = beyond.map_or(mu, |b| mu.min(b.value));
+            (plan.rms[band], capped - plan.offset[band])
+        })
+        .unzip();
+    FieldPrediction {
+        mean,
+        std,
+        lower_bound,
+    }
 }
