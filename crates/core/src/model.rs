@@ -245,6 +245,33 @@ impl Model {
         }
     }
 
+    /// Whether each configuration's lower bound at `confidence` is at least `bound` and its
+    /// mean at least `mean` (`f64::NEG_INFINITY`: no condition on it): the answer of comparing
+    /// [`Model::predict`]'s, which the GP gives for less, computing the spread only where the
+    /// mean leaves the answer open ([`GpModel::clears`]).
+    pub fn clears(
+        &self,
+        configurations: &[Vec<f64>],
+        confidence: f64,
+        bound: f64,
+        mean: f64,
+    ) -> Result<Vec<bool>> {
+        match self {
+            Model::Gp(gp) => {
+                let z = z_for_confidence(confidence)?;
+                Ok(gp.clears(configurations, crate::gp::Clearance { z, bound, mean }))
+            }
+            Model::Field(field) => {
+                let e = field.estimate(configurations, confidence)?;
+                Ok(e.lower_bound
+                    .iter()
+                    .zip(&e.mean)
+                    .map(|(l, m)| *l >= bound && *m >= mean)
+                    .collect())
+            }
+        }
+    }
+
     /// The gradient of the mean with respect to the joint angles, per configuration.
     pub fn mean_gradients(&self, configurations: &[Vec<f64>]) -> Vec<Vec<f64>> {
         match self {

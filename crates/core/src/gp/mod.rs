@@ -8,9 +8,11 @@
 
 mod factor;
 mod hyper;
+mod screen;
 
 pub use factor::CholeskyFactor;
 pub use hyper::{fit_hyperparameters, log_marginal_likelihood, FitOptions};
+pub use screen::Clearance;
 
 use crate::calibration::Calibration;
 use crate::cancel::Cancel;

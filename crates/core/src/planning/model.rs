@@ -17,7 +17,7 @@
 
 use super::PlanningError;
 use crate::geometry::Scene;
-use crate::gp::GpModel;
+use crate::gp::{Clearance, GpModel};
 use crate::hybrid::{self, Answers, HybridPolicy, Source};
 use crate::model::Model;
 use crate::oracle::Oracle;
@@ -52,6 +52,30 @@ pub trait DistanceModel: Send + Sync {
             .into_iter()
             .map(|d| (d, d))
             .collect())
+    }
+
+    /// Whether every configuration is free: its distance at least `distance` and, when
+    /// `estimate` is given, its estimate ([`Self::distances_with_estimates`]) at least that.
+    /// By default compared from those answers; a model that can decide for less overrides it
+    /// (the GP's lower bound: [`GpModel::clears`]).
+    fn clears(
+        &self,
+        configurations: &[Vec<f64>],
+        distance: f64,
+        estimate: Option<f64>,
+    ) -> Result<Vec<bool>, PlanningError> {
+        Ok(match estimate {
+            None => self
+                .distances(configurations)?
+                .into_iter()
+                .map(|d| d >= distance)
+                .collect(),
+            Some(at_least) => self
+                .distances_with_estimates(configurations)?
+                .into_iter()
+                .map(|(d, e)| d >= distance && e >= at_least)
+                .collect(),
+        })
     }
 }
 
@@ -279,6 +303,21 @@ impl DistanceModel for GpDistanceModel {
             .map(|(m, s)| (m - self.z * s, *m))
             .collect())
     }
+
+    fn clears(
+        &self,
+        configurations: &[Vec<f64>],
+        distance: f64,
+        estimate: Option<f64>,
+    ) -> Result<Vec<bool>, PlanningError> {
+        self.gp.check_configurations(configurations)?;
+        let clearance = Clearance {
+            z: self.z,
+            bound: distance,
+            mean: estimate.unwrap_or(f64::NEG_INFINITY),
+        };
+        Ok(self.gp.clears(configurations, clearance))
+    }
 }
 
 /// Any trained [`Model`] (whatever its kind) as the distance model: its mean, or its
@@ -354,6 +393,25 @@ impl DistanceModel for LearnedModel {
                 let e = self.model.predict(configurations, p)?;
                 Ok(e.lower_bound.into_iter().zip(e.mean).collect())
             }
+        }
+    }
+
+    fn clears(
+        &self,
+        configurations: &[Vec<f64>],
+        distance: f64,
+        estimate: Option<f64>,
+    ) -> Result<Vec<bool>, PlanningError> {
+        self.model.check_configurations(configurations)?;
+        let mean = estimate.unwrap_or(f64::NEG_INFINITY);
+        match self.confidence {
+            None => Ok(self
+                .model
+                .predict_mean(configurations)
+                .into_iter()
+                .map(|m| m >= distance && m >= mean)
+                .collect()),
+            Some(p) => Ok(self.model.clears(configurations, p, distance, mean)?),
         }
     }
 }

@@ -298,6 +298,16 @@ impl DistanceModel for Counting<'_> {
         self.calls.fetch_add(1, Ordering::Relaxed);
         self.inner.distances_with_estimates(configurations)
     }
+
+    fn clears(
+        &self,
+        configurations: &[Vec<f64>],
+        distance: f64,
+        estimate: Option<f64>,
+    ) -> Result<Vec<bool>, PlanningError> {
+        self.calls.fetch_add(1, Ordering::Relaxed);
+        self.inner.clears(configurations, distance, estimate)
+    }
 }
 
 /// Plans from `start` to `goal` on `model` and certifies the path with `certifier` (see the

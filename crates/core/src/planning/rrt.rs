@@ -17,7 +17,9 @@
 //! start-goal edge) are checked in two calls: every eighth point of every edge, then only the
 //! points before the first blocked one found: the same answer as checking every point, at
 //! about an eighth of the cost for an edge through an obstacle, which most of them are. The
-//! extensions and shortcuts are checked in one call.
+//! extensions and shortcuts are checked in one call. A check asks the model only whether each
+//! point is free ([`DistanceModel::clears`]), which lets a GP's lower bound skip the spread
+//! wherever its mean decides the answer.
 
 use super::certify::Lipschitz;
 use super::model::DistanceModel;
@@ -215,20 +217,7 @@ impl Checker<'_> {
             return Ok(());
         }
         let qs: Vec<Vec<f64>> = which.iter().map(|&(e, i)| points[e][i].clone()).collect();
-        let free: Vec<bool> = match self.estimate_margin {
-            None => self
-                .model
-                .distances(&qs)?
-                .into_iter()
-                .map(|d| d >= self.margin)
-                .collect(),
-            Some(at_least) => self
-                .model
-                .distances_with_estimates(&qs)?
-                .into_iter()
-                .map(|(d, estimate)| d >= self.margin && estimate >= at_least)
-                .collect(),
-        };
+        let free = self.model.clears(&qs, self.margin, self.estimate_margin)?;
         self.stats.batches += 1;
         self.stats.checked += qs.len();
         for (&(e, i), free) in which.iter().zip(free) {
