@@ -8,6 +8,11 @@
 //! fit options, the samples appended; the report shows how far the two models' answers are
 //! apart. Both plan on the lower bound at `--confidence` and certify with the model's bound
 //! and the sensor (`--query-mode model`).
+//!
+//! In-process is timed twice: as a planner that depends on the core gets it (its RRT asks the
+//! model only whether points clear, [`DistanceModel::clears`], which the GP decides from its
+//! mean wherever it can) and computing every bound, as the server does for a query (the API
+//! has no such question): the second ratio is what HTTP itself adds.
 
 use super::BenchError;
 use crate::planning::{quantile, PlanningArgs};
@@ -18,7 +23,8 @@ use clearance_api::query::{QueryMode, QueryRequest, SamplesRequest};
 use clearance_core::gp::{FitOptions, GpModel};
 use clearance_core::model::Model;
 use clearance_core::planning::{
-    dense_min_distance, plan, DistanceModel, Formulation, LearnedModel, ModelCertifier, PlanOptions,
+    dense_min_distance, plan, DistanceModel, Formulation, LearnedModel, ModelCertifier,
+    PlanOptions, PlanningError,
 };
 use clearance_core::robot::Arm;
 use clearance_core::sampling::uniform_configurations;
@@ -26,6 +32,30 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::sync::Arc;
 use std::time::Instant;
+
+/// A model that answers every question from its full answers: [`DistanceModel::clears`] by
+/// the trait's default, from every lower bound, as a planner over HTTP gets it.
+struct EveryBound<'a>(&'a dyn DistanceModel);
+
+impl DistanceModel for EveryBound<'_> {
+    fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
+        self.0.distances(configurations)
+    }
+
+    fn distances_with_gradients(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
+        self.0.distances_with_gradients(configurations)
+    }
+
+    fn distances_with_estimates(
+        &self,
+        configurations: &[Vec<f64>],
+    ) -> Result<Vec<(f64, f64)>, PlanningError> {
+        self.0.distances_with_estimates(configurations)
+    }
+}
 
 /// The section's markdown and JSON.
 pub struct HttpResult {
@@ -111,15 +141,18 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
          {gap:.2e}; served hyperparameters gamma {:.4}, noise {:.4}). Both plan on the lower \
          bound (P = {}) and certify with the model's bound and the sensor; same RRT seed. \
          Problem 0 is the README's example. Times are medians of {HTTP_REPEATS} plans each, \
-         in-process and HTTP alternately.\n\n",
+         in-process and HTTP alternately. In-process twice: as the core's planner runs (its \
+         RRT asks the GP only whether points clear, decided from the mean wherever it can) \
+         and with every bound computed, as the server computes a query's.\n\n",
         hyper.gamma, hyper.noise_std, options.confidence
     ));
     md.push_str(
-        "| problem | in-process (s) | HTTP (s) | HTTP / in-process | certified (in-process, HTTP) \
+        "| problem | in-process (s) | in-process, every bound (s) | HTTP (s) | HTTP / in-process \
+         | HTTP / in-process, every bound | certified (in-process, HTTP) \
          | true min d (in-process, HTTP) | L (in-process, HTTP) | HTTP requests |\n\
-         |---|---|---|---|---|---|---|---|\n",
+         |---|---|---|---|---|---|---|---|---|---|\n",
     );
-    let mut ratios = vec![];
+    let (mut ratios, mut every_ratios) = (vec![], vec![]);
     for (k, (start, goal)) in pairs.iter().enumerate() {
         let certifier = ModelCertifier::new(
             runtime.arm.clone(),
@@ -141,11 +174,29 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
         // in-process and HTTP alternately, HTTP_REPEATS times each: the medians are compared,
         // the first run of each is reported
         let (mut local, mut remote) = (None, None);
-        let (mut t_locals, mut t_remotes) = (vec![], vec![]);
+        let (mut t_locals, mut t_everys, mut t_remotes) = (vec![], vec![], vec![]);
+        let every_bound = EveryBound(&planner);
         for _ in 0..HTTP_REPEATS {
             let timer = Instant::now();
             let here = plan(&planner, &certifier, &runtime.arm, start, goal, &options);
             t_locals.push(timer.elapsed().as_secs_f64());
+            let timer = Instant::now();
+            let every = plan(
+                &every_bound,
+                &certifier,
+                &runtime.arm,
+                start,
+                goal,
+                &options,
+            );
+            t_everys.push(timer.elapsed().as_secs_f64());
+            // the seed asks only the model (the certificate also the sensor, whose noise
+            // differs from run to run): it must be the same search
+            if let (Ok(a), Ok(b)) = (&here, &every) {
+                if a.rrt != b.rrt {
+                    return Err("every bound computed gave another RRT search".into());
+                }
+            }
             let timer = Instant::now();
             let there = clearance::plan_cli::plan(&plan_args);
             t_remotes.push(timer.elapsed().as_secs_f64());
@@ -154,8 +205,10 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
         }
         let (local, remote) = (local.expect("one run"), remote.expect("one run"));
         let (t_local, t_remote) = (quantile(&t_locals, 0.5), quantile(&t_remotes, 0.5));
-        let ratio = t_remote / t_local;
+        let t_every = quantile(&t_everys, 0.5);
+        let (ratio, every_ratio) = (t_remote / t_local, t_remote / t_every);
         ratios.push(ratio);
+        every_ratios.push(every_ratio);
         let truth = |p: &[Vec<f64>]| dense_min_distance(&runtime.scene, p, 0.01).0;
         let (lc, ld, ll) = match &local {
             Ok(o) => (o.certified.to_string(), truth(&o.path), o.length),
@@ -171,24 +224,28 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
             Err(e) => (format!("error: {}", e.message), f64::NAN, f64::NAN, 0),
         };
         eprintln!(
-            "http problem {k}: in-process {t_local:.2} s ({lc}), HTTP {t_remote:.2} s ({rc}), \
-             {requests} requests"
+            "http problem {k}: in-process {t_local:.2} s ({lc}), every bound {t_every:.2} s, \
+             HTTP {t_remote:.2} s ({rc}), {requests} requests"
         );
         md.push_str(&format!(
-            "| {k} | {t_local:.3} | {t_remote:.3} | {ratio:.2} | {lc}, {rc} | {ld:.3}, {rd:.3} | \
-             {ll:.2}, {rl:.2} | {requests} |\n"
+            "| {k} | {t_local:.3} | {t_every:.3} | {t_remote:.3} | {ratio:.2} | {every_ratio:.2} \
+             | {lc}, {rc} | {ld:.3}, {rd:.3} | {ll:.2}, {rl:.2} | {requests} |\n"
         ));
         rows.push(serde_json::json!({
             "problem": k, "start": start, "goal": goal, "in_process_seconds": t_local,
-            "http_seconds": t_remote, "ratio": ratio, "in_process_certified": lc,
+            "http_seconds": t_remote, "ratio": ratio, "in_process_every_bound_seconds": t_every,
+            "ratio_every_bound": every_ratio, "in_process_certified": lc,
             "http_certified": rc, "in_process_true_min": ld, "http_true_min": rd,
             "requests": requests,
         }));
     }
     md.push_str(&format!(
-        "\nHTTP / in-process time: median {:.2}, max {:.2}.\n",
+        "\nHTTP / in-process time: median {:.2}, max {:.2}; HTTP / in-process with every bound \
+         computed: median {:.2}, max {:.2}.\n",
         quantile(&ratios, 0.5),
-        quantile(&ratios, 1.0)
+        quantile(&ratios, 1.0),
+        quantile(&every_ratios, 0.5),
+        quantile(&every_ratios, 1.0)
     ));
     let (costs_md, costs) = request_costs(&client, &model, &runtime.arm, &options)?;
     md.push_str(&costs_md);
