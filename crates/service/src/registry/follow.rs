@@ -14,7 +14,9 @@
 //!   (of the same environment: same creation time) is left alone;
 //! - a write built on a stale model is refused by the store ([`StoreError::Conflict`]): a
 //!   replacement is committed again over the stored version, an upload is built again on the
-//!   stored model ([`MAX_CONFLICT_RETRIES`] times at most).
+//!   stored model ([`MAX_CONFLICT_RETRIES`] times at most, each after a random wait of up to
+//!   5, 10, 20, 40 and 80 ms, so that replicas refused at the same moment do not collide
+//!   again in step).
 //!
 //! Everything that changes a name's served model here holds the name's write lock, so it is
 //! ordered with this replica's own writes.
@@ -33,6 +35,22 @@ use tokio::sync::mpsc::UnboundedReceiver;
 /// How many times a write refused as stale is built again before it is answered with the
 /// conflict (503 `write_conflict`, to be retried by the client).
 pub const MAX_CONFLICT_RETRIES: usize = 5;
+
+/// The most a write waits before it is built again after its `attempt`-th refusal (counted
+/// from 0): doubling from 5 ms, at most 80 ms, so that all the retries of a write wait at most
+/// 155 ms in all.
+fn conflict_backoff_cap(attempt: usize) -> Duration {
+    Duration::from_millis(5 << attempt.min(4))
+}
+
+/// How long a refused write waits before it is built again: uniformly random up to
+/// [`conflict_backoff_cap`]. Replicas that refused each other's writes at the same moment
+/// would otherwise rebuild and commit at the same moment again, and again (full jitter).
+fn conflict_backoff(attempt: usize) -> Duration {
+    // a v4 UUID's random bits: jitter needs no stronger source
+    let unit = (uuid::Uuid::new_v4().as_u64_pair().0 >> 11) as f64 / (1u64 << 53) as f64;
+    conflict_backoff_cap(attempt).mul_f64(unit)
+}
 
 /// What [`Registry::sync_blocking`] did.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -188,6 +206,7 @@ impl Registry {
                     if conditions.asks_version() {
                         conditions.check_stored(found.as_ref())?;
                     }
+                    std::thread::sleep(conflict_backoff(attempts));
                     attempts += 1;
                     environment.rebase(found.as_ref());
                 }
@@ -210,8 +229,9 @@ impl Registry {
                 Err(RegistryError::Store(StoreError::Conflict { .. }))
                     if attempts < MAX_CONFLICT_RETRIES =>
                 {
-                    attempts += 1;
                     ticket.resume();
+                    std::thread::sleep(conflict_backoff(attempts));
+                    attempts += 1;
                     self.sync_blocking(name)?;
                 }
                 Err(RegistryError::Store(StoreError::NotFound(_))) => {
@@ -325,6 +345,29 @@ impl Registry {
     async fn reconcile_logged(self: &Arc<Self>) {
         if let Err(e) = self.reconcile().await {
             tracing::warn!(error = %e, "could not compare the served environments with the store");
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn conflict_backoffs_are_random_within_their_doubling_caps() {
+        let caps: Vec<u128> = (0..=MAX_CONFLICT_RETRIES)
+            .map(|a| conflict_backoff_cap(a).as_millis())
+            .collect();
+        assert_eq!(caps, [5, 10, 20, 40, 80, 80]);
+        let total: Duration = (0..MAX_CONFLICT_RETRIES).map(conflict_backoff_cap).sum();
+        assert_eq!(total, Duration::from_millis(155));
+        for attempt in 0..MAX_CONFLICT_RETRIES {
+            let waits: Vec<Duration> = (0..200).map(|_| conflict_backoff(attempt)).collect();
+            let cap = conflict_backoff_cap(attempt);
+            assert!(waits.iter().all(|w| *w < cap), "attempt {attempt}");
+            // spread over the range, not one fixed wait: replicas must fall out of step
+            let (low, high) = (cap.mul_f64(0.25), cap.mul_f64(0.75));
+            assert!(waits.iter().any(|w| *w < low) && waits.iter().any(|w| *w > high));
         }
     }
 }
