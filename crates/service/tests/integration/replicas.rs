@@ -7,6 +7,7 @@
 use crate::pg::Cluster;
 use crate::support::*;
 use serde_json::{json, Value};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 /// How long a replica may take to serve what another committed (the target is 1 s; this
@@ -166,7 +167,13 @@ fn concurrent_uploads_on_different_replicas_are_all_kept() {
     wait_version(&b, "race", 1);
     // each replica uploads on a model that the other keeps making stale: the version guard
     // refuses the stale commits and the writes are built again on the stored model
-    let rounds = 8;
+    // (CLEARANCE_RACE_ROUNDS sets the rounds, to measure how often a write is refused)
+    let rounds: u64 = std::env::var("CLEARANCE_RACE_ROUNDS")
+        .ok()
+        .and_then(|r| r.parse().ok())
+        .unwrap_or(8);
+    let refused = AtomicUsize::new(0);
+    let refused = &refused;
     std::thread::scope(|s| {
         for (i, app) in [&a, &b].into_iter().enumerate() {
             s.spawn(move || {
@@ -180,6 +187,7 @@ fn concurrent_uploads_on_different_replicas_are_all_kept() {
                         let r = app.upload("race", &body);
                         if r.status == 503 && tries < 20 {
                             assert_eq!(r.expect_error(&[503]), "write_conflict");
+                            refused.fetch_add(1, Ordering::Relaxed);
                             tries += 1;
                             continue;
                         }
@@ -190,6 +198,11 @@ fn concurrent_uploads_on_different_replicas_are_all_kept() {
             });
         }
     });
+    eprintln!(
+        "write_conflict refusals: {} over {} uploads",
+        refused.load(Ordering::Relaxed),
+        2 * rounds
+    );
     let version = 1 + 2 * rounds;
     let state = wait_version(&a, "race", version);
     assert_eq!(state["model_version"], version);
