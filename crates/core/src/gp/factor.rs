@@ -210,6 +210,79 @@ impl CholeskyFactor {
         }
     }
 
+    /// As [`Self::solve_rows`], for rows that may be settled before they are solved: after
+    /// every block of columns, `settled(row, columns)` is asked for each row not settled yet
+    /// (`row` its index in the batch, `columns` its values just solved, in column order); a
+    /// row it settles is left partly solved and the batch goes on without it, so a row
+    /// settled early costs only the blocks before. Returns the rows solved to the end, in the
+    /// order they now lie in the first rows of `x`: each is solved by the same products as
+    /// [`Self::solve_rows`] (on fewer rows), with the same values.
+    pub fn solve_rows_until(
+        &self,
+        x: &mut [f64],
+        rows: usize,
+        mut settled: impl FnMut(usize, &[f64]) -> bool,
+    ) -> Vec<usize> {
+        let ld = self.n;
+        let mut live: Vec<usize> = (0..rows).collect();
+        if rows < SMALL_BATCH {
+            self.solve_rows(x, rows);
+            return live;
+        }
+        let most = self.blocks.iter().map(|b| b.rows).max().unwrap_or(0);
+        let mut scratch = vec![0.0; rows * most];
+        for block in &self.blocks {
+            let (m, s, b, bw) = (live.len(), block.start, block.rows, block.width());
+            if m == 0 {
+                break;
+            }
+            let t = &mut scratch[..m * b];
+            gather_columns(x, ld, s, t, b);
+            if s > 0 {
+                gemm(
+                    m,
+                    s,
+                    b,
+                    -1.0,
+                    x,
+                    (ld as isize, 1),
+                    &block.data,
+                    (1, bw as isize),
+                    1.0,
+                    t,
+                    b as isize,
+                );
+            }
+            gemm(
+                m,
+                b,
+                b,
+                1.0,
+                t,
+                (b as isize, 1),
+                &block.inverse,
+                (1, b as isize),
+                0.0,
+                &mut x[s..],
+                ld as isize,
+            );
+            // the rows still open move up, in order, over those just settled
+            let mut kept = 0;
+            for r in 0..m {
+                if settled(live[r], &x[r * ld + s..r * ld + s + b]) {
+                    continue;
+                }
+                if kept != r {
+                    x.copy_within(r * ld..(r + 1) * ld, kept * ld);
+                }
+                live[kept] = live[r];
+                kept += 1;
+            }
+            live.truncate(kept);
+        }
+        live
+    }
+
     /// In place, every row `v` of the row-major `rows x n` matrix becomes `v L^-1` (that is,
     /// the solution `y` of `L^T y = v^T`): the batched [`Self::backward`], so that
     /// [`Self::solve_rows`] then this give `A^-1 x` for many right-hand sides in matrix
@@ -543,6 +616,55 @@ mod tests {
                     let ax: f64 = (0..n).map(|k| a[i * n + k] * solved[r * n + k]).sum();
                     assert_relative_eq!(ax, x[r * n + i], epsilon = 1e-9);
                 }
+            }
+        }
+    }
+
+    #[test]
+    fn rows_settled_early_leave_the_others_solved_as_the_whole_batch_solves_them() {
+        // blocks of 64 and a partial one (200 rows), after an append of 37 more
+        let n = 237;
+        let a = spd(n, 5);
+        let head: Vec<f64> = (0..200)
+            .flat_map(|i| a[i * n..i * n + 200].to_vec())
+            .collect();
+        let cross: Vec<f64> = (200..n)
+            .flat_map(|i| a[i * n..i * n + 200].to_vec())
+            .collect();
+        let diag: Vec<f64> = (200..n)
+            .flat_map(|i| a[i * n + 200..i * n + n].to_vec())
+            .collect();
+        let f = CholeskyFactor::factorize(&head, 200)
+            .unwrap()
+            .append(&cross, &diag, n - 200)
+            .unwrap();
+        for rows in [2, 4, 9, 30] {
+            let x: Vec<f64> = (0..rows * n).map(|i| (i as f64 * 0.29).cos()).collect();
+            let mut whole = x.clone();
+            f.solve_rows(&mut whole, rows);
+            // row r settles after block r % 5 (never, for the last of every five); every
+            // block's columns must be those of the whole solve, in order
+            let mut partial = x.clone();
+            let mut seen = vec![0usize; rows];
+            let unsettled = f.solve_rows_until(&mut partial, rows, |r, columns| {
+                let from = seen[r];
+                assert_eq!(columns, &whole[r * n + from..r * n + from + columns.len()]);
+                seen[r] += columns.len();
+                let blocks = f.blocks.iter().take_while(|b| b.start < seen[r]).count();
+                r % 5 != 4 && blocks > r % 5
+            });
+            let expected: Vec<usize> = if rows < SMALL_BATCH {
+                (0..rows).collect()
+            } else {
+                (0..rows).filter(|r| r % 5 == 4).collect()
+            };
+            assert_eq!(unsettled, expected, "rows {rows}");
+            for (at, &r) in unsettled.iter().enumerate() {
+                assert_eq!(
+                    &partial[at * n..(at + 1) * n],
+                    &whole[r * n..(r + 1) * n],
+                    "rows {rows}, row {r}"
+                );
             }
         }
     }
