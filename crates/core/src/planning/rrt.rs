@@ -19,7 +19,8 @@
 //! about an eighth of the cost for an edge through an obstacle, which most of them are. The
 //! extensions and shortcuts are checked in one call. A check asks the model only whether each
 //! point is free ([`DistanceModel::clears`]), which lets a GP's lower bound skip the spread
-//! wherever its mean decides the answer.
+//! wherever its mean decides the answer, and the rest of the spread's solve once the part
+//! solved decides it.
 
 use super::certify::Lipschitz;
 use super::model::DistanceModel;
