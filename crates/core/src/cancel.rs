@@ -2,7 +2,7 @@
 //!
 //! A fit started for a request that has since timed out or gone away must stop rather than
 //! keep a core busy. Every long loop checks its [`Cancel`] and returns
-//! [`CoreError::Cancelled`](crate::CoreError::Cancelled): the hyperparameter search between
+//! [`CoreError::Cancelled`]: the hyperparameter search between
 //! likelihood evaluations, the GP's Cholesky factorisation between stripes of its blocked
 //! solves (`*_cancellable` in [`crate::gp`]), the field's L-BFGS runs before every objective
 //! evaluation and its smoothing search between candidates

@@ -8,7 +8,7 @@
 //! The crate is built for the target's baseline (for x86-64: SSE2, no FMA), so that a binary
 //! runs on any CPU of its architecture. The hot loops (kernel rows, the triangular solves,
 //! [`dot`]) are each written once as an `#[inline(always)]` function generic over an
-//! *instruction-set level* `I: Isa` and compiled several times by the [`dispatch!`] macro:
+//! *instruction-set level* `I: Isa` and compiled several times by the `dispatch!` macro:
 //!
 //! | level | CPU features | `I::mul_add(a, b, c)` |
 //! |---|---|---|
@@ -52,7 +52,7 @@
 //! 1. Write the loop once as a free function generic over `I: Isa`, marked
 //!    `#[inline(always)]`, with every multiply-add that should be fused written as
 //!    `I::mul_add(a, b, c)` (never `f64::mul_add`, never `linalg::fma`). Helpers it calls
-//!    must be `#[inline(always)]` generic functions too (for example [`dot_in`]), so they are
+//!    must be `#[inline(always)]` generic functions too (for example `dot_in`), so they are
 //!    compiled into the same copy; a call to a non-inlined function runs at the baseline.
 //!    Fixed-size blocks (`[f64; 16]` accumulators, `chunks_exact`) vectorise best; keep sums
 //!    in a fixed order so that results do not depend on the level beyond fusing.

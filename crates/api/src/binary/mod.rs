@@ -3,7 +3,7 @@
 //! the bodies of `POST .../query` and `POST .../samples` and by `Accept` for their answers.
 //!
 //! A body is a msgpack map with the JSON body's keys. Every float64 array is a tensor
-//! ([`tensor`]): `{"shape": [n, dof], "data": bin}` for configurations and gradients,
+//! (`tensor.rs`): `{"shape": [n, dof], "data": bin}` for configurations and gradients,
 //! `{"shape": [n], "data": bin}` for per-configuration values (`distance`, `std`,
 //! `lower_bound`, `distances`), `data` the values as little-endian binary64, row-major, so
 //! that numpy reads them with `np.frombuffer(data, "<f8").reshape(shape)` without parsing

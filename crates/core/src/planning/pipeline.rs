@@ -4,21 +4,21 @@
 //! 2. **Ends**: start and goal are bounded by the certifier (model bound, else the sensor);
 //!    one whose best estimate says it is in collision, or (sensor or exact geometry) closer
 //!    than `d_min`, ends the search with [`PlanningError::NoPath`].
-//! 3. **Seed**: a bidirectional RRT-Connect on the planning model ([`rrt`](super::rrt)), free
+//! 3. **Seed**: a bidirectional RRT-Connect on the planning model ([`rrt`](mod@super::rrt)), free
 //!    at `d_min + margin` (lowered to what the planning model gives the ends, when that is
 //!    less; the model's estimate, a lower bound's mean, must then still be clear of collision,
 //!    [`RrtOptions::estimate_margin`]), greedy and random shortcuts, resampled to at least
 //!    `waypoints` waypoints with joint steps `<= dq`.
 //! 4. **Optimise** ([`sco`](super::sco)): the objective, with `d >= d_min + margin` at the
 //!    waypoints and `segment_points` points inside every segment; one model call per QP.
-//! 5. **Certify** ([`certify`](super::certify)): the polyline through the waypoints, at the
+//! 5. **Certify** ([`certify`](mod@super::certify)): the polyline through the waypoints, at the
 //!    per-point confidence `1 - (1 - confidence) / (max_check_points * (max_repairs + 1))`.
 //! 6. **Repair**, at most `max_repairs` times: where the certificate failed, the optimiser runs
 //!    again from the current path with a constraint point of its own at every failing place,
 //!    asking the planning model there for what it gives now plus the clearance the bound
 //!    lacked (plus `repair_margin` per repair); then 5. again. From the first repair on, the
 //!    planning model is capped by what the sensor measured at the failing places
-//!    ([`SensorEnvelope`](super::evidence::SensorEnvelope)), so an optimistic model cannot lead
+//!    ([`SensorEnvelope`]), so an optimistic model cannot lead
 //!    the path back into them.
 //!
 //! **What the answer guarantees.** A certified path keeps `d >= d_min` everywhere along its

@@ -44,7 +44,7 @@ pub enum RegistryError {
         max: usize,
     },
     /// The request's estimated memory or geometric work is over this server's budget
-    /// ([`admission`]); nothing was done.
+    /// ([`admission`](super::admission)); nothing was done.
     #[error("too costly: {0}")]
     TooCostly(String),
     /// The environment is stored but its stored state could not be read or rebuilt at start;
