@@ -1,8 +1,8 @@
 //! Environments by name, each with its current model version, and the operations on them.
 //!
 //! An [`Environment`] is one immutable model version of a named environment: its validated
-//! spec ([`spec::Runtime`]: arm, scene, oracle), the [`Model`](clearance_core::model::Model) (a GP or a workspace field)
-//! and its version number. The registry keeps one [`ArcSwap`] per name; a query loads it
+//! spec ([`spec::Runtime`]: arm, scene, oracle), the
+//! [`Model`](clearance_core::model::Model) (a GP or a workspace field) and its version number. The registry keeps one [`ArcSwap`] per name; a query loads it
 //! once and answers everything from that one version, while a write builds the next version
 //! off the async threads, commits it to the [`Store`] and only then swaps it in. Writes to
 //! one name are serialised by a per-name async mutex held until the swap; writes to

@@ -159,55 +159,7 @@ impl CholeskyFactor {
     /// As [`Self::solve_rows`] on the first `n` columns of a row-major matrix of row stride `ld`.
     /// Stops early (leaving `x` partly solved) once `cancel` is raised.
     fn solve_rows_strided(&self, x: &mut [f64], rows: usize, ld: usize, cancel: Option<&Cancel>) {
-        if rows == 0 {
-            return;
-        }
-        if rows < SMALL_BATCH {
-            // a product with a handful of rows is not worth packing L: substitute directly
-            for r in 0..rows {
-                self.forward_from(&mut x[r * ld..r * ld + self.n], 0);
-            }
-            return;
-        }
-        let mut scratch = vec![0.0; rows * self.blocks.iter().map(|b| b.rows).max().unwrap_or(0)];
-        for block in &self.blocks {
-            if cancel.is_some_and(Cancel::is_cancelled) {
-                return;
-            }
-            let (s, b, bw) = (block.start, block.rows, block.width());
-            // t = x[:, s..s+b] - x[:, 0..s] L[s..s+b, 0..s]^T
-            let t = &mut scratch[..rows * b];
-            gather_columns(x, ld, s, t, b);
-            if s > 0 {
-                gemm(
-                    rows,
-                    s,
-                    b,
-                    -1.0,
-                    x,
-                    (ld as isize, 1),
-                    &block.data,
-                    (1, bw as isize),
-                    1.0,
-                    t,
-                    b as isize,
-                );
-            }
-            // x[:, s..s+b] = t L_bb^-T
-            gemm(
-                rows,
-                b,
-                b,
-                1.0,
-                t,
-                (b as isize, 1),
-                &block.inverse,
-                (1, b as isize),
-                0.0,
-                &mut x[s..],
-                ld as isize,
-            );
-        }
+        self.solve_blocks(x, rows, ld, cancel, |_, _| false);
     }
 
     /// As [`Self::solve_rows`], for rows that may be settled before they are solved: after
@@ -221,21 +173,40 @@ impl CholeskyFactor {
         &self,
         x: &mut [f64],
         rows: usize,
+        settled: impl FnMut(usize, &[f64]) -> bool,
+    ) -> Vec<usize> {
+        self.solve_blocks(x, rows, self.n, None, settled)
+    }
+
+    /// The blocked forward solve behind [`Self::solve_rows_strided`] and
+    /// [`Self::solve_rows_until`]: block by block of columns, the open rows' products, then
+    /// the rows `settled` settles dropped (the open ones moved up, in order). Returns the
+    /// open rows' batch indices, as they lie in `x`; a batch below [`SMALL_BATCH`] rows is
+    /// substituted row by row and never asked.
+    fn solve_blocks(
+        &self,
+        x: &mut [f64],
+        rows: usize,
+        ld: usize,
+        cancel: Option<&Cancel>,
         mut settled: impl FnMut(usize, &[f64]) -> bool,
     ) -> Vec<usize> {
-        let ld = self.n;
-        let mut live: Vec<usize> = (0..rows).collect();
+        let mut open: Vec<usize> = (0..rows).collect();
         if rows < SMALL_BATCH {
-            self.solve_rows(x, rows);
-            return live;
+            // a product with a handful of rows is not worth packing L: substitute directly
+            for r in 0..rows {
+                self.forward_from(&mut x[r * ld..r * ld + self.n], 0);
+            }
+            return open;
         }
         let most = self.blocks.iter().map(|b| b.rows).max().unwrap_or(0);
         let mut scratch = vec![0.0; rows * most];
         for block in &self.blocks {
-            let (m, s, b, bw) = (live.len(), block.start, block.rows, block.width());
-            if m == 0 {
+            if open.is_empty() || cancel.is_some_and(Cancel::is_cancelled) {
                 break;
             }
+            let (m, s, b, bw) = (open.len(), block.start, block.rows, block.width());
+            // t = x[:, s..s+b] - x[:, 0..s] L[s..s+b, 0..s]^T
             let t = &mut scratch[..m * b];
             gather_columns(x, ld, s, t, b);
             if s > 0 {
@@ -253,6 +224,7 @@ impl CholeskyFactor {
                     b as isize,
                 );
             }
+            // x[:, s..s+b] = t L_bb^-T
             gemm(
                 m,
                 b,
@@ -266,21 +238,20 @@ impl CholeskyFactor {
                 &mut x[s..],
                 ld as isize,
             );
-            // the rows still open move up, in order, over those just settled
             let mut kept = 0;
             for r in 0..m {
-                if settled(live[r], &x[r * ld + s..r * ld + s + b]) {
+                if settled(open[r], &x[r * ld + s..r * ld + s + b]) {
                     continue;
                 }
                 if kept != r {
                     x.copy_within(r * ld..(r + 1) * ld, kept * ld);
                 }
-                live[kept] = live[r];
+                open[kept] = open[r];
                 kept += 1;
             }
-            live.truncate(kept);
+            open.truncate(kept);
         }
-        live
+        open
     }
 
     /// In place, every row `v` of the row-major `rows x n` matrix becomes `v L^-1` (that is,
@@ -554,6 +525,26 @@ mod tests {
         a
     }
 
+    /// An `n x n` SPD matrix and its factor built as 200 rows (blocks of 64 and a partial
+    /// one) and an append of the rest.
+    fn appended(n: usize, seed: u64) -> (Vec<f64>, CholeskyFactor) {
+        let a = spd(n, seed);
+        let head: Vec<f64> = (0..200)
+            .flat_map(|i| a[i * n..i * n + 200].to_vec())
+            .collect();
+        let cross: Vec<f64> = (200..n)
+            .flat_map(|i| a[i * n..i * n + 200].to_vec())
+            .collect();
+        let diag: Vec<f64> = (200..n)
+            .flat_map(|i| a[i * n + 200..i * n + n].to_vec())
+            .collect();
+        let f = CholeskyFactor::factorize(&head, 200)
+            .unwrap()
+            .append(&cross, &diag, n - 200)
+            .unwrap();
+        (a, f)
+    }
+
     #[test]
     fn factor_reproduces_the_matrix_and_solves() {
         let n = 250;
@@ -580,22 +571,8 @@ mod tests {
 
     #[test]
     fn batched_backward_solve_agrees_with_the_vector_one_and_solves_the_system() {
-        // 200 rows: blocks of 64 and a partial one, after an append of 37 more
         let n = 237;
-        let a = spd(n, 9);
-        let head: Vec<f64> = (0..200)
-            .flat_map(|i| a[i * n..i * n + 200].to_vec())
-            .collect();
-        let cross: Vec<f64> = (200..n)
-            .flat_map(|i| a[i * n..i * n + 200].to_vec())
-            .collect();
-        let diag: Vec<f64> = (200..n)
-            .flat_map(|i| a[i * n + 200..i * n + n].to_vec())
-            .collect();
-        let f = CholeskyFactor::factorize(&head, 200)
-            .unwrap()
-            .append(&cross, &diag, n - 200)
-            .unwrap();
+        let (a, f) = appended(n, 9);
         for rows in [1, 3, 4, 9] {
             let x: Vec<f64> = (0..rows * n).map(|i| (i as f64 * 0.37).sin()).collect();
             let mut batched = x.clone();
@@ -622,22 +599,8 @@ mod tests {
 
     #[test]
     fn rows_settled_early_leave_the_others_solved_as_the_whole_batch_solves_them() {
-        // blocks of 64 and a partial one (200 rows), after an append of 37 more
         let n = 237;
-        let a = spd(n, 5);
-        let head: Vec<f64> = (0..200)
-            .flat_map(|i| a[i * n..i * n + 200].to_vec())
-            .collect();
-        let cross: Vec<f64> = (200..n)
-            .flat_map(|i| a[i * n..i * n + 200].to_vec())
-            .collect();
-        let diag: Vec<f64> = (200..n)
-            .flat_map(|i| a[i * n + 200..i * n + n].to_vec())
-            .collect();
-        let f = CholeskyFactor::factorize(&head, 200)
-            .unwrap()
-            .append(&cross, &diag, n - 200)
-            .unwrap();
+        let (_, f) = appended(n, 5);
         for rows in [2, 4, 9, 30] {
             let x: Vec<f64> = (0..rows * n).map(|i| (i as f64 * 0.29).cos()).collect();
             let mut whole = x.clone();
