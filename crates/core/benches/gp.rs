@@ -37,6 +37,7 @@ fn kernel_row(c: &mut Criterion) {
     for kind in [KernelKind::Fk, KernelKind::FkStacked, KernelKind::Gaussian] {
         let train = FeatureMatrix::new(kind, &arm, &qs);
         let kernel = Kernel {
+            point_dim: 2,
             kind,
             gamma: HYPER.gamma,
             amplitude: HYPER.amplitude,

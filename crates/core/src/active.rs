@@ -17,7 +17,7 @@
 use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::model::Model;
-use crate::robot::Arm;
+use crate::robot::JointLimits;
 use crate::sampling::{uniform_configurations, SampleWeights};
 
 /// The smallest pool the rule ranks.
@@ -71,10 +71,10 @@ fn stream_seed(seed: u64, batch: u64, stream: u64) -> u64 {
 /// `max(MIN_POOL, POOL_PER_CHOSEN x chosen)`, the rest drawn uniformly. `batch` separates the
 /// streams of successive batches with one seed.
 pub fn select(model: &Model, count: usize, target: Target, seed: u64, batch: u64) -> Selection {
-    let arm = model.arm();
+    let robot = model.robot();
     let chosen = count.div_ceil(2);
     let pool = uniform_configurations(
-        arm,
+        &robot,
         MIN_POOL.max(POOL_PER_CHOSEN * chosen),
         stream_seed(seed, batch, 1),
     );
@@ -96,7 +96,7 @@ pub fn select(model: &Model, count: usize, target: Target, seed: u64, batch: u64
     order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
     Selection {
         chosen: order[..chosen].iter().map(|&i| pool[i].clone()).collect(),
-        uniform: uniform_configurations(arm, count - chosen, stream_seed(seed, batch, 2)),
+        uniform: uniform_configurations(&robot, count - chosen, stream_seed(seed, batch, 2)),
     }
 }
 
@@ -164,7 +164,7 @@ impl TrainingSet {
 /// smoothing and its calibration come from the whole set); between batches the model is
 /// refreshed by [`Model::append_weighted`]. Checks `cancel` between steps.
 pub fn train(
-    arm: &Arm,
+    robot: &(impl JointLimits + ?Sized),
     samples: usize,
     seed: u64,
     plan: &ActivePlan,
@@ -180,7 +180,7 @@ pub fn train(
     }
     let (first, batches) = plan.sizes(samples);
     let mut set = TrainingSet::default();
-    let initial = uniform_configurations(arm, first, seed);
+    let initial = uniform_configurations(robot, first, seed);
     let labels = if initial.is_empty() {
         vec![]
     } else {
@@ -228,6 +228,7 @@ mod tests {
     use crate::geometry::{Obstacle, Scene};
     use crate::gp::{GpModel, Hyperparameters};
     use crate::kernel::KernelKind;
+    use crate::robot::Arm;
     use std::sync::Arc;
 
     fn scene() -> (Arc<Arm>, Scene) {

@@ -12,7 +12,15 @@
 //! - `gaussian`:   `a * exp(-gamma |q - q'|^2)`
 
 use crate::linalg::{dispatch, dot_in, Isa};
-use crate::robot::{Arm, MAX_LINKS};
+use crate::robot::spatial::MAX_CONTROL_POINTS;
+use crate::robot::{Robot, MAX_LINKS};
+
+/// The most features of one configuration: 3D control points, or the planar arm's.
+const MAX_FEATURES: usize = if 3 * MAX_CONTROL_POINTS > 2 * MAX_LINKS {
+    3 * MAX_CONTROL_POINTS
+} else {
+    2 * MAX_LINKS
+};
 
 /// Which kernel a model uses.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
@@ -38,35 +46,37 @@ impl KernelKind {
         }
     }
 
-    /// Length of the feature vector of one configuration of `arm`.
-    pub fn feature_dim(self, arm: &Arm) -> usize {
+    /// Length of the feature vector of one configuration of `robot`.
+    pub fn feature_dim(self, robot: &Robot) -> usize {
         match self {
-            KernelKind::Fk | KernelKind::FkStacked => 2 * arm.dof(),
-            KernelKind::Gaussian => arm.dof(),
+            KernelKind::Fk | KernelKind::FkStacked => {
+                robot.point_dim() * robot.control_point_count()
+            }
+            KernelKind::Gaussian => robot.dof(),
         }
     }
 
     /// Writes the features of `q` into `out` (length [`Self::feature_dim`]).
-    pub fn features_into(self, arm: &Arm, q: &[f64], out: &mut [f64]) {
+    pub fn features_into(self, robot: &Robot, q: &[f64], out: &mut [f64]) {
         match self {
-            KernelKind::Fk | KernelKind::FkStacked => arm.control_points_into(q, out),
+            KernelKind::Fk | KernelKind::FkStacked => robot.control_points_into(q, out),
             KernelKind::Gaussian => out.copy_from_slice(q),
         }
     }
 
     /// The features of `q`.
-    pub fn features(self, arm: &Arm, q: &[f64]) -> Vec<f64> {
-        let mut out = vec![0.0; self.feature_dim(arm)];
-        self.features_into(arm, q, &mut out);
+    pub fn features(self, robot: &Robot, q: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; self.feature_dim(robot)];
+        self.features_into(robot, q, &mut out);
         out
     }
 
     /// Jacobian of the features with respect to `q`, row-major `feature_dim x dof`.
-    pub fn feature_jacobian(self, arm: &Arm, q: &[f64]) -> Vec<f64> {
+    pub fn feature_jacobian(self, robot: &Robot, q: &[f64]) -> Vec<f64> {
         match self {
-            KernelKind::Fk | KernelKind::FkStacked => arm.control_point_jacobian(q),
+            KernelKind::Fk | KernelKind::FkStacked => robot.control_point_jacobian(q),
             KernelKind::Gaussian => {
-                let n = arm.dof();
+                let n = robot.dof();
                 let mut eye = vec![0.0; n * n];
                 for i in 0..n {
                     eye[i * n + i] = 1.0;
@@ -82,35 +92,38 @@ impl KernelKind {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct FeatureMatrix {
     dim: usize,
+    /// Coordinates per control point (2 planar, 3 in space).
+    point_dim: usize,
     len: usize,
     columns: Vec<Vec<f64>>,
-    /// The largest norm of a feature pair (a control point) over all samples.
+    /// The largest norm of a control point over all samples.
     radius: f64,
 }
 
 impl FeatureMatrix {
     /// The features of `configurations` under `kind`.
-    pub fn new(kind: KernelKind, arm: &Arm, configurations: &[Vec<f64>]) -> Self {
-        let dim = kind.feature_dim(arm);
+    pub fn new(kind: KernelKind, robot: &Robot, configurations: &[Vec<f64>]) -> Self {
+        let dim = kind.feature_dim(robot);
         let mut m = Self {
             dim,
+            point_dim: robot.point_dim(),
             len: 0,
             columns: vec![Vec::with_capacity(configurations.len()); dim],
             radius: 0.0,
         };
-        m.extend(kind, arm, configurations);
+        m.extend(kind, robot, configurations);
         m
     }
 
     /// Appends the features of more configurations.
-    pub fn extend(&mut self, kind: KernelKind, arm: &Arm, configurations: &[Vec<f64>]) {
+    pub fn extend(&mut self, kind: KernelKind, robot: &Robot, configurations: &[Vec<f64>]) {
         let mut f = vec![0.0; self.dim];
         for q in configurations {
-            kind.features_into(arm, q, &mut f);
+            kind.features_into(robot, q, &mut f);
             for (col, x) in self.columns.iter_mut().zip(&f) {
                 col.push(*x);
             }
-            self.radius = self.radius.max(pair_radius(&f));
+            self.radius = self.radius.max(point_radius(&f, self.point_dim));
         }
         self.len += configurations.len();
     }
@@ -130,6 +143,11 @@ impl FeatureMatrix {
         self.dim
     }
 
+    /// Coordinates per control point (2 for the planar arm, 3 in space).
+    pub fn point_dim(&self) -> usize {
+        self.point_dim
+    }
+
     /// Feature `d` of every sample.
     pub fn column(&self, d: usize) -> &[f64] {
         &self.columns[d]
@@ -146,6 +164,8 @@ impl FeatureMatrix {
 pub struct Kernel {
     /// Which kernel.
     pub kind: KernelKind,
+    /// Coordinates per control point: the width of one `fk` term (2 planar, 3 in space).
+    pub point_dim: usize,
     /// Inverse squared length scale.
     pub gamma: f64,
     /// Signal variance factor.
@@ -153,10 +173,10 @@ pub struct Kernel {
 }
 
 impl Kernel {
-    /// Number of features that form one FK term (a control point: 2), or the whole vector.
+    /// Number of features that form one FK term (a control point), or the whole vector.
     fn group(&self, dim: usize) -> usize {
         match self.kind {
-            KernelKind::Fk => 2,
+            KernelKind::Fk => self.point_dim,
             KernelKind::FkStacked | KernelKind::Gaussian => dim,
         }
     }
@@ -165,7 +185,7 @@ impl Kernel {
     /// features).
     pub fn diagonal(&self, dim: usize) -> f64 {
         match self.kind {
-            KernelKind::Fk => self.amplitude * (dim / 2) as f64,
+            KernelKind::Fk => self.amplitude * (dim / self.point_dim) as f64,
             KernelKind::FkStacked | KernelKind::Gaussian => self.amplitude,
         }
     }
@@ -250,7 +270,7 @@ fn row_in<I: Isa>(kernel: &Kernel, train: &FeatureMatrix, f: &[f64], out: &mut [
     let c = kernel.gamma / 2.0;
     match kernel.kind {
         KernelKind::Fk => {
-            let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
+            let mut slots: [&[f64]; MAX_FEATURES] = [&[]; MAX_FEATURES];
             for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
                 *slot = &train.column(d)[..n];
             }
@@ -262,7 +282,7 @@ fn row_in<I: Isa>(kernel: &Kernel, train: &FeatureMatrix, f: &[f64], out: &mut [
             while start < n {
                 let len = LANES.min(n - start);
                 let mut acc = [0.0; LANES];
-                fk_block::<I>(columns, f, c, start, len, group, &mut acc);
+                fk_block_of::<I>(train.point_dim, columns, f, c, start, len, group, &mut acc);
                 for (o, a) in out[start..start + len].iter_mut().zip(&acc) {
                     *o = kernel.amplitude * a;
                 }
@@ -301,7 +321,7 @@ fn weighted_sum_in<I: Isa>(
         return dot_in::<I>(scratch, &weights[..n]);
     }
     let c = kernel.gamma / 2.0;
-    let mut slots: [&[f64]; 2 * MAX_LINKS] = [&[]; 2 * MAX_LINKS];
+    let mut slots: [&[f64]; MAX_FEATURES] = [&[]; MAX_FEATURES];
     for (d, slot) in slots.iter_mut().enumerate().take(f.len()) {
         *slot = &train.column(d)[..n];
     }
@@ -312,7 +332,7 @@ fn weighted_sum_in<I: Isa>(
     while start < n {
         let len = LANES.min(n - start);
         let mut acc = [0.0; LANES];
-        fk_block::<I>(columns, f, c, start, len, group, &mut acc);
+        fk_block_of::<I>(train.point_dim, columns, f, c, start, len, group, &mut acc);
         for (t, (a, w)) in total
             .iter_mut()
             .zip(acc.iter().zip(&weights[start..start + len]))
@@ -340,19 +360,9 @@ fn weighted_feature_gradient_in<I: Isa>(
     match kernel.kind {
         KernelKind::Fk => {
             // d/dq_m (1 + c s_m)^-2 = -4 c (q_m - x_m) (1 + c s_m)^-3
-            for m in 0..f.len() / 2 {
-                let (xs, ys) = (train.column(2 * m), train.column(2 * m + 1));
-                let (qx, qy) = (f[2 * m], f[2 * m + 1]);
-                let (mut gx, mut gy) = (0.0, 0.0);
-                for i in 0..n {
-                    let (dx, dy) = (qx - xs[i], qy - ys[i]);
-                    let r = 1.0 / (1.0 + c * (dx * dx + dy * dy));
-                    let w = weights[i] * r * r * r;
-                    gx += w * dx;
-                    gy += w * dy;
-                }
-                out[2 * m] = -4.0 * c * kernel.amplitude * gx;
-                out[2 * m + 1] = -4.0 * c * kernel.amplitude * gy;
+            match train.point_dim {
+                2 => fk_point_gradients::<2>(kernel, train, f, weights, out),
+                _ => fk_point_gradients::<3>(kernel, train, f, weights, out),
             }
         }
         KernelKind::FkStacked | KernelKind::Gaussian => {
@@ -404,9 +414,38 @@ dispatch! {
     ) = weighted_feature_gradient_in;
 }
 
-/// The largest norm of a consecutive pair of `f` (a control point).
-fn pair_radius(f: &[f64]) -> f64 {
-    f.chunks(2)
+/// The FK kernel's feature gradient, control point by control point of `P` coordinates.
+fn fk_point_gradients<const P: usize>(
+    kernel: &Kernel,
+    train: &FeatureMatrix,
+    f: &[f64],
+    weights: &[f64],
+    out: &mut [f64],
+) {
+    let n = train.len();
+    let c = kernel.gamma / 2.0;
+    for m in 0..f.len() / P {
+        let cols: [&[f64]; P] = std::array::from_fn(|k| train.column(P * m + k));
+        let q: [f64; P] = std::array::from_fn(|k| f[P * m + k]);
+        let mut g = [0.0; P];
+        for i in 0..n {
+            let d: [f64; P] = std::array::from_fn(|k| q[k] - cols[k][i]);
+            let s: f64 = d.iter().map(|x| x * x).sum();
+            let r = 1.0 / (1.0 + c * s);
+            let w = weights[i] * r * r * r;
+            for k in 0..P {
+                g[k] += w * d[k];
+            }
+        }
+        for k in 0..P {
+            out[P * m + k] = -4.0 * c * kernel.amplitude * g[k];
+        }
+    }
+}
+
+/// The largest norm of a control point of `f` (consecutive groups of `point_dim`).
+fn point_radius(f: &[f64], point_dim: usize) -> f64 {
+    f.chunks(point_dim)
         .map(|p| p.iter().map(|x| x * x).sum::<f64>().sqrt())
         .fold(0.0, f64::max)
 }
@@ -414,8 +453,8 @@ fn pair_radius(f: &[f64]) -> f64 {
 /// How many FK terms may share one denominator: each term is `1 / t_m` with
 /// `t_m = (1 + c s_m)^2 <= t_max`, and a product of that many factors must stay finite.
 fn fk_group(train: &FeatureMatrix, f: &[f64], c: f64) -> usize {
-    let points = f.len() / 2;
-    let reach = train.radius + pair_radius(f);
+    let points = f.len() / train.point_dim;
+    let reach = train.radius + point_radius(f, train.point_dim);
     let t_max = (1.0 + c * reach * reach).powi(2).max(2.0);
     ((280.0 / t_max.log10()) as usize).clamp(1, points.max(1))
 }
@@ -423,12 +462,11 @@ fn fk_group(train: &FeatureMatrix, f: &[f64], c: f64) -> usize {
 /// Samples per register block of the FK kernel row.
 const LANES: usize = 16;
 
-/// `acc[l] = sum_m (1 + c |f_m - x_m(start + l)|^2)^-2` for `l < len`, for one register block
-/// of samples. Divisions dominate this loop, so the terms `1 / t_m` of a group are summed
-/// over one common denominator with the recurrence `a/b + 1/t = (a t + b) / (b t)`: one
-/// division per `group` terms.
+/// [`fk_block`] for control points of `point_dim` coordinates.
 #[inline(always)]
-fn fk_block<I: Isa>(
+#[allow(clippy::too_many_arguments)]
+fn fk_block_of<I: Isa>(
+    point_dim: usize,
     columns: &[&[f64]],
     f: &[f64],
     c: f64,
@@ -437,11 +475,35 @@ fn fk_block<I: Isa>(
     group: usize,
     acc: &mut [f64; LANES],
 ) {
-    let points = f.len() / 2;
+    match point_dim {
+        2 => fk_block::<I, 2>(columns, f, c, start, len, group, acc),
+        _ => fk_block::<I, 3>(columns, f, c, start, len, group, acc),
+    }
+}
+
+/// `acc[l] = sum_m (1 + c |f_m - x_m(start + l)|^2)^-2` for `l < len`, for one register block
+/// of samples and control points of `P` coordinates. Divisions dominate this loop, so the
+/// terms `1 / t_m` of a group are summed over one common denominator with the recurrence
+/// `a/b + 1/t = (a t + b) / (b t)`: one division per `group` terms.
+#[inline(always)]
+fn fk_block<I: Isa, const P: usize>(
+    columns: &[&[f64]],
+    f: &[f64],
+    c: f64,
+    start: usize,
+    len: usize,
+    group: usize,
+    acc: &mut [f64; LANES],
+) {
+    let points = f.len() / P;
     let term = |m: usize, l: usize| {
-        let dx = columns[2 * m][start + l] - f[2 * m];
-        let dy = columns[2 * m + 1][start + l] - f[2 * m + 1];
-        let t = 1.0 + c * (dx * dx + dy * dy);
+        let s: f64 = (0..P)
+            .map(|k| {
+                let d = columns[P * m + k][start + l] - f[P * m + k];
+                d * d
+            })
+            .sum();
+        let t = 1.0 + c * s;
         t * t
     };
     if len < LANES {
@@ -456,16 +518,22 @@ fn fk_block<I: Isa>(
         let mut num = [0.0; LANES];
         let mut den = [1.0; LANES];
         for p in m..end {
-            let xs: &[f64; LANES] = columns[2 * p][start..start + LANES]
-                .try_into()
-                .expect("block");
-            let ys: &[f64; LANES] = columns[2 * p + 1][start..start + LANES]
-                .try_into()
-                .expect("block");
-            let (qx, qy) = (f[2 * p], f[2 * p + 1]);
+            let xs: [&[f64; LANES]; P] = std::array::from_fn(|k| {
+                columns[P * p + k][start..start + LANES]
+                    .try_into()
+                    .expect("block")
+            });
+            let q: [f64; P] = std::array::from_fn(|k| f[P * p + k]);
             for l in 0..LANES {
-                let (dx, dy) = (xs[l] - qx, ys[l] - qy);
-                let u = I::mul_add(c, I::mul_add(dx, dx, dy * dy), 1.0);
+                // the last coordinate's square first, the others fused onto it in reverse:
+                // for two coordinates `dx^2 + dy^2` as `mul_add(dx, dx, dy * dy)`
+                let last = xs[P - 1][l] - q[P - 1];
+                let mut s = last * last;
+                for k in (0..P - 1).rev() {
+                    let d = xs[k][l] - q[k];
+                    s = I::mul_add(d, d, s);
+                }
+                let u = I::mul_add(c, s, 1.0);
                 let t = u * u;
                 num[l] = I::mul_add(num[l], t, den[l]);
                 den[l] *= t;
@@ -506,10 +574,11 @@ pub fn pull_back(feature_gradient: &[f64], jacobian: &[f64], dof: usize) -> Vec<
 mod tests {
     use super::*;
     use crate::linalg::{at_level, Level};
+    use crate::robot::Arm;
     use approx::assert_relative_eq;
 
-    fn arm() -> Arm {
-        Arm::uniform(4, 1.0, 0.2).unwrap()
+    fn arm() -> Robot {
+        Robot::from(Arm::uniform(4, 1.0, 0.2).unwrap())
     }
 
     const KINDS: [KernelKind; 3] = [KernelKind::Fk, KernelKind::FkStacked, KernelKind::Gaussian];
@@ -531,7 +600,7 @@ mod tests {
             (12, 100),
             (32, 33),
         ] {
-            let arm = Arm::uniform(dof, 0.8, 0.2).unwrap();
+            let arm = Robot::from(Arm::uniform(dof, 0.8, 0.2).unwrap());
             let train: Vec<Vec<f64>> = (0..n)
                 .map(|i| {
                     (0..dof)
@@ -546,6 +615,7 @@ mod tests {
                 let f = kind.features(&arm, &q);
                 for gamma in [0.05, 0.7, 1e4] {
                     let k = Kernel {
+                        point_dim: 2,
                         kind,
                         gamma,
                         amplitude: 1.3,
@@ -586,6 +656,7 @@ mod tests {
         let (q, p) = ([0.1, 0.2, -0.3, 0.4], [0.5, -0.2, 0.1, 0.0]);
         let (fq, fp) = (arm.control_points(&q), arm.control_points(&p));
         let k = Kernel {
+            point_dim: 2,
             kind: KernelKind::Fk,
             gamma: 0.7,
             amplitude: 1.3,
@@ -602,7 +673,7 @@ mod tests {
     #[test]
     fn fk_row_groups_terms_correctly_for_every_arm_length() {
         for dof in [1, 2, 3, 4, 5, 7, 8, 17, 32] {
-            let arm = Arm::uniform(dof, 0.8, 0.2).unwrap();
+            let arm = Robot::from(Arm::uniform(dof, 0.8, 0.2).unwrap());
             let train: Vec<Vec<f64>> = (0..37)
                 .map(|i| {
                     (0..dof)
@@ -611,6 +682,7 @@ mod tests {
                 })
                 .collect();
             let k = Kernel {
+                point_dim: 2,
                 kind: KernelKind::Fk,
                 gamma: 0.3,
                 amplitude: 1.7,
@@ -644,6 +716,7 @@ mod tests {
         let weights: Vec<f64> = (0..9).map(|i| (i as f64 * 0.37).cos()).collect();
         for kind in KINDS {
             let k = Kernel {
+                point_dim: 2,
                 kind,
                 gamma: 0.45,
                 amplitude: 0.8,

@@ -13,7 +13,7 @@ use crate::error::CoreError;
 use crate::error::Result;
 use crate::field::FieldModel;
 use crate::gp::GpModel;
-use crate::robot::Arm;
+use crate::robot::{Arm, Robot};
 use crate::sampling::SampleWeights;
 use statrs::distribution::{ContinuousCDF, Normal};
 use std::sync::Arc;
@@ -169,11 +169,11 @@ impl Model {
         }
     }
 
-    /// The arm it models.
-    pub fn arm(&self) -> &Arc<Arm> {
+    /// The robot it models (a cheap clone of its pointer).
+    pub fn robot(&self) -> Robot {
         match self {
-            Model::Gp(gp) => gp.arm(),
-            Model::Field(field) => field.arm(),
+            Model::Gp(gp) => gp.robot().clone(),
+            Model::Field(field) => Robot::Planar(field.arm().clone()),
         }
     }
 

@@ -91,17 +91,12 @@ impl Oracle for SimulatedOracle {
     }
 
     fn exact(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, OracleError> {
-        if self.scene.obstacles().is_empty() {
+        if self.scene.has_no_obstacles() {
             return Err(OracleError::Unsupported(
                 "a simulated sensor needs at least one obstacle".into(),
             ));
         }
-        use rayon::prelude::*;
-        Ok(configurations
-            .par_iter()
-            .with_min_len(64)
-            .map(|q| self.scene.signed_distance(q))
-            .collect())
+        Ok(self.scene.signed_distances(configurations))
     }
 }
 

@@ -3,14 +3,32 @@
 //! know of how each training sample was obtained ([`SampleWeights`]).
 
 use crate::error::{CoreError, Result};
-use crate::robot::Arm;
-use rand::SeedableRng;
+use crate::robot::JointLimits;
+use rand::{Rng, RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Draws `n` uniform configurations within the arm's limits from `seed`.
-pub fn uniform_configurations(arm: &Arm, n: usize, seed: u64) -> Vec<Vec<f64>> {
+/// Draws `n` uniform configurations within the robot's joint limits from `seed`.
+pub fn uniform_configurations<R: JointLimits + ?Sized>(
+    robot: &R,
+    n: usize,
+    seed: u64,
+) -> Vec<Vec<f64>> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    (0..n).map(|_| arm.sample_uniform(&mut rng)).collect()
+    (0..n)
+        .map(|_| uniform_configuration(robot, &mut rng))
+        .collect()
+}
+
+/// One configuration drawn uniformly within the joint limits (one draw per joint, in order).
+pub fn uniform_configuration<R: JointLimits + ?Sized, G: Rng + ?Sized>(
+    robot: &R,
+    rng: &mut G,
+) -> Vec<f64> {
+    robot
+        .joint_limits()
+        .iter()
+        .map(|&(lo, hi)| rng.random_range(lo..hi))
+        .collect()
 }
 
 /// How each training sample was obtained, as a fit needs it: how many sensor readings its
@@ -65,6 +83,7 @@ pub(crate) fn check_readings(readings: &[u32], n: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::robot::Arm;
     use crate::robot::Link;
 
     #[test]

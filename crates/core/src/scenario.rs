@@ -101,13 +101,14 @@ mod tests {
     fn paper_scenes_have_the_papers_mean_distance() {
         for seed in 0..3 {
             let scene = paper_scene(seed, 7).unwrap();
-            let qs = crate::sampling::uniform_configurations(scene.arm(), 500, 99);
+            let qs = crate::sampling::uniform_configurations(scene.arm().unwrap(), 500, 99);
             let mean = qs.iter().map(|q| scene.signed_distance(q)).sum::<f64>() / 500.0;
             assert!((1.3..=2.2).contains(&mean), "seed {seed}: mean {mean}");
-            assert_eq!(scene.obstacles().len(), 1);
+            assert_eq!(scene.as_planar().unwrap().obstacles().len(), 1);
         }
         let a = paper_scene(4, 7).unwrap();
         let b = paper_scene(4, 7).unwrap();
+        let (a, b) = (a.as_planar().unwrap(), b.as_planar().unwrap());
         assert_eq!(a.obstacles()[0].vertices(), b.obstacles()[0].vertices());
     }
 

@@ -330,7 +330,7 @@ mod tests {
 
     fn setup(n: usize) -> (Arm, BoundaryPoints, Grid, Vec<Vec<f64>>, Vec<f64>) {
         let scene = paper_scene(3, 4).unwrap();
-        let arm = scene.arm().clone();
+        let arm = (**scene.arm().unwrap()).clone();
         let points = BoundaryPoints::new(&arm, &[5; 4]);
         let grid = Grid::covering(arm.reach() + 0.1, 0.5).unwrap();
         let qs = uniform_configurations(&arm, n, 5);

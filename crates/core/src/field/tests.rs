@@ -42,7 +42,7 @@ fn uneven_scene() -> Scene {
 }
 
 fn labelled(scene: &Scene, n: usize, seed: u64) -> (Arc<Arm>, Vec<Vec<f64>>, Vec<f64>) {
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().unwrap().clone();
     let qs = uniform_configurations(&arm, n, seed);
     let ys = qs.iter().map(|q| scene.signed_distance(q)).collect();
     (arm, qs, ys)
@@ -101,7 +101,7 @@ fn mean_gradient_matches_central_differences() {
 
 /// Three unit links; training configurations that keep the arm in the right half-plane.
 fn half_plane_data(scene: &Scene) -> (Arc<Arm>, Vec<Vec<f64>>, Vec<f64>) {
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().unwrap().clone();
     let qs: Vec<Vec<f64>> = uniform_configurations(&arm, 4000, 5)
         .into_iter()
         .filter(|q| arm.joint_positions(q).iter().all(|p| p[0] >= 0.0))
@@ -355,7 +355,7 @@ fn bad_inputs_are_errors() {
 /// in-collision configurations called safe at 0.95, mean slack at 0.95).
 fn protocol(seed: u64, n: usize, test: usize, settings: &FieldSettings) -> [f64; 7] {
     let scene = Arc::new(paper_scene(seed, 7).unwrap());
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().unwrap().clone();
     let train_q = uniform_configurations(&arm, n, seed * 1000 + 1);
     let test_q = uniform_configurations(&arm, test, seed * 1000 + 2);
     let oracle =

@@ -72,7 +72,7 @@ fn protocol_on_unseen_scenes() {
     for (k, (name, scene)) in scenes().into_iter().enumerate() {
         let seed = 500 + k as u64;
         let scene = Arc::new(scene);
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().unwrap().clone();
         let train_q = uniform_configurations(&arm, 500, seed * 10 + 1);
         let test_q = uniform_configurations(&arm, 2000, seed * 10 + 2);
         let oracle = SimulatedOracle::new(scene.clone(), 0.05, seed, Duration::ZERO).unwrap();

@@ -15,7 +15,7 @@ use super::Hyperparameters;
 use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::kernel::{FeatureMatrix, Kernel, KernelKind};
-use crate::robot::Arm;
+use crate::robot::Robot;
 use rayon::prelude::*;
 
 /// Options of the hyperparameter search.
@@ -77,6 +77,7 @@ impl Problem<'_> {
         let lambda = theta[1].exp();
         let kernel = Kernel {
             kind: self.kind,
+            point_dim: self.features.point_dim(),
             gamma,
             amplitude: 1.0,
         };
@@ -220,7 +221,7 @@ fn refine(
 
 /// Typical squared distance between the feature groups of different samples (median over a
 /// deterministic set of pairs), which makes `gamma` dimensionless in the search.
-fn typical_squared_distance(kind: KernelKind, rows: &[Vec<f64>]) -> f64 {
+fn typical_squared_distance(kind: KernelKind, point_dim: usize, rows: &[Vec<f64>]) -> f64 {
     let n = rows.len();
     let mut d: Vec<f64> = Vec::new();
     for i in 0..n.min(200) {
@@ -234,7 +235,7 @@ fn typical_squared_distance(kind: KernelKind, rows: &[Vec<f64>]) -> f64 {
             .map(|(a, b)| (a - b) * (a - b))
             .sum();
         d.push(match kind {
-            KernelKind::Fk => s / (rows[i].len() / 2) as f64,
+            KernelKind::Fk => s / (rows[i].len() / point_dim) as f64,
             _ => s,
         });
     }
@@ -249,7 +250,7 @@ fn typical_squared_distance(kind: KernelKind, rows: &[Vec<f64>]) -> f64 {
 ///
 /// Needs at least 3 samples. Deterministic for the same data and options.
 pub fn fit_hyperparameters(
-    arm: &Arm,
+    robot: &Robot,
     kind: KernelKind,
     configurations: &[Vec<f64>],
     distances: &[f64],
@@ -268,7 +269,7 @@ pub fn fit_hyperparameters(
         ));
     }
     for q in configurations {
-        arm.check_configuration(q)?;
+        robot.check_configuration(q)?;
     }
     if distances.iter().any(|d| !d.is_finite()) {
         return Err(CoreError::InvalidTrainingData(
@@ -279,9 +280,9 @@ pub fn fit_hyperparameters(
         .len()
         .saturating_sub(options.max_fit_samples.max(3));
     let (qs, ys) = (&configurations[skip..], &distances[skip..]);
-    let features = FeatureMatrix::new(kind, arm, qs);
+    let features = FeatureMatrix::new(kind, robot, qs);
     let rows: Vec<Vec<f64>> = (0..features.len()).map(|i| features.row(i)).collect();
-    let scale = typical_squared_distance(kind, &rows);
+    let scale = typical_squared_distance(kind, features.point_dim(), &rows);
     let problem = Problem {
         kind,
         features: &features,
@@ -290,7 +291,6 @@ pub fn fit_hyperparameters(
         scale,
         cancel: &options.cancel,
     };
-    let _ = problem.features;
     let mut grid: Vec<(Evaluation, [f64; 2])> = Vec::new();
     for lg in [-2.5, -1.0, 0.5, 2.0] {
         for ll in [-7.0, -4.5, -2.0] {
@@ -319,13 +319,13 @@ pub fn fit_hyperparameters(
 
 /// The (unprofiled) log marginal likelihood of data under given hyperparameters.
 pub fn log_marginal_likelihood(
-    arm: &Arm,
+    robot: &Robot,
     kind: KernelKind,
     hyper: Hyperparameters,
     configurations: &[Vec<f64>],
     distances: &[f64],
 ) -> Result<f64> {
-    let model = super::GpModel::prior(std::sync::Arc::new(arm.clone()), kind, hyper)?.append(
+    let model = super::GpModel::prior(robot.clone(), kind, hyper)?.append(
         configurations.to_vec(),
         distances.to_vec(),
         None,

@@ -19,10 +19,9 @@ use crate::cancel::Cancel;
 use crate::error::{CoreError, Result};
 use crate::kernel::{pull_back, FeatureMatrix, Kernel, KernelKind};
 use crate::linalg::dot;
-use crate::robot::Arm;
+use crate::robot::Robot;
 use crate::sampling::{check_readings, SampleWeights};
 use rayon::prelude::*;
-use std::sync::Arc;
 
 /// Queries per chunk of a batched prediction: large chunks make the triangular solve's matrix
 /// products efficient, but a batch is split into at least two chunks per thread.
@@ -76,8 +75,8 @@ impl Hyperparameters {
 
     /// Hyperparameters for a model without data: unit amplitude, a length scale of about one
     /// link (or one radian), zero mean and the given noise.
-    pub fn default_for(kind: KernelKind, arm: &Arm, noise_std: f64) -> Self {
-        let link = arm.reach() / arm.dof() as f64;
+    pub fn default_for(kind: KernelKind, robot: &Robot, noise_std: f64) -> Self {
+        let link = robot.reach() / robot.dof() as f64;
         let gamma = match kind {
             KernelKind::Fk | KernelKind::FkStacked => 1.0 / (link * link),
             KernelKind::Gaussian => 0.5,
@@ -134,7 +133,7 @@ impl PointPrediction {
 /// An exact GP regression model of the distance to collision.
 #[derive(Debug, Clone)]
 pub struct GpModel {
-    arm: Arc<Arm>,
+    robot: Robot,
     kernel: Kernel,
     hyper: Hyperparameters,
     configurations: Vec<Vec<f64>>,
@@ -153,16 +152,22 @@ pub struct GpModel {
 
 impl GpModel {
     /// The prior: no samples, the given hyperparameters, no calibration.
-    pub fn prior(arm: Arc<Arm>, kind: KernelKind, hyper: Hyperparameters) -> Result<Self> {
+    pub fn prior(
+        robot: impl Into<Robot>,
+        kind: KernelKind,
+        hyper: Hyperparameters,
+    ) -> Result<Self> {
         hyper.validate()?;
-        let features = FeatureMatrix::new(kind, &arm, &[]);
+        let robot = robot.into();
+        let features = FeatureMatrix::new(kind, &robot, &[]);
         Ok(Self {
             kernel: Kernel {
                 kind,
+                point_dim: robot.point_dim(),
                 gamma: hyper.gamma,
                 amplitude: hyper.amplitude,
             },
-            arm,
+            robot,
             hyper,
             configurations: vec![],
             distances: vec![],
@@ -178,19 +183,26 @@ impl GpModel {
     /// Fits the posterior with the given hyperparameters and calibrates its standard deviation
     /// by leave-one-out residuals (see [`crate::calibration`]).
     pub fn fit(
-        arm: Arc<Arm>,
+        robot: impl Into<Robot>,
         kind: KernelKind,
         hyper: Hyperparameters,
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
     ) -> Result<Self> {
-        Self::fit_cancellable(arm, kind, hyper, configurations, distances, &Cancel::new())
+        Self::fit_cancellable(
+            robot,
+            kind,
+            hyper,
+            configurations,
+            distances,
+            &Cancel::new(),
+        )
     }
 
     /// [`Self::fit`], stopping with [`CoreError::Cancelled`] soon after `cancel` is raised
     /// (it is checked within the factorisation, between stripes of its solves).
     pub fn fit_cancellable(
-        arm: Arc<Arm>,
+        robot: impl Into<Robot>,
         kind: KernelKind,
         hyper: Hyperparameters,
         configurations: Vec<Vec<f64>>,
@@ -199,7 +211,7 @@ impl GpModel {
     ) -> Result<Self> {
         let weights = SampleWeights::uniform(distances.len());
         Self::fit_weighted(
-            arm,
+            robot,
             kind,
             hyper,
             configurations,
@@ -214,7 +226,7 @@ impl GpModel {
     /// uniformly, so exchangeable with uniform queries) give calibration residuals. Stops with
     /// [`CoreError::Cancelled`] soon after `cancel` is raised.
     pub fn fit_weighted(
-        arm: Arc<Arm>,
+        robot: impl Into<Robot>,
         kind: KernelKind,
         hyper: Hyperparameters,
         configurations: Vec<Vec<f64>>,
@@ -223,7 +235,7 @@ impl GpModel {
         cancel: &Cancel,
     ) -> Result<Self> {
         weights.check(distances.len())?;
-        let model = Self::prior(arm, kind, hyper)?.append_weighted(
+        let model = Self::prior(robot, kind, hyper)?.append_weighted(
             configurations,
             distances,
             &weights.readings,
@@ -237,21 +249,21 @@ impl GpModel {
 
     /// Fits the hyperparameters by the log marginal likelihood, then the posterior.
     pub fn fit_auto(
-        arm: Arc<Arm>,
+        robot: impl Into<Robot>,
         kind: KernelKind,
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
         options: &FitOptions,
     ) -> Result<Self> {
         let weights = SampleWeights::uniform(distances.len());
-        Self::fit_auto_weighted(arm, kind, configurations, distances, &weights, options)
+        Self::fit_auto_weighted(robot, kind, configurations, distances, &weights, options)
     }
 
     /// [`Self::fit_auto`] with per-sample weights as in [`Self::fit_weighted`]. The
     /// hyperparameter search treats every label as one reading (its noise level is the
     /// single-reading noise); the posterior then uses the weights.
     pub fn fit_auto_weighted(
-        arm: Arc<Arm>,
+        robot: impl Into<Robot>,
         kind: KernelKind,
         configurations: Vec<Vec<f64>>,
         distances: Vec<f64>,
@@ -259,11 +271,12 @@ impl GpModel {
         options: &FitOptions,
     ) -> Result<Self> {
         weights.check(distances.len())?;
-        let hyper = fit_hyperparameters(&arm, kind, &configurations, &distances, options)?;
+        let robot = robot.into();
+        let hyper = fit_hyperparameters(&robot, kind, &configurations, &distances, options)?;
         // the search checks `options.cancel` between evaluations; the two heavy steps after it
         // (the factor of every sample, then the leave-one-out calibration) are checked between
         options.cancel.check()?;
-        let model = Self::prior(arm, kind, hyper)?.append_weighted(
+        let model = Self::prior(robot, kind, hyper)?.append_weighted(
             configurations,
             distances,
             &weights.readings,
@@ -328,13 +341,13 @@ impl GpModel {
             ys.extend(distances);
             rs.extend_from_slice(readings);
             let drop = total - max;
-            let base = Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?;
+            let base = Self::prior(self.robot.clone(), self.kernel.kind, self.hyper)?;
             let (qs, ys) = (qs.split_off(drop), ys.split_off(drop));
             let fresh = base.append_weighted(qs, ys, &rs[drop..], None, cancel)?;
             return Ok(fresh.with_calibration(self.calibration.clone()));
         }
         let (n, k) = (self.len(), configurations.len());
-        let new_features = FeatureMatrix::new(self.kernel.kind, &self.arm, &configurations);
+        let new_features = FeatureMatrix::new(self.kernel.kind, &self.robot, &configurations);
         let mut cross = vec![0.0; k * n];
         let mut diag = vec![0.0; k * k];
         let noise = self.hyper.noise_std * self.hyper.noise_std;
@@ -387,7 +400,7 @@ impl GpModel {
             f
         };
         let mut features = self.features.clone();
-        features.extend(self.kernel.kind, &self.arm, &configurations);
+        features.extend(self.kernel.kind, &self.robot, &configurations);
         let mut qs = self.configurations.clone();
         qs.extend(configurations);
         let mut ys = self.distances.clone();
@@ -401,7 +414,7 @@ impl GpModel {
         let mut all_readings = self.readings.clone();
         all_readings.extend_from_slice(readings);
         Ok(Self {
-            arm: self.arm.clone(),
+            robot: self.robot.clone(),
             kernel: self.kernel,
             hyper: self.hyper,
             configurations: qs,
@@ -424,7 +437,7 @@ impl GpModel {
             )));
         }
         for (i, q) in configurations.iter().enumerate() {
-            self.arm
+            self.robot
                 .check_configuration(q)
                 .map_err(|e| CoreError::InvalidTrainingData(format!("configuration {i}: {e}")))?;
         }
@@ -477,7 +490,7 @@ impl GpModel {
         let n = self.len();
         let sub = if n > CALIBRATION_SAMPLES {
             let skip = n - CALIBRATION_SAMPLES;
-            Self::prior(self.arm.clone(), self.kernel.kind, self.hyper)?.append_weighted(
+            Self::prior(self.robot.clone(), self.kernel.kind, self.hyper)?.append_weighted(
                 self.configurations[skip..].to_vec(),
                 self.distances[skip..].to_vec(),
                 &self.readings[skip..],
@@ -503,9 +516,9 @@ impl GpModel {
         Ok((loo_means, standardized))
     }
 
-    /// The arm the model is defined over.
-    pub fn arm(&self) -> &Arc<Arm> {
-        &self.arm
+    /// The robot the model is defined over.
+    pub fn robot(&self) -> &Robot {
+        &self.robot
     }
 
     /// The kernel kind.
@@ -559,7 +572,7 @@ impl GpModel {
     /// Checks every configuration of a batch.
     pub fn check_configurations(&self, configurations: &[Vec<f64>]) -> Result<()> {
         for (i, q) in configurations.iter().enumerate() {
-            self.arm
+            self.robot
                 .check_configuration(q)
                 .map_err(|e| CoreError::InvalidConfiguration(format!("configuration {i}: {e}")))?;
         }
@@ -590,7 +603,7 @@ impl GpModel {
         let mut f = vec![0.0; self.features.dim()];
         let mut scratch = Vec::new();
         for (o, q) in out.iter_mut().zip(qs) {
-            self.kernel.kind.features_into(&self.arm, q, &mut f);
+            self.kernel.kind.features_into(&self.robot, q, &mut f);
             *o = self.hyper.mean
                 + self
                     .kernel
@@ -648,7 +661,7 @@ impl GpModel {
         let mut rows = vec![0.0; qs.len() * n];
         let mut f = vec![0.0; dim];
         for (r, q) in qs.iter().enumerate() {
-            self.kernel.kind.features_into(&self.arm, q, &mut f);
+            self.kernel.kind.features_into(&self.robot, q, &mut f);
             let row = &mut rows[r * n..(r + 1) * n];
             self.kernel.row(&self.features, &f, row);
             mean[r] = self.hyper.mean + dot(row, &self.alpha);
@@ -698,10 +711,10 @@ impl GpModel {
         let n = self.len();
         let kind = self.kernel.kind;
         let dim = self.features.dim();
-        let dof = self.arm.dof();
+        let dof = self.robot.dof();
         let features: Vec<Vec<f64>> = qs
             .iter()
-            .map(|q| kind.features(&self.arm, q.as_ref()))
+            .map(|q| kind.features(&self.robot, q.as_ref()))
             .collect();
         let mut rows = vec![0.0; qs.len() * n];
         let mut means = Vec::with_capacity(qs.len());
@@ -726,7 +739,7 @@ impl GpModel {
             .zip(&features)
             .enumerate()
             .map(|(r, (q, f))| {
-                let jac = kind.feature_jacobian(&self.arm, q.as_ref());
+                let jac = kind.feature_jacobian(&self.robot, q.as_ref());
                 self.kernel
                     .weighted_feature_gradient(&self.features, f, &self.alpha, &mut fg);
                 let mean_gradient = pull_back(&fg, &jac, dof);
@@ -756,14 +769,14 @@ impl GpModel {
         configurations
             .par_iter()
             .map(|q| {
-                let f = self.kernel.kind.features(&self.arm, q);
+                let f = self.kernel.kind.features(&self.robot, q);
                 let mut fg = vec![0.0; f.len()];
                 self.kernel
                     .weighted_feature_gradient(&self.features, &f, &self.alpha, &mut fg);
                 pull_back(
                     &fg,
-                    &self.kernel.kind.feature_jacobian(&self.arm, q),
-                    self.arm.dof(),
+                    &self.kernel.kind.feature_jacobian(&self.robot, q),
+                    self.robot.dof(),
                 )
             })
             .collect()

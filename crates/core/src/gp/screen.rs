@@ -72,7 +72,7 @@ impl GpModel {
         let mut open: Vec<(usize, f64)> = Vec::new();
         let mut row = vec![0.0; n];
         for (i, q) in qs.iter().enumerate() {
-            self.kernel.kind.features_into(&self.arm, q, &mut f);
+            self.kernel.kind.features_into(&self.robot, q, &mut f);
             self.kernel.row(&self.features, &f, &mut row);
             let mean = self.hyper.mean + dot(&row, &self.alpha);
             let (a, b) = (bound_at(mean, 0.0), bound_at(mean, prior));
@@ -133,12 +133,11 @@ mod tests {
     use crate::kernel::KernelKind;
     use crate::sampling::uniform_configurations;
     use crate::scenario::paper_scene;
-    use std::sync::Arc;
 
     #[test]
     fn the_screened_answer_is_the_predicted_bound_compared() {
         let scene = paper_scene(3, 7).unwrap();
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().unwrap().clone();
         let train = uniform_configurations(&arm, 300, 1);
         let labels = train.iter().map(|q| scene.signed_distance(q)).collect();
         let hyper = Hyperparameters {

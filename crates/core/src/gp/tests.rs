@@ -3,11 +3,11 @@ use crate::sampling::uniform_configurations;
 use crate::scenario::paper_scene;
 use approx::assert_relative_eq;
 
-fn data(n: usize, seed: u64) -> (Arc<Arm>, Vec<Vec<f64>>, Vec<f64>) {
+fn data(n: usize, seed: u64) -> (Robot, Vec<Vec<f64>>, Vec<f64>) {
     let scene = paper_scene(seed, 7).unwrap();
-    let qs = uniform_configurations(scene.arm(), n, seed + 100);
+    let qs = uniform_configurations(scene.arm().unwrap(), n, seed + 100);
     let ys = qs.iter().map(|q| scene.signed_distance(q)).collect();
-    (Arc::new(scene.arm().clone()), qs, ys)
+    (scene.robot(), qs, ys)
 }
 
 fn hyper() -> Hyperparameters {
@@ -28,6 +28,7 @@ fn posterior_matches_a_dense_reference() {
             .append(qs.clone(), ys.clone(), None)
             .unwrap();
         let k = Kernel {
+            point_dim: 2,
             kind,
             gamma: 0.8,
             amplitude: 0.5,

@@ -47,7 +47,7 @@ use crate::geometry::Scene;
 use crate::hybrid::z_for_confidence;
 use crate::model::Model;
 use crate::oracle::Oracle;
-use crate::robot::Arm;
+use crate::robot::{Arm, Robot};
 use std::sync::Arc;
 
 /// The Lipschitz weights of an arm: `|d(q) - d(q')| <= sum_i r_i |q_i - q'_i|`.
@@ -182,13 +182,8 @@ impl Certifier for ExactCertifier {
     }
 
     fn model_bounds(&self, qs: &[Vec<f64>], _confidence: f64) -> Result<Vec<f64>, PlanningError> {
-        check_lengths(self.scene.arm(), qs)?;
-        use rayon::prelude::*;
-        Ok(qs
-            .par_iter()
-            .with_min_len(16)
-            .map(|q| self.scene.signed_distance(q))
-            .collect())
+        check_lengths(&self.scene.robot(), qs)?;
+        Ok(self.scene.signed_distances(qs))
     }
 
     fn has_sensor(&self) -> bool {
@@ -208,9 +203,10 @@ impl Certifier for ExactCertifier {
     }
 }
 
-fn check_lengths(arm: &Arm, qs: &[Vec<f64>]) -> Result<(), PlanningError> {
+fn check_lengths(robot: &Robot, qs: &[Vec<f64>]) -> Result<(), PlanningError> {
     for (i, q) in qs.iter().enumerate() {
-        arm.check_configuration(q)
+        robot
+            .check_configuration(q)
             .map_err(|e| PlanningError::InvalidArgument(format!("configuration {i}: {e}")))?;
     }
     Ok(())
@@ -221,7 +217,7 @@ fn check_lengths(arm: &Arm, qs: &[Vec<f64>]) -> Result<(), PlanningError> {
 /// alone). A model with no bound at the confidence asked ([`Model::bounds_at`]) bounds
 /// nothing, as if it were absent.
 pub struct ModelCertifier {
-    arm: Arc<Arm>,
+    robot: Robot,
     model: Option<Arc<Model>>,
     sensor: Option<(Arc<dyn Oracle>, usize)>,
 }
@@ -230,7 +226,7 @@ impl ModelCertifier {
     /// Certifies with `model`'s bounds and, where they do not suffice, with the mean of
     /// `readings` readings of `sensor`.
     pub fn new(
-        arm: Arc<Arm>,
+        robot: impl Into<Robot>,
         model: Option<Arc<Model>>,
         sensor: Option<(Arc<dyn Oracle>, usize)>,
     ) -> Result<Self, PlanningError> {
@@ -239,7 +235,11 @@ impl ModelCertifier {
                 "the sensor needs at least one reading per check point".into(),
             ));
         }
-        Ok(Self { arm, model, sensor })
+        Ok(Self {
+            robot: robot.into(),
+            model,
+            sensor,
+        })
     }
 }
 
@@ -249,7 +249,7 @@ impl Certifier for ModelCertifier {
     }
 
     fn model_bounds(&self, qs: &[Vec<f64>], confidence: f64) -> Result<Vec<f64>, PlanningError> {
-        check_lengths(&self.arm, qs)?;
+        check_lengths(&self.robot, qs)?;
         match &self.model {
             // a model without a bound at this confidence (a field with too few calibration
             // residuals for the Bonferroni level) leaves every point to the sensor
@@ -274,7 +274,7 @@ impl Certifier for ModelCertifier {
         confidence: f64,
         readings: usize,
     ) -> Result<Vec<SensorBound>, PlanningError> {
-        check_lengths(&self.arm, qs)?;
+        check_lengths(&self.robot, qs)?;
         let Some((sensor, _)) = &self.sensor else {
             return Err(PlanningError::InvalidArgument(
                 "this certifier has no sensor".into(),
@@ -885,8 +885,8 @@ mod tests {
         let mut tight: f64 = 0.0;
         let mut negative = 0;
         for scene in &scenes {
-            let l = Lipschitz::of_arm(scene.arm());
-            let qs = uniform_configurations(scene.arm(), 3000, 5);
+            let l = Lipschitz::of_arm(scene.arm().unwrap());
+            let qs = uniform_configurations(scene.arm().unwrap(), 3000, 5);
             for q in &qs {
                 let scale = [1e-3, 1e-2, 0.1, 1.0][rng.random_range(0..4)];
                 let p: Vec<f64> = q
@@ -932,10 +932,10 @@ mod tests {
         // folded back, away from the wall at x = 2.3
         let path = vec![vec![2.4, 0.3, 0.2], vec![3.0, -0.2, 0.1]];
         let sensor = SimulatedOracle::new(scene.clone(), 0.05, 3, Duration::ZERO).unwrap();
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().unwrap().clone();
         // no model bound: the sensor alone, and the exact geometry alone
         let exact = ExactCertifier::new(scene.clone());
-        let l = Lipschitz::of_arm(scene.arm());
+        let l = Lipschitz::of_arm(scene.arm().unwrap());
         let c = certify(&exact, &l, &path, &options(), &mut |_| {}).unwrap();
         assert!(c.certified, "{c:?}");
         assert_eq!(c.oracle_calls, 0);
@@ -975,13 +975,13 @@ mod tests {
     #[test]
     fn a_path_through_the_obstacle_is_never_certified() {
         let scene = wall();
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().unwrap().clone();
         // pointing at the wall from below to above: the straight arm sweeps through it, while
         // both ends are well clear of it
         let path = vec![vec![-0.8, 0.0, 0.0], vec![0.8, 0.0, 0.0]];
         assert!(scene.signed_distance(&path[0]) > 0.3);
         assert!(scene.signed_distance(&path[1]) > 0.3);
-        let l = Lipschitz::of_arm(scene.arm());
+        let l = Lipschitz::of_arm(scene.arm().unwrap());
         let exact = ExactCertifier::new(scene.clone());
         let c = certify(&exact, &l, &path, &options(), &mut |_| {}).unwrap();
         assert!(!c.certified);
@@ -1010,7 +1010,7 @@ mod tests {
     #[test]
     fn the_budget_and_bad_options_are_respected() {
         let scene = wall();
-        let l = Lipschitz::of_arm(scene.arm());
+        let l = Lipschitz::of_arm(scene.arm().unwrap());
         let exact = ExactCertifier::new(scene.clone());
         // the straight arm just above the wall, turning away from it: d rises from about 0.24
         let theta = (0..400)
@@ -1053,8 +1053,8 @@ mod tests {
     #[test]
     fn a_close_path_is_proven_by_reading_the_sensor_again() {
         let scene = wall();
-        let arm = Arc::new(scene.arm().clone());
-        let l = Lipschitz::of_arm(scene.arm());
+        let arm = scene.arm().unwrap().clone();
+        let l = Lipschitz::of_arm(scene.arm().unwrap());
         let theta = (0..400)
             .map(|i| 0.2 + 0.002 * i as f64)
             .find(|t| scene.signed_distance(&[*t, 0.0, 0.0]) >= 0.27)
@@ -1106,11 +1106,11 @@ mod tests {
             }
         }
         let scene = wall();
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().unwrap().clone();
         let sensor = Unknown(SimulatedOracle::new(scene.clone(), 0.0, 1, Duration::ZERO).unwrap());
         let c =
             ModelCertifier::new(arm, None, Some((Arc::new(sensor) as Arc<dyn Oracle>, 5))).unwrap();
-        let l = Lipschitz::of_arm(scene.arm());
+        let l = Lipschitz::of_arm(scene.arm().unwrap());
         let path = vec![vec![2.4, 0.3, 0.2], vec![3.0, -0.2, 0.1]];
         let cert = certify(&c, &l, &path, &options(), &mut |_| {}).unwrap();
         assert!(!cert.certified);

@@ -111,19 +111,15 @@ impl ExactModel {
 
 impl DistanceModel for ExactModel {
     fn distances(&self, configurations: &[Vec<f64>]) -> Result<Vec<f64>, PlanningError> {
-        check_lengths(self.scene.arm().dof(), configurations)?;
-        Ok(configurations
-            .par_iter()
-            .with_min_len(16)
-            .map(|q| self.scene.signed_distance(q))
-            .collect())
+        check_lengths(self.scene.robot().dof(), configurations)?;
+        Ok(self.scene.signed_distances(configurations))
     }
 
     fn distances_with_gradients(
         &self,
         configurations: &[Vec<f64>],
     ) -> Result<Vec<(f64, Vec<f64>)>, PlanningError> {
-        check_lengths(self.scene.arm().dof(), configurations)?;
+        check_lengths(self.scene.robot().dof(), configurations)?;
         Ok(configurations
             .par_iter()
             .with_min_len(16)
@@ -531,9 +527,9 @@ mod tests {
     #[test]
     fn gradients_match_central_differences() {
         let scene = scene();
-        let qs = crate::sampling::uniform_configurations(scene.arm(), 80, 3);
+        let qs = crate::sampling::uniform_configurations(scene.arm().unwrap(), 80, 3);
         let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().unwrap().clone();
         let hyper = Hyperparameters {
             gamma: 1.0,
             amplitude: 1.0,

@@ -633,7 +633,7 @@ mod tests {
             let out = plan_with_progress(
                 &model,
                 &certifier,
-                scene.arm(),
+                scene.arm().unwrap(),
                 &start,
                 &goal,
                 &options,
@@ -658,7 +658,7 @@ mod tests {
         let scene = wall();
         let model = ExactModel::new(scene.clone());
         let certifier = ExactCertifier::new(scene.clone());
-        let arm = scene.arm();
+        let arm = scene.arm().unwrap();
         let o = PlanOptions::default();
         let free = vec![-0.8, 0.2, 0.1];
         let e = plan(&model, &certifier, arm, &[0.0; 3], &free, &o).unwrap_err();
@@ -692,7 +692,7 @@ mod tests {
             crate::oracle::SimulatedOracle::new(scene.clone(), 0.01, 1, std::time::Duration::ZERO)
                 .unwrap();
         let by_sensor = ModelCertifier::new(
-            Arc::new(arm.clone()),
+            arm.clone(),
             None,
             Some((Arc::new(sensor) as Arc<dyn crate::oracle::Oracle>, 5)),
         )

@@ -622,7 +622,7 @@ mod tests {
         let scene = wall_scene();
         let model = ExactModel::new(scene.clone());
         let (start, goal) = (vec![-0.6, 0.0, 0.0], vec![0.6, 0.0, 0.0]);
-        let arm = scene.arm();
+        let arm = scene.arm().unwrap();
         for seed in 0..4 {
             let options = RrtOptions {
                 seed,
@@ -689,7 +689,7 @@ mod tests {
         let scene = wall_scene();
         let model = Pessimist(ExactModel::new(scene.clone()));
         let (start, goal) = (vec![-0.6, 0.0, 0.0], vec![0.6, 0.0, 0.0]);
-        let arm = scene.arm();
+        let arm = scene.arm().unwrap();
         let lowered = RrtOptions {
             margin: -1.5,
             ..RrtOptions::default()
@@ -725,7 +725,7 @@ mod tests {
     fn the_two_pass_edge_check_answers_as_checking_every_point() {
         let scene = wall_scene();
         let model = ExactModel::new(scene.clone());
-        let arm = scene.arm();
+        let arm = scene.arm().unwrap();
         let mut checker = Checker {
             model: &model,
             lipschitz: Lipschitz::of_arm(arm),
@@ -783,8 +783,14 @@ mod tests {
         let scene = wall_scene();
         let model = ExactModel::new(scene.clone());
         let (start, goal) = (vec![2.0, 0.0, 0.0], vec![2.5, 0.3, 0.0]);
-        let (path, stats) =
-            rrt(&model, scene.arm(), &start, &goal, &RrtOptions::default()).unwrap();
+        let (path, stats) = rrt(
+            &model,
+            scene.arm().unwrap(),
+            &start,
+            &goal,
+            &RrtOptions::default(),
+        )
+        .unwrap();
         assert_eq!(path, vec![start, goal]);
         // one edge check: the coarse pass, then the points between its points
         assert_eq!(stats.batches, 2);
@@ -794,7 +800,7 @@ mod tests {
     fn refuses_bad_inputs_and_reports_no_path() {
         let scene = wall_scene();
         let model = ExactModel::new(scene.clone());
-        let arm = scene.arm();
+        let arm = scene.arm().unwrap();
         let o = RrtOptions::default();
         let e = rrt(&model, arm, &[0.0, 0.0], &[0.0; 3], &o).unwrap_err();
         assert!(e.to_string().contains("start"), "{e}");

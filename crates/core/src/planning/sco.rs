@@ -776,8 +776,8 @@ mod tests {
             margin: 0.25,
             ..RrtOptions::default()
         };
-        let (path, _) = rrt(&model, scene.arm(), &start, &goal, &options).unwrap();
-        let path = shortcut(&model, scene.arm(), path, &options).unwrap();
+        let (path, _) = rrt(&model, scene.arm().unwrap(), &start, &goal, &options).unwrap();
+        let path = shortcut(&model, scene.arm().unwrap(), path, &options).unwrap();
         let waypoints = crate::planning::rrt::waypoints_needed(&path, 0.2).max(30);
         (scene, resample(&path, waypoints, 0.2).unwrap())
     }
@@ -787,7 +787,7 @@ mod tests {
         let (scene, seed) = problem();
         let model = ExactModel::new(scene.clone());
         let options = OptimizerOptions::default();
-        let out = optimize(&model, scene.arm(), &seed, &options).unwrap();
+        let out = optimize(&model, scene.arm().unwrap(), &seed, &options).unwrap();
         assert_eq!(out.path[0], seed[0]);
         assert_eq!(out.path.last(), seed.last());
         assert_eq!(out.path.len(), seed.len());
@@ -796,7 +796,7 @@ mod tests {
             "{}",
             max_step(&out.path)
         );
-        let seed_length = end_effector_length(scene.arm(), &seed);
+        let seed_length = end_effector_length(scene.arm().unwrap(), &seed);
         assert!(
             out.length < 0.95 * seed_length,
             "length {} vs seed {seed_length}",
@@ -806,19 +806,25 @@ mod tests {
         let (truth, _) = dense_min_distance(&scene, &out.path, 0.005);
         assert!(truth >= 0.2 - 0.02, "true min distance {truth}");
         assert!(out.min_distance >= 0.2 - 1e-3);
-        assert!((out.length - end_effector_length(scene.arm(), &out.path)).abs() < 1e-12);
+        assert!((out.length - end_effector_length(scene.arm().unwrap(), &out.path)).abs() < 1e-12);
     }
 
     #[test]
     fn clearance_maximisation_moves_away() {
         let (scene, seed) = problem();
         let model = ExactModel::new(scene.clone());
-        let a = optimize(&model, scene.arm(), &seed, &OptimizerOptions::default()).unwrap();
+        let a = optimize(
+            &model,
+            scene.arm().unwrap(),
+            &seed,
+            &OptimizerOptions::default(),
+        )
+        .unwrap();
         let options = OptimizerOptions {
             formulation: Formulation::Maximize,
             ..OptimizerOptions::default()
         };
-        let b = optimize(&model, scene.arm(), &seed, &options).unwrap();
+        let b = optimize(&model, scene.arm().unwrap(), &seed, &options).unwrap();
         assert_eq!(b.path[0], seed[0]);
         assert_eq!(b.path.last(), seed.last());
         assert!(max_step(&b.path) <= options.dq + 1e-6);
@@ -838,7 +844,7 @@ mod tests {
             dq: 0.01,
             ..OptimizerOptions::default()
         };
-        assert!(optimize(&model, scene.arm(), &seed, &options).is_err());
-        assert!(optimize(&model, scene.arm(), &seed[..1], &options).is_err());
+        assert!(optimize(&model, scene.arm().unwrap(), &seed, &options).is_err());
+        assert!(optimize(&model, scene.arm().unwrap(), &seed[..1], &options).is_err());
     }
 }

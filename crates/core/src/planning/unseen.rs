@@ -133,7 +133,7 @@ fn plans_and_certifies_unseen_scenes_on_the_exact_geometry_at_the_first_try() {
         let out = plan(
             &model,
             &certifier,
-            p.scene.arm(),
+            p.scene.arm().unwrap(),
             &p.start,
             &p.goal,
             &options,
@@ -155,14 +155,14 @@ fn training(
 ) -> (Arc<SimulatedOracle>, Vec<Vec<f64>>, Vec<f64>) {
     let sensor =
         Arc::new(SimulatedOracle::new(p.scene.clone(), 0.05, sensor_seed, Duration::ZERO).unwrap());
-    let qs = uniform_configurations(p.scene.arm(), n, draw_seed);
+    let qs = uniform_configurations(p.scene.arm().unwrap(), n, draw_seed);
     let ys = sensor.read(&qs, 1).unwrap();
     (sensor, qs, ys)
 }
 
 /// Both model kinds with their default settings (the GP's hyperparameters fitted).
 fn both_kinds(p: &Problem, qs: Vec<Vec<f64>>, ys: Vec<f64>) -> [Model; 2] {
-    let arm = Arc::new(p.scene.arm().clone());
+    let arm = p.scene.arm().unwrap().clone();
     let gp = GpModel::fit_auto(
         arm.clone(),
         KernelKind::Fk,
@@ -185,14 +185,14 @@ fn plan_on(
     let model = Arc::new(model);
     let planning = LearnedModel::lower_bound(model.clone(), options.planning_confidence)?;
     let certifier = ModelCertifier::new(
-        model.arm().clone(),
+        model.robot(),
         Some(model),
         Some((sensor as Arc<dyn Oracle>, 5)),
     )?;
     plan(
         &planning,
         &certifier,
-        p.scene.arm(),
+        p.scene.arm().unwrap(),
         &p.start,
         &p.goal,
         &options,
@@ -262,7 +262,7 @@ fn random_problem(rng: &mut ChaCha8Rng) -> Problem {
             q
         };
         let (start, goal) = (end(-1.0), end(1.0));
-        let limits = scene.arm().joint_limits();
+        let limits = scene.arm().unwrap().joint_limits();
         let inside = |q: &[f64]| q.iter().zip(limits).all(|(x, (lo, hi))| x >= lo && x <= hi);
         let clear = |q: &[f64]| scene.signed_distance(q) > 1.0;
         let line = [start.clone(), goal.clone()];
@@ -310,7 +310,7 @@ fn random_unseen_scenes_plan_and_never_certify_a_bad_path() {
         let exact = plan(
             &ExactModel::new(p.scene.clone()),
             &ExactCertifier::new(p.scene.clone()),
-            p.scene.arm(),
+            p.scene.arm().unwrap(),
             &p.start,
             &p.goal,
             &options,

@@ -1,4 +1,4 @@
-//! Convex obstacles and the geometric signed distance between the arm and them.
+//! Convex polygon obstacles and the geometric signed distance between the planar arm and them.
 //!
 //! The signed distance `d_R(q)` is the minimum over links and obstacles of the Euclidean distance
 //! when apart and minus the penetration depth when overlapping, computed with parry2d-f64's
@@ -10,6 +10,7 @@ use crate::robot::Arm;
 use parry2d_f64::math::{Pose, Vector};
 use parry2d_f64::query;
 use parry2d_f64::shape::{ConvexPolygon, Cuboid};
+use std::sync::Arc;
 
 /// A validated convex polygon obstacle.
 #[derive(Debug, Clone)]
@@ -132,17 +133,19 @@ pub struct Closest {
     pub normal: [f64; 2],
 }
 
-/// An arm among convex obstacles: the geometric ground truth of the distance to collision.
+/// A planar arm among convex polygons: the geometric ground truth of the distance to
+/// collision.
 #[derive(Debug, Clone)]
-pub struct Scene {
-    arm: Arm,
+pub struct PlanarScene {
+    arm: Arc<Arm>,
     obstacles: Vec<Obstacle>,
     link_shapes: Vec<Cuboid>,
 }
 
-impl Scene {
+impl PlanarScene {
     /// Puts `arm` among `obstacles`.
-    pub fn new(arm: Arm, obstacles: Vec<Obstacle>) -> Self {
+    pub fn new(arm: impl Into<Arc<Arm>>, obstacles: Vec<Obstacle>) -> Self {
+        let arm = arm.into();
         let link_shapes = arm
             .links()
             .iter()
@@ -169,7 +172,7 @@ impl Scene {
     }
 
     /// The arm.
-    pub fn arm(&self) -> &Arm {
+    pub fn arm(&self) -> &Arc<Arm> {
         &self.arm
     }
 
@@ -257,7 +260,7 @@ mod tests {
 
     #[test]
     fn apart() {
-        let scene = Scene::new(one_link(), vec![square(0, 3.0, -0.5, 1.0)]);
+        let scene = PlanarScene::new(one_link(), vec![square(0, 3.0, -0.5, 1.0)]);
         // the link spans x in [0, 2]: 1.0 to the square's left face
         assert_relative_eq!(scene.signed_distance(&[0.0]), 1.0, epsilon = 1e-9);
         // pointing straight up: the link's right face x = 0.1 faces the square's left face
@@ -270,7 +273,7 @@ mod tests {
 
     #[test]
     fn touching() {
-        let scene = Scene::new(one_link(), vec![square(0, 2.0, 0.1, 1.0)]);
+        let scene = PlanarScene::new(one_link(), vec![square(0, 2.0, 0.1, 1.0)]);
         assert_relative_eq!(scene.signed_distance(&[0.0]), 0.0, epsilon = 1e-9);
     }
 
@@ -278,23 +281,23 @@ mod tests {
     fn overlapping_with_known_depth() {
         // the link's top face is y = 0.1; the square's bottom is y = 0.05 and it spans x in
         // [1, 1.5], so the shallowest way out is 0.05 along y
-        let scene = Scene::new(one_link(), vec![square(0, 1.0, 0.05, 0.5)]);
+        let scene = PlanarScene::new(one_link(), vec![square(0, 1.0, 0.05, 0.5)]);
         assert_relative_eq!(scene.signed_distance(&[0.0]), -0.05, epsilon = 1e-9);
         // a deep overlap: the link tip (x = 2) sits 0.3 into a square whose left face is x = 1.7
-        let scene = Scene::new(one_link(), vec![square(0, 1.7, -1.0, 2.0)]);
+        let scene = PlanarScene::new(one_link(), vec![square(0, 1.7, -1.0, 2.0)]);
         assert_relative_eq!(scene.signed_distance(&[0.0]), -0.3, epsilon = 1e-9);
     }
 
     #[test]
     fn several_obstacles_take_the_minimum() {
-        let scene = Scene::new(
+        let scene = PlanarScene::new(
             one_link(),
             vec![square(0, 5.0, -0.5, 1.0), square(1, 2.5, -0.5, 1.0)],
         );
         let c = scene.closest(&[0.0]).unwrap();
         assert_relative_eq!(c.distance, 0.5, epsilon = 1e-9);
         assert_eq!(c.obstacle, 1);
-        assert!(Scene::new(one_link(), vec![])
+        assert!(PlanarScene::new(one_link(), vec![])
             .signed_distance(&[0.0])
             .is_infinite());
     }
@@ -303,7 +306,7 @@ mod tests {
     fn gradient_matches_central_differences() {
         let arm = Arm::uniform(4, 1.0, 0.2).unwrap();
         let obs = Obstacle::new(0, vec![[2.0, 1.0], [3.0, 1.2], [2.6, 2.4], [1.8, 2.0]]).unwrap();
-        let scene = Scene::new(arm, vec![obs]);
+        let scene = PlanarScene::new(arm, vec![obs]);
         let q = [0.2, 0.3, -0.4, 0.5];
         let (d, g) = scene.signed_distance_gradient(&q);
         assert!(d > 0.0);
