@@ -5,7 +5,8 @@
 //!
 //! - [`names`]: the environment-name rule;
 //! - [`spec`]: the environment spec of `PUT /v1/environments/{name}` and its validation into
-//!   the core's arm and obstacles;
+//!   the core's robot among its obstacles; [`spatial`]: its v1.2 parts, a robot from URDF and
+//!   obstacles in 3D;
 //! - [`query`]: query requests and their columnar answers, uploaded samples;
 //! - [`state`]: an environment's state as every read and write answers it;
 //! - [`error`]: the JSON error body `{"error": {"code", "message"}}`;
@@ -32,5 +33,6 @@ pub mod client;
 pub mod error;
 pub mod names;
 pub mod query;
+pub mod spatial;
 pub mod spec;
 pub mod state;

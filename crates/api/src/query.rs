@@ -84,6 +84,14 @@ pub struct QueryRequest {
     /// (the default): the current version.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub model_version: Option<u64>,
+    /// Add `self_distance`, the exact distance between the robot's links checked for
+    /// self-collision (API v1.2; robots given by URDF only).
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub self_distance: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 fn default_confidence() -> f64 {
@@ -105,6 +113,7 @@ impl QueryRequest {
             oracle_samples: default_oracle_samples(),
             gradient: false,
             model_version: None,
+            self_distance: false,
         }
     }
 
@@ -138,6 +147,12 @@ impl QueryRequest {
         self
     }
 
+    /// With (or without) the robot's self-distance.
+    pub fn self_distance(mut self, self_distance: bool) -> Self {
+        self.self_distance = self_distance;
+        self
+    }
+
     /// Pinned to `model_version` (or, with `None`, the current version).
     pub fn model_version(mut self, model_version: Option<u64>) -> Self {
         self.model_version = model_version;
@@ -166,6 +181,11 @@ pub struct QueryAnswer {
     /// minus a constant.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub lower_bound_gradient: Option<Vec<Vec<f64>>>,
+    /// The exact smallest distance between the robot's links checked for self-collision
+    /// (negative: the depth of a self-penetration), when asked for (API v1.2). Always exact:
+    /// the robot's own geometry is known, never learned.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub self_distance: Option<Vec<f64>>,
 }
 
 /// `POST .../samples`: measured samples to append.
@@ -228,6 +248,7 @@ mod tests {
             source: vec![Source::Model],
             gradient: None,
             lower_bound_gradient: None,
+            self_distance: None,
         };
         let v = serde_json::to_value(&a).unwrap();
         assert!(v.get("gradient").is_none() && v.get("lower_bound_gradient").is_none());

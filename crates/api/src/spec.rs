@@ -9,11 +9,15 @@
 
 use clearance_core::bounds::{MAX_OBSTACLES, NOISE_STD_RANGE};
 use clearance_core::field::FieldSettings;
-use clearance_core::geometry::Obstacle;
+use crate::spatial::{
+    BoxSpec, ConvexSpec, PointsSpec, PoseSpec, RoundSpec, SolidFields, SphereSpec, UrdfFields,
+};
+use clearance_core::geometry::{Obstacle, Scene, SpatialScene};
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::ModelKind;
-use clearance_core::robot::{Arm, Link};
+use clearance_core::robot::{Arm, Link, Robot};
+use std::collections::BTreeMap;
 use clearance_core::CoreError;
 use serde::{Deserialize, Serialize};
 
@@ -86,22 +90,88 @@ pub struct EnvironmentSpec {
     pub training: TrainingSpec,
 }
 
-/// `robot`: the links and optional joint limits.
+/// `robot`: a planar arm (`links`, v1) or a robot from URDF (`urdf` and its options, v1.2);
+/// `joint_limits` belongs to both.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RobotSpec {
-    /// Links from the base outwards.
-    pub links: Vec<LinkSpec>,
-    /// `[low, high]` per joint; default `[-pi, pi]`.
+    /// Planar arm: links from the base outwards.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub links: Option<Vec<LinkSpec>>,
+    /// `[low, high]` per joint; default `[-pi, pi]` (planar) or the URDF's limits.
     #[serde(default)]
     pub joint_limits: Option<Vec<[f64; 2]>>,
+    /// URDF: the robot's URDF text.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub urdf: Option<String>,
+    /// URDF: mesh files, base64, under the filename exactly as the URDF writes it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub meshes: Option<BTreeMap<String, String>>,
+    /// URDF: the chain's first link (default: the tree's root).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub base_link: Option<String>,
+    /// URDF: the chain's last link (required when the tree has more than one leaf).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tip_link: Option<String>,
+    /// URDF: values of the movable joints off the chain (default 0, clamped into limits).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fixed_joints: Option<BTreeMap<String, f64>>,
+    /// URDF: pairs of links never checked for self-collision (SRDF `disable_collisions`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub allowed_collisions: Option<Vec<[String; 2]>>,
 }
 
 impl RobotSpec {
-    /// The arm this describes (validated by [`Arm::new`]).
+    /// The URDF fields, when the robot is given by URDF.
+    pub fn urdf_fields(&self) -> Option<UrdfFields<'_>> {
+        self.urdf.as_deref().map(|urdf| UrdfFields {
+            urdf,
+            meshes: self.meshes.as_ref(),
+            base_link: self.base_link.as_ref(),
+            tip_link: self.tip_link.as_ref(),
+            fixed_joints: self.fixed_joints.as_ref(),
+            allowed_collisions: self.allowed_collisions.as_ref(),
+            joint_limits: self.joint_limits.as_ref(),
+        })
+    }
+
+    /// The robot this describes: exactly one of `links` and `urdf`, and no URDF option
+    /// beside `links`.
+    pub fn robot(&self) -> Result<Robot, SpecError> {
+        match (&self.links, self.urdf_fields()) {
+            (Some(_), Some(_)) => Err(SpecError::Robot(
+                "robot has both links (a planar arm) and urdf: give one".into(),
+            )),
+            (None, None) => Err(SpecError::Robot(
+                "robot needs links (a planar arm) or urdf (a robot in 3D)".into(),
+            )),
+            (Some(_), None) => {
+                let urdf_only = [
+                    ("meshes", self.meshes.is_some()),
+                    ("base_link", self.base_link.is_some()),
+                    ("tip_link", self.tip_link.is_some()),
+                    ("fixed_joints", self.fixed_joints.is_some()),
+                    ("allowed_collisions", self.allowed_collisions.is_some()),
+                ];
+                if let Some((name, _)) = urdf_only.iter().find(|(_, given)| *given) {
+                    return Err(SpecError::Robot(format!(
+                        "robot.{name} belongs to a robot given by urdf, not to links"
+                    )));
+                }
+                self.arm().map(Robot::from)
+            }
+            (None, Some(fields)) => fields.robot().map(Robot::from),
+        }
+    }
+
+    /// The planar arm this describes (validated by [`Arm::new`]); an error for a URDF robot.
     pub fn arm(&self) -> Result<Arm, SpecError> {
-        let links = self
-            .links
+        let Some(links) = &self.links else {
+            return Err(SpecError::Robot(
+                "a planar arm needs robot.links (this robot is given by urdf)".into(),
+            ));
+        };
+        let links = links
             .iter()
             .map(|l| Link {
                 length: l.length,
@@ -126,12 +196,66 @@ pub struct LinkSpec {
     pub width: f64,
 }
 
-/// One convex obstacle.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// One obstacle: a convex polygon for a planar arm, or one solid (with its pose) for a robot
+/// in 3D. Exactly one shape key.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ObstacleSpec {
-    /// Vertices, either orientation.
-    pub polygon: Vec<[f64; 2]>,
+    /// Planar: vertices, either orientation.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub polygon: Option<Vec<[f64; 2]>>,
+    /// 3D: a box by its full edge lengths.
+    #[serde(default, rename = "box", skip_serializing_if = "Option::is_none")]
+    pub cuboid: Option<BoxSpec>,
+    /// 3D: a cylinder along the pose's z.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cylinder: Option<RoundSpec>,
+    /// 3D: a sphere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sphere: Option<SphereSpec>,
+    /// 3D: a capsule along the pose's z.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub capsule: Option<RoundSpec>,
+    /// 3D: the convex hull of points.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub convex: Option<ConvexSpec>,
+    /// 3D: a point cloud.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub points: Option<PointsSpec>,
+    /// 3D: where the solid is (default the identity).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pose: Option<PoseSpec>,
+}
+
+impl ObstacleSpec {
+    /// A planar polygon obstacle.
+    pub fn polygon(vertices: Vec<[f64; 2]>) -> Self {
+        Self {
+            polygon: Some(vertices),
+            ..Self::default()
+        }
+    }
+
+    fn solid(&self) -> SolidFields<'_> {
+        SolidFields {
+            cuboid: self.cuboid.as_ref(),
+            cylinder: self.cylinder.as_ref(),
+            sphere: self.sphere.as_ref(),
+            capsule: self.capsule.as_ref(),
+            convex: self.convex.as_ref(),
+            points: self.points.as_ref(),
+            pose: self.pose.as_ref(),
+        }
+    }
+
+    /// The shape keys given (`polygon` or the 3D ones).
+    fn given(&self) -> Vec<&'static str> {
+        let mut keys = self.solid().given();
+        if self.polygon.is_some() {
+            keys.insert(0, "polygon");
+        }
+        keys
+    }
 }
 
 /// `oracle`: the distance sensor.
@@ -239,8 +363,8 @@ impl ModelSpec {
     }
 
     /// Checks that only settings of the spec's kind are given and that they are in range
-    /// for `arm`.
-    fn validate(&self, arm: &Arm) -> Result<(), SpecError> {
+    /// for `robot`.
+    fn validate(&self, robot: &Robot) -> Result<(), SpecError> {
         let foreign: Vec<&str> = match self.kind {
             ModelKind::Gp => [
                 ("resolution", self.resolution.is_some()),
@@ -286,6 +410,13 @@ impl ModelSpec {
                         )));
                     }
                 }
+                let Robot::Planar(arm) = robot else {
+                    return Err(SpecError::Value(
+                        "model.kind \"field\" is not yet available for a robot given by urdf; \
+                         use model.kind \"gp\""
+                            .into(),
+                    ));
+                };
                 self.field_settings().validate(arm).map_err(|e| match e {
                     CoreError::InvalidArgument(m) => SpecError::Value(format!("model: {m}")),
                     e => SpecError::from_core(e),
@@ -389,22 +520,17 @@ impl EnvironmentSpec {
         Ok((Self::parse(&value)?, value))
     }
 
-    /// Validates everything but the sensor's reachability: returns the arm and the obstacles.
-    pub fn validate(&self) -> Result<(Arm, Vec<Obstacle>), SpecError> {
-        let arm = self.robot.arm()?;
+    /// Validates everything but the sensor's reachability: returns the robot among its
+    /// obstacles.
+    pub fn validate(&self) -> Result<Scene, SpecError> {
+        let robot = self.robot.robot()?;
         if self.obstacles.len() > MAX_OBSTACLES {
             return Err(SpecError::Value(format!(
                 "at most {MAX_OBSTACLES} obstacles, got {}",
                 self.obstacles.len()
             )));
         }
-        let obstacles = self
-            .obstacles
-            .iter()
-            .enumerate()
-            .map(|(i, o)| Obstacle::new(i, o.polygon.clone()))
-            .collect::<Result<Vec<_>, _>>()
-            .map_err(SpecError::from_core)?;
+        let scene = self.scene(&robot)?;
         let noise_ok = |s: f64| s.is_finite() && s >= 0.0 && s <= NOISE_STD_RANGE.1;
         match &self.oracle {
             OracleSpec::Simulated {
@@ -412,7 +538,7 @@ impl EnvironmentSpec {
                 latency_ms,
                 ..
             } => {
-                if obstacles.is_empty() {
+                if scene.has_no_obstacles() {
                     return Err(SpecError::Value(
                         "a simulated oracle needs at least one obstacle".into(),
                     ));
@@ -452,7 +578,7 @@ impl EnvironmentSpec {
                 }
             }
         }
-        self.model.validate(&arm)?;
+        self.model.validate(&robot)?;
         let max = self.model.max_samples;
         if self.training.samples > max {
             return Err(SpecError::Value(format!(
@@ -460,7 +586,54 @@ impl EnvironmentSpec {
                 self.training.samples
             )));
         }
-        Ok((arm, obstacles))
+        Ok(scene)
+    }
+
+    /// The obstacles around `robot`: polygons for a planar arm, solids for a 3D robot, each
+    /// with exactly one shape key.
+    fn scene(&self, robot: &Robot) -> Result<Scene, SpecError> {
+        for (index, o) in self.obstacles.iter().enumerate() {
+            let given = o.given();
+            if given.len() != 1 {
+                let reason = match given.len() {
+                    0 => "needs one shape key (polygon, or box, cylinder, sphere, capsule, convex, points)".to_string(),
+                    _ => format!("has {} shape keys ({}): give one", given.len(), given.join(", ")),
+                };
+                return Err(SpecError::Obstacle { index, reason });
+            }
+            let planar = o.polygon.is_some();
+            if planar != matches!(robot, Robot::Planar(_)) || (planar && o.pose.is_some()) {
+                let reason = match robot {
+                    Robot::Planar(_) => format!("a planar arm takes only polygons, not {}", given[0]),
+                    Robot::Spatial(_) if planar => "a robot in 3D takes only 3D obstacles, not polygon".into(),
+                    Robot::Spatial(_) => "pose belongs to a 3D obstacle".into(),
+                };
+                return Err(SpecError::Obstacle { index, reason });
+            }
+        }
+        match robot {
+            Robot::Planar(arm) => {
+                let obstacles = self
+                    .obstacles
+                    .iter()
+                    .enumerate()
+                    .map(|(i, o)| Obstacle::new(i, o.polygon.clone().unwrap_or_default()))
+                    .collect::<Result<Vec<_>, _>>()
+                    .map_err(SpecError::from_core)?;
+                Ok(Scene::new(arm.clone(), obstacles))
+            }
+            Robot::Spatial(tree) => {
+                let obstacles = self
+                    .obstacles
+                    .iter()
+                    .enumerate()
+                    .map(|(i, o)| o.solid().obstacle(i))
+                    .collect::<Result<Vec<_>, _>>()?;
+                SpatialScene::new(tree.clone(), obstacles)
+                    .map(Scene::from)
+                    .map_err(SpecError::from_core)
+            }
+        }
     }
 }
 

@@ -17,6 +17,16 @@ pub struct EnvironmentState {
     pub status: EnvironmentStatus,
     /// Number of joints.
     pub dof: usize,
+    /// Names of the joints, in configuration order (robots given by URDF; API v1.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub joints: Option<Vec<String>>,
+    /// `[low, high]` per joint, as in use (API v1.2).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub joint_limits: Vec<[f64; 2]>,
+    /// How a robot given by URDF was read: its collision shapes, the link pairs checked for
+    /// self-collision and every mesh (API v1.2).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub urdf: Option<UrdfState>,
     /// Current model version (starts at 1, +1 with every change of the model).
     pub model_version: u64,
     /// Training-set size.
@@ -54,6 +64,39 @@ pub struct EnvironmentState {
     /// otherwise.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub training: Option<TrainingProgress>,
+}
+
+/// What the service made of a robot's URDF.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct UrdfState {
+    /// The `<robot name>`.
+    pub name: String,
+    /// Links of the tree.
+    pub links: usize,
+    /// Collision shapes over all links.
+    pub collision_shapes: usize,
+    /// Link pairs checked for self-collision (all pairs but adjacent ones, those that never
+    /// move relative to each other and `allowed_collisions`).
+    pub self_collision_pairs: usize,
+    /// Every mesh, and how it was used.
+    pub meshes: Vec<MeshState>,
+}
+
+/// One mesh of a URDF and how it was used.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct MeshState {
+    /// The filename exactly as the URDF writes it.
+    pub filename: String,
+    /// The link whose collision element names it.
+    pub link: String,
+    /// How it was used: `convex_hull` (the distance is to the hull of its vertices).
+    pub used_as: String,
+    /// Distinct vertices of its faces.
+    pub vertices: usize,
+    /// Vertices of the hull.
+    pub hull_vertices: usize,
 }
 
 /// An asynchronous training's progress.

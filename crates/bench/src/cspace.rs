@@ -62,7 +62,7 @@ pub fn run(args: CspaceArgs) -> Result<(), BenchError> {
         return Err("--resolution must be >= 2 and --samples >= 10".into());
     }
     let scene = Arc::new(cspace_scene()?);
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().expect("a planar scene").clone();
     let n = args.resolution;
     let range = (-PI, PI);
     let centres = Grid::centres(range, range, n, n);

@@ -67,6 +67,7 @@ fn batch(n: usize, dof: usize, gradient: bool) -> (QueryRequest, QueryAnswer) {
             .collect(),
         gradient: gradient.then(|| rows(&mut rng)),
         lower_bound_gradient: gradient.then(|| rows(&mut rng)),
+        self_distance: None,
     };
     let request = QueryRequest::new(configurations).gradient(gradient);
     (request, answer)

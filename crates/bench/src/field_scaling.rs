@@ -71,7 +71,7 @@ pub fn field_table(sizes: &[usize], budget: Duration) -> Result<Table, BenchErro
     let one = one_thread()?;
     for &n in sizes {
         let (scene, mut qs, mut ys) = paper_samples(n + 100, 5)?;
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().expect("a planar scene").clone();
         let (extra_q, extra_y) = (qs.split_off(n), ys.split_off(n));
         // from N = 2000 on, one repetition of each training figure
         let train_budget = if n >= 2000 { Duration::ZERO } else { budget };

@@ -103,13 +103,14 @@ impl HttpBench {
         let scene = paper_scene(0, 7)?;
         let links: Vec<serde_json::Value> = scene
             .arm()
+            .expect("a planar scene")
             .links()
             .iter()
             .map(|l| serde_json::json!({"length": l.length, "width": l.width}))
             .collect();
         let spec = serde_json::json!({
             "robot": {"links": links},
-            "obstacles": [{"polygon": scene.obstacles()[0].vertices()}],
+            "obstacles": [{"polygon": scene.as_planar().expect("a planar scene").obstacles()[0].vertices()}],
             "oracle": {"kind": "simulated", "noise_std": super::scaling::NOISE, "seed": 1},
             "model": {"kernel": "fk", "hyperparameters": hyper, "max_samples": 10000},
             "training": {"samples": 0, "seed": 1}

@@ -71,7 +71,7 @@ struct Round {
 
 /// The workload: `tasks` paths of `waypoints` configurations from near the obstacle.
 fn workload(scene: &Scene, args: &LearningArgs) -> Vec<Vec<Vec<f64>>> {
-    let arm = scene.arm();
+    let arm = scene.arm().expect("a planar scene");
     let starts: Vec<Vec<f64>> = uniform_configurations(arm, 200_000, 424_242)
         .into_iter()
         .filter(|q| (0.05..0.6).contains(&scene.signed_distance(q)))
@@ -118,6 +118,7 @@ fn shifted(work: &[Vec<Vec<f64>>], jitter: f64, round: usize) -> Vec<Vec<Vec<f64
 fn spec(scene: &Scene, kind: &str, learn: bool, initial: usize) -> Value {
     let links: Vec<Value> = scene
         .arm()
+        .expect("a planar scene")
         .links()
         .iter()
         .map(|l| json!({"length": l.length, "width": l.width}))
@@ -130,7 +131,7 @@ fn spec(scene: &Scene, kind: &str, learn: bool, initial: usize) -> Value {
     model["learn_interval_ms"] = json!(50);
     json!({
         "robot": {"links": links},
-        "obstacles": [{"polygon": scene.obstacles()[0].vertices()}],
+        "obstacles": [{"polygon": scene.as_planar().expect("a planar scene").obstacles()[0].vertices()}],
         "oracle": {"kind": "simulated", "noise_std": 0.05, "seed": 11},
         "model": model,
         "training": {"samples": initial, "seed": 5}

@@ -363,8 +363,8 @@ pub(crate) fn start_and_goal(
     rng: &mut ChaCha8Rng,
     d_min: f64,
 ) -> (Vec<f64>, Vec<f64>) {
-    let arm = scene.arm();
-    let vertices = scene.obstacles()[0].vertices();
+    let arm = scene.arm().expect("a planar scene");
+    let vertices = scene.as_planar().expect("a planar scene").obstacles()[0].vertices();
     let cx = vertices.iter().map(|v| v[0]).sum::<f64>() / vertices.len() as f64;
     let cy = vertices.iter().map(|v| v[1]).sum::<f64>() / vertices.len() as f64;
     let direction = cy.atan2(cx);
@@ -406,7 +406,7 @@ pub(crate) fn start_and_goal(
 
 fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 5]), BenchError> {
     let scene = Arc::new(paper_scene(seed, 7)?);
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().expect("a planar scene").clone();
     let sensor = SimulatedOracle::new(scene.clone(), args.noise, seed ^ 0x5E75, Duration::ZERO)?;
     let qs = uniform_configurations(&arm, args.samples, seed ^ 0x7A1);
     let ys = sensor.read(&qs, 1)?;
@@ -798,13 +798,13 @@ mod tests {
         let (start, goal) = start_and_goal(&scene, &mut rng, 0.2);
         assert!(scene.signed_distance(&start) >= 0.35);
         assert!(scene.signed_distance(&goal) >= 0.35);
-        assert!(scene.arm().within_limits(&start) && scene.arm().within_limits(&goal));
+        assert!(scene.arm().expect("a planar scene").within_limits(&start) && scene.arm().expect("a planar scene").within_limits(&goal));
         let (a, b) = (
-            scene.arm().end_effector(&start),
-            scene.arm().end_effector(&goal),
+            scene.arm().expect("a planar scene").end_effector(&start),
+            scene.arm().expect("a planar scene").end_effector(&goal),
         );
         // opposite sides: the cross products with the obstacle direction differ in sign
-        let v = scene.obstacles()[0].vertices();
+        let v = scene.as_planar().expect("a planar scene").obstacles()[0].vertices();
         let c = [
             v.iter().map(|p| p[0]).sum::<f64>() / v.len() as f64,
             v.iter().map(|p| p[1]).sum::<f64>() / v.len() as f64,

@@ -293,7 +293,7 @@ fn active_model(
 /// Runs the protocol on the paper environment number `seed`.
 pub fn run_environment(seed: u64, options: &ProtocolOptions) -> Result<EnvironmentResult> {
     let scene = Arc::new(paper_scene(seed, options.dof)?);
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().expect("a planar scene").clone();
     let train_q = uniform_configurations(&arm, options.train, seed * 1000 + 1);
     let test_q = uniform_configurations(&arm, options.test, seed * 1000 + 2);
     let oracle = SimulatedOracle::new(

@@ -88,7 +88,7 @@ pub type Samples = (Arc<Scene>, Vec<Vec<f64>>, Vec<f64>);
 /// Noisy training samples from the paper's environment 0.
 pub fn paper_samples(n: usize, seed: u64) -> Result<Samples, BenchError> {
     let scene = Arc::new(paper_scene(0, DOF)?);
-    let qs = uniform_configurations(scene.arm(), n, seed);
+    let qs = uniform_configurations(scene.arm().expect("a planar scene"), n, seed);
     let oracle = SimulatedOracle::new(scene.clone(), NOISE, seed ^ 0x5EED, Duration::ZERO)?;
     let ys = oracle.read(&qs, 1)?;
     Ok((scene, qs, ys))
@@ -99,7 +99,7 @@ pub fn paper_samples(n: usize, seed: u64) -> Result<Samples, BenchError> {
 pub fn reference_hyperparameters() -> Result<Hyperparameters, BenchError> {
     let (scene, qs, ys) = paper_samples(500, 1)?;
     Ok(fit_hyperparameters(
-        scene.arm(),
+        scene.arm().expect("a planar scene"),
         KernelKind::Fk,
         &qs,
         &ys,
@@ -219,7 +219,7 @@ fn obstacles_table(
     let mut progress = Progress::new("scaling: obstacles", counts.len() as u64);
     for &count in counts {
         let scene = Arc::new(boxes_scene(count, 11 + count as u64)?);
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().expect("a planar scene").clone();
         let qs = uniform_configurations(&arm, 500, 3);
         let ys: Vec<f64> = qs.iter().map(|q| scene.signed_distance(q)).collect();
         let field = super::field_scaling::fit_given(&arm, qs.clone(), ys.clone())?;
@@ -298,7 +298,7 @@ fn samples_table(
     let mut progress = Progress::new("scaling: samples", sizes.iter().map(|&n| weight(n)).sum());
     for &n in sizes {
         let (scene, mut qs, mut ys) = paper_samples(n + 100, 5)?;
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().expect("a planar scene").clone();
         let (extra_q, extra_y) = (qs.split_off(n), ys.split_off(n));
         let all_q: Vec<Vec<f64>> = qs.iter().chain(&extra_q).cloned().collect();
         let all_y: Vec<f64> = ys.iter().chain(&extra_y).copied().collect();
@@ -381,9 +381,9 @@ mod tests {
     #[test]
     fn box_scenes_have_the_asked_number_of_obstacles_in_reach() {
         let scene = boxes_scene(25, 3).unwrap();
-        assert_eq!(scene.obstacles().len(), 25);
-        let reach = scene.arm().reach();
-        for o in scene.obstacles() {
+        assert_eq!(scene.as_planar().expect("a planar scene").obstacles().len(), 25);
+        let reach = scene.arm().expect("a planar scene").reach();
+        for o in scene.as_planar().expect("a planar scene").obstacles() {
             for v in o.vertices() {
                 assert!(v[0].hypot(v[1]) < reach + 0.3);
             }

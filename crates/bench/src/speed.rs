@@ -44,7 +44,7 @@ pub fn speed_table(
         &["figure", "measured", "target", "verdict"],
     );
     let (scene, qs, ys) = paper_samples(N, 21)?;
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().expect("a planar scene").clone();
     let model = GpModel::fit(arm.clone(), KernelKind::Fk, hyper, qs.clone(), ys.clone())?;
     let test = uniform_configurations(&arm, BATCH, 22);
 
@@ -198,7 +198,7 @@ pub fn speed_table(
     ]);
     // append 100 to N = 5000 against a full refactorisation
     let (scene5, mut qs5, mut ys5) = paper_samples(N_APPEND + 100, 23)?;
-    let arm5 = Arc::new(scene5.arm().clone());
+    let arm5 = scene5.arm().expect("a planar scene").clone();
     let (extra_q, extra_y) = (qs5.split_off(N_APPEND), ys5.split_off(N_APPEND));
     let prior = GpModel::prior(arm5, KernelKind::Fk, hyper)?;
     let base = prior.append(qs5.clone(), ys5.clone(), None)?;

@@ -13,7 +13,7 @@ use crate::error::CoreError;
 use crate::error::Result;
 use crate::field::FieldModel;
 use crate::gp::GpModel;
-use crate::robot::{Arm, Robot};
+use crate::robot::Robot;
 use crate::sampling::SampleWeights;
 use statrs::distribution::{ContinuousCDF, Normal};
 use std::sync::Arc;
@@ -409,6 +409,7 @@ impl Model {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::robot::Arm;
     use crate::geometry::{Obstacle, Scene};
     use crate::gp::Hyperparameters;
     use crate::kernel::KernelKind;

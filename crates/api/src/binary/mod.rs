@@ -126,6 +126,8 @@ struct QueryRequestOut<'a> {
     gradient: bool,
     #[serde(skip_serializing_if = "Option::is_none")]
     model_version: Option<u64>,
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    self_distance: bool,
 }
 
 #[derive(Deserialize)]
@@ -142,6 +144,8 @@ struct QueryRequestIn {
     gradient: bool,
     #[serde(default)]
     model_version: Option<u64>,
+    #[serde(default)]
+    self_distance: bool,
 }
 
 impl Binary for QueryRequest {
@@ -154,6 +158,7 @@ impl Binary for QueryRequest {
             oracle_samples: self.oracle_samples,
             gradient: self.gradient,
             model_version: self.model_version,
+            self_distance: self.self_distance,
         })
     }
 
@@ -168,6 +173,7 @@ impl Binary for QueryRequest {
             oracle_samples: wire.oracle_samples.unwrap_or(defaults.oracle_samples),
             gradient: wire.gradient,
             model_version: wire.model_version,
+            self_distance: wire.self_distance,
         })
     }
 }
@@ -183,6 +189,8 @@ struct QueryAnswerOut<'a> {
     gradient: Option<Matrix<'a>>,
     #[serde(skip_serializing_if = "Option::is_none")]
     lower_bound_gradient: Option<Matrix<'a>>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    self_distance: Option<Vector<'a>>,
 }
 
 /// Unknown keys are ignored (a later service may answer more).
@@ -197,6 +205,8 @@ struct QueryAnswerIn {
     gradient: Option<Rows>,
     #[serde(default)]
     lower_bound_gradient: Option<Rows>,
+    #[serde(default)]
+    self_distance: Option<Column>,
 }
 
 impl Binary for QueryAnswer {
@@ -209,6 +219,7 @@ impl Binary for QueryAnswer {
             source: &self.source,
             gradient: self.gradient.as_deref().map(Matrix),
             lower_bound_gradient: self.lower_bound_gradient.as_deref().map(Matrix),
+            self_distance: self.self_distance.as_deref().map(Vector),
         })
     }
 
@@ -222,6 +233,7 @@ impl Binary for QueryAnswer {
             source: wire.source,
             gradient: wire.gradient.map(|r| r.0),
             lower_bound_gradient: wire.lower_bound_gradient.map(|r| r.0),
+            self_distance: wire.self_distance.map(|c| c.0),
         })
     }
 }

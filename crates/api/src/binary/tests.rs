@@ -57,6 +57,7 @@ fn answers_round_trip_bit_for_bit() {
         source: vec![Source::Model, Source::Oracle],
         gradient: Some(vec![vec![0.5, 0.25], vec![1e-310, -7.0]]),
         lower_bound_gradient: Some(vec![vec![0.4, 0.2], vec![1e-310, -7.0]]),
+        self_distance: Some(vec![0.25, -0.01]),
     };
     let bytes = answer.to_msgpack().unwrap();
     let back = QueryAnswer::from_msgpack(&bytes).unwrap();
@@ -70,6 +71,7 @@ fn answers_round_trip_bit_for_bit() {
     let plain = QueryAnswer {
         gradient: None,
         lower_bound_gradient: None,
+        self_distance: None,
         ..answer
     };
     let map: std::collections::BTreeMap<String, serde::de::IgnoredAny> =

@@ -50,7 +50,7 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
     let z = clearance_core::hybrid::z_for_confidence(args.planner.confidence)?;
     let flags = &args.planner;
     let scene = Arc::new(scene()?);
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().expect("a planar scene").clone();
     // retracted: the first four links zigzag near the base, the rest lies on the slot's axis
     // left of the walls; the goal is the straight arm through the gap
     let start = vec![1.4, -2.8, 2.8, -2.8, 1.4, 0.0, 0.0];
@@ -375,7 +375,7 @@ fn draw(
 ) -> Result<bool, BenchError> {
     let text = crate::plot::has_font();
     let err = |e: DrawingAreaErrorKind<_>| -> BenchError { format!("drawing: {e}").into() };
-    let arm = scene.arm();
+    let arm = scene.arm().expect("a planar scene");
     let (x0, x1, y0, y1) = (-2.5, 7.5, -2.5, 4.5);
     let root = BitMapBackend::new(file, (1000, 760)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;
@@ -400,7 +400,7 @@ fn draw(
             .draw()
             .map_err(|e| format!("drawing: {e}"))?;
     }
-    for obstacle in scene.obstacles() {
+    for obstacle in scene.as_planar().expect("a planar scene").obstacles() {
         let v: Vec<(f64, f64)> = obstacle.vertices().iter().map(|p| (p[0], p[1])).collect();
         chart
             .draw_series(std::iter::once(Polygon::new(

@@ -91,6 +91,37 @@ impl Scene {
         }
     }
 
+    /// Pairs of shapes whose distance one configuration's signed distance may need: links
+    /// times obstacles for the planar arm; for a 3D robot its collision shapes times the
+    /// obstacles, a point cloud counted as the depth of its hierarchy (`1 + log2` of its
+    /// points). The cost model of admission, an upper bound of the exact work.
+    pub fn pair_evaluations(&self) -> u64 {
+        match self {
+            Scene::Planar(s) => (s.arm().dof() * s.obstacles().len()) as u64,
+            Scene::Spatial(s) => {
+                let obstacles: u64 = s.obstacles().iter().map(|o| o.evaluation_weight()).sum();
+                (s.robot().shapes().len() as u64).saturating_mul(obstacles)
+            }
+        }
+    }
+
+    /// Pairs of shapes one configuration's self-distance may need (0 for the planar arm).
+    pub fn self_pair_evaluations(&self) -> u64 {
+        let Scene::Spatial(s) = self else {
+            return 0;
+        };
+        let robot = s.robot();
+        let mut per_link = vec![0u64; robot.links().len()];
+        for shape in robot.shapes() {
+            per_link[shape.link] += 1;
+        }
+        robot
+            .self_pairs()
+            .iter()
+            .map(|&(a, b)| per_link[a] * per_link[b])
+            .sum()
+    }
+
     /// The signed distance `d(q)`; `+inf` when there are no obstacles. `q` must have one value
     /// per joint (see [`Robot::check_configuration`]).
     pub fn signed_distance(&self, q: &[f64]) -> f64 {

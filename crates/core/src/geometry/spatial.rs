@@ -158,6 +158,15 @@ impl SolidObstacle {
     pub fn aabb(&self) -> &Aabb {
         &self.aabb
     }
+
+    /// How many pair evaluations this obstacle counts for in a cost estimate: 1, or for a
+    /// point cloud the depth of its hierarchy, `1 + log2(points)`.
+    pub fn evaluation_weight(&self) -> u64 {
+        match self.shape.as_compound() {
+            Some(c) => 1 + (c.shapes().len().max(1) as f64).log2().ceil() as u64,
+            None => 1,
+        }
+    }
 }
 
 fn prim(p: Primitive) -> std::result::Result<(SharedShape, Pose3), String> {

@@ -5,8 +5,11 @@
 //! The estimates are deliberately simple upper-bound models of the code's big allocations and
 //! loops, not measurements:
 //!
-//! - a spec: `2 KiB` per obstacle and `128 B` per vertex (the parsed JSON, the validated
-//!   polygons and the scene's shapes);
+//! - a spec: `2 KiB` per obstacle and `128 B` per vertex or point (the parsed JSON, the
+//!   validated polygons and the scene's shapes; a point of a cloud or a convex obstacle counts
+//!   as a vertex), and for a URDF robot `16 B` per byte of URDF text and of decoded mesh (the
+//!   XML tree, the meshes' vertices as the loaders give them, one per face corner, and their
+//!   hulls);
 //! - a GP fit of `N` samples: `16 N^2` bytes (the kernel matrix, `8 N^2`, and its Cholesky
 //!   factor with the blocks' inverses and the solves' scratch, about as much again);
 //! - an append of `k` samples to `n`: `16 k (n + k)` bytes (the new kernel rows and factor
@@ -14,9 +17,13 @@
 //!   kept samples;
 //! - a field fit of `N` samples with `M` boundary points each: `80 N M` bytes (a stencil per
 //!   point, the fold bookkeeping);
-//! - geometric work: one signed distance per configuration, link and obstacle, for the
-//!   simulated sensor's readings (`repeats` per configuration) and for exact answers. A hybrid
-//!   query is counted as if every configuration fell back to the sensor, its worst case.
+//! - geometric work: one signed distance per configuration and pair of a robot shape (a link
+//!   of the planar arm, a collision shape of a URDF robot) and an obstacle (a point cloud
+//!   counted as the depth of its hierarchy), for the simulated sensor's readings (`repeats`
+//!   per configuration) and for exact answers, and per checked pair of shapes for
+//!   `self_distance`. A hybrid query is counted as if every configuration fell back to the
+//!   sensor, its worst case. Before a URDF is read, its shapes are counted as its
+//!   `<collision>` elements.
 
 use super::{Environment, OracleKind, RegistryError, Result};
 use clearance_api::query::{QueryMode, QueryRequest, SamplesRequest};
@@ -28,7 +35,8 @@ use clearance_core::model::{Model, ModelKind};
 pub struct Admission {
     /// Largest estimated peak memory of one request, in bytes.
     pub max_memory_bytes: u64,
-    /// Most signed-distance evaluations (configuration x link x obstacle) of one request.
+    /// Most signed-distance evaluations (configuration x robot shape x obstacle) of one
+    /// request.
     pub max_distance_evaluations: u64,
 }
 
@@ -44,6 +52,8 @@ impl Default for Admission {
 /// Bytes per obstacle and per vertex of a spec held in memory.
 const OBSTACLE_BYTES: u64 = 2048;
 const VERTEX_BYTES: u64 = 128;
+/// Bytes per byte of URDF text or of decoded mesh while a URDF robot is read.
+const URDF_BYTE_COST: u64 = 16;
 /// Bytes per sample and boundary point of a field fit.
 const FIELD_POINT_BYTES: u64 = 80;
 
@@ -64,7 +74,7 @@ impl Admission {
     fn geometry(&self, evaluations: u64, what: impl FnOnce() -> String) -> Result<()> {
         if evaluations > self.max_distance_evaluations {
             return Err(RegistryError::TooCostly(format!(
-                "{} needs {evaluations} link-obstacle distance evaluations, over this server's \
+                "{} needs {evaluations} shape-obstacle distance evaluations, over this server's \
                  limit of {} per request (--max-distance-evaluations)",
                 what(),
                 self.max_distance_evaluations
@@ -77,17 +87,24 @@ impl Admission {
     /// its training set.
     pub fn check_spec(&self, spec: &EnvironmentSpec) -> Result<()> {
         let obstacles = spec.obstacles.len() as u64;
-        let vertices: u64 = spec.obstacles.iter().map(|o| o.polygon.len() as u64).sum();
+        let vertices: u64 = spec.obstacles.iter().map(spec_vertices).sum();
+        let urdf = urdf_bytes(spec);
         let bytes = obstacles
             .saturating_mul(OBSTACLE_BYTES)
-            .saturating_add(vertices.saturating_mul(VERTEX_BYTES));
+            .saturating_add(vertices.saturating_mul(VERTEX_BYTES))
+            .saturating_add(urdf.saturating_mul(URDF_BYTE_COST));
         self.memory(bytes, || {
-            format!("a spec of {obstacles} obstacles with {vertices} vertices")
+            format!("a spec of {obstacles} obstacles with {vertices} vertices and {urdf} bytes of URDF and meshes")
         })?;
         let samples = spec.training.samples as u64;
-        let links = spec.robot.links.len() as u64;
+        let shapes = match (&spec.robot.links, &spec.robot.urdf) {
+            (Some(links), _) => links.len() as u64,
+            (None, Some(text)) => text.matches("<collision").count().max(1) as u64,
+            (None, None) => 0,
+        };
+        let weight: u64 = spec.obstacles.iter().map(spec_weight).sum();
         if matches!(spec.oracle, OracleSpec::Simulated { .. }) {
-            let evaluations = samples.saturating_mul(links).saturating_mul(obstacles);
+            let evaluations = samples.saturating_mul(shapes).saturating_mul(weight);
             self.geometry(evaluations, || {
                 format!("labelling {samples} training samples against {obstacles} obstacles")
             })?;
@@ -131,20 +148,21 @@ impl Admission {
     }
 
     /// A query whose sensor readings or exact distances need `configurations x repeats`
-    /// evaluations against `obstacles` obstacles and `links` links.
+    /// signed distances of `pairs` shape pairs each, and `self_pairs` more per configuration
+    /// for its self-distance.
     pub fn check_query(
         &self,
         configurations: usize,
         repeats: usize,
-        links: usize,
-        obstacles: usize,
+        pairs: u64,
+        self_pairs: u64,
     ) -> Result<()> {
         let evaluations = (configurations as u64)
-            .saturating_mul(repeats.max(1) as u64)
-            .saturating_mul(links as u64)
-            .saturating_mul(obstacles as u64);
+            .saturating_mul(repeats as u64)
+            .saturating_mul(pairs)
+            .saturating_add((configurations as u64).saturating_mul(self_pairs));
         self.geometry(evaluations, || {
-            format!("answering {configurations} configurations against {obstacles} obstacles")
+            format!("answering {configurations} configurations")
         })
     }
 }
@@ -178,17 +196,54 @@ pub fn check_query_request(
 ) -> Result<()> {
     let simulated = environment.runtime.oracle_kind == OracleKind::Simulated;
     let repeats = match request.mode {
-        QueryMode::Model => return Ok(()),
+        QueryMode::Model => 0,
         QueryMode::Exact => 1,
-        QueryMode::Oracle | QueryMode::Hybrid if simulated => request.oracle_samples,
-        QueryMode::Oracle | QueryMode::Hybrid => return Ok(()),
+        QueryMode::Oracle | QueryMode::Hybrid if simulated => request.oracle_samples.max(1),
+        QueryMode::Oracle | QueryMode::Hybrid => 0,
+    };
+    let scene = &environment.runtime.scene;
+    let self_pairs = if request.self_distance {
+        scene.self_pair_evaluations()
+    } else {
+        0
     };
     admission.check_query(
         request.configurations.len(),
         repeats,
-        environment.runtime.arm.dof(),
-        environment.runtime.scene.obstacles().len(),
+        scene.pair_evaluations(),
+        self_pairs,
     )
+}
+
+/// Vertices or points an obstacle of the spec holds.
+fn spec_vertices(o: &clearance_api::spec::ObstacleSpec) -> u64 {
+    let polygon = o.polygon.as_ref().map_or(0, Vec::len);
+    let convex = o.convex.as_ref().map_or(0, |c| c.points.len());
+    let cloud = o.points.as_ref().map_or(0, |p| p.positions.len());
+    (polygon + convex + cloud) as u64
+}
+
+/// An obstacle's pair evaluations per robot shape (a point cloud: the depth of its
+/// hierarchy), as [`Scene::pair_evaluations`](clearance_core::geometry::Scene::pair_evaluations)
+/// counts them.
+fn spec_weight(o: &clearance_api::spec::ObstacleSpec) -> u64 {
+    match &o.points {
+        Some(p) => 1 + (p.positions.len().max(1) as f64).log2().ceil() as u64,
+        None => 1,
+    }
+}
+
+/// Bytes of URDF text and of decoded meshes in the spec (base64 decodes to 3/4 of its text).
+fn urdf_bytes(spec: &EnvironmentSpec) -> u64 {
+    let text = spec.robot.urdf.as_ref().map_or(0, String::len) as u64;
+    let meshes: u64 = spec
+        .robot
+        .meshes
+        .iter()
+        .flatten()
+        .map(|(_, data)| (data.len() as u64) / 4 * 3)
+        .sum();
+    text.saturating_add(meshes)
 }
 
 /// Estimated peak bytes of a fit of `samples` samples.
@@ -242,8 +297,8 @@ mod tests {
         admission
             .check_spec(&spec(0, 1000))
             .expect("a thousand obstacles");
-        assert!(admission.check_query(100, 1, 2, 200_000).is_err());
-        admission.check_query(100, 1, 2, 1000).expect("small");
+        assert!(admission.check_query(100, 1, 2 * 200_000, 0).is_err());
+        admission.check_query(100, 1, 2 * 1000, 0).expect("small");
         assert!(admission.check_spec(&spec(1000, 1000)).is_err());
     }
 

@@ -78,7 +78,20 @@ impl Environment {
         EnvironmentState {
             name: self.name.clone(),
             status: self.status(),
-            dof: self.runtime.arm.dof(),
+            dof: self.runtime.robot.dof(),
+            joints: self
+                .runtime
+                .robot
+                .as_spatial()
+                .map(|r| r.joint_names().to_vec()),
+            joint_limits: self
+                .runtime
+                .robot
+                .joint_limits()
+                .iter()
+                .map(|&(lo, hi)| [lo, hi])
+                .collect(),
+            urdf: self.runtime.robot.as_spatial().map(|r| urdf_state(r)),
             model_version: self.model_version,
             samples: self.model.len(),
             samples_from_queries: self.ledger.count(SampleOrigin::Query),
@@ -99,6 +112,27 @@ impl Environment {
     /// Whether it answers queries: a served version always does.
     pub fn status(&self) -> EnvironmentStatus {
         EnvironmentStatus::Ready
+    }
+}
+
+/// What the state says of a robot read from URDF.
+fn urdf_state(robot: &clearance_core::robot::SpatialRobot) -> clearance_api::state::UrdfState {
+    clearance_api::state::UrdfState {
+        name: robot.name().to_string(),
+        links: robot.links().len(),
+        collision_shapes: robot.shapes().len(),
+        self_collision_pairs: robot.self_pairs().len(),
+        meshes: robot
+            .meshes()
+            .iter()
+            .map(|m| clearance_api::state::MeshState {
+                filename: m.filename.clone(),
+                link: m.link.clone(),
+                used_as: "convex_hull".into(),
+                vertices: m.vertices,
+                hull_vertices: m.hull_vertices,
+            })
+            .collect(),
     }
 }
 

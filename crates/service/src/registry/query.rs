@@ -99,6 +99,18 @@ fn check_request(
     model
         .check_configurations(&request.configurations)
         .map_err(query_error)?;
+    if request.self_distance {
+        let pairs = model.robot().as_spatial().map(|r| r.self_pairs().len());
+        let why = match pairs {
+            None => "self_distance needs a robot given by urdf (the planar arm has no \
+                     self-collision model)",
+            Some(0) => "self_distance: this robot has no link pairs checked for self-collision",
+            Some(_) => "",
+        };
+        if !why.is_empty() {
+            return Err(RegistryError::InvalidArgument(why.into()));
+        }
+    }
     Ok((z, policy))
 }
 
@@ -190,11 +202,16 @@ pub fn answer(
         source: Vec::with_capacity(n),
     };
     let (mut gradient, mut lower_bound_gradient) = (Vec::new(), Vec::new());
+    let mut self_distance = Vec::new();
     for qs in request.configurations.chunks(QUERY_SLICE) {
         if cancel.is_cancelled() {
             return Err(RegistryError::TimedOut);
         }
         let (answers, gradients) = answer_slice(environment, request, qs, z, &policy)?;
+        if request.self_distance {
+            let scene = &environment.runtime.scene;
+            self_distance.extend(scene.self_distances(qs).unwrap_or_default());
+        }
         whole.distance.extend(answers.distance);
         whole.std.extend(answers.std);
         whole.lower_bound.extend(answers.lower_bound);
@@ -214,6 +231,7 @@ pub fn answer(
         source: whole.source,
         gradient: gradients.then_some(gradient),
         lower_bound_gradient: gradients.then_some(lower_bound_gradient),
+        self_distance: request.self_distance.then_some(self_distance),
     })
 }
 

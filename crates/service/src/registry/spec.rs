@@ -14,7 +14,7 @@ use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::ModelKind;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
-use clearance_core::robot::Arm;
+use clearance_core::robot::{Arm, Robot};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -43,9 +43,9 @@ pub struct Runtime {
     pub spec_text: Arc<str>,
     /// The spec JSON as given.
     pub spec_json: Arc<serde_json::Value>,
-    /// The arm.
-    pub arm: Arc<Arm>,
-    /// Arm and obstacles.
+    /// The robot: a planar arm or a tree from URDF.
+    pub robot: Robot,
+    /// Robot and obstacles.
     pub scene: Arc<Scene>,
     /// The sensor (its noise sequence continues across model versions).
     pub oracle: Arc<dyn Oracle>,
@@ -78,8 +78,7 @@ static GENERATIONS: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64:
 impl std::fmt::Debug for Runtime {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Runtime")
-            .field("dof", &self.arm.dof())
-            .field("obstacles", &self.scene.obstacles().len())
+            .field("dof", &self.robot.dof())
             .field("oracle_kind", &self.oracle_kind)
             .field("kind", &self.kind)
             .field("kernel", &self.kernel)
@@ -89,6 +88,16 @@ impl std::fmt::Debug for Runtime {
 }
 
 impl Runtime {
+    /// The planar arm, which a field model needs until it is built for robots in 3D (the spec
+    /// refuses a field for those, so this answers for every field environment).
+    pub fn planar_arm(&self) -> clearance_core::error::Result<Arc<Arm>> {
+        self.robot.as_planar().cloned().ok_or_else(|| {
+            clearance_core::CoreError::InvalidRobot(
+                "the field model needs a planar arm (robot.links)".into(),
+            )
+        })
+    }
+
     /// The noise of one oracle reading, when known.
     pub fn noise_std(&self) -> Option<f64> {
         self.oracle.noise_std()
@@ -100,8 +109,9 @@ impl Runtime {
         match self.kind {
             ModelKind::Gp => 0,
             ModelKind::Field => self
-                .field_settings
-                .points_per_configuration(&self.arm)
+                .robot
+                .as_planar()
+                .and_then(|arm| self.field_settings.points_per_configuration(arm).ok())
                 .unwrap_or(0),
         }
     }
@@ -110,7 +120,7 @@ impl Runtime {
     /// the kernel, the arm and the sensor noise.
     pub fn default_hyperparameters(&self) -> Hyperparameters {
         self.hyperparameters.unwrap_or_else(|| {
-            Hyperparameters::default_for(self.kernel, &self.arm, self.noise_std().unwrap_or(0.0))
+            Hyperparameters::default_for(self.kernel, &self.robot, self.noise_std().unwrap_or(0.0))
         })
     }
 }
@@ -158,8 +168,7 @@ impl Runtime {
         spec_text: Arc<str>,
         allow: &Arc<OracleAllowlist>,
     ) -> Result<Runtime, RegistryError> {
-        let (arm, obstacles) = spec.validate()?;
-        let scene = Arc::new(Scene::new(arm.clone(), obstacles));
+        let scene = Arc::new(spec.validate()?);
         let (oracle, oracle_kind): (Arc<dyn Oracle>, _) = match &spec.oracle {
             OracleSpec::Simulated {
                 noise_std,
@@ -192,7 +201,7 @@ impl Runtime {
         Ok(Runtime {
             spec_text,
             spec_json,
-            arm: Arc::new(arm),
+            robot: scene.robot(),
             scene,
             oracle,
             oracle_kind,
@@ -232,7 +241,7 @@ mod tests {
     #[test]
     fn the_contract_example_builds() {
         let r = build(example()).unwrap();
-        assert_eq!(r.arm.dof(), 1);
+        assert_eq!(r.robot.dof(), 1);
         assert_eq!(r.oracle_kind, OracleKind::Simulated);
         assert_eq!(r.max_samples, 5000);
         assert_eq!(r.training.samples, 500);
@@ -250,7 +259,7 @@ mod tests {
         assert_eq!(r.max_samples, clearance_api::spec::DEFAULT_MAX_SAMPLES);
         assert_eq!(r.training.samples, 0);
         assert_eq!(
-            r.arm.joint_limits()[1],
+            r.robot.joint_limits()[1],
             (-std::f64::consts::PI, std::f64::consts::PI)
         );
         assert_eq!(r.default_hyperparameters().noise_std, 0.1);

@@ -38,6 +38,7 @@ fn query(mode: QueryMode, threshold: f64) -> QueryRequest {
         oracle_samples: 4,
         gradient: true,
         model_version: None,
+        self_distance: false,
     }
 }
 

@@ -53,7 +53,7 @@ pub(super) fn check_samples(runtime: &Runtime, request: &SamplesRequest) -> Resu
     }
     for (i, q) in request.configurations.iter().enumerate() {
         runtime
-            .arm
+            .robot
             .check_configuration(q)
             .map_err(|e| RegistryError::InvalidSamples(format!("configuration {i}: {e}")))?;
     }
@@ -113,7 +113,7 @@ pub(super) fn train(runtime: &Runtime, options: &RegistryOptions) -> Result<(Mod
     match training.strategy {
         TrainingStrategy::Uniform => {
             let configurations =
-                uniform_configurations(&runtime.arm, training.samples, training.seed);
+                uniform_configurations(&runtime.robot, training.samples, training.seed);
             let distances = if configurations.is_empty() {
                 vec![]
             } else {
@@ -139,7 +139,7 @@ pub(super) fn train(runtime: &Runtime, options: &RegistryOptions) -> Result<(Mod
                 })
             };
             let (model, set) = active::train(
-                &runtime.arm,
+                &runtime.robot,
                 training.samples,
                 training.seed,
                 &ActivePlan::default(),
@@ -170,7 +170,7 @@ fn initial(
         ModelKind::Gp => {
             if configurations.is_empty() {
                 let hyper = runtime.default_hyperparameters();
-                let model = GpModel::prior(runtime.arm.clone(), runtime.kernel, hyper);
+                let model = GpModel::prior(runtime.robot.clone(), runtime.kernel, hyper);
                 (model.map(Model::Gp), "prior")
             } else {
                 let how = if runtime.hyperparameters.is_some() {
@@ -189,15 +189,17 @@ fn initial(
                 (false, Some(_)) => "fit",
                 (false, None) => "fit_auto",
             };
-            let model = FieldModel::fit_masked(
-                runtime.arm.clone(),
-                &runtime.field_settings,
-                configurations,
-                distances,
-                &weights.calibrate,
-                &options.fit_options.cancel,
-            )
-            .map(Model::Field);
+            let model = runtime.planar_arm().and_then(|arm| {
+                FieldModel::fit_masked(
+                    arm,
+                    &runtime.field_settings,
+                    configurations,
+                    distances,
+                    &weights.calibrate,
+                    &options.fit_options.cancel,
+                )
+                .map(Model::Field)
+            });
             (model, how)
         }
     };
@@ -232,15 +234,17 @@ pub(super) fn append(
         let weights = ledger.weights();
         let model = match &*current.model {
             Model::Gp(_) => fit_gp(runtime, qs, ys, &weights, options, None).map(Model::Gp),
-            Model::Field(field) => FieldModel::fit_masked(
-                runtime.arm.clone(),
-                field.settings(),
-                qs,
-                ys,
-                &weights.calibrate,
-                &options.fit_options.cancel,
-            )
-            .map(Model::Field),
+            Model::Field(field) => runtime.planar_arm().and_then(|arm| {
+                FieldModel::fit_masked(
+                    arm,
+                    field.settings(),
+                    qs,
+                    ys,
+                    &weights.calibrate,
+                    &options.fit_options.cancel,
+                )
+                .map(Model::Field)
+            }),
         };
         (model, "refit")
     } else {
@@ -268,7 +272,7 @@ fn fit_gp(
     options: &RegistryOptions,
     hyper: Option<Hyperparameters>,
 ) -> clearance_core::error::Result<GpModel> {
-    let (arm, kind) = (runtime.arm.clone(), runtime.kernel);
+    let (arm, kind) = (runtime.robot.clone(), runtime.kernel);
     let cancel = &options.fit_options.cancel;
     match hyper {
         Some(h) => GpModel::fit_weighted(arm, kind, h, configurations, distances, weights, cancel),
@@ -329,7 +333,7 @@ pub(super) fn rebuild(stored: StoredEnvironment, options: &RegistryOptions) -> R
             calibration,
             ..
         } => {
-            let mut model = GpModel::prior(runtime.arm.clone(), kernel, hyperparameters)
+            let mut model = GpModel::prior(runtime.robot.clone(), kernel, hyperparameters)
                 .map_err(training_error)?;
             let readings = ledger.weights().readings;
             let mut configurations = stored.configurations.into_iter();
@@ -347,13 +351,17 @@ pub(super) fn rebuild(stored: StoredEnvironment, options: &RegistryOptions) -> R
             Model::Gp(model.with_calibration(calibration))
         }
         ModelState::Field { snapshot, .. } => Model::Field(
-            FieldModel::from_snapshot(
-                runtime.arm.clone(),
-                *snapshot,
-                stored.configurations,
-                stored.distances,
-            )
-            .map_err(training_error)?,
+            runtime
+                .planar_arm()
+                .and_then(|arm| {
+                    FieldModel::from_snapshot(
+                        arm,
+                        *snapshot,
+                        stored.configurations,
+                        stored.distances,
+                    )
+                })
+                .map_err(training_error)?,
         ),
     };
     record_fit("rebuild", started);
