@@ -59,6 +59,10 @@ tags:
     description: Online training with measured samples.
   - name: operations
     description: Health, readiness and metrics; no token needed.
+  - name: ui
+    description: |
+      UI endpoints of this server, outside the contract: the page at `/ui` (no token) and
+      its data routes under `/ui/api/` (token, like `/v1`).
 
 paths:
   /healthz:
@@ -672,6 +676,217 @@ paths:
         "500":
           $ref: "#/components/responses/Internal"
 
+  # The page (`GET /ui`) and its data routes: UI endpoints of this server, not part of the
+  # contract (api.md); the page uses them beside the /v1 routes above.
+  /ui:
+    get:
+      tags: [ui]
+      operationId: uiPage
+      summary: "UI endpoint: the page (HTML), to look at the environments, their models and plans in a browser."
+      description: |
+        Built into the binary with its script and style sheet; it loads nothing from
+        elsewhere (`Content-Security-Policy: default-src 'none'; script-src 'self'; ...`). The
+        page needs no token; its data requests do (it asks for the token and keeps it in the
+        tab's session storage, never in the address).
+      security: []
+      responses:
+        "200":
+          description: The page.
+          content:
+            text/html:
+              schema:
+                type: string
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+  /ui/app.js:
+    get:
+      tags: [ui]
+      operationId: uiScript
+      summary: "UI endpoint: the page's script."
+      security: []
+      responses:
+        "200":
+          description: JavaScript.
+          content:
+            text/javascript:
+              schema:
+                type: string
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+  /ui/app.css:
+    get:
+      tags: [ui]
+      operationId: uiStyle
+      summary: "UI endpoint: the page's style sheet."
+      security: []
+      responses:
+        "200":
+          description: CSS.
+          content:
+            text/css:
+              schema:
+                type: string
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+  /ui/config:
+    get:
+      tags: [ui]
+      operationId: uiConfig
+      summary: "UI endpoint: what the page needs before its first data request (whether to ask for a token)."
+      security: []
+      responses:
+        "200":
+          description: The page's settings.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/UiConfig"
+              example: {"token_required": true, "max_batch": 10000, "version": "0.1.0"}
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+  /ui/api/environments/{name}/scene:
+    parameters:
+      - $ref: "#/components/parameters/EnvironmentName"
+    get:
+      tags: [ui]
+      operationId: uiScene
+      summary: "UI endpoint: what the page draws of an environment that stays put (obstacles, joint limits, the training samples' end positions)."
+      responses:
+        "200":
+          description: The scene of the served version.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/UiScene"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "409":
+          $ref: "#/components/responses/QueryConflict"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+  /ui/api/environments/{name}/pose:
+    parameters:
+      - $ref: "#/components/parameters/EnvironmentName"
+    post:
+      tags: [ui]
+      operationId: uiPose
+      summary: "UI endpoint: the arm's collision shapes at each configuration, with the nearest pair of a simulated sensor's exact geometry."
+      description: |
+        Checked as a query is (1 to `--max-batch` configurations of length `dof`) and admitted
+        by the cost of an exact query of the same configurations.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/UiPoseRequest"
+            examples:
+              contract:
+                summary: One configuration of the 7-joint paper arm.
+                value:
+                  configurations: [[0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7]]
+      responses:
+        "200":
+          description: One pose per configuration.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/UiPoseAnswer"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "409":
+          $ref: "#/components/responses/QueryConflict"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "422":
+          $ref: "#/components/responses/Unprocessable"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
+  /ui/api/environments/{name}/plan:
+    parameters:
+      - $ref: "#/components/parameters/EnvironmentName"
+    post:
+      tags: [ui]
+      operationId: uiPlan
+      summary: "UI endpoint: a path planned and certified as `clearance plan` plans it, with the certificate's check points."
+      description: |
+        The planner of `clearance plan` with its defaults (planning on the lower bound at
+        0.99, RRT seed 0, 2000 check points, 8 repairs); only the ends, `d_min` and the mode
+        are set by the body. Its queries go to the environment in-process, each checked and
+        admitted by its cost as a `/v1` query, pinned to one model version; the plan holds
+        one concurrency permit and ends at `--request-timeout-ms` (504 `request_timeout`),
+        and stops before its next query once the request is gone (timed out, or the client
+        left). Sensor readings it takes are not learned. Start or goal in collision or
+        closer than `d_min` (by the sensor or the exact geometry), or an RRT that found no
+        path: 422 `no_path`. A path that could not be certified is a 200 with
+        `"certified": false` and a `reason`.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema:
+              $ref: "#/components/schemas/UiPlanRequest"
+            examples:
+              contract:
+                summary: The README's plan, around the paper scene's hexagon.
+                value:
+                  start: [-0.5, 0, 0, 0, 0, 0, 0]
+                  goal: [1.2, 0, 0, 0, 0, 0, 0]
+                  d_min: 0.2
+                  mode: model
+      responses:
+        "200":
+          description: The path and what it proved.
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/UiPlanAnswer"
+        "400":
+          $ref: "#/components/responses/BadRequest"
+        "401":
+          $ref: "#/components/responses/Unauthorized"
+        "404":
+          $ref: "#/components/responses/NotFound"
+        "405":
+          $ref: "#/components/responses/MethodNotAllowed"
+        "409":
+          $ref: "#/components/responses/QueryConflict"
+        "413":
+          $ref: "#/components/responses/PayloadTooLarge"
+        "415":
+          $ref: "#/components/responses/UnsupportedMediaType"
+        "422":
+          description: An invalid body, ends or `d_min` (as for a query), or no path (`no_path`).
+          content:
+            application/json:
+              schema:
+                $ref: "#/components/schemas/Error"
+              example: {"error": {"code": "no_path", "message": "no path: the start's clearance is below d_min"}}
+        "500":
+          $ref: "#/components/responses/Internal"
+        "502":
+          $ref: "#/components/responses/OracleFailed"
+        "503":
+          $ref: "#/components/responses/Overloaded"
+        "504":
+          $ref: "#/components/responses/OracleTimeout"
+
 components:
   securitySchemes:
     bearerAuth:
@@ -936,7 +1151,7 @@ components:
                 connection over `--max-connections` when every connection is busy),
                 uri_too_long (414), headers_too_large (431), precondition_failed (412),
                 idempotency_key_reused, invalid_idempotency_key, invalid_header,
-                version_gone, environment_training.
+                version_gone, environment_training, no_path (the page's plan route, 422).
             message:
               type: string
               minLength: 1
@@ -1609,3 +1824,247 @@ components:
           type: array
           items:
             $ref: "#/components/schemas/Configuration"
+
+    # The page's data routes (UI endpoints, outside the contract).
+    UiConfig:
+      type: object
+      additionalProperties: false
+      required: [token_required, max_batch, version]
+      properties:
+        token_required:
+          description: Whether the data routes need `Authorization: Bearer TOKEN`.
+          type: boolean
+        max_batch:
+          description: "`--max-batch`: the most configurations per request."
+          type: integer
+          minimum: 1
+        version:
+          description: The server's version.
+          type: string
+    UiPoint:
+      type: array
+      items:
+        type: number
+      minItems: 2
+      maxItems: 2
+    UiShape:
+      description: A shape to draw, named by its kind as obstacles are in a spec (planar arms have `polygon`).
+      type: object
+      additionalProperties: false
+      required: [polygon]
+      properties:
+        polygon:
+          description: The vertices in order, in the world frame.
+          type: array
+          items:
+            $ref: "#/components/schemas/UiPoint"
+    UiScene:
+      type: object
+      additionalProperties: false
+      required: [name, model_version, dimensions, joints, joint_limits, obstacles, extent, exact, samples]
+      properties:
+        name:
+          type: string
+        model_version:
+          type: integer
+          minimum: 1
+        dimensions:
+          description: 2 for the planar arm.
+          type: integer
+        joints:
+          description: One name per joint.
+          type: array
+          items:
+            type: string
+        joint_limits:
+          type: array
+          items:
+            $ref: "#/components/schemas/UiPoint"
+        obstacles:
+          type: array
+          items:
+            $ref: "#/components/schemas/UiShape"
+        extent:
+          description: "`[min, max]` corners of a box holding the arm's reach and every obstacle."
+          type: array
+          items:
+            $ref: "#/components/schemas/UiPoint"
+        exact:
+          description: Whether the exact geometry answers (`mode: exact`; a simulated sensor).
+          type: boolean
+        samples:
+          type: object
+          additionalProperties: false
+          required: [total, tips, distances]
+          properties:
+            total:
+              description: Samples in the training set.
+              type: integer
+              minimum: 0
+            tips:
+              description: End positions of at most 5000 of them (an even stride through the set).
+              type: array
+              items:
+                $ref: "#/components/schemas/UiPoint"
+            distances:
+              description: Their distance labels.
+              type: array
+              items:
+                type: number
+    UiPoseRequest:
+      type: object
+      additionalProperties: false
+      required: [configurations]
+      properties:
+        configurations:
+          type: array
+          minItems: 1
+          items:
+            $ref: "#/components/schemas/Configuration"
+    UiPoseAnswer:
+      type: object
+      additionalProperties: false
+      required: [model_version, poses]
+      properties:
+        model_version:
+          type: integer
+          minimum: 1
+        poses:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [links, tip, closest]
+            properties:
+              links:
+                description: Every link's collision shape.
+                type: array
+                items:
+                  $ref: "#/components/schemas/UiShape"
+              tip:
+                $ref: "#/components/schemas/UiPoint"
+              closest:
+                description: The nearest link-obstacle pair (a simulated sensor's exact geometry; null otherwise or without obstacles).
+                type: [object, "null"]
+                additionalProperties: false
+                required: [distance, link, obstacle, point, normal]
+                properties:
+                  distance:
+                    description: The signed distance (the exact query's answer).
+                    type: number
+                  link:
+                    type: integer
+                  obstacle:
+                    type: integer
+                  point:
+                    $ref: "#/components/schemas/UiPoint"
+                  normal:
+                    $ref: "#/components/schemas/UiPoint"
+    UiPlanRequest:
+      type: object
+      additionalProperties: false
+      required: [start, goal]
+      properties:
+        start:
+          $ref: "#/components/schemas/Configuration"
+        goal:
+          $ref: "#/components/schemas/Configuration"
+        d_min:
+          description: The clearance to keep and certify along the whole path.
+          type: number
+          default: 0.2
+        mode:
+          description: As `clearance plan --query-mode`.
+          type: string
+          enum: [model, hybrid, oracle, exact]
+          default: model
+    UiCheckPoint:
+      type: object
+      additionalProperties: false
+      required: [at, lower_bound, source, estimate, readings]
+      properties:
+        at:
+          description: The place on the path, `segment + fraction` (waypoint t at t).
+          type: number
+        lower_bound:
+          description: The bound at the per-point confidence (null where none was had).
+          type: [number, "null"]
+        source:
+          type: string
+          enum: [model, sensor]
+        estimate:
+          description: The sensor's averaged estimate, where it was read.
+          type: [number, "null"]
+        readings:
+          description: Sensor readings averaged into `estimate`.
+          type: integer
+          minimum: 0
+    UiPlanAnswer:
+      type: object
+      additionalProperties: false
+      required: [path, length, certified, min_lower_bound, check_points, oracle_calls, repairs, confidence,
+        point_confidence, min_distance, iterations, requests, waypoints, seconds, model_version, mode,
+        d_min, checks, violations]
+      description: "`clearance plan`'s JSON line, and what the page draws."
+      properties:
+        path:
+          type: array
+          items:
+            $ref: "#/components/schemas/Configuration"
+        length:
+          type: number
+        certified:
+          type: boolean
+        min_lower_bound:
+          type: [number, "null"]
+        check_points:
+          type: integer
+        oracle_calls:
+          type: integer
+        repairs:
+          type: integer
+        confidence:
+          type: number
+        point_confidence:
+          type: number
+        reason:
+          type: string
+        min_distance:
+          type: [number, "null"]
+        iterations:
+          type: integer
+        requests:
+          type: integer
+        waypoints:
+          type: integer
+        seconds:
+          type: number
+        model_version:
+          type: [integer, "null"]
+        mode:
+          type: string
+          enum: [model, hybrid, oracle, exact]
+        d_min:
+          type: number
+        checks:
+          description: The last certificate's check points, in path order.
+          type: array
+          items:
+            $ref: "#/components/schemas/UiCheckPoint"
+        violations:
+          description: Where the certificate failed.
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [at, lower_bound, source, estimate]
+            properties:
+              at:
+                type: number
+              lower_bound:
+                type: [number, "null"]
+              source:
+                type: string
+                enum: [model, sensor]
+              estimate:
+                type: [number, "null"]

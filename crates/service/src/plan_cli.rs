@@ -8,10 +8,15 @@
 //! longer than a second.
 
 use crate::cli::PlannerFlags;
-use clearance_api::client::{arm_of, Client, ClientError, HttpCertifier, HttpDistanceModel};
+use clearance_api::client::{
+    arm_of, Client, ClientError, HttpCertifier, HttpDistanceModel, QueryTransport,
+};
 use clearance_api::query::QueryMode;
-use clearance_core::planning::{plan_with_progress, Formulation, PlanEvent, PlanningError};
+use clearance_core::planning::{
+    plan_with_progress, Formulation, PlanEvent, PlannedPath, PlanningError,
+};
 use std::process::ExitCode;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// What `clearance plan` exits with.
@@ -249,50 +254,77 @@ impl Reporter {
     }
 }
 
-/// Plans through the service; the output and whether it is certified, or why not.
-pub fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanFailure> {
+/// What to plan, without the service's address: the flags of `clearance plan` that the page's
+/// plan route (`POST /ui/api/environments/{name}/plan`) shares.
+#[derive(Debug, Clone)]
+pub struct PlanProblem {
+    /// The environment.
+    pub env: String,
+    /// Start configuration.
+    pub start: Vec<f64>,
+    /// Goal configuration.
+    pub goal: Vec<f64>,
+    /// Which answers the service gives while planning and certifying.
+    pub query_mode: QueryMode,
+    /// What the optimiser plans on.
+    pub plan_on: PlanOn,
+    /// The planner's settings.
+    pub planner: PlannerFlags,
+}
+
+/// A plan and what it proved: the JSON line's fields, the core's whole answer (its last
+/// certificate's check points included) and the model version its queries were pinned to.
+#[derive(Debug)]
+pub struct Planned {
+    /// What `clearance plan` prints.
+    pub output: PlanOutput,
+    /// The planner's answer.
+    pub path: PlannedPath,
+    /// The model version that answered (the last one, when uploads moved it on).
+    pub model_version: Option<u64>,
+}
+
+/// Plans `problem` with the service behind `transport` as the distance model and the
+/// certifier, reporting progress to `progress`.
+pub fn plan_through(
+    transport: Arc<dyn QueryTransport>,
+    problem: &PlanProblem,
+    progress: &mut dyn FnMut(PlanEvent<'_>),
+) -> Result<Planned, PlanningError> {
     let started = Instant::now();
-    let flags = &args.planner;
+    let flags = &problem.planner;
     let options = flags.options(Formulation::Clearance);
-    options.validate().map_err(failure)?;
-    let client = Client::new(args.server.clone(), args.token.clone())
-        .map_err(|e| failure(PlanningError::model(e)))?;
-    let mut model = HttpDistanceModel::new(client.clone(), args.env.clone(), args.query_mode)
-        .map_err(failure)?;
+    options.validate()?;
+    let mut model =
+        HttpDistanceModel::over(transport.clone(), problem.env.clone(), problem.query_mode)?;
     model.confidence = flags.plan_confidence;
     model.threshold = flags.d_min + flags.margin;
     model.oracle_samples = flags.oracle_samples;
-    model.use_lower_bound = args.plan_on == PlanOn::LowerBound;
-    let state = model.state().map_err(failure)?;
-    let arm = arm_of(&client, &state).map_err(failure)?;
-    for (name, q) in [("--start", &args.start), ("--goal", &args.goal)] {
+    model.use_lower_bound = problem.plan_on == PlanOn::LowerBound;
+    let state = model.state()?;
+    let arm = arm_of(&*transport, &state)?;
+    for (name, q) in [("--start", &problem.start), ("--goal", &problem.goal)] {
         if q.len() != arm.dof() {
-            return Err(failure(PlanningError::InvalidArgument(format!(
+            return Err(PlanningError::InvalidArgument(format!(
                 "{name} has {} joint angles; environment {:?} has {} joints",
                 q.len(),
-                args.env,
+                problem.env,
                 arm.dof()
-            ))));
+            )));
         }
     }
-    let certifier = HttpCertifier::new(client, &state, args.query_mode, flags.oracle_samples)
-        .map_err(failure)?;
-    let mut reporter = Reporter {
-        started,
-        last: None,
-        quiet: args.quiet,
-    };
+    let certifier =
+        HttpCertifier::over(transport, &state, problem.query_mode, flags.oracle_samples)?;
     let out = plan_with_progress(
         &model,
         &certifier,
         &arm,
-        &args.start,
-        &args.goal,
+        &problem.start,
+        &problem.goal,
         &options,
-        &mut |e| reporter.event(e),
-    )
-    .map_err(failure)?;
-    Ok(PlanOutput {
+        progress,
+    )?;
+    let output = PlanOutput {
         certified: out.certified,
         min_lower_bound: out.min_lower_bound,
         check_points: out.check_points,
@@ -306,9 +338,36 @@ pub fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanFailure> {
         requests: model.requests() + certifier.requests(),
         waypoints: out.waypoints,
         length: out.length,
-        path: out.path,
+        path: out.path.clone(),
         seconds: started.elapsed().as_secs_f64(),
+    };
+    Ok(Planned {
+        output,
+        path: out,
+        model_version: model.pinned_version(),
     })
+}
+
+/// Plans through the service; the output and whether it is certified, or why not.
+pub fn plan(args: &PlanArgs) -> Result<PlanOutput, PlanFailure> {
+    let client = Client::new(args.server.clone(), args.token.clone())
+        .map_err(|e| failure(PlanningError::model(e)))?;
+    let problem = PlanProblem {
+        env: args.env.clone(),
+        start: args.start.clone(),
+        goal: args.goal.clone(),
+        query_mode: args.query_mode,
+        plan_on: args.plan_on,
+        planner: args.planner.clone(),
+    };
+    let mut reporter = Reporter {
+        started: Instant::now(),
+        last: None,
+        quiet: args.quiet,
+    };
+    let planned =
+        plan_through(Arc::new(client), &problem, &mut |e| reporter.event(e)).map_err(failure)?;
+    Ok(planned.output)
 }
 
 /// Runs `clearance plan`: the JSON line on stdout (also for an uncertified path), messages on

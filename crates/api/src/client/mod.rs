@@ -21,7 +21,7 @@
 
 mod planning;
 
-pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, DEFAULT_MAX_BATCH};
+pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, QueryTransport, DEFAULT_MAX_BATCH};
 
 use crate::binary::{is_msgpack, Binary, MSGPACK};
 use crate::error::ErrorBody;

@@ -8,6 +8,10 @@
 //!   noise-free geometry) at the certificate's per-point confidence, and the sensor
 //!   (`mode: oracle`, `oracle_samples` readings averaged; its `lower_bound` is the mean minus
 //!   `z noise_std / sqrt(oracle_samples)`).
+//!
+//! Both send their requests through a [`QueryTransport`]: a [`Client`] (HTTP), or, inside the
+//! service, its own registry (the page's plan route), so that one set of adapters gives the
+//! same requests and the same plans either way.
 
 use super::{Client, ClientError};
 use crate::names::validate_name;
@@ -21,10 +25,36 @@ use std::sync::Arc;
 /// The most configurations one request carries (the service's default `--max-batch`).
 pub const DEFAULT_MAX_BATCH: usize = 10_000;
 
+/// Where the planning adapters' requests go: the answers of `GET /v1/environments/{name}`
+/// and `POST /v1/environments/{name}/query`, with the service's errors as
+/// [`ClientError::Api`] (status, code, message), whoever carries them.
+pub trait QueryTransport: std::fmt::Debug + Send + Sync {
+    /// The environment's state.
+    fn environment(&self, name: &str) -> Result<EnvironmentState, ClientError>;
+    /// One query's answer, one entry per configuration.
+    fn query(&self, name: &str, request: &QueryRequest) -> Result<QueryAnswer, ClientError>;
+    /// Where the answers come from (a base URL), for error messages.
+    fn location(&self) -> &str;
+}
+
+impl QueryTransport for Client {
+    fn environment(&self, name: &str) -> Result<EnvironmentState, ClientError> {
+        Client::environment(self, name)
+    }
+
+    fn query(&self, name: &str, request: &QueryRequest) -> Result<QueryAnswer, ClientError> {
+        Client::query(self, name, request)
+    }
+
+    fn location(&self) -> &str {
+        self.base_url()
+    }
+}
+
 /// One environment of a service, and a count of the queries sent to it.
 #[derive(Debug, Clone)]
 struct Endpoint {
-    client: Client,
+    transport: Arc<dyn QueryTransport>,
     env: String,
     max_batch: usize,
     requests: Arc<AtomicUsize>,
@@ -34,10 +64,10 @@ struct Endpoint {
 }
 
 impl Endpoint {
-    fn new(client: Client, env: String) -> Result<Self, PlanningError> {
+    fn new(transport: Arc<dyn QueryTransport>, env: String) -> Result<Self, PlanningError> {
         validate_name(&env).map_err(|e| PlanningError::InvalidArgument(e.to_string()))?;
         Ok(Self {
-            client,
+            transport,
             env,
             max_batch: DEFAULT_MAX_BATCH,
             requests: Arc::new(AtomicUsize::new(0)),
@@ -60,14 +90,15 @@ impl Endpoint {
         self.requests.fetch_add(1, Ordering::Relaxed);
         let pinned = self.pinned();
         let answer = match self
-            .client
+            .transport
             .query(&self.env, &request.clone().model_version(pinned))
         {
             Err(ClientError::Api {
                 status: 409, code, ..
             }) if code == "version_gone" && pinned.is_some() => {
                 self.requests.fetch_add(1, Ordering::Relaxed);
-                self.client.query(&self.env, &request.model_version(None))
+                self.transport
+                    .query(&self.env, &request.model_version(None))
             }
             other => other,
         }
@@ -110,7 +141,7 @@ impl Endpoint {
         PlanningError::model(ClientError::BadAnswer {
             url: format!(
                 "{}/v1/environments/{}/query",
-                self.client.base_url(),
+                self.transport.location(),
                 self.env
             ),
             reason,
@@ -119,10 +150,13 @@ impl Endpoint {
 }
 
 /// The arm (links and joint limits) of an environment's state.
-pub fn arm_of(client: &Client, state: &EnvironmentState) -> Result<Arm, PlanningError> {
+pub fn arm_of(
+    transport: &dyn QueryTransport,
+    state: &EnvironmentState,
+) -> Result<Arm, PlanningError> {
     let bad = |reason: String| {
         PlanningError::model(ClientError::BadAnswer {
-            url: format!("{}/v1/environments/{}", client.base_url(), state.name),
+            url: format!("{}/v1/environments/{}", transport.location(), state.name),
             reason,
         })
     };
@@ -162,8 +196,17 @@ impl HttpDistanceModel {
         env: impl Into<String>,
         mode: QueryMode,
     ) -> Result<Self, PlanningError> {
+        Self::over(Arc::new(client), env, mode)
+    }
+
+    /// [`HttpDistanceModel::new`] over any transport.
+    pub fn over(
+        transport: Arc<dyn QueryTransport>,
+        env: impl Into<String>,
+        mode: QueryMode,
+    ) -> Result<Self, PlanningError> {
         Ok(Self {
-            endpoint: Endpoint::new(client, env.into())?,
+            endpoint: Endpoint::new(transport, env.into())?,
             mode,
             confidence: 0.95,
             threshold: 0.0,
@@ -200,14 +243,14 @@ impl HttpDistanceModel {
     /// The environment's state, from `GET /v1/environments/{name}`.
     pub fn state(&self) -> Result<EnvironmentState, PlanningError> {
         self.endpoint
-            .client
+            .transport
             .environment(&self.endpoint.env)
             .map_err(PlanningError::model)
     }
 
     /// The environment's arm (links and joint limits), from `GET /v1/environments/{name}`.
     pub fn arm(&self) -> Result<Arm, PlanningError> {
-        arm_of(&self.endpoint.client, &self.state()?)
+        arm_of(&*self.endpoint.transport, &self.state()?)
     }
 
     fn request(&self, configurations: Vec<Vec<f64>>, gradient: bool) -> QueryRequest {
@@ -338,6 +381,16 @@ impl HttpCertifier {
         mode: QueryMode,
         oracle_samples: usize,
     ) -> Result<Self, PlanningError> {
+        Self::over(Arc::new(client), state, mode, oracle_samples)
+    }
+
+    /// [`HttpCertifier::new`] over any transport.
+    pub fn over(
+        transport: Arc<dyn QueryTransport>,
+        state: &EnvironmentState,
+        mode: QueryMode,
+        oracle_samples: usize,
+    ) -> Result<Self, PlanningError> {
         if oracle_samples == 0 || oracle_samples > crate::query::MAX_ORACLE_SAMPLES {
             return Err(PlanningError::InvalidArgument(format!(
                 "oracle samples must lie in 1..={}, got {oracle_samples}",
@@ -356,7 +409,7 @@ impl HttpCertifier {
             .and_then(|o| o.get("noise_std"))
             .is_some_and(serde_json::Value::is_number);
         Ok(Self {
-            endpoint: Endpoint::new(client, state.name.clone())?,
+            endpoint: Endpoint::new(transport, state.name.clone())?,
             bounds,
             sensor,
             noise_known,

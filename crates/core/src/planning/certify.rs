@@ -402,6 +402,26 @@ pub struct Certificate {
     pub violations: Vec<Violation>,
     /// Why it is not certified, in words (empty when certified).
     pub reason: String,
+    /// Every check point as it stood at the verdict, in path order: what a viewer draws
+    /// (left out of the serialised form, which bench reports keep small).
+    #[cfg_attr(feature = "serde", serde(skip))]
+    pub points: Vec<CheckPoint>,
+}
+
+/// One check point of a certificate: where on the path it lies and what bounded it.
+#[derive(Debug, Clone, PartialEq)]
+#[cfg_attr(feature = "serde", derive(serde::Serialize))]
+pub struct CheckPoint {
+    /// Its place on the path: `segment + fraction` (waypoint `t` at `t`).
+    pub at: f64,
+    /// Its lower bound at the certificate's per-point confidence (`-inf` while none).
+    pub lower_bound: f64,
+    /// Who gave the bound (the source still asked, where the budget ran out first).
+    pub source: BoundSource,
+    /// The sensor's averaged estimate, where the sensor was read.
+    pub estimate: Option<f64>,
+    /// Sensor readings averaged into `estimate` (0 where the sensor was not read).
+    pub readings: usize,
 }
 
 #[derive(Debug, Clone)]
@@ -571,6 +591,7 @@ pub fn certify(
         certified_share: 0.0,
         violations: vec![],
         reason: String::new(),
+        points: vec![],
     };
     let total_length = lipschitz.path_length(path);
     let mut budget_spent = false;
@@ -729,6 +750,16 @@ pub fn certify(
         min_piece
     };
     out.check_points = points.len();
+    out.points = points
+        .iter()
+        .map(|p| CheckPoint {
+            at: p.at,
+            lower_bound: p.bound,
+            source: p.source,
+            estimate: p.estimate,
+            readings: p.readings,
+        })
+        .collect();
     out.sensor_points = points
         .iter()
         .filter(|p| p.source == BoundSource::Sensor && p.pending.is_none())

@@ -26,8 +26,8 @@ pub mod sco;
 mod unseen;
 
 pub use certify::{
-    certify, point_confidence, Certificate, Certifier, CertifyOptions, ExactCertifier, Lipschitz,
-    ModelCertifier, SensorBound,
+    certify, point_confidence, BoundSource, Certificate, Certifier, CertifyOptions, CheckPoint,
+    ExactCertifier, Lipschitz, ModelCertifier, SensorBound,
 };
 pub use evidence::SensorEnvelope;
 pub use model::{

@@ -19,7 +19,8 @@
 //! answer), gzip answers by `Accept-Encoding`, [`middleware::observe`] (the request's span,
 //! metrics and one log line), panic -> JSON 500, gzip request bodies by `Content-Encoding`
 //! ([`middleware::content_encoding`]; decoded bytes count against the body limit), body
-//! limit; then on `/v1` routes the bearer token, the readiness gate, the body read under its
+//! limit; then on `/v1` routes (and the page's data routes under `/ui/api/`, see [`ui`]) the
+//! bearer token, the readiness gate, the body read under its
 //! deadline, admission under the global concurrency limit ([`concurrency`]: a bounded wait,
 //! newest first, then JSON 503 with `Retry-After`) and the per-request timeout (JSON 504).
 
@@ -36,6 +37,7 @@ pub mod log_writer;
 pub mod metrics;
 pub mod middleware;
 pub mod routes;
+pub mod ui;
 
 pub use background::{spawn, BackgroundServer};
 pub use config::{checked, parse_listen, LogFormat, ServeArgs, ServeError};
@@ -71,6 +73,13 @@ pub const ROUTES: &[(&str, &str)] = &[
     ("POST", "/v1/environments/{name}/query"),
     ("POST", "/v1/environments/{name}/samples"),
     ("POST", "/v1/environments/{name}/suggest"),
+    ("GET", "/ui"),
+    ("GET", "/ui/app.js"),
+    ("GET", "/ui/app.css"),
+    ("GET", "/ui/config"),
+    ("GET", "/ui/api/environments/{name}/scene"),
+    ("POST", "/ui/api/environments/{name}/pose"),
+    ("POST", "/ui/api/environments/{name}/plan"),
 ];
 
 /// Shared state of the handlers.
@@ -223,6 +232,13 @@ fn method_router(method: &str, path: &str) -> MethodRouter<AppState> {
         ("POST", "/v1/environments/{name}/query") => post(routes::query),
         ("POST", "/v1/environments/{name}/samples") => post(routes::samples),
         ("POST", "/v1/environments/{name}/suggest") => post(routes::suggest),
+        ("GET", "/ui") => get(ui::page),
+        ("GET", "/ui/app.js") => get(ui::script),
+        ("GET", "/ui/app.css") => get(ui::style),
+        ("GET", "/ui/config") => get(ui::config),
+        ("GET", "/ui/api/environments/{name}/scene") => get(ui::scene),
+        ("POST", "/ui/api/environments/{name}/pose") => post(ui::pose),
+        ("POST", "/ui/api/environments/{name}/plan") => post(ui::plan::plan),
         (m, p) => unreachable!("ROUTES lists {m} {p} without a handler"),
     }
 }
@@ -236,6 +252,13 @@ fn is_write(method: &str, path: &str) -> bool {
     matches!(method, "PUT" | "DELETE") || path.ends_with("/samples")
 }
 
+/// Whether a route answers with data and so goes through the API's layers (token, readiness,
+/// body deadline, concurrency, timeout): `/v1` and the page's data routes; the probes, the
+/// metrics and the page's own files do not.
+fn is_api(path: &str) -> bool {
+    path.starts_with("/v1/") || path.starts_with("/ui/api/")
+}
+
 /// The service's router over `state`.
 pub fn app(state: AppState) -> Router {
     let args = state.args().clone();
@@ -243,7 +266,7 @@ pub fn app(state: AppState) -> Router {
     let mut operations = Router::new();
     for &(method, path) in ROUTES {
         let route = method_router(method, path);
-        match (path.starts_with("/v1/"), is_write(method, path)) {
+        match (is_api(path), is_write(method, path)) {
             (false, _) => operations = operations.route(path, route),
             (true, false) => reads = reads.route(path, route),
             (true, true) => writes = writes.route(path, route),

@@ -411,10 +411,11 @@ fn document_is_openapi_3_1_with_a_bearer_scheme() {
     assert!(!pattern_matches(pattern, "a b"));
     assert!(pattern_matches("^[a-z][a-z0-9_]*$", "not_found2"));
     assert!(!pattern_matches("^[a-z][a-z0-9_]*$", "NotFound"));
-    // operations outside /v1 need no token, those under /v1 inherit the bearer scheme
+    // operations outside /v1 and the page's data routes need no token, those under /v1
+    // and /ui/api inherit the bearer scheme
     for (method, path) in documented_routes(&doc) {
         let op = operation(&doc, &method, &path);
-        if path.starts_with("/v1/") {
+        if path.starts_with("/v1/") || path.starts_with("/ui/api/") {
             assert!(
                 op.get("security").is_none(),
                 "{method} {path} overrides security"

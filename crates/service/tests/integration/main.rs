@@ -48,3 +48,4 @@ mod retries;
 mod scrape;
 mod storage;
 mod training_async;
+mod ui;
