@@ -893,7 +893,7 @@ components:
       type: http
       scheme: bearer
       description: |
-        Needed on every `/v1/...` request when the server runs with `--api-token`
+        Needed on every `/v1/...` (and `/ui/api/...`) request when the server runs with `--api-token`
         (`CLEARANCE_API_TOKEN`): `Authorization: Bearer TOKEN`. Without a token configured
         the header is ignored.
 

@@ -1055,6 +1055,8 @@ mod tests {
         assert!(c.certified, "{c:?}");
         assert!(c.check_points > 4, "{c:?}");
         assert!(c.min_lower_bound >= 0.2 && c.min_lower_bound <= truth + 1e-9);
+        check_points_agree(&c, 1);
+        assert!(c.points.iter().all(|p| p.source == BoundSource::Model));
         let tight = CertifyOptions {
             max_check_points: 4,
             ..options()
@@ -1118,7 +1120,33 @@ mod tests {
             );
             assert!(c.sensor_readings > 5 * c.oracle_calls, "{c:?}");
             assert!(c.bounds >= c.check_points && c.bounds <= options().max_check_points);
+            check_points_agree(&c, 1);
         }
+    }
+
+    /// The certificate's points: one per check point, in path order from the start to the
+    /// goal, every reading counted once, none weaker than the path's bound.
+    fn check_points_agree(c: &Certificate, segments: usize) {
+        assert_eq!(c.points.len(), c.check_points);
+        assert_eq!(c.points[0].at, 0.0);
+        assert_eq!(c.points.last().map(|p| p.at), Some(segments as f64));
+        assert!(
+            c.points.windows(2).all(|w| w[0].at < w[1].at),
+            "{:?}",
+            c.points
+        );
+        let sensor: Vec<&CheckPoint> = c
+            .points
+            .iter()
+            .filter(|p| p.source == BoundSource::Sensor)
+            .collect();
+        assert_eq!(sensor.len(), c.sensor_points);
+        assert!(sensor
+            .iter()
+            .all(|p| p.readings > 0 && p.estimate.is_some()));
+        let readings: usize = c.points.iter().map(|p| p.readings).sum();
+        assert_eq!(readings, c.sensor_readings);
+        assert!(c.points.iter().all(|p| p.lower_bound >= c.min_lower_bound));
     }
 
     #[test]
