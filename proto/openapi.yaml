@@ -126,7 +126,7 @@ paths:
         and failures, fit durations, build info and the standard `process_*` metrics. Per
         environment (present exactly while it exists): model version, training-set size,
         readiness, queries by mode and outcome, configurations answered, query latency, the
-        configurations-per-query histogram and writes. `crates/service/src/server/metrics.rs`
+        configurations-per-query histogram and writes. `crates/service/src/server/metrics/mod.rs`
         documents each family.
       security: []
       responses:

@@ -7,12 +7,12 @@
 //! and joint limits, convex obstacles, hyperparameters, the oracle's and the model's ranges.
 //! The service then builds the sensor from a valid spec.
 
-use clearance_core::bounds::{MAX_OBSTACLES, NOISE_STD_RANGE};
 use clearance_core::field::FieldSettings;
 use clearance_core::geometry::Obstacle;
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::ModelKind;
+use clearance_core::ranges::{MAX_OBSTACLES, NOISE_STD_RANGE};
 use clearance_core::robot::{Arm, Link};
 use clearance_core::CoreError;
 use serde::{Deserialize, Serialize};

@@ -9,7 +9,7 @@ use clearance_core::kernel::KernelKind;
 use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
 use clearance_core::planning::certify::ModelCertifier;
-use clearance_core::planning::model::LearnedModel;
+use clearance_core::planning::distance::LearnedModel;
 use clearance_core::planning::pipeline::{plan, PlanOptions, PlannedPath};
 use clearance_core::sampling::uniform_configurations;
 use clearance_core::scenario::paper_scene;

@@ -4,8 +4,8 @@
 //! when apart and minus the penetration depth when overlapping, computed with parry2d-f64's
 //! GJK/EPA (`query::contact`, whose `dist` is negative on penetration).
 
-use crate::bounds::{MAX_COORDINATE, MAX_VERTICES};
 use crate::error::{CoreError, Result};
+use crate::ranges::{MAX_COORDINATE, MAX_VERTICES};
 use crate::robot::Arm;
 use parry2d_f64::math::{Pose, Vector};
 use parry2d_f64::query;
@@ -156,7 +156,7 @@ impl Scene {
     }
 
     /// The largest absolute signed distance a reading of this scene can be
-    /// ([`bounds::max_label`](crate::bounds::max_label)): labels beyond it are refused.
+    /// ([`ranges::max_label`](crate::ranges::max_label)): labels beyond it are refused.
     pub fn max_label(&self) -> f64 {
         let farthest = self
             .obstacles
@@ -165,7 +165,7 @@ impl Scene {
             .map(|v| v[0].hypot(v[1]))
             .reduce(f64::max);
         let widest = self.arm.links().iter().map(|l| l.width).fold(0.0, f64::max);
-        crate::bounds::max_label(self.arm.reach(), widest, farthest)
+        crate::ranges::max_label(self.arm.reach(), widest, farthest)
     }
 
     /// The arm.

@@ -4,7 +4,7 @@
 //! answer is: the modelling core of the `clearance` service, usable in-process by a planner.
 //! It has no HTTP, no storage and no command line in it.
 //!
-//! - [`bounds`]: the physical range of every numerical input; [`cancel`]: stopping a fit
+//! - [`ranges`]: the physical range of every numerical input; [`cancel`]: stopping a fit
 //!   whose caller has gone;
 //! - [`robot`], [`geometry`]: the planar arm (forward kinematics, control points, Jacobians)
 //!   and convex obstacles with their signed distance;
@@ -50,7 +50,6 @@
 #![warn(missing_docs)]
 
 pub mod active;
-pub mod bounds;
 pub mod calibration;
 pub mod cancel;
 pub mod error;
@@ -63,6 +62,7 @@ pub mod linalg;
 pub mod model;
 pub mod oracle;
 pub mod planning;
+pub mod ranges;
 pub mod regression;
 pub mod robot;
 pub mod sampling;

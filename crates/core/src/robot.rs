@@ -5,8 +5,8 @@
 //! absolute angle of link `i` is `q_0 + ... + q_i`. Every link is a rectangle of the given width
 //! centred on the segment from its proximal to its distal joint.
 
-use crate::bounds::{MAX_JOINT_ANGLE, MAX_JOINT_LIMIT, MAX_LINK_SIZE};
 use crate::error::{CoreError, Result};
+use crate::ranges::{MAX_JOINT_ANGLE, MAX_JOINT_LIMIT, MAX_LINK_SIZE};
 use rand::{Rng, RngExt};
 use std::f64::consts::PI;
 

@@ -13,7 +13,7 @@ use clearance_core::hybrid::{HybridPolicy, Source};
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
-use clearance_core::planning::model::{
+use clearance_core::planning::distance::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, LearnedModel,
 };
 use clearance_core::planning::rrt::resample;

@@ -44,8 +44,8 @@ mod cells;
 mod conformal;
 mod cv;
 mod eval;
+mod field_model;
 mod fit;
-mod model;
 mod penalty;
 mod points;
 mod settings;
@@ -58,8 +58,8 @@ mod tests;
 mod unseen;
 
 pub use bspline::{Grid, MAX_GRID_SIZE};
+pub use field_model::{FieldModel, FieldPrediction, FitReport};
 pub use fit::FitStats;
-pub use model::{FieldModel, FieldPrediction, FitReport};
 pub use settings::{FieldParams, FieldSettings, SmoothingSource};
 pub use snapshot::{CalibrationEntry, FieldSnapshot, SNAPSHOT_FORMAT};
 

@@ -9,7 +9,7 @@
 //! serde_json writes the shortest representation that reads back to the same `f64`, and reads
 //! it back exactly (tested below); a format that rounds floats would not round-trip.
 
-use super::model::FieldModel;
+use super::field_model::FieldModel;
 use super::settings::{FieldParams, FieldSettings};
 use super::{bspline::Grid, points::BoundaryPoints};
 use crate::error::{CoreError, Result};
@@ -110,7 +110,7 @@ impl FieldModel {
             ));
         }
         let mask = vec![true; distances.len()];
-        super::model::check_samples(&arm, &configurations, &distances, &mask)?;
+        super::field_model::check_samples(&arm, &configurations, &distances, &mask)?;
         if snapshot.samples != distances.len()
             || snapshot.samples_digest != digest(&configurations, &distances)
         {

@@ -57,10 +57,10 @@ pub struct Hyperparameters {
 
 impl Hyperparameters {
     /// Checks that gamma, amplitude, noise and mean lie in their ranges
-    /// ([`bounds::GAMMA_RANGE`](crate::bounds::GAMMA_RANGE) and the others).
+    /// ([`ranges::GAMMA_RANGE`](crate::ranges::GAMMA_RANGE) and the others).
     pub fn validate(&self) -> Result<()> {
-        use crate::bounds::NOISE_STD_RANGE;
-        use crate::bounds::{check_range, AMPLITUDE_RANGE, GAMMA_RANGE, MAX_PRIOR_MEAN};
+        use crate::ranges::NOISE_STD_RANGE;
+        use crate::ranges::{check_range, AMPLITUDE_RANGE, GAMMA_RANGE, MAX_PRIOR_MEAN};
         let checks = [
             ("gamma", self.gamma, GAMMA_RANGE),
             ("amplitude", self.amplitude, AMPLITUDE_RANGE),

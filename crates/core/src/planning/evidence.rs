@@ -10,7 +10,7 @@
 //! constraint).
 
 use super::certify::{BoundSource, Lipschitz, Violation};
-use super::model::DistanceModel;
+use super::distance::DistanceModel;
 use super::PlanningError;
 
 /// A planning model with the sensor's refutations folded in (see the module docs).
@@ -102,7 +102,7 @@ impl DistanceModel for SensorEnvelope<'_> {
 mod tests {
     use super::*;
     use crate::geometry::{Obstacle, Scene};
-    use crate::planning::model::ExactModel;
+    use crate::planning::distance::ExactModel;
     use crate::robot::Arm;
     use std::sync::Arc;
 

@@ -7,7 +7,7 @@
 //! `clearance-bench planning` run. It plans against a [`DistanceModel`], a batched source of
 //! distances and their gradients with respect to the joint angles, and certifies against a
 //! [`Certifier`], a batched source of lower bounds (a model's and a sensor's). The in-process
-//! models ([`model`]) wrap the geometry, a noisy sensor, kernel regression, any trained
+//! models ([`distance`]) wrap the geometry, a noisy sensor, kernel regression, any trained
 //! [`Model`](crate::model::Model) (mean or calibrated lower bound) and the hybrid; a running
 //! `clearance serve` is both (`clearance-api`'s `HttpDistanceModel` and `HttpCertifier`). The
 //! planner never knows which one it has.
@@ -15,8 +15,8 @@
 // `!(x >= bound)` is meant: it is true for NaN, which must never pass a clearance check.
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod certify;
+pub mod distance;
 pub mod evidence;
-pub mod model;
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
 pub mod pipeline;
 #[allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -29,11 +29,11 @@ pub use certify::{
     certify, point_confidence, Certificate, Certifier, CertifyOptions, ExactCertifier, Lipschitz,
     ModelCertifier, SensorBound,
 };
-pub use evidence::SensorEnvelope;
-pub use model::{
+pub use distance::{
     DistanceModel, ExactModel, GpDistanceModel, HybridDistanceModel, KernelRegressionModel,
     LearnedModel, OracleModel,
 };
+pub use evidence::SensorEnvelope;
 pub use pipeline::{plan, plan_with_progress, PlanEvent, PlanOptions, PlannedPath};
 pub use rrt::{resample, rrt, shortcut, RrtOptions, RrtStats};
 pub use sco::{

@@ -34,8 +34,8 @@
 use super::certify::{
     certify, point_confidence, Certificate, Certifier, CertifyOptions, CertifyProgress, Lipschitz,
 };
+use super::distance::DistanceModel;
 use super::evidence::SensorEnvelope;
-use super::model::DistanceModel;
 use super::rrt::{resample, rrt_with_progress, shortcut, waypoints_needed, RrtOptions, RrtStats};
 use super::sco::{
     optimize_with, ExtraConstraint, Formulation, IterationProgress, OptimizerOptions,
@@ -609,7 +609,7 @@ mod tests {
     use crate::geometry::{Obstacle, Scene};
     use crate::planning::certify::{ExactCertifier, ModelCertifier};
     use crate::planning::dense_min_distance;
-    use crate::planning::model::ExactModel;
+    use crate::planning::distance::ExactModel;
     use std::sync::Arc;
 
     fn wall() -> Arc<Scene> {

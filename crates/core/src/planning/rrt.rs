@@ -23,7 +23,7 @@
 //! solved decides it.
 
 use super::certify::Lipschitz;
-use super::model::DistanceModel;
+use super::distance::DistanceModel;
 use super::{inf_distance, lerp, PlanningError};
 use crate::robot::Arm;
 use rand::{RngExt, SeedableRng};
@@ -605,7 +605,7 @@ pub fn resample(
 mod tests {
     use super::*;
     use crate::geometry::{Obstacle, Scene};
-    use crate::planning::model::ExactModel;
+    use crate::planning::distance::ExactModel;
     use crate::planning::{dense_min_distance, max_step};
     use std::sync::Arc;
 

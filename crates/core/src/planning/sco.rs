@@ -28,7 +28,7 @@
 //!   (the exact cost plus `mu` times the true violations) improves by at least 10% of what
 //!   the QP predicted; the radius grows by half above 75% and halves below 25% (and on rejection).
 
-use super::model::DistanceModel;
+use super::distance::DistanceModel;
 use super::{end_effector_length, PlanningError};
 use crate::robot::Arm;
 use clarabel::algebra::CscMatrix;
@@ -760,7 +760,7 @@ pub fn optimize_with(
 mod tests {
     use super::*;
     use crate::geometry::{Obstacle, Scene};
-    use crate::planning::model::ExactModel;
+    use crate::planning::distance::ExactModel;
     use crate::planning::rrt::{resample, rrt, shortcut, RrtOptions};
     use crate::planning::{dense_min_distance, max_step};
     use std::sync::Arc;

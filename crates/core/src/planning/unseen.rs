@@ -6,7 +6,7 @@
 //! against the truth.
 
 use super::certify::{ExactCertifier, ModelCertifier};
-use super::model::{ExactModel, LearnedModel};
+use super::distance::{ExactModel, LearnedModel};
 use super::PlanningError;
 use super::{dense_min_distance, plan, PlanOptions, PlannedPath};
 use crate::field::{FieldModel, FieldSettings};

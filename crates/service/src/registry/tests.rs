@@ -74,7 +74,7 @@ async fn put_replace_append_and_delete_bump_versions() {
     assert_eq!((env.model_version, env.model.len()), (3, 35));
     assert_eq!(env.state().hyperparameters, old.state().hyperparameters);
     // a snapshot taken before the write still answers from its own version
-    let a = query::answer(&old, &query(QueryMode::Model, 0.0), 100, &Cancel::new()).unwrap();
+    let a = answer::answer(&old, &query(QueryMode::Model, 0.0), 100, &Cancel::new()).unwrap();
     assert_eq!(a.model_version, 2);
     let b = registry
         .query("arm", query(QueryMode::Model, 0.0))
@@ -185,12 +185,12 @@ async fn hybrid_sends_uncertain_configurations_to_the_oracle() {
     let registry = open(dir.path());
     registry.put("arm".into(), spec(40)).await.unwrap();
     let env = registry.get("arm").unwrap();
-    let model = query::answer(&env, &query(QueryMode::Model, 0.0), 100, &Cancel::new()).unwrap();
+    let model = answer::answer(&env, &query(QueryMode::Model, 0.0), 100, &Cancel::new()).unwrap();
     // a threshold between the lower bounds splits the batch exactly where the model says
     let mut bounds = model.lower_bound.clone();
     bounds.sort_by(f64::total_cmp);
     let threshold = 0.5 * (bounds[12] + bounds[13]);
-    let hybrid = query::answer(
+    let hybrid = answer::answer(
         &env,
         &query(QueryMode::Hybrid, threshold),
         100,
@@ -223,22 +223,22 @@ async fn hybrid_sends_uncertain_configurations_to_the_oracle() {
             .count(),
         13
     );
-    let exact = query::answer(&env, &query(QueryMode::Exact, 0.0), 100, &Cancel::new()).unwrap();
+    let exact = answer::answer(&env, &query(QueryMode::Exact, 0.0), 100, &Cancel::new()).unwrap();
     assert!(exact.std.iter().all(|s| *s == 0.0));
     assert_eq!(
         exact.distance[3],
         env.runtime.scene.signed_distance(&grid()[3])
     );
-    let oracle = query::answer(&env, &query(QueryMode::Oracle, 0.0), 100, &Cancel::new()).unwrap();
+    let oracle = answer::answer(&env, &query(QueryMode::Oracle, 0.0), 100, &Cancel::new()).unwrap();
     assert!(oracle.source.iter().all(|s| *s == Source::Oracle));
     assert!(matches!(
-        query::answer(&env, &query(QueryMode::Model, 0.0), 10, &Cancel::new()),
+        answer::answer(&env, &query(QueryMode::Model, 0.0), 10, &Cancel::new()),
         Err(RegistryError::BatchTooLarge { got: 25, max: 10 })
     ));
     let mut q = query(QueryMode::Model, 0.0);
     q.confidence = 1.0;
     assert!(matches!(
-        query::answer(&env, &q, 100, &Cancel::new()),
+        answer::answer(&env, &q, 100, &Cancel::new()),
         Err(RegistryError::InvalidArgument(_))
     ));
 }
@@ -250,19 +250,19 @@ async fn slices_do_not_change_answers_and_a_cancelled_query_stops() {
     registry.put("arm".into(), spec(40)).await.unwrap();
     let env = registry.get("arm").unwrap();
     // more than two slices, and a last one that is not full
-    let n = 2 * query::QUERY_SLICE + 37;
+    let n = 2 * answer::QUERY_SLICE + 37;
     let configurations: Vec<Vec<f64>> = (0..n)
         .map(|i| vec![-3.0 + 6.0 * i as f64 / n as f64, 1.1 - 0.003 * i as f64])
         .collect();
     for mode in [QueryMode::Model, QueryMode::Exact] {
         let mut whole = query(mode, 0.0);
         whole.configurations = configurations.clone();
-        let all = query::answer(&env, &whole, 10_000, &Cancel::new()).unwrap();
+        let all = answer::answer(&env, &whole, 10_000, &Cancel::new()).unwrap();
         assert_eq!(all.distance.len(), n);
         for (i, q) in configurations.iter().enumerate().step_by(53) {
             let mut one = query(mode, 0.0);
             one.configurations = vec![q.clone()];
-            let single = query::answer(&env, &one, 10_000, &Cancel::new()).unwrap();
+            let single = answer::answer(&env, &one, 10_000, &Cancel::new()).unwrap();
             assert_eq!(
                 single.distance[0].to_bits(),
                 all.distance[i].to_bits(),
@@ -291,7 +291,7 @@ async fn slices_do_not_change_answers_and_a_cancelled_query_stops() {
     let mut big = query(QueryMode::Model, 0.0);
     big.configurations = configurations;
     assert!(matches!(
-        query::answer(&env, &big, 10_000, &cancel),
+        answer::answer(&env, &big, 10_000, &cancel),
         Err(RegistryError::TimedOut)
     ));
 }

@@ -3,7 +3,7 @@
 //!
 //! Blocking and compute-heavy: called on blocking threads only.
 
-use super::query::MeteredOracle;
+use super::answer::MeteredOracle;
 use super::{Environment, RegistryError, RegistryOptions, Result, Runtime};
 use crate::store::{ModelState, SampleLedger, SampleOrigin, StoredEnvironment};
 use clearance_api::query::SamplesRequest;

@@ -26,7 +26,7 @@
 pub mod asynchronous;
 pub mod background;
 pub mod concurrency;
-pub mod conditional;
+pub mod condition_headers;
 pub mod config;
 pub mod conn;
 pub mod error;

@@ -2,7 +2,7 @@
 //! encode.
 
 use super::asynchronous::{self, accepted_state, training_state, wants_async, with_training};
-use super::conditional::{conditions, replayed, with_entity_tag};
+use super::condition_headers::{conditions, replayed, with_entity_tag};
 use super::error::ApiError;
 use super::extract::{ApiJson, Batch, EnvName};
 use super::metrics::environments::Operation;
@@ -122,7 +122,7 @@ pub async fn get_environment(
 /// `PUT /v1/environments/{name}`: 201 when created, 200 when replaced; 202 with
 /// `Prefer: respond-async` (trained in the background, see
 /// [`pending`](crate::registry::pending)); with an
-/// `Idempotency-Key`, `If-Match` or `If-None-Match: *` (see [`conditional`](super::conditional)).
+/// `Idempotency-Key`, `If-Match` or `If-None-Match: *` (see [`condition_headers`](super::condition_headers)).
 pub async fn put_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
@@ -193,7 +193,7 @@ pub async fn put_environment(
 }
 
 /// `DELETE /v1/environments/{name}`: 204; the environment's metrics go with it. With an
-/// `Idempotency-Key` or `If-Match` (see [`conditional`](super::conditional)).
+/// `Idempotency-Key` or `If-Match` (see [`condition_headers`](super::condition_headers)).
 pub async fn delete_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
@@ -234,7 +234,7 @@ pub async fn query(
 }
 
 /// `POST /v1/environments/{name}/samples`: JSON or msgpack both ways ([`Batch`]); with an
-/// `Idempotency-Key` or `If-Match` (see [`conditional`](super::conditional)). A replayed answer
+/// `Idempotency-Key` or `If-Match` (see [`condition_headers`](super::condition_headers)). A replayed answer
 /// is the stored JSON one, whatever the `Accept` of the retry.
 pub async fn samples(
     State(state): State<AppState>,

@@ -1,7 +1,7 @@
 //! Environments by name, each with its current model version, and the operations on them.
 //!
 //! An [`Environment`] is one immutable model version of a named environment: its validated
-//! spec ([`spec::Runtime`]: arm, scene, oracle), the
+//! spec ([`runtime::Runtime`]: arm, scene, oracle), the
 //! [`Model`](clearance_core::model::Model) (a GP or a workspace field) and its version number. The registry keeps one [`ArcSwap`] per name; a query loads it
 //! once and answers everything from that one version, while a write builds the next version
 //! off the async threads, commits it to the [`Store`] and only then swaps it in. Writes to
@@ -13,6 +13,7 @@
 //! [`RegistryError`] to a status.
 
 pub mod admission;
+pub mod answer;
 pub mod conditions;
 mod environment;
 mod error;
@@ -20,8 +21,7 @@ pub mod follow;
 mod learning;
 pub mod pending;
 pub mod quarantine;
-pub mod query;
-pub mod spec;
+pub mod runtime;
 mod training;
 mod versions;
 pub mod write;
@@ -29,7 +29,7 @@ pub mod write;
 pub use conditions::{WriteConditions, Written};
 pub use environment::{rfc3339, Environment};
 pub use error::{RegistryError, Result};
-pub use spec::{OracleKind, Runtime};
+pub use runtime::{OracleKind, Runtime};
 
 use crate::sensor::OracleAllowlist;
 use crate::store::{
@@ -497,7 +497,7 @@ impl Registry {
         let cancel = clearance_core::cancel::Cancel::new();
         let _stop_when_dropped = write::CancelOnDrop(cancel.clone());
         blocking(move || {
-            let answer = query::answer(&environment, &request, max_batch, &cancel)?;
+            let answer = answer::answer(&environment, &request, max_batch, &cancel)?;
             if environment.runtime.learn_from_oracle {
                 this.offer_readings(&environment, &request, &answer);
             }

@@ -25,7 +25,7 @@ use clearance_core::hybrid::HybridPolicy;
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
-use clearance_core::planning::model::{
+use clearance_core::planning::distance::{
     DistanceModel, ExactModel, HybridDistanceModel, KernelRegressionModel, LearnedModel,
     OracleModel,
 };
