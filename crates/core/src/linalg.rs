@@ -210,6 +210,10 @@ pub(crate) fn at_level<R>(level: Level, f: impl FnOnce() -> R) -> R {
 /// a multiply-add is one fused instruction. Implemented by [`Baseline`], [`Avx2`] and
 /// [`Avx512`]; see the module documentation.
 pub(crate) trait Isa: Copy {
+    /// How many `f64` one vector register of the level holds (2, 4 or 8): the natural lane
+    /// count of loops vectorised across independent items (see `field::lanes`).
+    const F64_LANES: usize;
+
     /// `a * b + c`: fused (one rounding) where the level has FMA, two roundings otherwise.
     fn mul_add(a: f64, b: f64, c: f64) -> f64;
 }
@@ -229,6 +233,8 @@ pub(crate) struct Avx2;
 pub(crate) struct Avx512;
 
 impl Isa for Baseline {
+    const F64_LANES: usize = 2;
+
     #[inline(always)]
     fn mul_add(a: f64, b: f64, c: f64) -> f64 {
         a * b + c
@@ -236,6 +242,8 @@ impl Isa for Baseline {
 }
 
 impl Isa for Avx2 {
+    const F64_LANES: usize = 4;
+
     #[inline(always)]
     fn mul_add(a: f64, b: f64, c: f64) -> f64 {
         a.mul_add(b, c)
@@ -243,6 +251,8 @@ impl Isa for Avx2 {
 }
 
 impl Isa for Avx512 {
+    const F64_LANES: usize = 8;
+
     #[inline(always)]
     fn mul_add(a: f64, b: f64, c: f64) -> f64 {
         a.mul_add(b, c)

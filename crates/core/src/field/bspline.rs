@@ -10,7 +10,9 @@
 //! as an affine function, as a distance field does, and no index can leave the coefficient
 //! table whatever the point.
 
+use super::support::index;
 use crate::error::{CoreError, Result};
+use crate::linalg::Isa;
 
 /// The largest number of coefficients per axis a grid may have (`400 x 400` in all).
 pub const MAX_GRID_SIZE: usize = 400;
@@ -65,6 +67,25 @@ fn basis(t: f64) -> [f64; 4] {
         -0.5 * t3 + 0.5 * (t2 + t) + SIXTH,
         t3 * SIXTH,
     ]
+}
+
+/// [`basis`] as one 4-wide polynomial in `t` (its power form), for loops that keep the four
+/// weights in one vector: the same values up to rounding.
+#[inline(always)]
+fn basis_horner<I: Isa>(t: f64) -> [f64; 4] {
+    const P: [[f64; 4]; 4] = [
+        [SIXTH, 4.0 * SIXTH, SIXTH, 0.0],
+        [-0.5, 0.0, 0.5, 0.0],
+        [0.5, -1.0, 0.5, 0.0],
+        [-SIXTH, 0.5, -0.5, SIXTH],
+    ];
+    let mut w = P[3];
+    for p in P[..3].iter().rev() {
+        for k in 0..4 {
+            w[k] = I::mul_add(w[k], t, p[k]);
+        }
+    }
+    w
 }
 
 /// Derivatives of [`basis`] with respect to `t`.
@@ -252,6 +273,78 @@ impl Grid {
                 *r += s.wx[a] * w;
             }
         }
+    }
+
+    /// The field's values at `L` points side by side, `x[l], y[l]` the coordinates of lane
+    /// `l`'s point: the stencil of [`Self::value`], its four rows of four coefficients read per
+    /// lane, contiguously, from `c` (small enough to stay in the first-level cache for the
+    /// grids of planar arms: 62 x 62 coefficients are 30 KB).
+    ///
+    /// The positions in the grid are computed in lanes; each lane then forms its `y` weights
+    /// as one 4-wide polynomial and its column sums as four 4-wide multiply-adds. Points
+    /// beyond the supported square (never a planar arm's own: the grid covers its reach) take
+    /// the scalar stencil with its linear extension.
+    #[inline(always)]
+    pub(crate) fn values_lanes<I: Isa, const L: usize>(
+        &self,
+        c: &[f64],
+        x: [f64; L],
+        y: [f64; L],
+    ) -> [f64; L] {
+        let inv_h = self.inverse_spacing();
+        let top = (self.size - 2) as f64;
+        let last = (self.size - 3) as f64;
+        let k = self.size;
+        let (mut cu, mut cv, mut tu, mut tv) = ([0.0; L], [0.0; L], [0.0; L], [0.0; L]);
+        let mut outside = false;
+        for l in 0..L {
+            let u = (x[l] - self.origin) * inv_h;
+            let v = (y[l] - self.origin) * inv_h;
+            // NaN fails both comparisons
+            outside |= !(u >= 1.0 && v >= 1.0 && u <= top && v <= top);
+            let (u, v) = (u.max(1.0).min(top), v.max(1.0).min(top));
+            cu[l] = u.floor().min(last);
+            cv[l] = v.floor().min(last);
+            tu[l] = u - cu[l];
+            tv[l] = v - cv[l];
+        }
+        if outside {
+            let mut out = [0.0; L];
+            for l in 0..L {
+                out[l] = self.value(c, [x[l], y[l]]);
+            }
+            return out;
+        }
+        let mut wx = [[0.0; L]; 4];
+        for l in 0..L {
+            let w = basis(tu[l]);
+            for a in 0..4 {
+                wx[a][l] = w[a];
+            }
+        }
+        // per lane the four column sums times the y weights, one 4-wide vector each
+        let mut terms = [[0.0f64; 4]; L];
+        for (l, term) in terms.iter_mut().enumerate() {
+            let base = index((cu[l] - 1.0) * k as f64 + (cv[l] - 1.0));
+            let window = &c[base..base + 3 * k + 4];
+            let wy = basis_horner::<I>(tv[l]);
+            let mut acc = [0.0f64; 4];
+            for (a, wa) in wx.iter().enumerate() {
+                let row: &[f64; 4] = window[a * k..a * k + 4].try_into().expect("a row");
+                for b in 0..4 {
+                    acc[b] = I::mul_add(wa[l], row[b], acc[b]);
+                }
+            }
+            for b in 0..4 {
+                term[b] = acc[b] * wy[b];
+            }
+        }
+        let mut out = [0.0; L];
+        for l in 0..L {
+            let t = terms[l];
+            out[l] = (t[0] + t[1]) + (t[2] + t[3]);
+        }
+        out
     }
 
     /// The field's value at `p`.

@@ -17,7 +17,9 @@
 use super::bspline::Grid;
 use super::cells::CellTable;
 use super::points::{pull_back, BoundaryPoints};
-use super::softmin::{exp_neg, softmin_weights, SKIP};
+#[cfg(test)]
+use super::softmin::exp_neg;
+use super::softmin::{softmin_weights, SKIP};
 use crate::linalg::Isa;
 use crate::robot::{Arm, MAX_LINKS};
 
@@ -120,6 +122,7 @@ impl Evaluator<'_> {
     }
 
     /// The mean at `q` (one angle per joint).
+    #[cfg(test)]
     #[inline(always)]
     fn mean_in<I: Isa>(&self, q: &[f64], s: &mut Scratch) -> f64 {
         let mut poses = [Pose::default(); MAX_LINKS];
@@ -198,6 +201,7 @@ impl Evaluator<'_> {
 /// `softmin_tau(g)` given `m = min g`, bit-identical to [`softmin`]: the values are
 /// overwritten by their scaled gaps `(g - m) / tau`, compacted to those below `SKIP` (branch
 /// free), and `exp` runs over those alone, in their original order.
+#[cfg(test)]
 #[inline(always)]
 fn softmin_near(g: &mut [f64], m: f64, tau: f64) -> f64 {
     let inv = 1.0 / tau;
@@ -214,6 +218,7 @@ fn softmin_near(g: &mut [f64], m: f64, tau: f64) -> f64 {
     m - tau * sum.ln()
 }
 
+#[cfg(test)]
 #[inline(always)]
 fn means_in<I: Isa>(eval: &Evaluator<'_>, qs: &[Vec<f64>], out: &mut [f64]) {
     let mut s = eval.scratch();
@@ -223,7 +228,9 @@ fn means_in<I: Isa>(eval: &Evaluator<'_>, qs: &[Vec<f64>], out: &mut [f64]) {
 }
 
 crate::linalg::dispatch! {
-    /// The means of `qs` into `out` (same length), at the process's instruction-set level.
+    /// The means of `qs` into `out` (same length), at the process's instruction-set level: the
+    /// scalar path, the reference of the batched one (`query.rs`).
+    #[cfg(test)]
     pub(crate) fn means(eval: &Evaluator<'_>, qs: &[Vec<f64>], out: &mut [f64]) = means_in;
 }
 

@@ -28,7 +28,10 @@
 //! that keeps the uniform share ([`FieldModel::fit_with_calibration_mask`]).
 //!
 //! **Query**: FK, `M` points, 16 coefficients each, one softmin: a few thousand
-//! multiply-adds per configuration, independent of the number of samples.
+//! multiply-adds per configuration, independent of the number of samples and of the
+//! obstacles. Batches run 4 or 8 configurations at a time in SIMD lanes, the continuation
+//! beyond the data from the same kinematics (`query.rs`, `lanes.rs`); the gradients take the
+//! scalar path (`eval.rs`).
 //!
 //! **Determinism**: the same samples and settings give bit-identical coefficients whatever
 //! the number of threads: folds are assigned by a seeded shuffle, and every parallel reduction
@@ -45,9 +48,11 @@ mod conformal;
 mod cv;
 mod eval;
 mod fit;
+mod lanes;
 mod model;
 mod penalty;
 mod points;
+mod query;
 mod settings;
 mod snapshot;
 mod softmin;

@@ -7,6 +7,7 @@ use super::cv::{assign_folds, CvPlan};
 use super::eval::{self, Evaluator};
 use super::fit::{anneal, minimise, recentre, Design, FitStats, Objective};
 use super::points::BoundaryPoints;
+use super::query;
 use super::settings::{FieldParams, FieldSettings, SmoothingSource, MIN_CV_SAMPLES};
 use super::snapshot::CalibrationEntry;
 use super::support::{Beyond, Support};
@@ -78,7 +79,7 @@ pub(crate) struct QueryTables {
     /// The calibration residuals, sorted per band.
     conformal: Conformal,
     /// Where the training configurations' links have been.
-    support: Support,
+    pub(crate) support: Support,
 }
 
 impl QueryTables {
@@ -493,7 +494,7 @@ impl FieldModel {
         }))
     }
 
-    fn evaluator(&self) -> Evaluator<'_> {
+    pub(crate) fn evaluator(&self) -> Evaluator<'_> {
         Evaluator {
             arm: &self.arm,
             points: &self.points,
@@ -523,8 +524,23 @@ impl FieldModel {
         let mut out = vec![0.0; configurations.len()];
         out.par_chunks_mut(QUERY_CHUNK)
             .zip(configurations.par_chunks(QUERY_CHUNK))
-            .for_each(|(o, qs)| eval::means(&eval, qs, o));
+            .for_each(|(o, qs)| query::means(&eval, qs, o));
         out
+    }
+
+    /// The means of a batch and, per configuration, the value of the field's continuation
+    /// beyond the training data (`+inf` where its links stay in supported cells), from one
+    /// batched pass (parallel over chunks). Configurations are not checked.
+    fn means_and_continuations(&self, configurations: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
+        let eval = self.evaluator();
+        let support = &self.tables.support;
+        let mut mean = vec![0.0; configurations.len()];
+        let mut least = vec![0.0; configurations.len()];
+        mean.par_chunks_mut(QUERY_CHUNK)
+            .zip(least.par_chunks_mut(QUERY_CHUNK))
+            .zip(configurations.par_chunks(QUERY_CHUNK))
+            .for_each(|((m, l), qs)| query::answers(&eval, support, qs, m, l));
+        (mean, least)
     }
 
     /// The conformal plan at `confidence`, with [`Self::contact_margin`] added to the offset of
@@ -566,9 +582,8 @@ impl FieldModel {
     pub fn predict(&self, configurations: &[Vec<f64>], confidence: f64) -> Result<FieldPrediction> {
         self.check_configurations(configurations)?;
         let plan = self.bound_plan(confidence)?;
-        let mean = self.predict_mean(configurations);
-        let continuation = self.continuations(configurations);
-        Ok(prediction(&plan, mean, &continuation))
+        let (mean, least) = self.means_and_continuations(configurations);
+        Ok(prediction(&plan, mean, &least))
     }
 
     /// Analytic gradients of the mean with respect to the joint angles (parallel).
@@ -629,9 +644,9 @@ impl FieldModel {
     ) -> Result<(FieldPrediction, EstimateGradients)> {
         self.check_configurations(configurations)?;
         let plan = self.bound_plan(confidence)?;
-        // the means from their own pass (the gradient pass computes them too, summed in
-        // another order): the answers stay those of a query without gradients, bit for bit
-        let mean = self.predict_mean(configurations);
+        // the answers from the batched pass (the gradient pass computes the means too, summed
+        // in another order): they stay those of a query without gradients, bit for bit
+        let (mean, least) = self.means_and_continuations(configurations);
         let continuation = self.continuations(configurations);
         let mean_gradient = self.mean_gradients(configurations);
         let bound_gradient = mean
@@ -647,7 +662,7 @@ impl FieldModel {
             )
             .collect();
         Ok((
-            prediction(&plan, mean, &continuation),
+            prediction(&plan, mean, &least),
             EstimateGradients {
                 mean: mean_gradient,
                 lower_bound: bound_gradient,
@@ -770,16 +785,16 @@ fn check_size(n: usize, points: usize) -> Result<()> {
     Ok(())
 }
 
-/// The answers at the confidence of `plan` from the means and the continuations beyond the
-/// data: per configuration its band's spread, and `min(mean, continuation) - Q` of its band
-/// ([`FieldModel::predict`]).
-fn prediction(plan: &Plan, mean: Vec<f64>, continuation: &[Option<Beyond>]) -> FieldPrediction {
+/// The answers at the confidence of `plan` from the means and the continuations' values
+/// beyond the data (`+inf` where there is none): per configuration its band's spread, and
+/// `min(mean, continuation) - Q` of its band ([`FieldModel::predict`]).
+fn prediction(plan: &Plan, mean: Vec<f64>, continuation: &[f64]) -> FieldPrediction {
     let (std, lower_bound) = mean
         .iter()
         .zip(continuation)
-        .map(|(&mu, beyond)| {
+        .map(|(&mu, &beyond)| {
             let band = plan.band(mu);
-            let capped = beyond.map_or(mu, |b| mu.min(b.value));
+            let capped = mu.min(beyond);
             (plan.rms[band], capped - plan.offset[band])
         })
         .unzip();

@@ -20,6 +20,7 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
     const LN2_HI: f64 = f64::from_bits(0x3fe6_2e42_fee0_0000);
     const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
     const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
     let inside = x < SKIP;
     let x = if inside { x } else { 0.0 };
     let n = (x * LOG2E + 0.5).floor();
@@ -44,8 +45,11 @@ pub(crate) fn exp_neg(x: f64) -> f64 {
     ] {
         p = p * r + 1.0 / d;
     }
-    // 2^-n for n in 0..=58: an exact power of two built from its exponent bits
-    let scale = f64::from_bits(((1023 - n as i64) as u64) << 52);
+    // 2^-n for n in 0..=58: an exact power of two built from its exponent bits; the biased
+    // exponent 1023 - n is read from the mantissa of 2^52 + 1023 - n (no float-to-integer
+    // conversion, which would not vectorise below AVX-512)
+    let biased = (TWO_52 + (1023.0 - n)).to_bits() & 0x7ff;
+    let scale = f64::from_bits(biased << 52);
     if inside {
         p * scale
     } else {
@@ -106,6 +110,17 @@ mod tests {
         assert_eq!(exp_neg(SKIP), 0.0);
         assert_eq!(exp_neg(f64::INFINITY), 0.0);
         assert_eq!(exp_neg(f64::NAN), 0.0);
+    }
+
+    #[test]
+    fn the_scale_is_the_power_of_two_of_the_integer_conversion() {
+        for n in 0..=58 {
+            let n = n as f64;
+            let old = f64::from_bits(((1023 - n as i64) as u64) << 52);
+            let new =
+                f64::from_bits(((4_503_599_627_370_496.0 + (1023.0 - n)).to_bits() & 0x7ff) << 52);
+            assert_eq!(old.to_bits(), new.to_bits(), "{n}");
+        }
     }
 
     #[test]

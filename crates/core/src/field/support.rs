@@ -15,6 +15,7 @@
 //! its axis at most `h / 2` apart, ends included.
 
 use super::bspline::Grid;
+use super::query::PoseLanes;
 use crate::robot::{Arm, Link};
 
 /// Visit counts per grid cell, and the field's continuation beyond the visited cells.
@@ -25,10 +26,11 @@ pub(crate) struct Support {
     spacing: f64,
     size: usize,
     counts: Vec<u32>,
-    /// Per cell: `None` where at least [`super::MIN_SUPPORT`] configurations were, else the
-    /// supported cell the continuation comes from: its centre and the field's value there
-    /// (see [`Support::continuation`]); `Some((-inf, _))` when no cell was supported.
-    continuation: Vec<Option<(f64, [f64; 2])>>,
+    /// Per cell `[value, x, y]`: `value` is `+inf` where at least [`super::MIN_SUPPORT`]
+    /// configurations were, else the field's value at the centre `(x, y)` of the supported
+    /// cell the continuation comes from (see [`Support::continuation`]), `-inf` when no cell
+    /// was supported. One load per look-up, for the batched pass too.
+    continuation: Vec<[f64; 3]>,
     /// Every cell within this distance of the base is supported (0 when the base's is not).
     supported_radius: f64,
 }
@@ -50,7 +52,7 @@ impl Support {
             spacing: h,
             size: n,
             counts: vec![0; n * n],
-            continuation: vec![None; n * n],
+            continuation: vec![[f64::INFINITY, 0.0, 0.0]; n * n],
             supported_radius: 0.0,
         };
         let mut cells = Vec::new();
@@ -116,11 +118,12 @@ impl Support {
         let mut radius = f64::INFINITY;
         for (c, &from) in source.iter().enumerate() {
             if support.counts[c] < min_support {
-                support.continuation[c] = Some(if from == usize::MAX {
-                    (f64::NEG_INFINITY, [0.0, 0.0])
+                support.continuation[c] = if from == usize::MAX {
+                    [f64::NEG_INFINITY, 0.0, 0.0]
                 } else {
-                    (grid.value(coefficients, centre(from)), centre(from))
-                });
+                    let [x, y] = centre(from);
+                    [grid.value(coefficients, [x, y]), x, y]
+                };
                 let (u, v) = ((c / n) as f64, (c % n) as f64);
                 let lo = [grid.origin + u * h, grid.origin + v * h];
                 // the distance from the base to the cell [lo, lo + h] along one axis
@@ -210,9 +213,9 @@ impl Support {
         self.axis_points(arm, q, self.supported_radius, |i, link, p| {
             let here = match self.continuation.get(self.cell(p)) {
                 None => Beyond::floor(floor),
-                Some(None) => return,
-                Some(Some((value, from))) => {
-                    let (dx, dy) = (p[0] - from[0], p[1] - from[1]);
+                Some(&[value, ..]) if value == f64::INFINITY => return,
+                Some(&[value, fx, fy]) => {
+                    let (dx, dy) = (p[0] - fx, p[1] - fy);
                     let r = dx.hypot(dy);
                     let value = value - r - 0.5 * link.width;
                     if value <= floor {
@@ -232,6 +235,73 @@ impl Support {
         });
         least
     }
+
+    /// The value of [`Self::continuation`] (`+inf` where it is `None`) for `L` configurations
+    /// side by side, from their links' poses in lanes (the batched pass's kinematics): the same
+    /// axis points and look-ups, lane by lane, the distance to the source as
+    /// `sqrt(dx^2 + dy^2)` rather than `hypot`. A link is skipped only when its two ends lie
+    /// inside the disc of supported cells in every lane (a lane whose link lies inside adds
+    /// only supported cells, so nothing).
+    #[inline(always)]
+    pub(crate) fn continuation_lanes<const L: usize>(
+        &self,
+        arm: &Arm,
+        poses: &[PoseLanes<L>],
+    ) -> [f64; L] {
+        let floor = -arm.reach();
+        let step = 0.5 * self.spacing;
+        let inside = self.supported_radius * self.supported_radius;
+        let n = self.size as f64;
+        let mut least = [f64::INFINITY; L];
+        for (link, pose) in arm.links().iter().zip(poses) {
+            let mut leaves = false;
+            for l in 0..L {
+                let near = pose.x[l] * pose.x[l] + pose.y[l] * pose.y[l];
+                let far = pose.end_x[l] * pose.end_x[l] + pose.end_y[l] * pose.end_y[l];
+                leaves |= !(near < inside && far < inside);
+            }
+            if !leaves {
+                continue;
+            }
+            let half = 0.5 * link.width;
+            let pieces = (link.length / step).ceil().max(1.0) as usize;
+            for k in 0..=pieces {
+                let s = link.length * k as f64 / pieces as f64;
+                // in lanes: the points and their cells (off the grid: cell 0, and the floor)
+                let (mut px, mut py) = ([0.0; L], [0.0; L]);
+                let mut on = [false; L];
+                let mut cell = [0usize; L];
+                for l in 0..L {
+                    px[l] = pose.x[l] + s * pose.cos[l];
+                    py[l] = pose.y[l] + s * pose.sin[l];
+                    let u = ((px[l] - self.origin) * self.inverse_spacing).floor();
+                    let v = ((py[l] - self.origin) * self.inverse_spacing).floor();
+                    on[l] = u >= 0.0 && v >= 0.0 && u < n && v < n;
+                    cell[l] = index(if on[l] { u * n + v } else { 0.0 });
+                }
+                let mut entry = [[0.0; 3]; L];
+                for l in 0..L {
+                    entry[l] = self.continuation[cell[l]];
+                }
+                for l in 0..L {
+                    let [value, fx, fy] = entry[l];
+                    let (dx, dy) = (px[l] - fx, py[l] - fy);
+                    let value = value - (dx * dx + dy * dy).sqrt() - half;
+                    let here = if on[l] && value > floor { value } else { floor };
+                    least[l] = if here < least[l] { here } else { least[l] };
+                }
+            }
+        }
+        least
+    }
+}
+
+/// The integer `x` (exact, in `[0, 2^52)`) as an index, read from the mantissa of `2^52 + x`:
+/// branch-free, unlike a saturating float-to-integer conversion.
+#[inline(always)]
+pub(crate) fn index(x: f64) -> usize {
+    const TWO_52: f64 = 4_503_599_627_370_496.0;
+    ((TWO_52 + x).to_bits() & ((1 << 52) - 1)) as usize
 }
 
 /// The continuation's value at a configuration, and where it is taken.
