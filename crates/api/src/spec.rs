@@ -7,7 +7,6 @@
 //! and joint limits, convex obstacles, hyperparameters, the oracle's and the model's ranges.
 //! The service then builds the sensor from a valid spec.
 
-use clearance_core::bounds::{MAX_OBSTACLES, NOISE_STD_RANGE};
 use clearance_core::field::FieldSettings;
 use crate::spatial::{
     BoxSpec, ConvexSpec, PointsSpec, PoseSpec, RoundSpec, SolidFields, SphereSpec, UrdfFields,
@@ -16,6 +15,7 @@ use clearance_core::geometry::{Obstacle, Scene, SpatialScene};
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::ModelKind;
+use clearance_core::ranges::{MAX_OBSTACLES, NOISE_STD_RANGE};
 use clearance_core::robot::{Arm, Link, Robot};
 use std::collections::BTreeMap;
 use clearance_core::CoreError;

@@ -28,7 +28,10 @@
 //! that keeps the uniform share ([`FieldModel::fit_with_calibration_mask`]).
 //!
 //! **Query**: FK, `M` points, 16 coefficients each, one softmin: a few thousand
-//! multiply-adds per configuration, independent of the number of samples.
+//! multiply-adds per configuration, independent of the number of samples and of the
+//! obstacles. Batches run 4 or 8 configurations at a time in SIMD lanes, the continuation
+//! beyond the data from the same kinematics (`query.rs`, `lanes.rs`); the gradients take the
+//! scalar path (`eval.rs`).
 //!
 //! **Determinism**: the same samples and settings give bit-identical coefficients whatever
 //! the number of threads: folds are assigned by a seeded shuffle, and every parallel reduction
@@ -44,10 +47,12 @@ mod cells;
 mod conformal;
 mod cv;
 mod eval;
+mod field_model;
 mod fit;
-mod model;
+mod lanes;
 mod penalty;
 mod points;
+mod query;
 mod settings;
 mod snapshot;
 mod softmin;
@@ -58,8 +63,8 @@ mod tests;
 mod unseen;
 
 pub use bspline::{Grid, MAX_GRID_SIZE};
+pub use field_model::{FieldModel, FieldPrediction, FitReport};
 pub use fit::FitStats;
-pub use model::{FieldModel, FieldPrediction, FitReport};
 pub use settings::{FieldParams, FieldSettings, SmoothingSource};
 pub use snapshot::{CalibrationEntry, FieldSnapshot, SNAPSHOT_FORMAT};
 

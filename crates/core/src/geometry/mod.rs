@@ -81,12 +81,12 @@ impl Scene {
     }
 
     /// The largest absolute signed distance a reading of this scene can be
-    /// ([`bounds::max_label`](crate::bounds::max_label)): labels beyond it are refused.
+    /// ([`ranges::max_label`](crate::ranges::max_label)): labels beyond it are refused.
     pub fn max_label(&self) -> f64 {
         match self {
             Scene::Planar(s) => s.max_label(),
             Scene::Spatial(s) => {
-                crate::bounds::max_label(s.robot().reach(), 0.0, s.farthest_obstacle())
+                crate::ranges::max_label(s.robot().reach(), 0.0, s.farthest_obstacle())
             }
         }
     }

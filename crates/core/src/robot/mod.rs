@@ -13,7 +13,7 @@ pub mod spatial;
 pub use planar::{Arm, Link, MAX_LINKS};
 pub use spatial::SpatialRobot;
 
-use crate::bounds::MAX_JOINT_ANGLE;
+use crate::ranges::MAX_JOINT_ANGLE;
 use crate::error::{CoreError, Result};
 use rand::Rng;
 use std::sync::Arc;

@@ -1,7 +1,7 @@
 //! Collision shapes of URDF links and of 3D obstacles as parry shapes: primitives in MoveIt's
 //! and URDF's conventions, and meshes used as their convex hulls.
 
-use crate::bounds::MAX_COORDINATE;
+use crate::ranges::MAX_COORDINATE;
 use parry3d_f64::math::{Pose as Pose3, Rot3, Vector as Vec3};
 use parry3d_f64::shape::{Ball, Capsule, ConvexPolyhedron, Cuboid, Cylinder, SharedShape};
 
