@@ -272,6 +272,19 @@ paths:
                   oracle: {"kind": "simulated", "noise_std": 0.05, "seed": 1}
                   model: {"kind": "gp", "hyperparameters": {"gamma": 1.0, "amplitude": 1.0, "noise_std": 0.05, "mean": 1.0}, "learn_from_oracle": true, "learn_interval_ms": 1000}
                   training: {"samples": 100, "seed": 7, "strategy": "active"}
+              urdf:
+                summary: "v1.2: a 2-joint arm from URDF among a box and a sphere (GP, 100 readings)."
+                value:
+                  robot:
+                    urdf: "<robot name=\"two\"><link name=\"base\"/><link name=\"upper\"><collision><origin xyz=\"0 0 0.25\"/><geometry><cylinder radius=\"0.04\" length=\"0.5\"/></geometry></collision></link><link name=\"fore\"><collision><origin xyz=\"0 0 0.2\"/><geometry><box size=\"0.06 0.06 0.4\"/></geometry></collision></link><joint name=\"shoulder\" type=\"revolute\"><parent link=\"base\"/><child link=\"upper\"/><axis xyz=\"0 1 0\"/><limit lower=\"-1.5\" upper=\"1.5\" effort=\"1\" velocity=\"1\"/></joint><joint name=\"elbow\" type=\"revolute\"><parent link=\"upper\"/><child link=\"fore\"/><origin xyz=\"0 0 0.5\"/><axis xyz=\"0 1 0\"/><limit lower=\"-2\" upper=\"2\" effort=\"1\" velocity=\"1\"/></joint></robot>"
+                  obstacles:
+                    - box: {"size": [0.4, 0.4, 0.05]}
+                      pose: {"position": [0.5, 0.0, 0.6], "orientation": [0.0, 0.0, 0.0, 1.0]}
+                    - sphere: {"radius": 0.1}
+                      pose: {"position": [-0.4, 0.0, 0.5]}
+                  oracle: {"kind": "simulated", "noise_std": 0.01, "seed": 1}
+                  model: {"kernel": "fk", "hyperparameters": null, "max_samples": 5000}
+                  training: {"samples": 100, "seed": 7}
       responses:
         "200":
           description: Replaced; the new environment's state.
@@ -1212,9 +1225,20 @@ components:
           exclusiveMinimum: 0
 
     Robot:
+      description: |
+        A planar arm (`links`, v1) or, from v1.2, a robot from URDF (`urdf` and its options):
+        exactly one of `links` and `urdf`. A URDF's configuration is the positions of the
+        movable joints on the chain from `base_link` to `tip_link`, in chain order, in metres
+        and radians; its geometry is the `<collision>` elements of every link (`box`,
+        `cylinder`, `sphere`, `mesh` used as its convex hull); pairs of links are checked for
+        self-collision except adjacent ones, links that never move relative to each other and
+        `allowed_collisions`. A malformed URDF, a cycle, an unknown link or joint, or a mesh
+        named but not given is a 422 that says which.
       type: object
       additionalProperties: false
-      required: [links]
+      oneOf:
+        - required: [links]
+        - required: [urdf]
       properties:
         links:
           type: array
@@ -1223,7 +1247,7 @@ components:
           items:
             $ref: "#/components/schemas/Link"
         joint_limits:
-          description: "`[low, high]` per joint, low < high; default [-pi, pi] for every joint."
+          description: "`[low, high]` per joint, low < high. Planar arm: default [-pi, pi] for every joint. URDF: default the URDF's `<limit>` ([-pi, pi] for `continuous`); given, it replaces them."
           type: [array, "null"]
           items:
             type: array
@@ -1231,11 +1255,51 @@ components:
             maxItems: 2
             items:
               type: number
+        urdf:
+          description: "v1.2: the URDF text (at most 4 MiB); joints `revolute`, `continuous`, `prismatic`, `fixed`, and `mimic`."
+          type: string
+          minLength: 1
+        meshes:
+          description: "v1.2: the mesh files (OBJ or STL) the URDF's collision elements name, base64, under the filename exactly as the URDF writes it (at most 256)."
+          type: [object, "null"]
+          additionalProperties:
+            type: string
+        base_link:
+          description: "v1.2: the first link of the chain (default: the tree's root)."
+          type: [string, "null"]
+        tip_link:
+          description: "v1.2: the last link of the chain (required when the tree has more than one leaf)."
+          type: [string, "null"]
+        fixed_joints:
+          description: "v1.2: positions of movable joints off the chain (default 0, clamped into their limits)."
+          type: [object, "null"]
+          additionalProperties:
+            type: number
+        allowed_collisions:
+          description: "v1.2: link pairs never checked for self-collision (SRDF `disable_collisions`)."
+          type: [array, "null"]
+          items:
+            type: array
+            minItems: 2
+            maxItems: 2
+            items:
+              type: string
 
     Obstacle:
+      description: |
+        Exactly one shape: `polygon` (a planar arm's obstacle) or, from v1.2, one 3D shape with
+        an optional `pose` (MoveIt's `SolidPrimitive` and `Pose` conventions), for a robot from
+        URDF. A 3D robot takes only 3D obstacles and a planar one only polygons (422 else).
       type: object
       additionalProperties: false
-      required: [polygon]
+      oneOf:
+        - required: [polygon]
+        - required: [box]
+        - required: [cylinder]
+        - required: [sphere]
+        - required: [capsule]
+        - required: [convex]
+        - required: [points]
       properties:
         polygon:
           description: A convex polygon, 3 or more vertices, either orientation.
@@ -1247,6 +1311,92 @@ components:
             maxItems: 2
             items:
               type: number
+        box:
+          type: object
+          additionalProperties: false
+          required: [size]
+          properties:
+            size:
+              description: Full edge lengths along the pose's x, y, z, in metres.
+              type: array
+              minItems: 3
+              maxItems: 3
+              items:
+                type: number
+        cylinder:
+          $ref: "#/components/schemas/RoundShape"
+        capsule:
+          $ref: "#/components/schemas/RoundShape"
+        sphere:
+          type: object
+          additionalProperties: false
+          required: [radius]
+          properties:
+            radius:
+              type: number
+              exclusiveMinimum: 0
+        convex:
+          description: The convex hull of the points (in the pose's frame); it must have a volume.
+          type: object
+          additionalProperties: false
+          required: [points]
+          properties:
+            points:
+              type: array
+              minItems: 4
+              items:
+                $ref: "#/components/schemas/Point3"
+        points:
+          description: A point cloud (a depth sensor's), each point a sphere of `radius`.
+          type: object
+          additionalProperties: false
+          required: [positions]
+          properties:
+            positions:
+              type: array
+              minItems: 1
+              items:
+                $ref: "#/components/schemas/Point3"
+            radius:
+              type: number
+              minimum: 0
+              default: 0
+        pose:
+          $ref: "#/components/schemas/Pose"
+
+    Point3:
+      type: array
+      minItems: 3
+      maxItems: 3
+      items:
+        type: number
+
+    RoundShape:
+      description: "A cylinder or capsule centred on the pose with its axis along the pose's z; `height` is the full length (a capsule's without its caps)."
+      type: object
+      additionalProperties: false
+      required: [radius, height]
+      properties:
+        radius:
+          type: number
+          exclusiveMinimum: 0
+        height:
+          type: number
+          exclusiveMinimum: 0
+
+    Pose:
+      description: "A position in metres and an orientation quaternion `[x, y, z, w]` (normalised by the service; a zero one is a 422); default the identity."
+      type: object
+      additionalProperties: false
+      properties:
+        position:
+          $ref: "#/components/schemas/Point3"
+        orientation:
+          type: array
+          minItems: 4
+          maxItems: 4
+          items:
+            type: number
 
     SimulatedOracle:
       type: object
@@ -1477,6 +1627,22 @@ components:
           type: integer
           minimum: 1
           maximum: 32
+        joints:
+          description: "v1.2, robots from URDF: the joints' names in configuration order."
+          type: array
+          items:
+            type: string
+        joint_limits:
+          description: "v1.2, robots from URDF: `[low, high]` per joint, as in use."
+          type: array
+          items:
+            type: array
+            minItems: 2
+            maxItems: 2
+            items:
+              type: number
+        urdf:
+          $ref: "#/components/schemas/UrdfState"
         model_version:
           description: Starts at 1, +1 with every change of the model.
           type: integer
@@ -1517,6 +1683,48 @@ components:
           $ref: "#/components/schemas/EnvironmentSpec"
         training:
           $ref: "#/components/schemas/TrainingProgress"
+
+    UrdfState:
+      description: "v1.2: what the service made of a robot's URDF."
+      type: object
+      additionalProperties: false
+      required: [name, links, collision_shapes, self_collision_pairs, meshes]
+      properties:
+        name:
+          description: "The `<robot name>`."
+          type: string
+        links:
+          type: integer
+          minimum: 1
+        collision_shapes:
+          description: Collision shapes over all links.
+          type: integer
+          minimum: 0
+        self_collision_pairs:
+          description: "Link pairs checked for self-collision."
+          type: integer
+          minimum: 0
+        meshes:
+          type: array
+          items:
+            type: object
+            additionalProperties: false
+            required: [filename, link, used_as, vertices, hull_vertices]
+            properties:
+              filename:
+                type: string
+              link:
+                type: string
+              used_as:
+                description: "`convex_hull`: the distance is to the hull of the mesh's vertices."
+                type: string
+                enum: [convex_hull]
+              vertices:
+                type: integer
+                minimum: 0
+              hull_vertices:
+                type: integer
+                minimum: 0
 
     TrainingProgress:
       description: |
@@ -1649,6 +1857,10 @@ components:
             model while uploads and learning arrive. Omitted: the current version.
           type: integer
           minimum: 1
+        self_distance:
+          description: "v1.2, robots from URDF: add `self_distance` to the answer (a 422 for a planar arm or a robot with no pair checked)."
+          type: boolean
+          default: false
 
     QueryAnswer:
       type: object
@@ -1694,6 +1906,11 @@ components:
             type: array
             items:
               type: number
+        self_distance:
+          description: "v1.2. Only with `self_distance: true`; per configuration the smallest exact signed distance between two links checked for self-collision (negative: a self-penetration's depth). Always exact: the robot's own geometry is known, never learned."
+          type: array
+          items:
+            type: number
 
     Tensor:
       type: object
@@ -1721,7 +1938,7 @@ components:
       type: object
       additionalProperties: false
       required: [configurations]
-      description: "`QueryRequest` as a msgpack map: `configurations` a `Tensor` of shape `[n, dof]`; `mode`, `confidence`, `threshold`, `oracle_samples`, `gradient` and `model_version` as in `QueryRequest`, with its defaults."
+      description: "`QueryRequest` as a msgpack map: `configurations` a `Tensor` of shape `[n, dof]`; `mode`, `confidence`, `threshold`, `oracle_samples`, `gradient`, `model_version` and (v1.2) `self_distance` as in `QueryRequest`, with its defaults."
       properties:
         configurations:
           $ref: "#/components/schemas/Tensor"
@@ -1739,11 +1956,13 @@ components:
         model_version:
           type: integer
           minimum: 1
+        self_distance:
+          type: boolean
 
     QueryAnswerMsgpack:
       type: object
       required: [model_version, distance, std, lower_bound, source]
-      description: "`QueryAnswer` as a msgpack map, the same numbers bit for bit: `distance`, `std`, `lower_bound` `Tensor`s of shape `[n]`, `source` an array of `model` / `oracle`, `gradient` and `lower_bound_gradient` (only with `gradient: true`) `Tensor`s of shape `[n, dof]`."
+      description: "`QueryAnswer` as a msgpack map, the same numbers bit for bit: `distance`, `std`, `lower_bound` `Tensor`s of shape `[n]`, `source` an array of `model` / `oracle`, `gradient` and `lower_bound_gradient` (only with `gradient: true`) `Tensor`s of shape `[n, dof]`, `self_distance` (v1.2, only with `self_distance: true`) a `Tensor` `[n]`."
       properties:
         model_version:
           type: integer
@@ -1762,6 +1981,8 @@ components:
         gradient:
           $ref: "#/components/schemas/Tensor"
         lower_bound_gradient:
+          $ref: "#/components/schemas/Tensor"
+        self_distance:
           $ref: "#/components/schemas/Tensor"
 
     SamplesRequestMsgpack:
