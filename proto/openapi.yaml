@@ -1832,7 +1832,7 @@ components:
       required: [token_required, max_batch, version]
       properties:
         token_required:
-          description: Whether the data routes need `Authorization: Bearer TOKEN`.
+          description: "Whether the data routes need `Authorization: Bearer TOKEN`."
           type: boolean
         max_batch:
           description: "`--max-batch`: the most configurations per request."
@@ -1890,7 +1890,7 @@ components:
           items:
             $ref: "#/components/schemas/UiPoint"
         exact:
-          description: Whether the exact geometry answers (`mode: exact`; a simulated sensor).
+          description: "Whether the exact geometry answers (`mode: exact`; a simulated sensor)."
           type: boolean
         samples:
           type: object
