@@ -2053,7 +2053,7 @@ components:
       required: [token_required, max_batch, version]
       properties:
         token_required:
-          description: Whether the data routes need `Authorization: Bearer TOKEN`.
+          description: "Whether the data routes need `Authorization: Bearer TOKEN`."
           type: boolean
         max_batch:
           description: "`--max-batch`: the most configurations per request."
@@ -2111,7 +2111,7 @@ components:
           items:
             $ref: "#/components/schemas/UiPoint"
         exact:
-          description: Whether the exact geometry answers (`mode: exact`; a simulated sensor).
+          description: "Whether the exact geometry answers (`mode: exact`; a simulated sensor)."
           type: boolean
         samples:
           type: object
