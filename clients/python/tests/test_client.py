@@ -78,6 +78,24 @@ def test_create_from_a_file_and_the_contract_names(server):
     assert isinstance(e.value, clearance.NotFound)
 
 
+def test_a_panda_from_urdf_with_exact_and_self_distances(server, client):
+    import json
+
+    spec = json.loads((paper_spec_path().parent / "panda_environment.json").read_text())
+    spec["training"] = {"samples": 20, "seed": 3}
+    name = fresh_name("panda")
+    state = client.create(name, spec)
+    assert state["dof"] == 7 and state["joints"][0] == "panda_joint1"
+    ready = np.array([[0, -0.785, 0, -2.356, 0, 1.571, 0.785]] * 2)
+    ready[1, 0] = 0.5
+    exact = client.query(name, ready, mode="exact", gradient=True, self_distance=True)
+    assert exact.self_distance.shape == (2,) and np.all(exact.self_distance > 0)
+    assert exact.gradient.shape == (2, 7) and np.all(exact.distance > 0)
+    model = client.query(name, ready)
+    assert model.self_distance is None and np.all(np.isfinite(model.distance))
+    client.delete(name)
+
+
 # ---------------------------------------------------------------------------------------------
 # queries
 

@@ -653,14 +653,15 @@ mod tests {
         })
     }
 
-    fn check(v: serde_json::Value) -> Result<(Arm, Vec<Obstacle>), SpecError> {
+    fn check(v: serde_json::Value) -> Result<Scene, SpecError> {
         EnvironmentSpec::parse_text(&v.to_string())?.0.validate()
     }
 
     #[test]
     fn the_contract_example_validates_and_round_trips() {
-        let (arm, obstacles) = check(example()).unwrap();
-        assert_eq!((arm.dof(), obstacles.len()), (1, 1));
+        let scene = check(example()).unwrap();
+        let planar = scene.as_planar().unwrap();
+        assert_eq!((planar.arm().dof(), planar.obstacles().len()), (1, 1));
         let (spec, _) = EnvironmentSpec::parse_text(&example().to_string()).unwrap();
         let again = EnvironmentSpec::parse(&serde_json::to_value(&spec).unwrap()).unwrap();
         assert_eq!(spec, again);
@@ -675,9 +676,9 @@ mod tests {
         let (spec, _) = EnvironmentSpec::parse_text(&text.to_string()).unwrap();
         assert_eq!(spec.model, ModelSpec::default());
         assert_eq!(spec.training.samples, 0);
-        let (arm, _) = spec.validate().unwrap();
+        let scene = spec.validate().unwrap();
         assert_eq!(
-            arm.joint_limits()[1],
+            scene.arm().unwrap().joint_limits()[1],
             (-std::f64::consts::PI, std::f64::consts::PI)
         );
     }

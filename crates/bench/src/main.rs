@@ -11,6 +11,7 @@ pub mod encoding;
 pub mod field_scaling;
 pub mod http;
 pub mod learning;
+pub mod mbm;
 pub mod measure;
 pub mod overload;
 pub mod planning;
@@ -58,6 +59,9 @@ pub enum BenchCommand {
     Overload(overload::OverloadArgs),
     /// Server-side decode + encode of batch bodies, JSON beside msgpack.
     Encoding(encoding::EncodingArgs),
+    /// Exact signed distance of the spherized Panda and UR5 on the MotionBenchMaker scenes:
+    /// against an independent implementation, and its cost per configuration.
+    Mbm(mbm::MbmArgs),
     /// The service, as a child process of the HTTP measurements.
     #[command(hide = true)]
     Serve(clearance::server::ServeArgs),
@@ -74,6 +78,7 @@ pub fn run(args: BenchArgs) -> Result<(), BenchError> {
         BenchCommand::Learning(a) => learning::run(a),
         BenchCommand::Overload(a) => overload::run(a),
         BenchCommand::Encoding(a) => encoding::run(a),
+        BenchCommand::Mbm(a) => mbm::run(&a),
         BenchCommand::Serve(a) => clearance::server::run(a),
     }
 }

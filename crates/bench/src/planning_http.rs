@@ -83,16 +83,17 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
     client.upload("paper", &samples)?;
     // the same model in-process
     let runtime = Runtime::from_value(spec.clone(), &Default::default())?;
+    let arm = runtime.planar_arm()?;
     let qs = uniform_configurations(
-        &runtime.arm,
+        &*arm,
         runtime.training.samples,
         runtime.training.seed,
     );
     let ys = runtime.oracle.read(&qs, 1)?;
     let gp = match runtime.hyperparameters {
-        Some(h) => GpModel::fit(runtime.arm.clone(), runtime.kernel, h, qs, ys)?,
+        Some(h) => GpModel::fit(arm.clone(), runtime.kernel, h, qs, ys)?,
         None => GpModel::fit_auto(
-            runtime.arm.clone(),
+            arm.clone(),
             runtime.kernel,
             qs,
             ys,
@@ -105,7 +106,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
         Some(runtime.max_samples),
     )?;
     let model = Arc::new(Model::from(gp));
-    let probe = uniform_configurations(&runtime.arm, 50, 99);
+    let probe = uniform_configurations(&arm, 50, 99);
     let served = client.query("paper", &QueryRequest::new(probe.clone()))?;
     let local = model.predict_mean(&probe);
     let gap = served
@@ -155,7 +156,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
     let (mut ratios, mut every_ratios) = (vec![], vec![]);
     for (k, (start, goal)) in pairs.iter().enumerate() {
         let certifier = ModelCertifier::new(
-            runtime.arm.clone(),
+            arm.clone(),
             Some(model.clone()),
             Some((runtime.oracle.clone(), args.planner.oracle_samples)),
         )?;
@@ -178,13 +179,13 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
         let every_bound = EveryBound(&planner);
         for _ in 0..HTTP_REPEATS {
             let timer = Instant::now();
-            let here = plan(&planner, &certifier, &runtime.arm, start, goal, &options);
+            let here = plan(&planner, &certifier, &arm, start, goal, &options);
             t_locals.push(timer.elapsed().as_secs_f64());
             let timer = Instant::now();
             let every = plan(
                 &every_bound,
                 &certifier,
-                &runtime.arm,
+                &arm,
                 start,
                 goal,
                 &options,
@@ -247,7 +248,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
         quantile(&every_ratios, 0.5),
         quantile(&every_ratios, 1.0)
     ));
-    let (costs_md, costs) = request_costs(&client, &model, &runtime.arm, &options)?;
+    let (costs_md, costs) = request_costs(&client, &model, &arm, &options)?;
     md.push_str(&costs_md);
     Ok(HttpResult {
         markdown: md,

@@ -99,7 +99,7 @@ pub fn paper_samples(n: usize, seed: u64) -> Result<Samples, BenchError> {
 pub fn reference_hyperparameters() -> Result<Hyperparameters, BenchError> {
     let (scene, qs, ys) = paper_samples(500, 1)?;
     Ok(fit_hyperparameters(
-        scene.arm().expect("a planar scene"),
+        &scene.robot(),
         KernelKind::Fk,
         &qs,
         &ys,

@@ -16,8 +16,8 @@ use super::BenchError;
 use clearance_core::gp::{CholeskyFactor, GpModel, Hyperparameters};
 use clearance_core::kernel::{FeatureMatrix, Kernel, KernelKind};
 use clearance_core::linalg::gemm;
+use clearance_core::robot::Robot;
 use clearance_core::sampling::uniform_configurations;
-use std::sync::Arc;
 use std::time::Duration;
 
 /// Training-set size of the query targets.
@@ -98,9 +98,11 @@ pub fn speed_table(
     ]);
 
     // where the time of mean + std goes: features, kernel rows, triangular solve
-    let features = FeatureMatrix::new(KernelKind::Fk, &arm, &qs);
+    let robot = Robot::Planar(arm.clone());
+    let features = FeatureMatrix::new(KernelKind::Fk, &robot, &qs);
     let kernel = Kernel {
         kind: KernelKind::Fk,
+        point_dim: 2,
         gamma: hyper.gamma,
         amplitude: hyper.amplitude,
     };
@@ -115,7 +117,7 @@ pub fn speed_table(
     factor.solve(&mut alpha);
     let test_features: Vec<Vec<f64>> = test
         .iter()
-        .map(|q| KernelKind::Fk.features(&arm, q))
+        .map(|q| KernelKind::Fk.features(&robot, q))
         .collect();
     let mut rows = vec![0.0; BATCH * N];
     let row_current = best_time(budget, 200, || {
@@ -127,7 +129,7 @@ pub fn speed_table(
     let features_only = best_time(budget, 200, || {
         let mut f = vec![0.0; 14];
         for q in &test {
-            KernelKind::Fk.features_into(&arm, q, &mut f);
+            KernelKind::Fk.features_into(&robot, q, &mut f);
             std::hint::black_box(&f);
         }
     });

@@ -18,10 +18,11 @@ use std::time::Duration;
 /// `n` uniform configurations of paper seed 0 with labels of noise 0.05.
 fn samples(n: usize, seed: u64) -> (Arc<Arm>, Vec<Vec<f64>>, Vec<f64>) {
     let scene = Arc::new(paper_scene(0, 7).expect("paper scene"));
-    let qs = uniform_configurations(scene.arm(), n, seed);
+    let arm = scene.arm().expect("the paper's scene is planar").clone();
+    let qs = uniform_configurations(&*arm, n, seed);
     let oracle = SimulatedOracle::new(scene.clone(), 0.05, seed, Duration::ZERO).expect("oracle");
     let ys = oracle.read(&qs, 1).expect("readings");
-    (Arc::new(scene.arm().clone()), qs, ys)
+    (arm, qs, ys)
 }
 
 fn one_thread() -> rayon::ThreadPool {

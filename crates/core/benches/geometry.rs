@@ -11,7 +11,7 @@ use std::time::Duration;
 
 fn signed_distance(c: &mut Criterion) {
     let scene = paper_scene(0, 7).expect("paper scene");
-    let qs = uniform_configurations(scene.arm(), 256, 1);
+    let qs = uniform_configurations(&**scene.arm().expect("the paper's scene is planar"), 256, 1);
     let mut g = c.benchmark_group("signed_distance_7_links");
     g.measurement_time(Duration::from_secs(3));
     g.bench_function("one_polygon", |b| {

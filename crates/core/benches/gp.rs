@@ -6,6 +6,7 @@ use clearance_core::gp::{GpModel, Hyperparameters};
 use clearance_core::kernel::{FeatureMatrix, Kernel, KernelKind};
 use clearance_core::model::Model;
 use clearance_core::oracle::{Oracle, SimulatedOracle};
+use clearance_core::robot::Robot;
 use clearance_core::sampling::uniform_configurations;
 use clearance_core::scenario::paper_scene;
 use criterion::{criterion_group, criterion_main, BatchSize, BenchmarkId, Criterion};
@@ -23,10 +24,11 @@ const HYPER: Hyperparameters = Hyperparameters {
 
 fn samples(n: usize, seed: u64) -> (Arc<clearance_core::robot::Arm>, Vec<Vec<f64>>, Vec<f64>) {
     let scene = Arc::new(paper_scene(0, 7).expect("paper scene"));
-    let qs = uniform_configurations(scene.arm(), n, seed);
+    let arm = scene.arm().expect("the paper's scene is planar").clone();
+    let qs = uniform_configurations(&*arm, n, seed);
     let oracle = SimulatedOracle::new(scene.clone(), 0.05, seed, Duration::ZERO).expect("oracle");
     let ys = oracle.read(&qs, 1).expect("readings");
-    (Arc::new(scene.arm().clone()), qs, ys)
+    (arm, qs, ys)
 }
 
 fn kernel_row(c: &mut Criterion) {
@@ -35,14 +37,14 @@ fn kernel_row(c: &mut Criterion) {
     let mut g = c.benchmark_group("kernel_row_500");
     g.measurement_time(Duration::from_secs(3));
     for kind in [KernelKind::Fk, KernelKind::FkStacked, KernelKind::Gaussian] {
-        let train = FeatureMatrix::new(kind, &arm, &qs);
+        let train = FeatureMatrix::new(kind, &Robot::Planar(arm.clone()), &qs);
         let kernel = Kernel {
             point_dim: 2,
             kind,
             gamma: HYPER.gamma,
             amplitude: HYPER.amplitude,
         };
-        let f = kind.features(&arm, q);
+        let f = kind.features(&Robot::Planar(arm.clone()), q);
         let mut out = vec![0.0; 500];
         g.bench_function(kind.as_str(), |b| {
             b.iter(|| {

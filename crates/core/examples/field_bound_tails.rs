@@ -36,7 +36,7 @@ fn tail(values: &mut [f64], levels: &[f64]) -> String {
 fn main() {
     for seed in 0..3u64 {
         let scene = Arc::new(paper_scene(seed, 7).expect("a paper scene"));
-        let arm = Arc::new(scene.arm().clone());
+        let arm = scene.arm().expect("a planar scene").clone();
         let train_q = uniform_configurations(&arm, 500, seed * 1000 + 1);
         let test_q = uniform_configurations(&arm, TEST, seed * 1000 + 2);
         let oracle = SimulatedOracle::new(scene.clone(), 0.05, seed * 1000 + 3, Duration::ZERO)

@@ -37,7 +37,7 @@ struct Data {
 
 fn data(scene: Scene, seed: u64, n: usize, test: usize) -> Data {
     let scene = Arc::new(scene);
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().expect("a planar scene").clone();
     let train_q = uniform_configurations(&arm, n, seed * 1000 + 1);
     let test_q = uniform_configurations(&arm, test, seed * 1000 + 2);
     let oracle = SimulatedOracle::new(scene.clone(), 0.05, seed * 1000 + 3, Duration::ZERO)
@@ -403,7 +403,7 @@ fn scaling(settings: &FieldSettings, sizes: &[usize]) {
             );
         }
     }
-    let arm = scene.arm().clone();
+    let arm = scene.arm().expect("a planar scene").clone();
     for count in [1usize, 10, 100] {
         let s = cluttered(
             arm.links().to_vec(),

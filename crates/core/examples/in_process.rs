@@ -20,7 +20,7 @@ use std::time::Duration;
 fn run() -> Result<PlannedPath, Box<dyn std::error::Error>> {
     // the paper's 7-link arm among random convex obstacles, and a sensor with noise 0.05
     let scene = Arc::new(paper_scene(0, 7)?);
-    let arm = Arc::new(scene.arm().clone());
+    let arm = scene.arm().expect("the paper's scene is planar").clone();
     let sensor: Arc<dyn Oracle> = Arc::new(SimulatedOracle::new(
         scene.clone(),
         0.05,

@@ -66,6 +66,8 @@ class QueryResult:
             else ``None``.
         lower_bound_gradient: ``(n, dof)`` float64, d lower_bound / dq, when the query asked
             for gradients (API v1.1); else ``None``.
+        self_distance: ``(n,)`` float64, the robot's exact distance to itself, when the
+            query asked for it (API v1.2, robots given by URDF); else ``None``.
     """
 
     model_version: int
@@ -75,6 +77,7 @@ class QueryResult:
     source: np.ndarray
     gradient: Optional[np.ndarray] = None
     lower_bound_gradient: Optional[np.ndarray] = None
+    self_distance: Optional[np.ndarray] = None
 
     def __len__(self) -> int:
         """The number of configurations answered."""
@@ -114,6 +117,7 @@ class QueryResult:
             source=np.asarray(answer["source"], dtype=str),
             gradient=matrix("gradient"),
             lower_bound_gradient=matrix("lower_bound_gradient"),
+            self_distance=None if answer.get("self_distance") is None else column("self_distance"),
         )
 
 
@@ -471,6 +475,7 @@ class Client:
         oracle_samples: int = 5,
         gradient: bool = False,
         model_version: Optional[int] = None,
+        self_distance: bool = False,
     ) -> QueryResult:
         """Distances, standard deviations and lower bounds of a batch of configurations:
         ``POST /v1/environments/{env}/query``. Retried like a ``GET`` (it stores nothing).
@@ -489,6 +494,8 @@ class Client:
             model_version: answer from this (pinned) model version, e.g. the
                 ``model_version`` of an earlier answer, so that an optimiser's iterations see
                 one model while uploads arrive; ``None``: the current version.
+            self_distance: also return ``self_distance``, ``(n,)``: the robot's exact
+                distance to itself (API v1.2; robots given by URDF only).
 
         Returns:
             A :class:`QueryResult` of numpy arrays.
@@ -515,6 +522,8 @@ class Client:
         }
         if model_version is not None:
             fields["model_version"] = int(model_version)
+        if self_distance:
+            fields["self_distance"] = True
         answer = self._batch(self._env_path(env) + "/query", fields, safe=True)
         return QueryResult.from_json(answer, configurations.shape[1])
 

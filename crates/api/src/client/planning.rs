@@ -163,6 +163,13 @@ pub fn arm_of(
     let robot = state.spec.get("robot").cloned().unwrap_or_default();
     let spec: crate::spec::RobotSpec =
         serde_json::from_value(robot).map_err(|e| bad(format!("the spec's robot: {e}")))?;
+    if spec.urdf.is_some() {
+        return Err(PlanningError::InvalidArgument(format!(
+            "the planner plans for planar arms only so far; environment {:?} has a robot \
+             given by urdf",
+            state.name
+        )));
+    }
     spec.arm().map_err(|e| bad(format!("unusable robot: {e}")))
 }
 

@@ -265,15 +265,14 @@ mod tests {
     use crate::sampling::uniform_configurations;
     use crate::scenario::paper_scene;
     use rand::{RngExt, SeedableRng};
-    use std::sync::Arc;
 
     /// The paper's arm fitted on few samples (so that many configurations leave the supported
     /// cells), and a random batch: uniform within the limits, some beyond them, and a few
     /// reaching past the grid's supported square along straight arms.
     fn model_and_batch(n: usize) -> (FieldModel, Vec<Vec<f64>>) {
         let scene = paper_scene(1, 7).unwrap();
-        let arm = Arc::new(scene.arm().clone());
-        let train = uniform_configurations(&arm, 60, 3);
+        let arm = scene.arm().expect("a planar scene").clone();
+        let train = uniform_configurations(&*arm, 60, 3);
         let labels = train.iter().map(|q| scene.signed_distance(q)).collect();
         let settings = FieldSettings {
             smoothing: Some(1e-4),
@@ -281,7 +280,7 @@ mod tests {
         };
         let model = FieldModel::fit(arm.clone(), &settings, train, labels).unwrap();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
-        let mut qs = uniform_configurations(&arm, n, 5);
+        let mut qs = uniform_configurations(&*arm, n, 5);
         for q in qs.iter_mut().skip(3).step_by(7) {
             q.iter_mut().for_each(|x| *x *= rng.random_range(1.0..6.0));
         }

@@ -17,7 +17,8 @@
 //! `python_client` (the Python client's pytest suite), `pg` (a throwaway PostgreSQL cluster),
 //! `postgres_store` (the PostgreSQL store against it), `replicas` (several servers on one
 //! database: following, outages, SIGKILL), `retries` (idempotency keys, `If-Match`, pinned
-//! versions) and `training_async` (`PUT` with `Prefer: respond-async`).
+//! versions), `spatial` (robots from URDF among 3D obstacles) and `training_async` (`PUT` with
+//! `Prefer: respond-async`).
 
 mod support;
 
@@ -46,6 +47,7 @@ mod recovery;
 mod replicas;
 mod retries;
 mod scrape;
+mod spatial;
 mod storage;
 mod training_async;
 mod ui;

@@ -156,6 +156,30 @@ fn replicas_serve_each_others_writes_bit_for_bit() {
 }
 
 #[test]
+fn a_robot_from_urdf_is_served_by_every_replica_with_the_same_bits() {
+    let Some(cluster) = Cluster::start("urdf_replicas") else {
+        return;
+    };
+    let url = cluster.database("urdf");
+    let (a, b) = (replica(&url), replica(&url));
+    a.put_env("slider", &crate::spatial::slider_spec(40))
+        .expect(201);
+    let state = wait_version(&b, "slider", 1);
+    assert_eq!(state["joints"], json!(["turn", "reach"]));
+    assert_eq!(state["urdf"], a.get_env("slider").json()["urdf"]);
+    let qs = crate::spatial::configurations_in_limits(30, 5);
+    for mode in ["model", "exact"] {
+        let body = json!({"configurations": qs, "mode": mode, "gradient": true});
+        assert_eq!(answer_bits(&a, "slider", &body), answer_bits(&b, "slider", &body));
+    }
+    let upload = json!({"configurations": [[0.2, -0.1]], "distances": [0.5]});
+    b.upload("slider", &upload).expect(200);
+    wait_version(&a, "slider", 2);
+    let body = json!({"configurations": qs, "gradient": true});
+    assert_eq!(answer_bits(&a, "slider", &body), answer_bits(&b, "slider", &body));
+}
+
+#[test]
 fn concurrent_uploads_on_different_replicas_are_all_kept() {
     let Some(cluster) = Cluster::start("concurrent_uploads_are_all_kept") else {
         return;

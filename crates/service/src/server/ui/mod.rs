@@ -31,6 +31,8 @@ use axum::http::{header, HeaderName, HeaderValue};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use clearance_api::query::{QueryMode, QueryRequest};
+use clearance_core::geometry::PlanarScene;
+use clearance_core::robot::Arm;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
@@ -142,21 +144,34 @@ pub async fn scene(
 ) -> Result<Json<SceneView>, ApiError> {
     clearance_api::names::validate_name(&name).map_err(RegistryError::from)?;
     let environment = state.registry().served(&name)?;
-    Ok(Json(scene_view(&environment)))
+    let (arm, scene) = drawable(&environment)?;
+    Ok(Json(scene_view(&environment, arm, scene)))
 }
 
-fn scene_view(environment: &Environment) -> SceneView {
+/// The planar arm and scene the page draws; a robot given by URDF is refused with the
+/// reason (the page draws the plane only).
+fn drawable(environment: &Environment) -> Result<(&Arc<Arm>, &PlanarScene), RegistryError> {
     let runtime = &environment.runtime;
-    let arm = &runtime.arm;
-    let obstacles: Vec<Shape> = runtime
-        .scene
+    match (runtime.robot.as_planar(), runtime.scene.as_planar()) {
+        (Some(arm), Some(scene)) => Ok((arm, scene)),
+        _ => Err(RegistryError::InvalidArgument(
+            "the page draws planar arms only; this environment's robot is given by urdf \
+             (query it through /v1)"
+                .into(),
+        )),
+    }
+}
+
+fn scene_view(environment: &Environment, arm: &Arm, scene: &PlanarScene) -> SceneView {
+    let runtime = &environment.runtime;
+    let obstacles: Vec<Shape> = scene
         .obstacles()
         .iter()
         .map(|o| Shape::Polygon(o.vertices().to_vec()))
         .collect();
     let reach = arm.reach();
     let (mut lo, mut hi) = ([-reach, -reach], [reach, reach]);
-    for v in runtime.scene.obstacles().iter().flat_map(|o| o.vertices()) {
+    for v in scene.obstacles().iter().flat_map(|o| o.vertices()) {
         for k in 0..2 {
             lo[k] = lo[k].min(v[k]);
             hi[k] = hi[k].max(v[k]);
@@ -266,13 +281,16 @@ pub async fn pose(
     let configurations = query.configurations;
     let poses = tokio::task::spawn_blocking(move || poses(&environment, &configurations, exact))
         .await
-        .map_err(|e| ApiError::Internal(format!("worker failed: {e}")))?;
+        .map_err(|e| ApiError::Internal(format!("worker failed: {e}")))??;
     Ok(Json(poses))
 }
 
-fn poses(environment: &Arc<Environment>, configurations: &[Vec<f64>], exact: bool) -> PoseAnswer {
-    let arm = &environment.runtime.arm;
-    let scene = &environment.runtime.scene;
+fn poses(
+    environment: &Arc<Environment>,
+    configurations: &[Vec<f64>],
+    exact: bool,
+) -> Result<PoseAnswer, RegistryError> {
+    let (arm, scene) = drawable(environment)?;
     let poses = configurations
         .par_iter()
         .with_min_len(16)
@@ -298,10 +316,10 @@ fn poses(environment: &Arc<Environment>, configurations: &[Vec<f64>], exact: boo
                 }),
         })
         .collect();
-    PoseAnswer {
+    Ok(PoseAnswer {
         model_version: environment.model_version,
         poses,
-    }
+    })
 }
 
 /// The corners of a `length` x `width` rectangle centred at `centre`, its long axis at
