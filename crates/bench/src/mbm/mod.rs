@@ -13,6 +13,7 @@ use super::measure::{best_time, machine_line, micros_per, sig, write_output, Tab
 use super::BenchError;
 use clearance_api::spec::EnvironmentSpec;
 use clearance_core::geometry::Scene;
+use clearance_core::robot::spatial::{SpatialRobot, UrdfOptions};
 use data::{BenchRobot, Problem, ROBOTS, SCENARIOS};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -67,7 +68,7 @@ pub fn checked(
     number: usize,
 ) -> Result<Checked, BenchError> {
     let empty = data::spec(resources, robot, &[])?;
-    let joints = joints_of(&empty)?;
+    let joints = joints_of(&empty, robot)?;
     let problem = data::problem(resources, robot, scenario, number, &joints)?;
     let spec = data::spec(resources, robot, &problem.obstacles)?;
     let scene = EnvironmentSpec::parse(&spec)?.validate()?;
@@ -81,10 +82,14 @@ pub fn checked(
     })
 }
 
-fn joints_of(spec: &Value) -> Result<Vec<String>, BenchError> {
-    let scene = EnvironmentSpec::parse(spec)?.validate()?;
-    let robot = scene.robot();
-    let spatial = robot.as_spatial().ok_or("a robot given by urdf")?;
+/// The chain's joints, in configuration order, as the service reads them.
+fn joints_of(spec: &Value, robot: BenchRobot) -> Result<Vec<String>, BenchError> {
+    let urdf = spec["robot"]["urdf"].as_str().ok_or("urdf")?;
+    let options = UrdfOptions {
+        tip_link: Some(robot.tip_link.to_string()),
+        ..UrdfOptions::default()
+    };
+    let spatial = SpatialRobot::from_urdf(urdf, &Default::default(), &options)?;
     Ok(spatial.joint_names().to_vec())
 }
 

@@ -231,6 +231,14 @@ fn box_gap(a: &Aabb, b: &Aabb) -> f64 {
     gap.length()
 }
 
+/// Whether a pair whose bounding boxes are `gap` apart cannot come nearer than `bound`: a
+/// positive gap bounds the pair's distance from below; boxes that overlap bound nothing (the
+/// shapes may penetrate deeper than the best pair so far).
+#[inline]
+fn cannot_beat(gap: f64, bound: f64) -> bool {
+    gap > 0.0 && gap >= bound
+}
+
 /// The pair of shapes that is nearest, found by [`SpatialScene::nearest`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Nearest {
@@ -288,7 +296,7 @@ impl SpatialScene {
             let aabb = shape.shape.compute_aabb(pose);
             for (o, obstacle) in self.obstacles.iter().enumerate() {
                 let bound = best.map_or(f64::INFINITY, |b| b.distance);
-                if box_gap(&aabb, &obstacle.aabb) >= bound {
+                if cannot_beat(box_gap(&aabb, &obstacle.aabb), bound) {
                     continue;
                 }
                 let d = pair_distance(pose, &*shape.shape, &obstacle.pose, &*obstacle.shape);
@@ -318,7 +326,7 @@ impl SpatialScene {
             for (i, si) in shapes.iter().enumerate().filter(|(_, s)| s.link == a) {
                 for (j, sj) in shapes.iter().enumerate().filter(|(_, s)| s.link == b) {
                     let bound = best.map_or(f64::INFINITY, |n| n.distance);
-                    if box_gap(&aabbs[i], &aabbs[j]) >= bound {
+                    if cannot_beat(box_gap(&aabbs[i], &aabbs[j]), bound) {
                         continue;
                     }
                     let d = pair_distance(&k.shapes[i], &*si.shape, &k.shapes[j], &*sj.shape);
@@ -443,6 +451,17 @@ mod tests {
 
     fn d(scene: &SpatialScene, q: f64) -> f64 {
         scene.signed_distance(&[q], &mut Kinematics::new(scene.robot()))
+    }
+
+    #[test]
+    fn the_deepest_of_several_penetrations_is_found() {
+        // a thin slab grazing the sphere comes first; a big box holding its centre second
+        let s = scene(vec![
+            (SolidShape::Box([0.02, 1.0, 1.0]), at(1.09, 0.0, 0.0)),
+            (SolidShape::Box([1.0, 1.0, 1.0]), at(1.3, 0.0, 0.0)),
+        ]);
+        // the centre (1, 0, 0) is 0.2 inside the big box's face at x = 0.8
+        assert_relative_eq!(d(&s, 0.0), -0.2 - 0.1, epsilon = 1e-9);
     }
 
     #[test]
