@@ -48,19 +48,14 @@ impl UrdfFields<'_> {
             fixed_joints: self.fixed_joints.cloned().unwrap_or_default(),
             allowed_collisions: self
                 .allowed_collisions
-                .map(|pairs| {
-                    pairs
-                        .iter()
-                        .map(|[a, b]| (a.clone(), b.clone()))
-                        .collect()
-                })
+                .map(|pairs| pairs.iter().map(|[a, b]| (a.clone(), b.clone())).collect())
                 .unwrap_or_default(),
             joint_limits: self
                 .joint_limits
                 .map(|l| l.iter().map(|p| (p[0], p[1])).collect()),
         };
         SpatialRobot::from_urdf(self.urdf, &meshes, &options)
-            .map_err(|e| SpecError::Robot(strip_prefix(e.to_string())))
+            .map_err(|e| SpecError::Robot(format!("robot.urdf: {}", strip_prefix(e.to_string()))))
     }
 }
 
@@ -226,14 +221,18 @@ impl SolidFields<'_> {
                 radius: p.radius,
             }
         } else {
-            return Err(fail("needs one shape: box, cylinder, sphere, capsule, convex or points".into()));
+            return Err(fail(
+                "needs one shape: box, cylinder, sphere, capsule, convex or points".into(),
+            ));
         };
         let pose = self.pose.copied().unwrap_or_default();
-        let pose = pose_from(pose.position, pose.orientation).map_err(|e| fail(format!("pose: {e}")))?;
+        let pose =
+            pose_from(pose.position, pose.orientation).map_err(|e| fail(format!("pose: {e}")))?;
         SolidObstacle::new(index, &shape, pose).map_err(|e| match e {
-            clearance_core::CoreError::InvalidObstacle { index, reason } => {
-                SpecError::Obstacle { index, reason }
-            }
+            clearance_core::CoreError::InvalidObstacle { index, reason } => SpecError::Obstacle {
+                index,
+                reason: format!("{}: {reason}", shape.kind()),
+            },
             other => fail(other.to_string()),
         })
     }

@@ -7,19 +7,19 @@
 //! and joint limits, convex obstacles, hyperparameters, the oracle's and the model's ranges.
 //! The service then builds the sensor from a valid spec.
 
-use clearance_core::field::FieldSettings;
 use crate::spatial::{
     BoxSpec, ConvexSpec, PointsSpec, PoseSpec, RoundSpec, SolidFields, SphereSpec, UrdfFields,
 };
+use clearance_core::field::FieldSettings;
 use clearance_core::geometry::{Obstacle, Scene, SpatialScene};
 use clearance_core::gp::Hyperparameters;
 use clearance_core::kernel::KernelKind;
 use clearance_core::model::ModelKind;
 use clearance_core::ranges::{MAX_OBSTACLES, NOISE_STD_RANGE};
 use clearance_core::robot::{Arm, Link, Robot};
-use std::collections::BTreeMap;
 use clearance_core::CoreError;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 
 /// The most samples a training set may keep (`model.max_samples`); an exact GP needs
 /// `O(N^2)` memory and `O(N^3)` time to refit.
@@ -604,8 +604,12 @@ impl EnvironmentSpec {
             let planar = o.polygon.is_some();
             if planar != matches!(robot, Robot::Planar(_)) || (planar && o.pose.is_some()) {
                 let reason = match robot {
-                    Robot::Planar(_) => format!("a planar arm takes only polygons, not {}", given[0]),
-                    Robot::Spatial(_) if planar => "a robot in 3D takes only 3D obstacles, not polygon".into(),
+                    Robot::Planar(_) => {
+                        format!("a planar arm takes only polygons, not {}", given[0])
+                    }
+                    Robot::Spatial(_) if planar => {
+                        "a robot in 3D takes only 3D obstacles, not polygon".into()
+                    }
                     Robot::Spatial(_) => "pose belongs to a 3D obstacle".into(),
                 };
                 return Err(SpecError::Obstacle { index, reason });

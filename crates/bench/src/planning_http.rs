@@ -84,21 +84,11 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
     // the same model in-process
     let runtime = Runtime::from_value(spec.clone(), &Default::default())?;
     let arm = runtime.planar_arm()?;
-    let qs = uniform_configurations(
-        &*arm,
-        runtime.training.samples,
-        runtime.training.seed,
-    );
+    let qs = uniform_configurations(&*arm, runtime.training.samples, runtime.training.seed);
     let ys = runtime.oracle.read(&qs, 1)?;
     let gp = match runtime.hyperparameters {
         Some(h) => GpModel::fit(arm.clone(), runtime.kernel, h, qs, ys)?,
-        None => GpModel::fit_auto(
-            arm.clone(),
-            runtime.kernel,
-            qs,
-            ys,
-            &FitOptions::default(),
-        )?,
+        None => GpModel::fit_auto(arm.clone(), runtime.kernel, qs, ys, &FitOptions::default())?,
     };
     let gp = gp.append(
         samples.configurations.clone(),
@@ -182,14 +172,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
             let here = plan(&planner, &certifier, &arm, start, goal, &options);
             t_locals.push(timer.elapsed().as_secs_f64());
             let timer = Instant::now();
-            let every = plan(
-                &every_bound,
-                &certifier,
-                &arm,
-                start,
-                goal,
-                &options,
-            );
+            let every = plan(&every_bound, &certifier, &arm, start, goal, &options);
             t_everys.push(timer.elapsed().as_secs_f64());
             // the seed asks only the model (the certificate also the sensor, whose noise
             // differs from run to run): it must be the same search

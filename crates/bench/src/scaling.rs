@@ -381,7 +381,10 @@ mod tests {
     #[test]
     fn box_scenes_have_the_asked_number_of_obstacles_in_reach() {
         let scene = boxes_scene(25, 3).unwrap();
-        assert_eq!(scene.as_planar().expect("a planar scene").obstacles().len(), 25);
+        assert_eq!(
+            scene.as_planar().expect("a planar scene").obstacles().len(),
+            25
+        );
         let reach = scene.arm().expect("a planar scene").reach();
         for o in scene.as_planar().expect("a planar scene").obstacles() {
             for v in o.vertices() {

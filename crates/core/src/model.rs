@@ -409,10 +409,10 @@ impl Model {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::robot::Arm;
     use crate::geometry::{Obstacle, Scene};
     use crate::gp::Hyperparameters;
     use crate::kernel::KernelKind;
+    use crate::robot::Arm;
     use crate::sampling::uniform_configurations;
 
     /// `n` exact labels of a `dof`-link arm with a square obstacle at `centre`, and a GP (FK)

@@ -55,7 +55,9 @@ pub const ROBOTS: [BenchRobot; 2] = [
 pub fn resources() -> Result<PathBuf, BenchError> {
     let cache = std::env::var_os("CLEARANCE_VAMP_CACHE")
         .map(PathBuf::from)
-        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/clearance/vamp")))
+        .or_else(|| {
+            std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cache/clearance/vamp"))
+        })
         .ok_or("no HOME and no CLEARANCE_VAMP_CACHE for the MotionBenchMaker data")?;
     let resources = cache.join("vamp_planner-0.6.4/resources");
     if ROBOTS
@@ -171,8 +173,7 @@ pub fn problem(
 }
 
 fn load(path: &Path) -> Result<Yaml, BenchError> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+    let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut docs = YamlLoader::load_from_str(&text)?;
     docs.pop()
         .ok_or_else(|| format!("{}: empty", path.display()).into())
@@ -220,7 +221,9 @@ fn obstacles(objects: &Yaml) -> Result<Vec<Value>, BenchError> {
     let mut out = Vec::new();
     for object in objects.as_vec().ok_or("world.collision_objects")? {
         let primitives = object["primitives"].as_vec().ok_or("primitives")?;
-        let poses = object["primitive_poses"].as_vec().ok_or("primitive_poses")?;
+        let poses = object["primitive_poses"]
+            .as_vec()
+            .ok_or("primitive_poses")?;
         for (primitive, pose) in primitives.iter().zip(poses) {
             let d = numbers(&primitive["dimensions"])?;
             let shape = match (primitive["type"].as_str(), d.as_slice()) {

@@ -124,11 +124,27 @@ pub fn run(args: &MbmArgs) -> Result<(), BenchError> {
     let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let mut agreement = Table::new(
         "Exact signed distance against the independent closed forms",
-        &["robot", "scenario", "problems", "configurations", "largest |difference| (m)", "median clearance of start and goal (m)"],
+        &[
+            "robot",
+            "scenario",
+            "problems",
+            "configurations",
+            "largest |difference| (m)",
+            "median clearance of start and goal (m)",
+        ],
     );
     let mut cost = Table::new(
         "Exact query cost per configuration, one core",
-        &["robot", "scenario", "shapes x obstacles", "exact (us)", "parry pairs only (us)", "with a cloud (us)", "cloud / plain", "HTTP (us)"],
+        &[
+            "robot",
+            "scenario",
+            "shapes x obstacles",
+            "exact (us)",
+            "parry pairs only (us)",
+            "with a cloud (us)",
+            "cloud / plain",
+            "HTTP (us)",
+        ],
     );
     for robot in ROBOTS {
         for scenario in SCENARIOS {
@@ -301,7 +317,11 @@ mod tests {
                 );
                 // the problems' starts and goals are valid: clear of the scene
                 let ends = c.scene.signed_distances(&qs[..2]);
-                assert!(ends.iter().all(|d| *d > -1e-3), "{} {scenario}: {ends:?}", robot.name);
+                assert!(
+                    ends.iter().all(|d| *d > -1e-3),
+                    "{} {scenario}: {ends:?}",
+                    robot.name
+                );
             }
         }
     }

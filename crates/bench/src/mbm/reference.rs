@@ -56,7 +56,10 @@ impl Reference {
             .iter()
             .map(solid)
             .collect::<Result<Vec<_>, BenchError>>()?;
-        let parry = obstacles.iter().map(|(i, s)| parry_shape(&i.inverse(), s)).collect();
+        let parry = obstacles
+            .iter()
+            .map(|(i, s)| parry_shape(&i.inverse(), s))
+            .collect();
         Ok(Self {
             robot,
             joints: joints.to_vec(),
@@ -79,7 +82,12 @@ impl Reference {
                 m.entry(j.parent.link.as_str()).or_default().push(j);
                 m
             });
-        let is_child: Vec<&str> = self.robot.joints.iter().map(|j| j.child.link.as_str()).collect();
+        let is_child: Vec<&str> = self
+            .robot
+            .joints
+            .iter()
+            .map(|j| j.child.link.as_str())
+            .collect();
         let root = self
             .robot
             .links
@@ -111,7 +119,9 @@ impl Reference {
             .iter()
             .flat_map(|(link, spheres)| {
                 let pose = poses[link];
-                spheres.iter().map(move |(c, r)| (pose * Point3::from(*c), *r))
+                spheres
+                    .iter()
+                    .map(move |(c, r)| (pose * Point3::from(*c), *r))
             })
             .collect()
     }
@@ -203,12 +213,15 @@ fn solid(obstacle: &Value) -> Result<(Isometry3<f64>, Solid), BenchError> {
             .iter()
             .filter_map(Value::as_f64)
             .collect();
-        (xs.len() == n).then_some(xs).ok_or_else(|| "wrong length".into())
+        (xs.len() == n)
+            .then_some(xs)
+            .ok_or_else(|| "wrong length".into())
     };
     let p = vector(&obstacle["pose"]["position"], 3)?;
     let o = vector(&obstacle["pose"]["orientation"], 4)?;
     // the contract's quaternion is [x, y, z, w]; nalgebra's constructor takes w first
-    let rotation = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(o[3], o[0], o[1], o[2]));
+    let rotation =
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(o[3], o[0], o[1], o[2]));
     let pose = Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), rotation);
     let solid = if let Some(b) = obstacle.get("box") {
         let s = vector(&b["size"], 3)?;

@@ -798,7 +798,10 @@ mod tests {
         let (start, goal) = start_and_goal(&scene, &mut rng, 0.2);
         assert!(scene.signed_distance(&start) >= 0.35);
         assert!(scene.signed_distance(&goal) >= 0.35);
-        assert!(scene.arm().expect("a planar scene").within_limits(&start) && scene.arm().expect("a planar scene").within_limits(&goal));
+        assert!(
+            scene.arm().expect("a planar scene").within_limits(&start)
+                && scene.arm().expect("a planar scene").within_limits(&goal)
+        );
         let (a, b) = (
             scene.arm().expect("a planar scene").end_effector(&start),
             scene.arm().expect("a planar scene").end_effector(&goal),

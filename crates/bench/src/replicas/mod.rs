@@ -168,7 +168,11 @@ fn measure(args: &ReplicasArgs, store_flags: &[&str]) -> Result<(), BenchError> 
     let embedded = replica(&[])?;
     let hyper = super::scaling::reference_hyperparameters()?;
     let (scene, qs, ys) = super::scaling::paper_samples(500, 21)?;
-    let test = clearance_core::sampling::uniform_configurations(scene.arm().expect("a planar scene"), 1000, 22);
+    let test = clearance_core::sampling::uniform_configurations(
+        scene.arm().expect("a planar scene"),
+        1000,
+        22,
+    );
     // the environment, created through the first replica, served by the second
     let pg = HttpBench::new(Some(&replicas[0].url), hyper, &qs, &ys, &test)?;
     let sqlite = HttpBench::new(Some(&embedded.url), hyper, &qs, &ys, &test)?;
@@ -209,7 +213,11 @@ fn measure(args: &ReplicasArgs, store_flags: &[&str]) -> Result<(), BenchError> 
     wait_for(1, start_version)?;
     // propagation of single-sample uploads sent to random replicas
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
-    let more = clearance_core::sampling::uniform_configurations(scene.arm().expect("a planar scene"), args.uploads, 31);
+    let more = clearance_core::sampling::uniform_configurations(
+        scene.arm().expect("a planar scene"),
+        args.uploads,
+        31,
+    );
     let mut latencies = Vec::with_capacity(args.uploads);
     let mut acknowledged = Vec::with_capacity(args.uploads);
     for q in &more {

@@ -11,8 +11,8 @@
 //! pairs is searched branch and bound: a pair is computed only when the distance between the
 //! two shapes' bounding boxes is below the best distance found so far.
 
-use crate::ranges::{MAX_COORDINATE, MAX_OBSTACLES};
 use crate::error::{CoreError, Result};
+use crate::ranges::{MAX_COORDINATE, MAX_OBSTACLES};
 use crate::robot::spatial::shapes::{self, Primitive, MAX_MESH_VERTICES};
 use crate::robot::spatial::{Kinematics, SpatialRobot};
 use parry3d_f64::bounding_volume::Aabb;

@@ -13,8 +13,8 @@ pub mod spatial;
 pub use planar::{Arm, Link, MAX_LINKS};
 pub use spatial::SpatialRobot;
 
-use crate::ranges::MAX_JOINT_ANGLE;
 use crate::error::{CoreError, Result};
+use crate::ranges::MAX_JOINT_ANGLE;
 use rand::Rng;
 use std::sync::Arc;
 

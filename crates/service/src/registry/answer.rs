@@ -102,8 +102,10 @@ fn check_request(
     if request.self_distance {
         let pairs = model.robot().as_spatial().map(|r| r.self_pairs().len());
         let why = match pairs {
-            None => "self_distance needs a robot given by urdf (the planar arm has no \
-                     self-collision model)",
+            None => {
+                "self_distance needs a robot given by urdf (the planar arm has no \
+                     self-collision model)"
+            }
             Some(0) => "self_distance: this robot has no link pairs checked for self-collision",
             Some(_) => "",
         };

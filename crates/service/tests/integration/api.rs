@@ -691,7 +691,11 @@ fn the_paper_environment_trains_and_answers() {
 fn training_set(dof: usize, n: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
     use clearance_core::oracle::Oracle;
     let scene = std::sync::Arc::new(small_scene(dof));
-    let qs = clearance_core::sampling::uniform_configurations(scene.arm().expect("a planar scene"), n, 7);
+    let qs = clearance_core::sampling::uniform_configurations(
+        scene.arm().expect("a planar scene"),
+        n,
+        7,
+    );
     let sensor =
         clearance_core::oracle::SimulatedOracle::new(scene, 0.05, 1, std::time::Duration::ZERO)
             .expect("sensor");

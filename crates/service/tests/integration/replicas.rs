@@ -170,13 +170,19 @@ fn a_robot_from_urdf_is_served_by_every_replica_with_the_same_bits() {
     let qs = crate::spatial::configurations_in_limits(30, 5);
     for mode in ["model", "exact"] {
         let body = json!({"configurations": qs, "mode": mode, "gradient": true});
-        assert_eq!(answer_bits(&a, "slider", &body), answer_bits(&b, "slider", &body));
+        assert_eq!(
+            answer_bits(&a, "slider", &body),
+            answer_bits(&b, "slider", &body)
+        );
     }
     let upload = json!({"configurations": [[0.2, -0.1]], "distances": [0.5]});
     b.upload("slider", &upload).expect(200);
     wait_version(&a, "slider", 2);
     let body = json!({"configurations": qs, "gradient": true});
-    assert_eq!(answer_bits(&a, "slider", &body), answer_bits(&b, "slider", &body));
+    assert_eq!(
+        answer_bits(&a, "slider", &body),
+        answer_bits(&b, "slider", &body)
+    );
 }
 
 #[test]

@@ -93,7 +93,11 @@ fn sphere_to_hand(q: &[f64], centre: [f64; 3], radius: f64) -> f64 {
     if outside.iter().any(|x| *x > 0.0) {
         norm(outside) - radius
     } else {
-        -local.iter().map(|x| HAND_HALF - x.abs()).fold(f64::INFINITY, f64::min) - radius
+        -local
+            .iter()
+            .map(|x| HAND_HALF - x.abs())
+            .fold(f64::INFINITY, f64::min)
+            - radius
     }
 }
 
@@ -213,7 +217,11 @@ fn model_hybrid_oracle_uploads_pinned_versions_and_a_restart() {
     assert!(spread.iter().all(|s| *s > 0.0 && s.is_finite()));
     let average = truth.iter().sum::<f64>() / truth.len() as f64;
     let constant_error = truth.iter().map(|t| (t - average).abs()).sum::<f64>();
-    let model_error = mean.iter().zip(&truth).map(|(m, t)| (m - t).abs()).sum::<f64>();
+    let model_error = mean
+        .iter()
+        .zip(&truth)
+        .map(|(m, t)| (m - t).abs())
+        .sum::<f64>();
     assert!(
         model_error < 0.5 * constant_error,
         "the GP ({model_error}) should beat a constant ({constant_error})"
@@ -246,7 +254,10 @@ fn model_hybrid_oracle_uploads_pinned_versions_and_a_restart() {
     assert_eq!(state["model_version"], json!(2));
     assert_eq!(state["samples"], json!(152));
     let pinned = app.query_ok("slider", &json!({"configurations": qs, "model_version": 1}));
-    assert_eq!(pinned["distance"], model["distance"], "version 1 answers as before");
+    assert_eq!(
+        pinned["distance"], model["distance"],
+        "version 1 answers as before"
+    );
 
     let current = app.query_ok("slider", &json!({"configurations": qs}));
     app.restart();
@@ -255,7 +266,10 @@ fn model_hybrid_oracle_uploads_pinned_versions_and_a_restart() {
     assert_eq!(after["urdf"], state["urdf"]);
     assert_eq!(after["model_version"], json!(2));
     let again = app.query_ok("slider", &json!({"configurations": qs}));
-    assert_eq!(again["distance"], current["distance"], "the same model after a restart");
+    assert_eq!(
+        again["distance"], current["distance"],
+        "the same model after a restart"
+    );
 }
 
 #[test]
@@ -317,7 +331,8 @@ fn bad_3d_specs_are_refused_with_their_reason_and_nothing_is_created() {
     planar["obstacles"] = json!([{"box": {"size": [0.1, 0.1, 0.1]}}]);
     refused("box-for-planar", planar, &["box"]);
     let mut flat = slider_spec(0);
-    flat["obstacles"] = json!([{"convex": {"points": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]}}]);
+    flat["obstacles"] =
+        json!([{"convex": {"points": [[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]]}}]);
     refused("flat-hull", flat, &["convex"]);
     let mut negative = slider_spec(0);
     negative["obstacles"] = json!([{"sphere": {"radius": -0.1}}]);
@@ -326,7 +341,10 @@ fn bad_3d_specs_are_refused_with_their_reason_and_nothing_is_created() {
     // self_distance belongs to robots given by URDF
     app.create_env("planar", &quick_spec(2, 0));
     let message = app
-        .query("planar", &json!({"configurations": [[0.1, 0.2]], "self_distance": true}))
+        .query(
+            "planar",
+            &json!({"configurations": [[0.1, 0.2]], "self_distance": true}),
+        )
         .expect_error_message(&[422]);
     assert!(message.contains("self_distance"), "{message}");
 }
@@ -338,14 +356,23 @@ fn the_panda_example_is_the_panda_urdf_among_a_table_and_three_obstacles() {
         .expect("examples/panda_environment.json");
     let spec: Value = serde_json::from_str(&text).expect("JSON");
     let urdf = std::fs::read_to_string(root.join("examples/panda.urdf")).expect("panda.urdf");
-    assert_eq!(spec["robot"]["urdf"], json!(urdf), "the example inlines examples/panda.urdf");
+    assert_eq!(
+        spec["robot"]["urdf"],
+        json!(urdf),
+        "the example inlines examples/panda.urdf"
+    );
     let app = TestApp::start();
     let mut quick = spec.clone();
     quick["training"] = json!({"samples": 0});
     let state = app.create_env("panda", &quick);
     assert_eq!(state["dof"], json!(7));
     assert_eq!(state["joints"][0], json!("panda_joint1"));
-    assert!(state["urdf"]["self_collision_pairs"].as_u64().expect("pairs") > 20);
+    assert!(
+        state["urdf"]["self_collision_pairs"]
+            .as_u64()
+            .expect("pairs")
+            > 20
+    );
     // the Panda's "ready" pose is clear of the scene and of itself
     let ready = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785];
     let answer = app.query_ok(

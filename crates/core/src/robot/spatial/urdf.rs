@@ -9,8 +9,8 @@ use super::{
     CollisionShape, JointSource, Motion, ParentJoint, SpatialRobot, TreeLink, MAX_CHAIN_JOINTS,
     MAX_COLLISION_SHAPES, MAX_CONTROL_POINTS, MAX_TREE_LINKS,
 };
-use crate::ranges::{MAX_COORDINATE, MAX_JOINT_LIMIT};
 use crate::error::{CoreError, Result};
+use crate::ranges::{MAX_COORDINATE, MAX_JOINT_LIMIT};
 use parry3d_f64::bounding_volume::BoundingVolume;
 use parry3d_f64::math::{Pose as Pose3, Rot3, Vector as Vec3};
 use std::collections::{BTreeMap, HashMap};

@@ -368,12 +368,19 @@ fn self_distance_travels_in_msgpack() {
         .mode(QueryMode::Exact)
         .self_distance(true);
     let path = "/v1/environments/slider/query";
-    let j = send(&app, path, &[JSON_CT], &serde_json::to_vec(&request).unwrap());
+    let j = send(
+        &app,
+        path,
+        &[JSON_CT],
+        &serde_json::to_vec(&request).unwrap(),
+    );
     j.expect(200, "application/json");
     let m = send(&app, path, &[MP, ACCEPT_MP], &request.to_msgpack().unwrap());
     m.expect(200, MSGPACK);
     let answer = QueryAnswer::from_msgpack(&m.body).expect("a msgpack answer");
-    let own = answer.self_distance.expect("self_distance in the msgpack answer");
+    let own = answer
+        .self_distance
+        .expect("self_distance in the msgpack answer");
     assert_eq!(bits(own), bits(json_numbers(&j.text(), "self_distance")));
 }
 
