@@ -8,7 +8,8 @@
 //!   the core's arm and obstacles;
 //! - [`query`]: query requests and their columnar answers, uploaded samples;
 //! - [`state`]: an environment's state as every read and write answers it;
-//! - [`error`]: the JSON error body `{"error": {"code", "message"}}`;
+//! - [`error`]: the JSON error body `{"error": {"code", "message"}}` and every code with its
+//!   HTTP status ([`ErrorCode`](error::ErrorCode));
 //! - [`binary`]: the msgpack form of query and samples bodies (float64 arrays as `bin`).
 //!
 //! With the default `client` feature, [`client`] is a blocking HTTP client of the service and

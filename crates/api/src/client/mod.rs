@@ -24,7 +24,7 @@ mod planning;
 pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, QueryTransport, DEFAULT_MAX_BATCH};
 
 use crate::binary::{is_msgpack, Binary, MSGPACK};
-use crate::error::ErrorBody;
+use crate::error::{ErrorBody, ErrorCode};
 use crate::names::validate_name;
 use crate::query::{QueryAnswer, QueryRequest, SamplesRequest};
 use crate::state::{EnvironmentList, EnvironmentState};
@@ -74,6 +74,16 @@ impl ClientError {
     pub fn status(&self) -> Option<u16> {
         match self {
             ClientError::Api { status, .. } => Some(*status),
+            ClientError::InvalidArgument(_)
+            | ClientError::Unreachable { .. }
+            | ClientError::BadAnswer { .. } => None,
+        }
+    }
+
+    /// The error code, for errors the service answered with one of [`ErrorCode`].
+    pub fn code(&self) -> Option<ErrorCode> {
+        match self {
+            ClientError::Api { code, .. } => ErrorCode::parse(code),
             ClientError::InvalidArgument(_)
             | ClientError::Unreachable { .. }
             | ClientError::BadAnswer { .. } => None,

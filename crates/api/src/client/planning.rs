@@ -14,6 +14,7 @@
 //! same requests and the same plans either way.
 
 use super::{Client, ClientError};
+use crate::error::ErrorCode;
 use crate::names::validate_name;
 use crate::query::{QueryAnswer, QueryMode, QueryRequest};
 use crate::state::EnvironmentState;
@@ -93,9 +94,7 @@ impl Endpoint {
             .transport
             .query(&self.env, &request.clone().model_version(pinned))
         {
-            Err(ClientError::Api {
-                status: 409, code, ..
-            }) if code == "version_gone" && pinned.is_some() => {
+            Err(e) if e.code() == Some(ErrorCode::VersionGone) && pinned.is_some() => {
                 self.requests.fetch_add(1, Ordering::Relaxed);
                 self.transport
                     .query(&self.env, &request.model_version(None))

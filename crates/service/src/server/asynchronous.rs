@@ -1,7 +1,7 @@
 //! `Prefer: respond-async` on `PUT` and how an accepted training shows in the state (see
 //! [`crate::registry::pending`]).
 
-use super::error::registry_status_and_code;
+use super::error::registry_code;
 use crate::registry::pending::{Accepted, Training, TrainingOutcome};
 use crate::registry::rfc3339;
 use axum::http::{HeaderMap, HeaderName, HeaderValue};
@@ -40,7 +40,7 @@ pub fn progress(training: &Training) -> TrainingProgress {
         error: match &training.outcome {
             TrainingOutcome::Running => None,
             TrainingOutcome::Failed(e) => Some(ErrorDetail {
-                code: registry_status_and_code(e).1.to_string(),
+                code: registry_code(e).as_str().to_string(),
                 message: e.to_string(),
             }),
         },

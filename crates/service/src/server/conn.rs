@@ -420,7 +420,10 @@ mod tests {
             .unwrap();
         assert_eq!(length, body.len());
         let json: serde_json::Value = serde_json::from_str(body).unwrap();
-        assert_eq!(json["error"]["code"], "too_many_connections");
+        assert_eq!(
+            json["error"]["code"],
+            clearance_api::error::ErrorCode::TooManyConnections.as_str()
+        );
     }
 
     #[tokio::test]

@@ -51,7 +51,7 @@ use crate::registry::RegistryError;
 use crate::store::StoreError;
 use axum::http::{header, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
-use clearance_api::error::ErrorBody;
+use clearance_api::error::{ErrorBody, ErrorCode};
 use clearance_api::spec::SpecError;
 use clearance_core::OracleError;
 
@@ -124,89 +124,103 @@ pub enum ApiError {
 }
 
 impl ApiError {
-    /// Status and code: the one mapping of errors to HTTP.
-    pub fn status_and_code(&self) -> (StatusCode, &'static str) {
+    /// The error's code: the one mapping of errors to the contract's codes (each code has
+    /// its status, [`ErrorCode::status`]).
+    pub fn code(&self) -> ErrorCode {
+        use ErrorCode as C;
         match self {
-            ApiError::Registry(e) => registry_status_and_code(e),
-            ApiError::MalformedJson(_) => (StatusCode::BAD_REQUEST, "malformed_json"),
-            ApiError::MalformedBody(_) => (StatusCode::BAD_REQUEST, "malformed_body"),
-            ApiError::InvalidBody(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_body"),
-            ApiError::NotAcceptable(_) => (StatusCode::NOT_ACCEPTABLE, "not_acceptable"),
+            ApiError::Registry(e) => registry_code(e),
+            ApiError::MalformedJson(_) => C::MalformedJson,
+            ApiError::MalformedBody(_) => C::MalformedBody,
+            ApiError::InvalidBody(_) => C::InvalidBody,
+            ApiError::NotAcceptable(_) => C::NotAcceptable,
             ApiError::UnsupportedMediaType(_) | ApiError::UnsupportedBatchMediaType(_) => {
-                (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_media_type")
+                C::UnsupportedMediaType
             }
             ApiError::UnsupportedEncoding(_) => {
-                (StatusCode::UNSUPPORTED_MEDIA_TYPE, "unsupported_encoding")
+                C::UnsupportedEncoding
             }
-            ApiError::InvalidEncoding(_) => (StatusCode::BAD_REQUEST, "invalid_encoding"),
-            ApiError::InvalidHeader(_) => (StatusCode::BAD_REQUEST, "invalid_header"),
-            ApiError::BodyTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "body_too_large"),
-            ApiError::BodyTimeout(_) => (StatusCode::REQUEST_TIMEOUT, "body_timeout"),
-            ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized"),
-            ApiError::RouteNotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
-            ApiError::MethodNotAllowed(_) => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"),
-            ApiError::Overloaded => (StatusCode::SERVICE_UNAVAILABLE, "overloaded"),
-            ApiError::NotReady => (StatusCode::SERVICE_UNAVAILABLE, "not_ready"),
-            ApiError::Draining => (StatusCode::SERVICE_UNAVAILABLE, "draining"),
-            ApiError::Timeout => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
-            ApiError::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+            ApiError::InvalidEncoding(_) => C::InvalidEncoding,
+            ApiError::InvalidHeader(_) => C::InvalidHeader,
+            ApiError::BodyTooLarge(_) => C::BodyTooLarge,
+            ApiError::BodyTimeout(_) => C::BodyTimeout,
+            ApiError::Unauthorized => C::Unauthorized,
+            ApiError::RouteNotFound(_) => C::NotFound,
+            ApiError::MethodNotAllowed(_) => C::MethodNotAllowed,
+            ApiError::Overloaded => C::Overloaded,
+            ApiError::NotReady => C::NotReady,
+            ApiError::Draining => C::Draining,
+            ApiError::Timeout => C::RequestTimeout,
+            ApiError::Internal(_) => C::Internal,
         }
+    }
+
+    /// The status and the code of the answer.
+    pub fn status_and_code(&self) -> (StatusCode, ErrorCode) {
+        let code = self.code();
+        (status_of(code), code)
     }
 }
 
-/// Status and code of a registry error (also the code an asynchronous training's failure
-/// shows in the environment's state).
-pub fn registry_status_and_code(e: &RegistryError) -> (StatusCode, &'static str) {
+/// The HTTP status of `code`.
+pub fn status_of(code: ErrorCode) -> StatusCode {
+    StatusCode::from_u16(code.status()).unwrap_or(StatusCode::INTERNAL_SERVER_ERROR)
+}
+
+/// The code of a registry error (also the code an asynchronous training's failure shows in
+/// the environment's state).
+pub fn registry_code(e: &RegistryError) -> ErrorCode {
+    use ErrorCode as C;
     use RegistryError as R;
     match e {
         R::NotFound(_) | R::Store(StoreError::NotFound(_)) => {
-            (StatusCode::NOT_FOUND, "environment_not_found")
+            C::EnvironmentNotFound
         }
-        R::InvalidName(_) => (StatusCode::BAD_REQUEST, "invalid_name"),
+        R::InvalidName(_) => C::InvalidName,
         R::Spec(SpecError::Obstacle { .. }) => {
-            (StatusCode::UNPROCESSABLE_ENTITY, "invalid_obstacle")
+            C::InvalidObstacle
         }
         R::Spec(SpecError::Shape(_) | SpecError::Robot(_) | SpecError::Value(_)) => {
-            (StatusCode::UNPROCESSABLE_ENTITY, "invalid_spec")
+            C::InvalidSpec
         }
         R::InvalidConfiguration(_) => {
-            (StatusCode::UNPROCESSABLE_ENTITY, "invalid_configuration")
+            C::InvalidConfiguration
         }
-        R::InvalidSamples(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_samples"),
-        R::InvalidArgument(_) => (StatusCode::UNPROCESSABLE_ENTITY, "invalid_argument"),
-        R::Unsupported(_) => (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle"),
-        R::Numerical(_) => (StatusCode::UNPROCESSABLE_ENTITY, "numerical_failure"),
-        R::BatchTooLarge { .. } => (StatusCode::PAYLOAD_TOO_LARGE, "batch_too_large"),
+        R::InvalidSamples(_) => C::InvalidSamples,
+        R::InvalidArgument(_) => C::InvalidArgument,
+        R::Unsupported(_) => C::UnsupportedByOracle,
+        R::Numerical(_) => C::NumericalFailure,
+        R::BatchTooLarge { .. } => C::BatchTooLarge,
         R::Oracle(OracleError::Timeout(_)) => {
-            (StatusCode::GATEWAY_TIMEOUT, "oracle_timeout")
+            C::OracleTimeout
         }
         R::Oracle(OracleError::BadResponse(_)) => {
-            (StatusCode::BAD_GATEWAY, "oracle_bad_response")
+            C::OracleBadResponse
         }
         R::Oracle(OracleError::Unavailable(_)) => {
-            (StatusCode::BAD_GATEWAY, "oracle_unavailable")
+            C::OracleUnavailable
         }
         R::Oracle(OracleError::Unsupported(_)) => {
-            (StatusCode::UNPROCESSABLE_ENTITY, "unsupported_by_oracle")
+            C::UnsupportedByOracle
         }
-        R::TimedOut => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
-        R::TooCostly(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too_costly"),
-        R::Quarantined { .. } => (StatusCode::CONFLICT, "environment_quarantined"),
+        R::TimedOut => C::RequestTimeout,
+        R::TooCostly(_) => C::TooCostly,
+        R::Quarantined { .. } => C::EnvironmentQuarantined,
         R::PreconditionFailed(_) => {
-            (StatusCode::PRECONDITION_FAILED, "precondition_failed")
+            C::PreconditionFailed
         }
         R::IdempotencyKeyReused(_) => {
-            (StatusCode::UNPROCESSABLE_ENTITY, "idempotency_key_reused")
+            C::IdempotencyKeyReused
         }
-        R::InvalidIdempotencyKey(_) => (StatusCode::BAD_REQUEST, "invalid_idempotency_key"),
-        R::VersionGone { .. } => (StatusCode::CONFLICT, "version_gone"),
-        R::Training(_) => (StatusCode::CONFLICT, "environment_training"),
-        R::Store(StoreError::Full(_)) => (StatusCode::INSUFFICIENT_STORAGE, "storage_full"),
+        R::InvalidIdempotencyKey(_) => C::InvalidIdempotencyKey,
+        R::VersionGone { .. } => C::VersionGone,
+        R::Training(_) => C::EnvironmentTraining,
+        R::Store(StoreError::Full(_)) => C::StorageFull,
         R::Store(StoreError::Unavailable(_)) => {
-            (StatusCode::SERVICE_UNAVAILABLE, "store_unavailable")
+            C::StoreUnavailable
         }
         R::Store(StoreError::Conflict { .. }) => {
-            (StatusCode::SERVICE_UNAVAILABLE, "write_conflict")
+            C::WriteConflict
         }
         R::Store(
             StoreError::Directory { .. }
@@ -218,13 +232,14 @@ pub fn registry_status_and_code(e: &RegistryError) -> (StatusCode, &'static str)
             | StoreError::Receipted(_)
             | StoreError::Superseded(_),
         )
-        | R::Internal(_) => (StatusCode::INTERNAL_SERVER_ERROR, "internal"),
+        | R::Internal(_) => C::Internal,
     }
 }
 
-/// A JSON error response with the given status, code and message.
-pub fn error_response(status: StatusCode, code: &str, message: &str) -> Response {
-    let body = serde_json::to_vec(&ErrorBody::new(code, message)).unwrap_or_else(|_| {
+/// A JSON error response with the code's status, the code and the message.
+pub fn error_response(code: ErrorCode, message: &str) -> Response {
+    let status = status_of(code);
+    let body = serde_json::to_vec(&ErrorBody::new(code.as_str(), message)).unwrap_or_else(|_| {
         br#"{"error":{"code":"internal","message":"internal error"}}"#.to_vec()
     });
     let mut response = (status, body).into_response();
@@ -253,9 +268,9 @@ impl IntoResponse for ApiError {
         let (status, code) = self.status_and_code();
         let detail = self.to_string();
         let mut response = if status == StatusCode::INTERNAL_SERVER_ERROR {
-            error_response(status, code, "internal error; see the server log")
+            error_response(code, "internal error; see the server log")
         } else {
-            error_response(status, code, &detail)
+            error_response(code, &detail)
         };
         response
             .extensions_mut()

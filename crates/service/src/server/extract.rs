@@ -300,6 +300,7 @@ impl<S: Send + Sync> FromRequestParts<S> for EnvName {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clearance_api::error::ErrorCode;
 
     #[test]
     fn json_content_types() {
@@ -349,7 +350,7 @@ mod tests {
             &["image/*"],
         ] {
             let e = accept(values).unwrap_err();
-            assert_eq!(e.status_and_code().1, "not_acceptable", "{values:?}");
+            assert_eq!(e.code(), ErrorCode::NotAcceptable, "{values:?}");
         }
     }
 

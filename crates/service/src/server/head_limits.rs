@@ -8,8 +8,8 @@
 //! the JSON error here.
 
 use super::error::error_response;
+use clearance_api::error::ErrorCode;
 use axum::extract::Request;
-use axum::http::StatusCode;
 use axum::middleware::Next;
 use axum::response::Response;
 
@@ -30,8 +30,7 @@ pub async fn head_limits(request: Request, next: Next) -> Response {
         .map_or(0, |p| p.as_str().len());
     if uri > MAX_URI_BYTES {
         return error_response(
-            StatusCode::URI_TOO_LONG,
-            "uri_too_long",
+            ErrorCode::UriTooLong,
             &format!("the request URI has {uri} bytes; at most {MAX_URI_BYTES} are accepted"),
         );
     }
@@ -42,8 +41,7 @@ pub async fn head_limits(request: Request, next: Next) -> Response {
         .sum();
     if headers.len() > MAX_HEADERS || bytes > MAX_HEADER_BYTES {
         return error_response(
-            StatusCode::REQUEST_HEADER_FIELDS_TOO_LARGE,
-            "headers_too_large",
+            ErrorCode::HeadersTooLarge,
             &format!(
                 "{} header fields of {bytes} bytes; at most {MAX_HEADERS} fields and \
                  {MAX_HEADER_BYTES} bytes are accepted",

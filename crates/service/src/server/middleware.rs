@@ -10,6 +10,7 @@ use axum::extract::{Request, State};
 use axum::http::{header, StatusCode};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
+use clearance_api::error::ErrorCode;
 use clearance_api::query::QueryMode;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -180,7 +181,7 @@ impl RequestFacts {
 #[derive(Debug, Clone)]
 pub struct ErrorFacts {
     /// The error code of the body.
-    pub code: &'static str,
+    pub code: ErrorCode,
     /// What failed, for the log.
     pub detail: String,
 }
@@ -297,7 +298,7 @@ pub async fn observe(State(state): State<AppState>, request: Request, next: Next
                     mode = facts.mode.map(QueryMode::as_str),
                     batch = facts.batch.map(|b| b as u64),
                     model_version = facts.model_version,
-                    error_code = error.map(|e| e.code),
+                    error_code = error.map(|e| e.code.as_str()),
                     error = error
                         .filter(|_| status.is_server_error())
                         .map(|e| e.detail.as_str()),
@@ -307,7 +308,7 @@ pub async fn observe(State(state): State<AppState>, request: Request, next: Next
         }
         if status == StatusCode::INTERNAL_SERVER_ERROR {
             request_line!(tracing::Level::ERROR);
-        } else if error.is_some_and(|e| e.code == "overloaded") {
+        } else if error.is_some_and(|e| e.code == ErrorCode::Overloaded) {
             // counted in clearance_requests_shed_total; a line each would cost the CPU that
             // overload leaves least of
             request_line!(tracing::Level::DEBUG);
@@ -362,13 +363,9 @@ pub fn panic_response(panic: Box<dyn std::any::Any + Send + 'static>) -> Respons
         .or_else(|| panic.downcast_ref::<&str>().copied())
         .unwrap_or("unknown panic");
     // logged once, in the request line
-    let mut response = error_response(
-        StatusCode::INTERNAL_SERVER_ERROR,
-        "internal",
-        "internal error; see the server log",
-    );
+    let mut response = error_response(ErrorCode::Internal, "internal error; see the server log");
     response.extensions_mut().insert(ErrorFacts {
-        code: "internal",
+        code: ErrorCode::Internal,
         detail: format!("a request handler panicked: {message}"),
     });
     response

@@ -18,7 +18,7 @@
 //! Sensor readings a plan takes are not learned (`learn_from_oracle`): looking at a model
 //! does not change it.
 
-use super::super::error::{error_response, registry_status_and_code, ApiError};
+use super::super::error::{error_response, registry_code, ApiError};
 use super::super::extract::{ApiJson, EnvName};
 use super::super::middleware::ErrorFacts;
 use super::super::AppState;
@@ -26,7 +26,7 @@ use crate::cli::PlannerFlags;
 use crate::plan_cli::{plan_through, PlanOn, PlanOutput, PlanProblem};
 use crate::registry::{write::CancelOnDrop, Registry, RegistryError};
 use axum::extract::State;
-use axum::http::StatusCode;
+use clearance_api::error::ErrorCode;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use clearance_api::client::{ClientError, QueryTransport};
@@ -112,10 +112,10 @@ impl RegistryTransport {
     }
 
     fn fail(&self, name: &str, e: RegistryError) -> ClientError {
-        let (status, code) = registry_status_and_code(&e);
+        let code = registry_code(&e);
         let error = ClientError::Api {
             url: format!("{}/v1/environments/{name}", self.location()),
-            status: status.as_u16(),
+            status: code.status(),
             code: code.to_string(),
             message: e.to_string(),
         };
@@ -167,9 +167,9 @@ impl IntoResponse for PlanError {
             PlanError::Api(e) => e.into_response(),
             PlanError::NoPath(detail) => {
                 let mut response =
-                    error_response(StatusCode::UNPROCESSABLE_ENTITY, "no_path", &detail);
+                    error_response(ErrorCode::NoPath, &detail);
                 response.extensions_mut().insert(ErrorFacts {
-                    code: "no_path",
+                    code: ErrorCode::NoPath,
                     detail,
                 });
                 response
