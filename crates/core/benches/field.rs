@@ -1,9 +1,9 @@
 //! Criterion benches of the workspace field model (7-link paper arm, paper seed 0, N = 500
 //! noisy labels): mean + lower bound of a batch of 1000 on one thread, the mean gradients, the
 //! full fit (cross-validated smoothing and calibration) and the warm-started upload of 100
-//! samples. The side-by-side figures against the targets of issue 9 come from
-//! `cargo run --release -p clearance-core --features serde --example field_protocol -- --scaling`
-//! (BENCHMARKS.md, "Workspace field: speed").
+//! samples. Criterion repeats each in isolation; the figures beside the speed targets (a batch of
+//! 1000 under 2 us per configuration, a fit under 5 s) measured side by side in one run come from
+//! `cargo run --release -p clearance-core --features serde --example field_protocol -- --scaling`.
 
 use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::oracle::{Oracle, SimulatedOracle};

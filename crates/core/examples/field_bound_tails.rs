@@ -1,5 +1,7 @@
 //! How far the workspace field's bound is from the truth where a path certificate would use
-//! it: the evidence behind BENCHMARKS.md section 10's note on the field's oracle calls.
+//! it. A certificate asks every bound at a confidence so close to 1 (1 - 2.8e-6 by default)
+//! that the field's conformal bound, with 500 calibration residuals, has none there and leaves
+//! the check points to the sensor; these tails say how far a fitted tail model could take it.
 //!
 //! ```text
 //! cargo run --release -p clearance-core --example field_bound_tails

@@ -29,9 +29,9 @@
 //! "compile this function for several targets" attribute (the `multiversion` crate) would not
 //! be enough on its own, and why no SIMD-abstraction crate (`pulp`) is used: the loops are
 //! written as plain scalar code over fixed-size arrays, which LLVM vectorises at every level,
-//! and the only level-dependent operation is the multiply-add. Measured on this project's
-//! machine (BENCHMARKS.md, "Portable build against `target-cpu=native`"), the dispatched
-//! build is as fast as the old `-C target-cpu=native` build.
+//! and the only level-dependent operation is the multiply-add. Measured side by side on this
+//! project's machine, the dispatched build is as fast as a `-C target-cpu=native` build, and
+//! one binary runs on every x86-64.
 //!
 //! **Numerics.** A level never reorders a sum: every copy performs the same IEEE operations in
 //! the same order, the FMA levels fuse exactly the multiply-adds written as `I::mul_add`, and

@@ -129,7 +129,8 @@ pub fn run(args: &PlanningArgs) -> Result<NarrowResult, BenchError> {
         &options,
     )?;
     let field_only_truth = dense_min_distance(&scene, &field_only.path, 0.01).0;
-    // the field learning from its own sensor readings, as the service does (issue 11): after
+    // the field learning from its own sensor readings, as the service does with
+    // `learn_from_oracle`: after
     // each plan, the configurations the hybrid sent to the sensor along the path (waypoints
     // and the optimiser's segment points) join the training set with their 5-reading means
     // (never as calibration residuals: they are not drawn like the queries), and the

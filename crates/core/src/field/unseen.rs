@@ -1,6 +1,8 @@
 //! The protocol on scenes that no setting or default of the field model was tuned on: random
 //! convex obstacles around arms with uneven links (3, 5 and 12 links), each checked at
-//! P = 0.90, 0.95 and 0.99 against the targets of issue 9. These scenes are written once and
+//! P = 0.90, 0.95 and 0.99 against the accuracy and bound targets below (mean squared error
+//! overall, in collision and near it; coverage at P, near-obstacle coverage, no configuration
+//! in collision called safe, the slack of the bound). These scenes are written once and
 //! never used to choose anything; the tuning scenes are the paper's seeds and the unseen scenes
 //! of the `field_protocol` example. Ignored by default (about a minute in release); run with
 //! `cargo test --release -p clearance-core field::unseen -- --ignored --nocapture`.
@@ -66,7 +68,7 @@ fn scenes() -> Vec<(&'static str, Scene)> {
 }
 
 #[test]
-#[ignore = "the protocol on three unseen scenes (N = 500, cross-validated, about a minute); it misses targets today: see BENCHMARKS.md, Workspace field: speed"]
+#[ignore = "the protocol on three unseen scenes (N = 500, cross-validated, about a minute); on these scenes the field misses some of its targets today"]
 fn protocol_on_unseen_scenes() {
     let mut failures = Vec::new();
     for (k, (name, scene)) in scenes().into_iter().enumerate() {

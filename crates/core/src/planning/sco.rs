@@ -548,7 +548,7 @@ impl Problem<'_> {
             tol_feas: 1e-6,
             // the solver checks its residuals against the tolerances above whatever the
             // accuracy of each KKT solve; refining every solve cost a third of the QP's time
-            // for the same paths on the exact geometry (BENCHMARKS.md, section 10)
+            // and gave the same paths on the exact geometry
             iterative_refinement_enable: false,
             ..DefaultSettings::default()
         };

@@ -279,8 +279,8 @@ fn random_problem(rng: &mut ChaCha8Rng) -> Problem {
 
 /// Forty random problems never tuned on ([`random_problem`], seeds 7000-7039; 500 noisy
 /// readings each), planned with the default options on the exact geometry and on both model
-/// kinds' lower bounds: prints a table (BENCHMARKS.md section 10) and fails if any certified
-/// path truly violates d_min.
+/// kinds' lower bounds: prints a table (planned, certified, certified but truly violating,
+/// oracle calls, time, per kind) and fails if any certified path truly violates d_min.
 ///
 /// ```text
 /// cargo test --release -p clearance-core --lib planning::unseen::random -- --ignored --nocapture

@@ -1,4 +1,5 @@
-//! Fuzzing the request decoders and the spec validation (issue 12): arbitrary JSON values,
+//! Fuzzing the request decoders and the spec validation, where hostile input enters first:
+//! arbitrary JSON values,
 //! and valid requests with one part replaced by an arbitrary value (also sent as msgpack),
 //! arbitrary bytes and valid msgpack tensors with flipped bytes, go through the real
 //! router (`oneshot` over a store in a temporary directory). No input may panic or answer a

@@ -1,5 +1,5 @@
-//! Regression tests for attacks on the server (issue 12): each reproduces an attack against the
-//! real binary, bounded in time and count, on loopback only, and checks that the work is
+//! Regression tests for attacks on the server: each reproduces an attack against the real
+//! binary, bounded in time and count, on loopback only, and checks that the work is
 //! bounded, nothing half-done is stored, and the server keeps serving.
 
 use crate::support::*;

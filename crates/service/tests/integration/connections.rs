@@ -1,4 +1,4 @@
-//! Connection-level attacks (issue 12): idle and dribbling sockets, the connection cap under a
+//! Connection-level attacks: idle and dribbling sockets, the connection cap under a
 //! small open-file limit, and the deadline on the SIGTERM drain. Bounded in time and count, on
 //! loopback only.
 

@@ -1,4 +1,4 @@
-//! Bounded work per request (issue 12): costly requests refused at once by their estimated
+//! Bounded work per request, so that one client cannot take the machine: costly requests refused at once by their estimated
 //! cost, and fits that outlive their request stop computing. Bounded in time, loopback only.
 
 use crate::support::*;

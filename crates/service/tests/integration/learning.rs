@@ -1,4 +1,4 @@
-//! Issue 11 over the real server: active training, learning from the sensor readings that
+//! Learning from use over the real server: active training, learning from the sensor readings that
 //! queries take (counted, persisted, replayed after a restart and after SIGKILL), and
 //! `POST .../suggest`; every bad value of them is a 4xx that changes nothing.
 

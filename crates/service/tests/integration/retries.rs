@@ -1,4 +1,4 @@
-//! Issue 15 over the real server: writes that are safe to retry (`Idempotency-Key`, with its
+//! Retries and concurrent writers over the real server: writes that are safe to retry (`Idempotency-Key`, with its
 //! receipt persisted across a restart), `ETag` / `If-Match` / `If-None-Match: *`, and queries
 //! pinned to a model version (409 `version_gone` once it is no longer held).
 

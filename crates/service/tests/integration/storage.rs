@@ -1,4 +1,5 @@
-//! The store under damage (issue 12): a stored environment that cannot be loaded is
+//! The store under damage (a disk that fills, a row that rots, a file that goes missing): a
+//! stored environment that cannot be loaded is
 //! quarantined while the others are served, a full disk is a 507 `storage_full` that stores
 //! nothing, and a database file missing beside its write-ahead log stops the start.
 

@@ -1,4 +1,4 @@
-//! Issue 15 over the real server: `PUT` with `Prefer: respond-async` answers 202 and trains in
+//! Asynchronous training over the real server: `PUT` with `Prefer: respond-async` answers 202 and trains in
 //! the background; the state goes `training` -> `ready` (or `failed`, with the error); an
 //! accepted training survives SIGKILL (trained again at the next start); a later `PUT` or a
 //! `DELETE` wins over it; its idempotency key replays the 202.
