@@ -523,6 +523,11 @@ pub struct CertifyProgress {
 
 /// Certifies the polyline `path` (see the module docs): `d >= options.d_min` everywhere on it,
 /// with every bound asked at `options.point_confidence`.
+///
+/// In phases, each a function of this module: `validate` the options and the certifier, place
+/// the `initial_points`, then round after round bound the pending points (`bound_with_model`,
+/// `bound_with_sensor`), `test_pieces` and `refine` where a piece failed but can still pass;
+/// at the end the `verdict`, and for a path not certified its `violations` and the `reason`.
 pub fn certify(
     certifier: &dyn Certifier,
     lipschitz: &Lipschitz,
@@ -530,12 +535,79 @@ pub fn certify(
     options: &CertifyOptions,
     progress: &mut dyn FnMut(CertifyProgress),
 ) -> Result<Certificate, PlanningError> {
+    let o = options;
+    let sources = validate(certifier, path, o)?;
+    let mut points = initial_points(lipschitz, path, o, &sources);
+    let mut out = Certificate::empty();
+    let total_length = lipschitz.path_length(path);
+    let mut budget_spent = false;
+    loop {
+        if !bound_with_model(certifier, &mut points, &mut out, o, &sources)?
+            || !bound_with_sensor(certifier, &mut points, &mut out, o)?
+        {
+            budget_spent = true;
+            break;
+        }
+        for p in &mut points {
+            p.pending = None;
+        }
+        out.rounds += 1;
+        let tested = test_pieces(lipschitz, &points, o, &sources);
+        out.certified_share = if total_length > 0.0 {
+            (tested.proven / total_length).min(1.0)
+        } else {
+            1.0
+        };
+        progress(CertifyProgress {
+            round: out.rounds,
+            check_points: points.len(),
+            certified_share: out.certified_share,
+            oracle_calls: out.oracle_calls,
+        });
+        if tested.inserts.is_empty() && tested.rereads.is_empty() {
+            break;
+        }
+        if out.rounds >= o.max_rounds {
+            break;
+        }
+        if !refine(&mut points, tested, &out, o) {
+            budget_spent = true;
+            break;
+        }
+    }
+    let all_proven = verdict(&mut out, &points, lipschitz, o, budget_spent);
+    if out.certified {
+        out.certified_share = 1.0;
+        return Ok(out);
+    }
+    out.violations = violations(&points, path, lipschitz, o, all_proven);
+    out.reason = reason(&out, o, budget_spent);
+    Ok(out)
+}
+
+/// Who bounds the check points of one certification.
+struct Sources {
+    /// The source asked first at a new point: the model when it has bounds, else the sensor.
+    first: BoundSource,
+    /// The certifier has model bounds.
+    model_first: bool,
+    /// The certifier has a sensor.
+    sensor: bool,
+    /// Readings per sensor answer at a new point.
+    base_readings: usize,
+}
+
+/// Checks the path, the options and the certifier before anything is asked.
+fn validate(
+    certifier: &dyn Certifier,
+    path: &[Vec<f64>],
+    o: &CertifyOptions,
+) -> Result<Sources, PlanningError> {
     if path.is_empty() {
         return Err(PlanningError::InvalidArgument(
             "an empty path cannot be certified".into(),
         ));
     }
-    let o = options;
     if !(o.d_min.is_finite()
         && o.point_confidence > 0.0
         && o.point_confidence < 1.0
@@ -556,180 +628,237 @@ pub fn certify(
             "a certifier needs a model bound or a sensor".into(),
         ));
     }
-    let first = if model_first {
-        BoundSource::Model
-    } else {
-        BoundSource::Sensor
-    };
-    let base_readings = certifier.sensor_readings().max(1);
-    // the initial check points: waypoints, plus even splits of long segments
-    let mut points: Vec<Point> = vec![Point::new(0.0, path[0].clone(), first, base_readings)];
+    Ok(Sources {
+        first: if model_first {
+            BoundSource::Model
+        } else {
+            BoundSource::Sensor
+        },
+        model_first,
+        sensor,
+        base_readings: certifier.sensor_readings().max(1),
+    })
+}
+
+/// The initial check points: the waypoints, plus even splits of the segments longer than
+/// `initial_spacing`, all waiting for their first bound.
+fn initial_points(
+    lipschitz: &Lipschitz,
+    path: &[Vec<f64>],
+    o: &CertifyOptions,
+    sources: &Sources,
+) -> Vec<Point> {
+    let (first, readings) = (sources.first, sources.base_readings);
+    let mut points: Vec<Point> = vec![Point::new(0.0, path[0].clone(), first, readings)];
     for t in 0..path.len().saturating_sub(1) {
         let h = lipschitz.distance(&path[t], &path[t + 1]);
         let n = (h / o.initial_spacing).ceil().max(1.0) as usize;
         for i in 1..=n {
             let s = i as f64 / n as f64;
-            points.push(Point::new(
-                t as f64 + s,
-                position(path, t as f64 + s),
-                first,
-                base_readings,
-            ));
+            let at = t as f64 + s;
+            points.push(Point::new(at, position(path, at), first, readings));
         }
     }
-    let mut out = Certificate {
-        certified: false,
-        min_lower_bound: f64::NEG_INFINITY,
-        check_points: 0,
-        bounds: 0,
-        sensor_points: 0,
-        oracle_calls: 0,
-        sensor_readings: 0,
-        oracle_batches: 0,
-        model_batches: 0,
-        rounds: 0,
-        certified_share: 0.0,
-        violations: vec![],
-        reason: String::new(),
-        points: vec![],
+    points
+}
+
+impl Certificate {
+    /// Nothing proven yet, nothing asked.
+    fn empty() -> Self {
+        Certificate {
+            certified: false,
+            min_lower_bound: f64::NEG_INFINITY,
+            check_points: 0,
+            bounds: 0,
+            sensor_points: 0,
+            oracle_calls: 0,
+            sensor_readings: 0,
+            oracle_batches: 0,
+            model_batches: 0,
+            rounds: 0,
+            certified_share: 0.0,
+            violations: vec![],
+            reason: String::new(),
+            points: vec![],
+        }
+    }
+}
+
+/// Bounds every point waiting for the model, in one batch; a point whose model bound is
+/// below `d_min + sensor_switch` then waits for the sensor (when there is one). `false`, with
+/// nothing asked, when the batch would overspend the check-point budget.
+fn bound_with_model(
+    certifier: &dyn Certifier,
+    points: &mut [Point],
+    out: &mut Certificate,
+    o: &CertifyOptions,
+    sources: &Sources,
+) -> Result<bool, PlanningError> {
+    let model_idx: Vec<usize> = (0..points.len())
+        .filter(|&i| points[i].pending == Some(BoundSource::Model))
+        .collect();
+    if out.bounds + model_idx.len() > o.max_check_points {
+        return Ok(false);
+    }
+    if !model_idx.is_empty() {
+        let qs: Vec<Vec<f64>> = model_idx.iter().map(|&i| points[i].q.clone()).collect();
+        let bounds = certifier.model_bounds(&qs, o.point_confidence)?;
+        out.model_batches += 1;
+        out.bounds += qs.len();
+        for (&i, b) in model_idx.iter().zip(bounds) {
+            let p = &mut points[i];
+            p.bound = if b.is_nan() { f64::NEG_INFINITY } else { b };
+            p.source = BoundSource::Model;
+            p.pending = (sources.sensor && p.bound < o.d_min + o.sensor_switch)
+                .then_some(BoundSource::Sensor);
+        }
+    }
+    Ok(true)
+}
+
+/// Bounds every point waiting for the sensor, one batch per number of readings asked (first
+/// readings, then each re-reading); the sensor's bound replaces the model's, as the
+/// certificate uses one of them. `false`, with nothing asked, when the batches would
+/// overspend the check-point budget.
+fn bound_with_sensor(
+    certifier: &dyn Certifier,
+    points: &mut [Point],
+    out: &mut Certificate,
+    o: &CertifyOptions,
+) -> Result<bool, PlanningError> {
+    let sensor_idx: Vec<usize> = (0..points.len())
+        .filter(|&i| points[i].pending == Some(BoundSource::Sensor))
+        .collect();
+    if out.bounds + sensor_idx.len() > o.max_check_points {
+        return Ok(false);
+    }
+    let mut counts: Vec<usize> = sensor_idx.iter().map(|&i| points[i].wanted).collect();
+    counts.sort_unstable();
+    counts.dedup();
+    for n in counts {
+        let idx: Vec<usize> = sensor_idx
+            .iter()
+            .copied()
+            .filter(|&i| points[i].wanted == n)
+            .collect();
+        let qs: Vec<Vec<f64>> = idx.iter().map(|&i| points[i].q.clone()).collect();
+        let answers = certifier.sensor_bounds(&qs, o.point_confidence, n)?;
+        out.oracle_batches += 1;
+        out.oracle_calls += qs.len();
+        out.sensor_readings += qs.len() * n;
+        out.bounds += qs.len();
+        for (&i, a) in idx.iter().zip(answers) {
+            points[i].add_readings(n, a);
+        }
+    }
+    Ok(true)
+}
+
+/// What one round's test of the pieces found.
+struct Tested {
+    /// The Lipschitz length of the pieces proven.
+    proven: f64,
+    /// New points to insert before index `.0`, splitting a failing piece that can still pass.
+    inserts: Vec<(usize, Vec<Point>)>,
+    /// Sensor points to read again (index, readings), where the sensor's noise is the gap.
+    rereads: Vec<(usize, usize)>,
+}
+
+/// Tests every piece between neighbouring points: proven when `(l_a + l_b - L(a, b)) / 2 >=
+/// d_min`; else read again where the sensor's noise is the gap, else split where the weaker
+/// end leaves slack for it, else (the weak end itself nearly below `d_min`) leave it failing.
+fn test_pieces(
+    lipschitz: &Lipschitz,
+    points: &[Point],
+    o: &CertifyOptions,
+    sources: &Sources,
+) -> Tested {
+    let mut tested = Tested {
+        proven: 0.0,
+        inserts: vec![],
+        rereads: vec![],
     };
-    let total_length = lipschitz.path_length(path);
-    let mut budget_spent = false;
-    loop {
-        // bound every pending point: the model first, then the sensor
-        let model_idx: Vec<usize> = (0..points.len())
-            .filter(|&i| points[i].pending == Some(BoundSource::Model))
+    for k in 0..points.len().saturating_sub(1) {
+        let (a, b) = (&points[k], &points[k + 1]);
+        let h = lipschitz.distance(&a.q, &b.q);
+        if (a.bound + b.bound - h) / 2.0 >= o.d_min {
+            tested.proven += h;
+            continue;
+        }
+        let again: Vec<(usize, usize)> = [(k, a), (k + 1, b)]
+            .into_iter()
+            .filter_map(|(i, p)| p.rereading(o).map(|n| (i, n)))
             .collect();
-        if out.bounds + model_idx.len() > o.max_check_points {
-            budget_spent = true;
-            break;
+        if !again.is_empty() {
+            tested.rereads.extend(again);
+            continue;
         }
-        if !model_idx.is_empty() {
-            let qs: Vec<Vec<f64>> = model_idx.iter().map(|&i| points[i].q.clone()).collect();
-            let bounds = certifier.model_bounds(&qs, o.point_confidence)?;
-            out.model_batches += 1;
-            out.bounds += qs.len();
-            for (&i, b) in model_idx.iter().zip(bounds) {
-                let p = &mut points[i];
-                p.bound = if b.is_nan() { f64::NEG_INFINITY } else { b };
-                p.source = BoundSource::Model;
-                p.pending =
-                    (sensor && p.bound < o.d_min + o.sensor_switch).then_some(BoundSource::Sensor);
-            }
-        }
-        let sensor_idx: Vec<usize> = (0..points.len())
-            .filter(|&i| points[i].pending == Some(BoundSource::Sensor))
-            .collect();
-        if out.bounds + sensor_idx.len() > o.max_check_points {
-            budget_spent = true;
-            break;
-        }
-        // one batch per number of readings asked (first readings, then each re-reading)
-        let mut counts: Vec<usize> = sensor_idx.iter().map(|&i| points[i].wanted).collect();
-        counts.sort_unstable();
-        counts.dedup();
-        for n in counts {
-            let idx: Vec<usize> = sensor_idx
-                .iter()
-                .copied()
-                .filter(|&i| points[i].wanted == n)
-                .collect();
-            let qs: Vec<Vec<f64>> = idx.iter().map(|&i| points[i].q.clone()).collect();
-            let answers = certifier.sensor_bounds(&qs, o.point_confidence, n)?;
-            out.oracle_batches += 1;
-            out.oracle_calls += qs.len();
-            out.sensor_readings += qs.len() * n;
-            out.bounds += qs.len();
-            // the sensor's bound replaces the model's: the certificate uses one of them
-            for (&i, a) in idx.iter().zip(answers) {
-                points[i].add_readings(n, a);
-            }
-        }
-        for p in &mut points {
-            p.pending = None;
-        }
-        out.rounds += 1;
-        // test every piece; read again where the sensor's noise is the gap, split the failing
-        // pieces that can still pass
-        let mut proven = 0.0;
-        let mut inserts: Vec<(usize, Vec<Point>)> = vec![];
-        let mut rereads: Vec<(usize, usize)> = vec![];
-        for k in 0..points.len().saturating_sub(1) {
-            let (a, b) = (&points[k], &points[k + 1]);
-            let h = lipschitz.distance(&a.q, &b.q);
-            if (a.bound + b.bound - h) / 2.0 >= o.d_min {
-                proven += h;
-                continue;
-            }
-            let again: Vec<(usize, usize)> = [(k, a), (k + 1, b)]
-                .into_iter()
-                .filter_map(|(i, p)| p.rereading(o).map(|n| (i, n)))
-                .collect();
-            if !again.is_empty() {
-                rereads.extend(again);
-                continue;
-            }
-            let low = a.bound.min(b.bound);
-            // the next points are bounded by whoever bounded the weaker end
-            let low_source = if a.bound <= b.bound {
-                a.source
-            } else {
-                b.source
-            };
-            let slack = low - o.d_min;
-            if slack < o.refute_slack {
-                // splitting cannot help: the weak end itself is (nearly) below d_min, and it
-                // was already bounded by the best source there is
-                continue;
-            }
-            let pieces = ((h / (2.0 * 0.9 * slack)).ceil() as usize).clamp(2, o.max_split);
-            let source = if !sensor || (model_first && low_source == BoundSource::Model) {
-                first
-            } else {
-                BoundSource::Sensor
-            };
-            let new: Vec<Point> = (1..pieces)
-                .map(|i| {
-                    let s = i as f64 / pieces as f64;
-                    let at = a.at + s * (b.at - a.at);
-                    Point::new(at, lerp(&a.q, &b.q, s), source, base_readings)
-                })
-                .collect();
-            inserts.push((k + 1, new));
-        }
-        out.certified_share = if total_length > 0.0 {
-            (proven / total_length).min(1.0)
+        let low = a.bound.min(b.bound);
+        // the next points are bounded by whoever bounded the weaker end
+        let low_source = if a.bound <= b.bound {
+            a.source
         } else {
-            1.0
+            b.source
         };
-        progress(CertifyProgress {
-            round: out.rounds,
-            check_points: points.len(),
-            certified_share: out.certified_share,
-            oracle_calls: out.oracle_calls,
-        });
-        if inserts.is_empty() && rereads.is_empty() {
-            break;
+        let slack = low - o.d_min;
+        if slack < o.refute_slack {
+            // splitting cannot help: the weak end itself is (nearly) below d_min, and it
+            // was already bounded by the best source there is
+            continue;
         }
-        if out.rounds >= o.max_rounds {
-            break;
-        }
-        let added: usize = inserts.iter().map(|(_, v)| v.len()).sum::<usize>() + rereads.len();
-        if out.bounds + added > o.max_check_points {
-            budget_spent = true;
-            break;
-        }
-        rereads.sort_unstable();
-        rereads.dedup();
-        for &(i, n) in &rereads {
-            points[i].pending = Some(BoundSource::Sensor);
-            points[i].wanted = n;
-        }
-        for (at, new) in inserts.into_iter().rev() {
-            points.splice(at..at, new);
-        }
+        let pieces = ((h / (2.0 * 0.9 * slack)).ceil() as usize).clamp(2, o.max_split);
+        let source = if !sources.sensor || (sources.model_first && low_source == BoundSource::Model)
+        {
+            sources.first
+        } else {
+            BoundSource::Sensor
+        };
+        let new: Vec<Point> = (1..pieces)
+            .map(|i| {
+                let s = i as f64 / pieces as f64;
+                let at = a.at + s * (b.at - a.at);
+                Point::new(at, lerp(&a.q, &b.q, s), source, sources.base_readings)
+            })
+            .collect();
+        tested.inserts.push((k + 1, new));
     }
-    // the verdict, from the points as they stand
+    tested
+}
+
+/// Marks the points to read again and inserts the new ones, for the next round. `false`, with
+/// nothing changed, when they would overspend the check-point budget.
+fn refine(points: &mut Vec<Point>, tested: Tested, out: &Certificate, o: &CertifyOptions) -> bool {
+    let Tested {
+        inserts,
+        mut rereads,
+        ..
+    } = tested;
+    let added: usize = inserts.iter().map(|(_, v)| v.len()).sum::<usize>() + rereads.len();
+    if out.bounds + added > o.max_check_points {
+        return false;
+    }
+    rereads.sort_unstable();
+    rereads.dedup();
+    for &(i, n) in &rereads {
+        points[i].pending = Some(BoundSource::Sensor);
+        points[i].wanted = n;
+    }
+    for (at, new) in inserts.into_iter().rev() {
+        points.splice(at..at, new);
+    }
+    true
+}
+
+/// The verdict, from the points as they stand: the smallest piece bound, the check points and
+/// whether the path is certified (every piece proven, no point pending, the budget not spent).
+/// Returns whether every piece is proven (the budget aside).
+fn verdict(
+    out: &mut Certificate,
+    points: &[Point],
+    lipschitz: &Lipschitz,
+    o: &CertifyOptions,
+    budget_spent: bool,
+) -> bool {
     let mut min_piece = f64::INFINITY;
     let mut all = true;
     for w in points.windows(2) {
@@ -765,12 +894,18 @@ pub fn certify(
         .filter(|p| p.source == BoundSource::Sensor && p.pending.is_none())
         .count();
     out.certified = all && !budget_spent;
-    if out.certified {
-        out.certified_share = 1.0;
-        return Ok(out);
-    }
-    // every point whose bound lies below what its pieces need is a violation; keep the
-    // weakest point of every run of failing pieces
+    all
+}
+
+/// Every point whose bound lies below what its pieces need: the weakest point of every run of
+/// failing pieces, with its place on the path.
+fn violations(
+    points: &[Point],
+    path: &[Vec<f64>],
+    lipschitz: &Lipschitz,
+    o: &CertifyOptions,
+    all_proven: bool,
+) -> Vec<Violation> {
     let mut failing = vec![false; points.len()];
     for k in 0..points.len().saturating_sub(1) {
         let h = lipschitz.distance(&points[k].q, &points[k + 1].q);
@@ -779,9 +914,10 @@ pub fn certify(
             failing[k + 1] = true;
         }
     }
-    if points.len() == 1 && !all {
+    if points.len() == 1 && !all_proven {
         failing[0] = true;
     }
+    let mut violations = vec![];
     let mut k = 0;
     while k < points.len() {
         if !failing[k] {
@@ -798,7 +934,7 @@ pub fn certify(
         let p = &points[weakest];
         let last = path.len().saturating_sub(1);
         let segment = (p.at.floor() as usize).min(last.saturating_sub(1));
-        out.violations.push(Violation {
+        violations.push(Violation {
             segment,
             fraction: (p.at - segment as f64).clamp(0.0, 1.0),
             configuration: p.q.clone(),
@@ -807,12 +943,17 @@ pub fn certify(
             estimate: p.estimate,
         });
     }
+    violations
+}
+
+/// Why a path is not certified, in words.
+fn reason(out: &Certificate, o: &CertifyOptions, budget_spent: bool) -> String {
     let unknown_noise = out.violations.iter().any(|v| {
         v.source == BoundSource::Sensor
             && v.lower_bound == f64::NEG_INFINITY
             && v.estimate.is_some_and(f64::is_finite)
     });
-    out.reason = if unknown_noise {
+    if unknown_noise {
         "the sensor's noise is unknown, so its readings bound nothing".to_string()
     } else if budget_spent {
         format!(
@@ -837,8 +978,7 @@ pub fn certify(
             o.d_min,
             o.max_rounds
         )
-    };
-    Ok(out)
+    }
 }
 
 #[cfg(test)]
