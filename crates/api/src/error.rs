@@ -317,7 +317,10 @@ mod tests {
         let start = document
             .find("A stable snake_case code:")
             .expect("the Error schema lists its codes");
-        let end = start + document[start..].find("message:").expect("then the message");
+        let end = start
+            + document[start..]
+                .find("message:")
+                .expect("then the message");
         let listed = &document[start + "A stable snake_case code:".len()..end];
         // the codes, separated by commas, each perhaps followed by a remark in parentheses
         let mut depth = 0;

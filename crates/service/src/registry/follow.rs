@@ -25,7 +25,7 @@ use super::training;
 use super::write::WriteTicket;
 use super::{blocking, conditions, Environment, Registry, RegistryError, Result};
 use super::{WriteConditions, Written};
-use crate::store::{StoreError, StoreEvent, StoredEnvironment};
+use crate::store::{PutOptions, StoreError, StoreEvent, StoredEnvironment};
 use clearance_api::query::SamplesRequest;
 use std::collections::BTreeSet;
 use std::sync::Arc;
@@ -194,11 +194,14 @@ impl Registry {
                 status,
                 conditions::state_body(environment),
             );
-            let outcome = self.store.put_environment_with_receipt(
+            let outcome = self.store.put(
                 &super::record(environment),
                 environment.model.configurations(),
                 environment.model.distances(),
-                receipt.as_ref(),
+                PutOptions {
+                    receipt: receipt.as_ref(),
+                    ..PutOptions::default()
+                },
             );
             match outcome {
                 Ok(()) => return Ok(created),

@@ -3,7 +3,8 @@
 //! An accepted training is recorded in the store ([`PendingTraining`]), with its idempotency
 //! receipt, before the 202 is answered, so that a restart trains it again
 //! ([`Registry::resume_trainings`]; the training is seeded, so it builds the same model). Its
-//! model is committed by [`Store::complete_training`](crate::store::Store::complete_training),
+//! model is committed by [`Store::put`](crate::store::Store::put) with
+//! [`PutOptions::completes`](crate::store::PutOptions::completes),
 //! which also ends it as pending, and only while it still is. While it runs the name's state
 //! says `training` (beside the version that serves, if one does); when it fails, `failed` with
 //! the error, until the next `PUT` or `DELETE` of the name. The latest write wins: a later
@@ -18,7 +19,7 @@ use super::{
     blocking, training, Environment, Registry, RegistryError, Result, Runtime, WriteConditions,
     Written,
 };
-use crate::store::{self, PendingTraining, StoreError};
+use crate::store::{self, PendingTraining, PutOptions, StoreError};
 use clearance_core::cancel::Cancel;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
@@ -304,11 +305,14 @@ impl Registry {
     fn commit_training(&self, environment: &mut Environment, accepted_at_ms: i64) -> Result<()> {
         let mut attempts = 0;
         loop {
-            let outcome = self.store.complete_training(
+            let outcome = self.store.put(
                 &super::record(environment),
                 environment.model.configurations(),
                 environment.model.distances(),
-                accepted_at_ms,
+                PutOptions {
+                    completes: Some(accepted_at_ms),
+                    ..PutOptions::default()
+                },
             );
             match outcome {
                 Ok(()) => return Ok(()),

@@ -137,9 +137,7 @@ impl ApiError {
             ApiError::UnsupportedMediaType(_) | ApiError::UnsupportedBatchMediaType(_) => {
                 C::UnsupportedMediaType
             }
-            ApiError::UnsupportedEncoding(_) => {
-                C::UnsupportedEncoding
-            }
+            ApiError::UnsupportedEncoding(_) => C::UnsupportedEncoding,
             ApiError::InvalidEncoding(_) => C::InvalidEncoding,
             ApiError::InvalidHeader(_) => C::InvalidHeader,
             ApiError::BodyTooLarge(_) => C::BodyTooLarge,
@@ -224,9 +222,8 @@ pub fn registry_code(e: &RegistryError) -> ErrorCode {
         }
         R::Store(
             StoreError::Directory { .. }
-            | StoreError::Sqlite(_)
+            | StoreError::Database { .. }
             | StoreError::Corrupt(_)
-            | StoreError::Postgres(_)
             | StoreError::Config(_)
             // answered by the registry (a replay; a superseded training is dropped)
             | StoreError::Receipted(_)

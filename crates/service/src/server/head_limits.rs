@@ -8,10 +8,10 @@
 //! the JSON error here.
 
 use super::error::error_response;
-use clearance_api::error::ErrorCode;
 use axum::extract::Request;
 use axum::middleware::Next;
 use axum::response::Response;
+use clearance_api::error::ErrorCode;
 
 /// Longest URI (path and query) answered.
 pub const MAX_URI_BYTES: usize = 8 * 1024;

@@ -48,9 +48,16 @@ pub enum StoreError {
         /// Why.
         source: std::io::Error,
     },
-    /// SQLite refused an operation.
-    #[error("sqlite: {0}")]
-    Sqlite(#[from] rusqlite::Error),
+    /// The database refused an operation (a constraint, a bad statement, a failed I/O of the
+    /// embedded file): a bug or a foreign schema, not an outage. The driver's error is kept
+    /// as the source.
+    #[error("{backend}: {source}")]
+    Database {
+        /// Which store: `sqlite` or `postgres`.
+        backend: &'static str,
+        /// The driver's error.
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// The store holds something this version cannot read.
     #[error("corrupt store: {0}")]
     Corrupt(String),
@@ -61,10 +68,6 @@ pub enum StoreError {
     /// was stored.
     #[error("the store is full: {0}")]
     Full(String),
-    /// PostgreSQL refused an operation (a constraint, a bad statement): a bug or a foreign
-    /// schema, not an outage.
-    #[error("postgres: {0}")]
-    Postgres(tokio_postgres::Error),
     /// The database cannot be reached now (down, restarting, the network): nothing was
     /// written; the same write may be retried later.
     #[error("the database is unavailable: {0}")]
@@ -95,37 +98,6 @@ pub enum StoreError {
     /// was written; this is the stored receipt of the first write with that key.
     #[error("idempotency key {:?} was already used for {:?}", .0.key, .0.environment)]
     Receipted(Box<Receipt>),
-}
-
-impl From<tokio_postgres::Error> for StoreError {
-    /// An error of the driver: a closed connection, an I/O failure or a server that is
-    /// shutting down or starting is [`StoreError::Unavailable`]; an answer of a working
-    /// server is [`StoreError::Postgres`].
-    fn from(e: tokio_postgres::Error) -> Self {
-        if postgres::is_outage(&e) {
-            StoreError::Unavailable(e.to_string())
-        } else {
-            StoreError::Postgres(e)
-        }
-    }
-}
-
-impl From<deadpool_postgres::PoolError> for StoreError {
-    fn from(e: deadpool_postgres::PoolError) -> Self {
-        use deadpool_postgres::{HookError, PoolError};
-        match e {
-            PoolError::Backend(e) => e.into(),
-            PoolError::PostCreateHook(HookError::Backend(e)) => e.into(),
-            PoolError::PostCreateHook(HookError::Message(m)) => StoreError::Unavailable(m.into()),
-            PoolError::Timeout(t) => {
-                StoreError::Unavailable(format!("no database connection in time ({t:?})"))
-            }
-            PoolError::Closed => StoreError::Unavailable("the connection pool is closed".into()),
-            PoolError::NoRuntimeSpecified => {
-                StoreError::Config("the connection pool has no runtime".into())
-            }
-        }
-    }
 }
 
 /// An environment's stored version, for following a shared store.
@@ -264,6 +236,19 @@ pub struct ModelUpdate {
     pub refactorised: bool,
 }
 
+/// What a [`Store::put`] does besides writing the environment.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct PutOptions<'a> {
+    /// Stored in the same transaction; when its key is already recorded for the environment,
+    /// nothing is written and [`StoreError::Receipted`] returned.
+    pub receipt: Option<&'a Receipt>,
+    /// The put commits the model of the pending training accepted at this time (unix ms) and
+    /// removes it from the pending ones; when it is no longer pending (a later `PUT` or a
+    /// `DELETE` superseded it, or another replica completed it), nothing is written and
+    /// [`StoreError::Superseded`] returned.
+    pub completes: Option<i64>,
+}
+
 /// The current time in unix milliseconds.
 pub fn now_ms() -> i64 {
     SystemTime::now()
@@ -292,20 +277,19 @@ pub trait Store: Send + Sync + std::fmt::Debug {
     fn load(&self, name: &str) -> Result<Option<StoredEnvironment>>;
 
     /// Creates or replaces an environment: its record and its whole training set (one
-    /// segment). A replaced environment keeps its stored creation time. With a `receipt`, it
-    /// is stored in the same transaction, or, when its key is already recorded for the
-    /// environment, nothing is written and [`StoreError::Receipted`] returned.
-    fn put_environment_with_receipt(
+    /// segment). A replaced environment keeps its stored creation time. Every pending training
+    /// of the name is done with by the commit. `options` add a receipt and the pending
+    /// training it completes ([`PutOptions`]).
+    fn put(
         &self,
         record: &EnvironmentRecord,
         configurations: &[Vec<f64>],
         distances: &[f64],
-        receipt: Option<&Receipt>,
+        options: PutOptions<'_>,
     ) -> Result<()>;
 
     /// Appends samples as one segment, drops the oldest so that at most `keep_at_most` remain,
-    /// and writes the new model state; a `receipt` as for
-    /// [`Store::put_environment_with_receipt`].
+    /// and writes the new model state; a `receipt` as for [`PutOptions::receipt`].
     fn append_samples_with_receipt(
         &self,
         name: &str,
@@ -318,7 +302,7 @@ pub trait Store: Send + Sync + std::fmt::Debug {
 
     /// Removes an environment and all its samples (not its receipts: a retried `DELETE`
     /// learns it succeeded); `false` when it did not exist. A `receipt` as for
-    /// [`Store::put_environment_with_receipt`].
+    /// [`PutOptions::receipt`].
     fn delete_environment_with_receipt(
         &self,
         name: &str,
@@ -329,37 +313,15 @@ pub trait Store: Send + Sync + std::fmt::Debug {
     fn receipt(&self, environment: &str, key: &str) -> Result<Option<Receipt>>;
 
     /// Records an accepted asynchronous training (replacing a pending one of the same name),
-    /// with its `receipt` as for [`Store::put_environment_with_receipt`].
+    /// with its `receipt` as for [`PutOptions::receipt`].
     fn accept_training(&self, pending: &PendingTraining, receipt: Option<&Receipt>) -> Result<()>;
 
     /// Every accepted training that has not committed, by name.
     fn pending_trainings(&self) -> Result<Vec<PendingTraining>>;
 
-    /// Commits the model of the pending training accepted at `accepted_at_ms`, as
-    /// [`Store::put_environment`] does, and removes it from the pending ones; when it is no
-    /// longer pending, nothing is written and [`StoreError::Superseded`] returned. (Every
-    /// `PUT` and `DELETE` of the name removes its pending training.)
-    fn complete_training(
-        &self,
-        record: &EnvironmentRecord,
-        configurations: &[Vec<f64>],
-        distances: &[f64],
-        accepted_at_ms: i64,
-    ) -> Result<()>;
-
     /// Removes the pending training accepted at `accepted_at_ms` (it failed), if it is
     /// still the name's.
     fn abandon_training(&self, name: &str, accepted_at_ms: i64) -> Result<()>;
-
-    /// [`Store::put_environment_with_receipt`] without a receipt.
-    fn put_environment(
-        &self,
-        record: &EnvironmentRecord,
-        configurations: &[Vec<f64>],
-        distances: &[f64],
-    ) -> Result<()> {
-        self.put_environment_with_receipt(record, configurations, distances, None)
-    }
 
     /// [`Store::append_samples_with_receipt`] without a receipt.
     fn append_samples(
@@ -427,6 +389,42 @@ fn check_lengths(configurations: &[Vec<f64>], distances: &[f64]) -> Result<()> {
         )));
     }
     Ok(())
+}
+
+/// The samples of one environment as a load reads their rows (oldest first), grouped into
+/// their append segments: what both stores build.
+#[derive(Debug, Default)]
+struct SampleRows {
+    configurations: Vec<Vec<f64>>,
+    distances: Vec<f64>,
+    segments: Vec<usize>,
+    last_segment: Option<i64>,
+}
+
+impl SampleRows {
+    /// The next row: its configuration blob, distance and segment.
+    fn push(&mut self, name: &str, blob: &[u8], distance: f64, segment: i64) -> Result<()> {
+        self.configurations.push(decode_floats(blob).ok_or_else(|| {
+            StoreError::Corrupt(format!("{name}: a configuration blob is malformed"))
+        })?);
+        self.distances.push(distance);
+        match self.segments.last_mut() {
+            Some(n) if self.last_segment == Some(segment) => *n += 1,
+            _ => self.segments.push(1),
+        }
+        self.last_segment = Some(segment);
+        Ok(())
+    }
+
+    /// The environment of `record` with these samples.
+    fn of(self, record: EnvironmentRecord) -> StoredEnvironment {
+        StoredEnvironment {
+            record,
+            configurations: self.configurations,
+            distances: self.distances,
+            segments: self.segments,
+        }
+    }
 }
 
 /// A configuration as stored: little-endian `f64`s.

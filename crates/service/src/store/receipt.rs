@@ -53,6 +53,31 @@ impl Receipt {
     pub fn expired(&self, now_ms: i64) -> bool {
         self.created_at_ms < now_ms - RECEIPT_WINDOW_MS
     }
+
+    /// The receipt of `key` on `environment` from its stored columns, as both stores read
+    /// them; `None` when it is older than the window.
+    pub(super) fn from_columns(
+        environment: &str,
+        key: &str,
+        fingerprint: Vec<u8>,
+        status: i64,
+        body: Vec<u8>,
+        created_at_ms: i64,
+    ) -> super::Result<Option<Self>> {
+        use super::StoreError;
+        let receipt = Receipt {
+            environment: environment.to_string(),
+            key: key.to_string(),
+            fingerprint: fingerprint
+                .try_into()
+                .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad fingerprint")))?,
+            status: u16::try_from(status)
+                .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad status")))?,
+            body,
+            created_at_ms,
+        };
+        Ok((!receipt.expired(super::now_ms())).then_some(receipt))
+    }
 }
 
 /// Checks an `Idempotency-Key`: 1 to [`MAX_KEY_LEN`] visible ASCII characters.

@@ -18,8 +18,8 @@
 //! [`migrate`] turns them into the model state in one transaction.
 
 use super::{
-    check_lengths, decode_floats, encode_floats, EnvironmentRecord, ModelState, ModelUpdate,
-    PendingTraining, Receipt, Result, Store, StoreError, StoredEnvironment,
+    check_lengths, encode_floats, EnvironmentRecord, ModelState, ModelUpdate, PendingTraining,
+    PutOptions, Receipt, Result, SampleRows, Store, StoreError, StoredEnvironment,
 };
 use clearance_core::calibration::Calibration;
 use clearance_core::gp::Hyperparameters;
@@ -129,18 +129,24 @@ impl SqliteStore {
 
     fn with<T>(&self, f: impl FnOnce(&mut Connection) -> Result<T>) -> Result<T> {
         let mut connection = self.connection.lock().unwrap_or_else(|p| p.into_inner());
-        f(&mut connection).map_err(full_disk)
+        f(&mut connection)
     }
 }
 
-/// `SQLITE_FULL` (the disk, or the size limit) as [`StoreError::Full`].
-fn full_disk(e: StoreError) -> StoreError {
-    if let StoreError::Sqlite(rusqlite::Error::SqliteFailure(f, message)) = &e {
-        if f.code == rusqlite::ErrorCode::DiskFull {
-            return StoreError::Full(message.clone().unwrap_or_else(|| f.to_string()));
+impl From<rusqlite::Error> for StoreError {
+    /// `SQLITE_FULL` (the disk, or the size limit) is [`StoreError::Full`]; any other error of
+    /// the driver is [`StoreError::Database`].
+    fn from(e: rusqlite::Error) -> Self {
+        if let rusqlite::Error::SqliteFailure(f, message) = &e {
+            if f.code == rusqlite::ErrorCode::DiskFull {
+                return StoreError::Full(message.clone().unwrap_or_else(|| f.to_string()));
+            }
+        }
+        StoreError::Database {
+            backend: "sqlite",
+            source: Box::new(e),
         }
     }
-    e
 }
 
 /// Refuses a data directory whose database file is missing while its write-ahead log is
@@ -162,18 +168,52 @@ fn check_not_orphaned(path: &Path) -> Result<()> {
     Ok(())
 }
 
-impl SqliteStore {
-    /// Creates or replaces an environment; with `pending`, only while that accepted training
-    /// is still pending ([`StoreError::Superseded`] otherwise). Every pending training of the
-    /// name is done with by the commit.
+impl Store for SqliteStore {
+    fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
+        self.with(|c| {
+            let names: Vec<String> = c
+                .prepare("SELECT name FROM environments ORDER BY name")?
+                .query_map([], |r| r.get(0))?
+                .collect::<rusqlite::Result<_>>()?;
+            names
+                .iter()
+                .filter_map(|n| load_one(c, n).transpose())
+                .collect()
+        })
+    }
+
+    fn load_each(&self) -> Result<Vec<(String, Result<StoredEnvironment>)>> {
+        self.with(|c| {
+            let names: Vec<String> = c
+                .prepare("SELECT name FROM environments ORDER BY name")?
+                .query_map([], |r| r.get(0))?
+                .collect::<rusqlite::Result<_>>()?;
+            Ok(names
+                .into_iter()
+                .map(|n| {
+                    let one = load_one(c, &n)
+                        .and_then(|s| s.ok_or_else(|| StoreError::NotFound(n.clone())));
+                    (n, one)
+                })
+                .collect())
+        })
+    }
+
+    fn load(&self, name: &str) -> Result<Option<StoredEnvironment>> {
+        self.with(|c| load_one(c, name))
+    }
+
     fn put(
         &self,
         record: &EnvironmentRecord,
         configurations: &[Vec<f64>],
         distances: &[f64],
-        receipt: Option<&Receipt>,
-        pending: Option<i64>,
+        options: PutOptions<'_>,
     ) -> Result<()> {
+        let PutOptions {
+            receipt,
+            completes: pending,
+        } = options;
         check_lengths(configurations, distances)?;
         let state = record.state.encode()?;
         self.with(|c| {
@@ -217,68 +257,6 @@ impl SqliteStore {
             tx.commit()?;
             Ok(())
         })
-    }
-}
-
-impl Store for SqliteStore {
-    fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
-        self.with(|c| {
-            let names: Vec<String> = c
-                .prepare("SELECT name FROM environments ORDER BY name")?
-                .query_map([], |r| r.get(0))?
-                .collect::<rusqlite::Result<_>>()?;
-            names
-                .iter()
-                .filter_map(|n| load_one(c, n).transpose())
-                .collect()
-        })
-    }
-
-    fn load_each(&self) -> Result<Vec<(String, Result<StoredEnvironment>)>> {
-        self.with(|c| {
-            let names: Vec<String> = c
-                .prepare("SELECT name FROM environments ORDER BY name")?
-                .query_map([], |r| r.get(0))?
-                .collect::<rusqlite::Result<_>>()?;
-            Ok(names
-                .into_iter()
-                .map(|n| {
-                    let one = load_one(c, &n)
-                        .and_then(|s| s.ok_or_else(|| StoreError::NotFound(n.clone())));
-                    (n, one)
-                })
-                .collect())
-        })
-    }
-
-    fn load(&self, name: &str) -> Result<Option<StoredEnvironment>> {
-        self.with(|c| load_one(c, name))
-    }
-
-    fn put_environment_with_receipt(
-        &self,
-        record: &EnvironmentRecord,
-        configurations: &[Vec<f64>],
-        distances: &[f64],
-        receipt: Option<&Receipt>,
-    ) -> Result<()> {
-        self.put(record, configurations, distances, receipt, None)
-    }
-
-    fn complete_training(
-        &self,
-        record: &EnvironmentRecord,
-        configurations: &[Vec<f64>],
-        distances: &[f64],
-        accepted_at_ms: i64,
-    ) -> Result<()> {
-        self.put(
-            record,
-            configurations,
-            distances,
-            None,
-            Some(accepted_at_ms),
-        )
     }
 
     fn accept_training(&self, pending: &PendingTraining, receipt: Option<&Receipt>) -> Result<()> {
@@ -482,18 +460,7 @@ fn stored_receipt(c: &Connection, environment: &str, key: &str) -> Result<Option
     let Some((fingerprint, status, body, created_at_ms)) = row else {
         return Ok(None);
     };
-    let receipt = Receipt {
-        environment: environment.to_string(),
-        key: key.to_string(),
-        fingerprint: fingerprint
-            .try_into()
-            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad fingerprint")))?,
-        status: u16::try_from(status)
-            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad status")))?,
-        body,
-        created_at_ms,
-    };
-    Ok((!receipt.expired(super::now_ms())).then_some(receipt))
+    Receipt::from_columns(environment, key, fingerprint, status, body, created_at_ms)
 }
 
 /// Refuses the write when its receipt's key is already recorded for `environment`.
@@ -675,38 +642,21 @@ fn load_one(c: &Connection, name: &str) -> Result<Option<StoredEnvironment>> {
         "SELECT configuration, distance, segment FROM samples WHERE environment = ?1
          ORDER BY sequence",
     )?;
-    let mut configurations = Vec::new();
-    let mut distances = Vec::new();
-    let mut segments: Vec<usize> = Vec::new();
-    let mut last_segment = None;
+    let mut samples = SampleRows::default();
     let mut rows = statement.query(params![name])?;
     while let Some(r) = rows.next()? {
         let blob: Vec<u8> = r.get(0)?;
-        configurations.push(decode_floats(&blob).ok_or_else(|| {
-            StoreError::Corrupt(format!("{name}: a configuration blob is malformed"))
-        })?);
-        distances.push(r.get(1)?);
-        let segment: i64 = r.get(2)?;
-        match segments.last_mut() {
-            Some(n) if last_segment == Some(segment) => *n += 1,
-            _ => segments.push(1),
-        }
-        last_segment = Some(segment);
+        samples.push(name, &blob, r.get(1)?, r.get(2)?)?;
     }
-    Ok(Some(StoredEnvironment {
-        record: EnvironmentRecord {
-            name: name.to_string(),
-            spec,
-            state,
-            model_version: version as u64,
-            max_samples: max_samples as usize,
-            created_at_ms: created,
-            updated_at_ms: updated,
-        },
-        configurations,
-        distances,
-        segments,
-    }))
+    Ok(Some(samples.of(EnvironmentRecord {
+        name: name.to_string(),
+        spec,
+        state,
+        model_version: version as u64,
+        max_samples: max_samples as usize,
+        created_at_ms: created,
+        updated_at_ms: updated,
+    })))
 }
 
 #[cfg(test)]
@@ -765,7 +715,7 @@ mod tests {
         let store = SqliteStore::open(&dir.path().join("nested/data")).unwrap();
         let (qs, ys) = samples(4, 0.0);
         let r = record("arm.1", 1);
-        store.put_environment(&r, &qs, &ys).unwrap();
+        store.put(&r, &qs, &ys, PutOptions::default()).unwrap();
         let back = store.load("arm.1").unwrap().unwrap();
         assert_eq!(back.record, r);
         assert_eq!(back.configurations, qs);
@@ -780,7 +730,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = SqliteStore::open(dir.path()).unwrap();
         let (qs, ys) = samples(3, 0.0);
-        store.put_environment(&record("a", 1), &qs, &ys).unwrap();
+        store
+            .put(&record("a", 1), &qs, &ys, PutOptions::default())
+            .unwrap();
         let (more, more_y) = samples(4, 10.0);
         let update = ModelUpdate {
             model_version: 2,
@@ -847,7 +799,7 @@ mod tests {
             Err(StoreError::NotFound(_))
         ));
         assert!(store
-            .put_environment(&record("a", 1), &qs, &ys[..1])
+            .put(&record("a", 1), &qs, &ys[..1], PutOptions::default())
             .is_err());
         assert!(store.load_all().unwrap().is_empty());
         assert_eq!(store.sample_count("missing").unwrap(), 0);
@@ -858,12 +810,16 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let store = SqliteStore::open(dir.path()).unwrap();
         let (qs, ys) = samples(3, 0.0);
-        store.put_environment(&record("a", 1), &qs, &ys).unwrap();
-        store.put_environment(&record("b", 1), &qs, &ys).unwrap();
+        store
+            .put(&record("a", 1), &qs, &ys, PutOptions::default())
+            .unwrap();
+        store
+            .put(&record("b", 1), &qs, &ys, PutOptions::default())
+            .unwrap();
         let mut replaced = record("a", 2);
         replaced.created_at_ms = 9999;
         store
-            .put_environment(&replaced, &qs[..1], &ys[..1])
+            .put(&replaced, &qs[..1], &ys[..1], PutOptions::default())
             .unwrap();
         let back = store.load("a").unwrap().unwrap();
         assert_eq!(back.record.created_at_ms, 1000);
@@ -891,14 +847,28 @@ mod tests {
         };
         let first = receipt("k1", 201);
         store
-            .put_environment_with_receipt(&record("a", 1), &qs, &ys, Some(&first))
+            .put(
+                &record("a", 1),
+                &qs,
+                &ys,
+                PutOptions {
+                    receipt: Some(&first),
+                    ..PutOptions::default()
+                },
+            )
             .unwrap();
         assert_eq!(store.receipt("a", "k1").unwrap(), Some(first.clone()));
         assert_eq!(store.receipt("b", "k1").unwrap(), None);
         // the same key again: nothing written, the first receipt returned
-        let again = store.put_environment_with_receipt(&record("a", 2), &qs[..1], &ys[..1], {
-            Some(&receipt("k1", 200))
-        });
+        let again = store.put(
+            &record("a", 2),
+            &qs[..1],
+            &ys[..1],
+            PutOptions {
+                receipt: { Some(&receipt("k1", 200)) },
+                ..PutOptions::default()
+            },
+        );
         match again {
             Err(StoreError::Receipted(r)) => assert_eq!(*r, first),
             other => panic!("{other:?}"),
@@ -914,11 +884,27 @@ mod tests {
         let mut old = receipt("k3", 200);
         old.created_at_ms -= 2 * super::super::receipt::RECEIPT_WINDOW_MS;
         store
-            .put_environment_with_receipt(&record("b", 1), &qs, &ys, Some(&old))
+            .put(
+                &record("b", 1),
+                &qs,
+                &ys,
+                PutOptions {
+                    receipt: Some(&old),
+                    ..PutOptions::default()
+                },
+            )
             .unwrap();
         assert_eq!(store.receipt("b", "k3").unwrap(), None);
         store
-            .put_environment_with_receipt(&record("b", 2), &qs, &ys, Some(&receipt("k4", 200)))
+            .put(
+                &record("b", 2),
+                &qs,
+                &ys,
+                PutOptions {
+                    receipt: Some(&receipt("k4", 200)),
+                    ..PutOptions::default()
+                },
+            )
             .unwrap();
         let left: i64 = store
             .with(|c| Ok(c.query_row("SELECT COUNT(*) FROM receipts", [], |r| r.get(0))?))

@@ -4,8 +4,8 @@
 
 use crate::pg::Cluster;
 use clearance::store::{
-    EnvironmentRecord, ModelState, ModelUpdate, PendingTraining, PostgresStore, Receipt,
-    SampleLedger, Store, StoreError, StoreEvent,
+    EnvironmentRecord, ModelState, ModelUpdate, PendingTraining, PostgresStore, PutOptions,
+    Receipt, SampleLedger, Store, StoreError, StoreEvent,
 };
 use clearance_core::calibration::Calibration;
 use clearance_core::gp::Hyperparameters;
@@ -88,7 +88,7 @@ fn round_trips_are_bit_exact_and_appends_keep_their_segments() {
     qs[0] = vec![-0.0, f64::MIN_POSITIVE];
     ys[1] = 0.1 + 0.2;
     let r = record("arm.1", 1);
-    store.put_environment(&r, &qs, &ys).unwrap();
+    store.put(&r, &qs, &ys, PutOptions::default()).unwrap();
     let back = store.load("arm.1").unwrap().unwrap();
     assert_eq!(back.record, r);
     assert_eq!(bits(&back.configurations), bits(&qs));
@@ -144,11 +144,13 @@ fn stale_and_failed_writes_change_nothing() {
         Err(StoreError::NotFound(_))
     ));
     assert!(store
-        .put_environment(&record("a", 1), &qs, &ys[..1])
+        .put(&record("a", 1), &qs, &ys[..1], PutOptions::default())
         .is_err());
-    store.put_environment(&record("a", 1), &qs, &ys).unwrap();
+    store
+        .put(&record("a", 1), &qs, &ys, PutOptions::default())
+        .unwrap();
     // a second "new" environment of the same name: another replica created it first
-    match store.put_environment(&record("a", 1), &qs[..1], &ys[..1]) {
+    match store.put(&record("a", 1), &qs[..1], &ys[..1], PutOptions::default()) {
         Err(StoreError::Conflict {
             expected, found, ..
         }) => {
@@ -168,13 +170,13 @@ fn stale_and_failed_writes_change_nothing() {
     // a replacement of version 2 built on version 1 is stale too; on 2 it commits and keeps
     // the creation time
     assert!(matches!(
-        store.put_environment(&record("a", 2), &qs, &ys),
+        store.put(&record("a", 2), &qs, &ys, PutOptions::default()),
         Err(StoreError::Conflict { .. })
     ));
     let mut replaced = record("a", 3);
     replaced.created_at_ms = 9999;
     store
-        .put_environment(&replaced, &qs[..2], &ys[..2])
+        .put(&replaced, &qs[..2], &ys[..2], PutOptions::default())
         .unwrap();
     let back = store.load("a").unwrap().unwrap();
     assert_eq!(back.record.created_at_ms, 1000);
@@ -185,7 +187,9 @@ fn stale_and_failed_writes_change_nothing() {
     assert!(store.load("a").unwrap().is_none());
     assert_eq!(store.sample_count("a").unwrap(), 0);
     // after a delete, the name is new again
-    store.put_environment(&record("a", 1), &qs, &ys).unwrap();
+    store
+        .put(&record("a", 1), &qs, &ys, PutOptions::default())
+        .unwrap();
 }
 
 #[test]
@@ -195,7 +199,9 @@ fn writers_on_two_connections_are_serialised_by_the_database() {
     };
     let first = PostgresStore::open(&url).unwrap();
     let (qs, ys) = samples(2, 0.0);
-    first.put_environment(&record("a", 1), &qs, &ys).unwrap();
+    first
+        .put(&record("a", 1), &qs, &ys, PutOptions::default())
+        .unwrap();
     // two replicas (two stores, their own pools) race for the same next versions
     let stores = [
         std::sync::Arc::new(first),
@@ -246,7 +252,15 @@ fn receipts_and_pending_trainings_are_kept_with_their_writes() {
     };
     let first = receipt("k1", 201);
     store
-        .put_environment_with_receipt(&record("a", 1), &qs, &ys, Some(&first))
+        .put(
+            &record("a", 1),
+            &qs,
+            &ys,
+            PutOptions {
+                receipt: Some(&first),
+                ..PutOptions::default()
+            },
+        )
         .unwrap();
     assert_eq!(store.receipt("a", "k1").unwrap(), Some(first.clone()));
     // the key again (another replica's retry): refused before anything is written
@@ -264,12 +278,28 @@ fn receipts_and_pending_trainings_are_kept_with_their_writes() {
     store.accept_training(&pending, None).unwrap();
     assert_eq!(store.pending_trainings().unwrap(), vec![pending.clone()]);
     assert!(matches!(
-        store.complete_training(&record("b", 1), &qs, &ys, 41),
+        store.put(
+            &record("b", 1),
+            &qs,
+            &ys,
+            PutOptions {
+                completes: Some(41),
+                ..PutOptions::default()
+            }
+        ),
         Err(StoreError::Superseded(_))
     ));
     assert!(store.load("b").unwrap().is_none());
     store
-        .complete_training(&record("b", 1), &qs, &ys, 42)
+        .put(
+            &record("b", 1),
+            &qs,
+            &ys,
+            PutOptions {
+                completes: Some(42),
+                ..PutOptions::default()
+            },
+        )
         .unwrap();
     assert!(store.pending_trainings().unwrap().is_empty());
     assert_eq!(store.load("b").unwrap().unwrap().record.model_version, 1);
@@ -312,7 +342,9 @@ fn migrations_are_applied_once_and_a_newer_schema_is_refused() {
     }
     let store = PostgresStore::open(&url).unwrap();
     let (qs, ys) = samples(1, 0.0);
-    store.put_environment(&record("a", 1), &qs, &ys).unwrap();
+    store
+        .put(&record("a", 1), &qs, &ys, PutOptions::default())
+        .unwrap();
     drop(store);
     let port = cluster.port().to_string();
     let psql = |sql: &str| {
@@ -389,7 +421,9 @@ fn changes_are_heard_and_an_outage_is_reported_and_survived() {
     let mut events = follower.watch().expect("a shared store has events");
     wait_for(&mut events, |e| *e == StoreEvent::Connected);
     let (qs, ys) = samples(2, 0.0);
-    writer.put_environment(&record("b.1", 1), &qs, &ys).unwrap();
+    writer
+        .put(&record("b.1", 1), &qs, &ys, PutOptions::default())
+        .unwrap();
     let changed =
         |e: &StoreEvent, want: &str| matches!(e, StoreEvent::Changed { name, .. } if name == want);
     match wait_for(&mut events, |e| changed(e, "b.1")) {
@@ -400,7 +434,9 @@ fn changes_are_heard_and_an_outage_is_reported_and_survived() {
         other => panic!("{other:?}"),
     }
     // a refused write notifies nobody; a delete does
-    assert!(writer.put_environment(&record("b.1", 1), &qs, &ys).is_err());
+    assert!(writer
+        .put(&record("b.1", 1), &qs, &ys, PutOptions::default())
+        .is_err());
     assert!(writer.delete_environment("b.1").unwrap());
     assert_eq!(
         wait_for(&mut events, |e| matches!(e, StoreEvent::Changed { .. })),
@@ -413,7 +449,7 @@ fn changes_are_heard_and_an_outage_is_reported_and_survived() {
     cluster.stop();
     wait_for(&mut events, |e| matches!(e, StoreEvent::Lost(_)));
     assert!(!follower.is_available());
-    match writer.put_environment(&record("c", 1), &qs, &ys) {
+    match writer.put(&record("c", 1), &qs, &ys, PutOptions::default()) {
         Err(StoreError::Unavailable(_)) => {}
         other => panic!("expected unavailable, got {other:?}"),
     }
@@ -424,7 +460,7 @@ fn changes_are_heard_and_an_outage_is_reported_and_survived() {
     assert!(follower.is_available());
     let deadline = Instant::now() + Duration::from_secs(20);
     loop {
-        match writer.put_environment(&record("c", 1), &qs, &ys) {
+        match writer.put(&record("c", 1), &qs, &ys, PutOptions::default()) {
             Ok(()) => break,
             Err(StoreError::Unavailable(m)) if Instant::now() < deadline => {
                 eprintln!("still unavailable: {m}");

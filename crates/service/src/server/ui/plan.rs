@@ -26,10 +26,10 @@ use crate::cli::PlannerFlags;
 use crate::plan_cli::{plan_through, PlanOn, PlanOutput, PlanProblem};
 use crate::registry::{write::CancelOnDrop, Registry, RegistryError};
 use axum::extract::State;
-use clearance_api::error::ErrorCode;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
 use clearance_api::client::{ClientError, QueryTransport};
+use clearance_api::error::ErrorCode;
 use clearance_api::query::{QueryAnswer, QueryMode, QueryRequest};
 use clearance_api::state::EnvironmentState;
 use clearance_core::cancel::Cancel;
@@ -166,8 +166,7 @@ impl IntoResponse for PlanError {
         match self {
             PlanError::Api(e) => e.into_response(),
             PlanError::NoPath(detail) => {
-                let mut response =
-                    error_response(ErrorCode::NoPath, &detail);
+                let mut response = error_response(ErrorCode::NoPath, &detail);
                 response.extensions_mut().insert(ErrorFacts {
                     code: ErrorCode::NoPath,
                     detail,

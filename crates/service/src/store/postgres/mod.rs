@@ -27,8 +27,8 @@ mod schema;
 pub use schema::SCHEMA_VERSION as PG_SCHEMA_VERSION;
 
 use super::{
-    check_lengths, decode_floats, encode_floats, EnvironmentRecord, ModelState, ModelUpdate,
-    PendingTraining, Receipt, Result, Store, StoreError, StoreEvent, StoredEnvironment,
+    check_lengths, encode_floats, EnvironmentRecord, ModelState, ModelUpdate, PendingTraining,
+    PutOptions, Receipt, Result, SampleRows, Store, StoreError, StoreEvent, StoredEnvironment,
     StoredVersion,
 };
 use deadpool_postgres::{Manager, ManagerConfig, Pool, RecyclingMethod};
@@ -63,6 +63,40 @@ pub(crate) fn is_outage(e: &tokio_postgres::Error) -> bool {
         Some(code) => {
             let code = code.code();
             code.starts_with("08") || code.starts_with("53") || code.starts_with("57P")
+        }
+    }
+}
+
+impl From<tokio_postgres::Error> for StoreError {
+    /// An error of the driver: a closed connection, an I/O failure or a server that is
+    /// shutting down or starting is [`StoreError::Unavailable`]; an answer of a working
+    /// server is [`StoreError::Database`].
+    fn from(e: tokio_postgres::Error) -> Self {
+        if is_outage(&e) {
+            StoreError::Unavailable(e.to_string())
+        } else {
+            StoreError::Database {
+                backend: "postgres",
+                source: Box::new(e),
+            }
+        }
+    }
+}
+
+impl From<deadpool_postgres::PoolError> for StoreError {
+    fn from(e: deadpool_postgres::PoolError) -> Self {
+        use deadpool_postgres::{HookError, PoolError};
+        match e {
+            PoolError::Backend(e) => e.into(),
+            PoolError::PostCreateHook(HookError::Backend(e)) => e.into(),
+            PoolError::PostCreateHook(HookError::Message(m)) => StoreError::Unavailable(m.into()),
+            PoolError::Timeout(t) => {
+                StoreError::Unavailable(format!("no database connection in time ({t:?})"))
+            }
+            PoolError::Closed => StoreError::Unavailable("the connection pool is closed".into()),
+            PoolError::NoRuntimeSpecified => {
+                StoreError::Config("the connection pool has no runtime".into())
+            }
         }
     }
 }
@@ -254,19 +288,14 @@ async fn stored_receipt(tx: &Tx<'_>, environment: &str, key: &str) -> Result<Opt
     let Some(row) = row else {
         return Ok(None);
     };
-    let fingerprint: Vec<u8> = row.get(0);
-    let receipt = Receipt {
-        environment: environment.to_string(),
-        key: key.to_string(),
-        fingerprint: fingerprint
-            .try_into()
-            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad fingerprint")))?,
-        status: u16::try_from(row.get::<_, i32>(1))
-            .map_err(|_| StoreError::Corrupt(format!("receipt {key:?}: bad status")))?,
-        body: row.get(2),
-        created_at_ms: row.get(3),
-    };
-    Ok((!receipt.expired(super::now_ms())).then_some(receipt))
+    Receipt::from_columns(
+        environment,
+        key,
+        row.get(0),
+        i64::from(row.get::<_, i32>(1)),
+        row.get(2),
+        row.get(3),
+    )
 }
 
 /// Refuses the write when its receipt's key is already recorded for `environment` (the
@@ -362,29 +391,11 @@ async fn load_one(client: &Tx<'_>, name: &str) -> Result<Option<StoredEnvironmen
             &[&name],
         )
         .await?;
-    let mut configurations = Vec::with_capacity(rows.len());
-    let mut distances = Vec::with_capacity(rows.len());
-    let mut segments: Vec<usize> = Vec::new();
-    let mut last_segment = None;
+    let mut samples = SampleRows::default();
     for r in rows {
-        let blob: &[u8] = r.get(0);
-        configurations.push(decode_floats(blob).ok_or_else(|| {
-            StoreError::Corrupt(format!("{name}: a configuration blob is malformed"))
-        })?);
-        distances.push(r.get::<_, f64>(1));
-        let segment: i64 = r.get(2);
-        match segments.last_mut() {
-            Some(n) if last_segment == Some(segment) => *n += 1,
-            _ => segments.push(1),
-        }
-        last_segment = Some(segment);
+        samples.push(name, r.get(0), r.get(1), r.get(2))?;
     }
-    Ok(Some(StoredEnvironment {
-        record,
-        configurations,
-        distances,
-        segments,
-    }))
+    Ok(Some(samples.of(record)))
 }
 
 /// A read-only transaction over one snapshot.
@@ -399,18 +410,51 @@ async fn snapshot(
         .await?)
 }
 
-impl PostgresStore {
-    /// Creates or replaces an environment; with `pending`, only while that accepted training
-    /// is still pending ([`StoreError::Superseded`] otherwise). Every pending training of the
-    /// name is done with by the commit.
+impl Store for PostgresStore {
+    fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
+        let pool = self.pool.clone();
+        self.block(async move {
+            let mut client = pool.get().await?;
+            let tx = snapshot(&mut client).await?;
+            let names: Vec<String> = tx
+                .query("SELECT name FROM environments ORDER BY name", &[])
+                .await?
+                .iter()
+                .map(|r| r.get(0))
+                .collect();
+            let mut all = Vec::with_capacity(names.len());
+            for name in &names {
+                if let Some(environment) = load_one(&tx, name).await? {
+                    all.push(environment);
+                }
+            }
+            tx.commit().await?;
+            Ok(all)
+        })
+    }
+
+    fn load(&self, name: &str) -> Result<Option<StoredEnvironment>> {
+        let (pool, name) = (self.pool.clone(), name.to_string());
+        self.block(async move {
+            let mut client = pool.get().await?;
+            let tx = snapshot(&mut client).await?;
+            let environment = load_one(&tx, &name).await?;
+            tx.commit().await?;
+            Ok(environment)
+        })
+    }
+
     fn put(
         &self,
         record: &EnvironmentRecord,
         configurations: &[Vec<f64>],
         distances: &[f64],
-        receipt: Option<&Receipt>,
-        pending: Option<i64>,
+        options: PutOptions<'_>,
     ) -> Result<()> {
+        let PutOptions {
+            receipt,
+            completes: pending,
+        } = options;
         check_lengths(configurations, distances)?;
         let state = record.state.encode()?;
         let blobs: Vec<Vec<u8>> = configurations.iter().map(|q| encode_floats(q)).collect();
@@ -463,67 +507,6 @@ impl PostgresStore {
             tx.commit().await?;
             Ok(())
         })
-    }
-}
-
-impl Store for PostgresStore {
-    fn load_all(&self) -> Result<Vec<StoredEnvironment>> {
-        let pool = self.pool.clone();
-        self.block(async move {
-            let mut client = pool.get().await?;
-            let tx = snapshot(&mut client).await?;
-            let names: Vec<String> = tx
-                .query("SELECT name FROM environments ORDER BY name", &[])
-                .await?
-                .iter()
-                .map(|r| r.get(0))
-                .collect();
-            let mut all = Vec::with_capacity(names.len());
-            for name in &names {
-                if let Some(environment) = load_one(&tx, name).await? {
-                    all.push(environment);
-                }
-            }
-            tx.commit().await?;
-            Ok(all)
-        })
-    }
-
-    fn load(&self, name: &str) -> Result<Option<StoredEnvironment>> {
-        let (pool, name) = (self.pool.clone(), name.to_string());
-        self.block(async move {
-            let mut client = pool.get().await?;
-            let tx = snapshot(&mut client).await?;
-            let environment = load_one(&tx, &name).await?;
-            tx.commit().await?;
-            Ok(environment)
-        })
-    }
-
-    fn put_environment_with_receipt(
-        &self,
-        record: &EnvironmentRecord,
-        configurations: &[Vec<f64>],
-        distances: &[f64],
-        receipt: Option<&Receipt>,
-    ) -> Result<()> {
-        self.put(record, configurations, distances, receipt, None)
-    }
-
-    fn complete_training(
-        &self,
-        record: &EnvironmentRecord,
-        configurations: &[Vec<f64>],
-        distances: &[f64],
-        accepted_at_ms: i64,
-    ) -> Result<()> {
-        self.put(
-            record,
-            configurations,
-            distances,
-            None,
-            Some(accepted_at_ms),
-        )
     }
 
     fn accept_training(&self, pending: &PendingTraining, receipt: Option<&Receipt>) -> Result<()> {
