@@ -7,8 +7,8 @@ Every failure the client reports is a :class:`ClearanceError` with three attribu
     failed, or the client's own timeout passed).
 ``code``
     The service's snake_case error code (``environment_not_found``, ``invalid_body``,
-    ``overloaded``, ...; the table is in ``crates/service/src/server/error.rs`` and
-    ``proto/openapi.yaml``), or a client-side code (``connection_failed``, ``client_timeout``,
+    ``overloaded``, ...; every code with its HTTP status is ``ErrorCode`` in
+    ``crates/api/src/error.rs``, and ``proto/openapi.yaml`` lists them), or a client-side code (``connection_failed``, ``client_timeout``,
     ``http_<status>`` for an answer without the service's JSON error body).
 ``message``
     What went wrong and why, as the service said it.
