@@ -23,8 +23,23 @@ info:
     larger than 32 bytes. A request body may be sent gzip-compressed with
     `Content-Encoding: gzip` (or `x-gzip`; `identity` is no encoding); `--body-limit` bounds
     both the compressed and the decoded bytes, so a body that decodes past the limit is 413
-    `body_too_large`. Another `Content-Encoding` is 415 `unsupported_encoding`; a gzip body
-    that does not decode is 400 `invalid_encoding`.
+    `body_too_large`. Every member of a gzip body is decoded (RFC 1952 allows several, one
+    after the other); bytes after a member that are not another member, like a truncated
+    member, make the body 400 `invalid_encoding`. Another `Content-Encoding` is 415
+    `unsupported_encoding`.
+
+    Memory across requests: every body being read or waiting for its answer is held in one
+    budget (`--max-body-memory-mb`, decoded bytes), reserved before the bytes are kept (a
+    declared `Content-Length` at once, a gzip body's decoded bytes as they come out of the
+    decoder). A body that finds the budget spent is answered 503 `overloaded` with
+    `Retry-After` at once, its connection closed; one larger than the budget could ever hold
+    is 413 `body_too_large`. Parsing is bounded too: a batch body stops at one configuration
+    more than `--max-batch` (413 `batch_too_large`) and at a configuration of more than 256
+    values (422), before they are allocated; a spec stops at 1,048,576 JSON values (413
+    `too_costly`).
+
+    Error messages write a number of more than 17 significant digits in exponent form
+    (`1e308`, not 309 digits).
 
     Binary batches (API v1.1): `POST .../query` and `POST .../samples` take their body as
     MessagePack (`Content-Type: application/msgpack`; `application/x-msgpack` and
@@ -40,9 +55,10 @@ info:
     strings. Plain msgpack arrays of numbers are read where a tensor is expected. The numbers
     are the JSON answer's bit for bit, and a NaN or infinity that msgpack can carry is refused
     by the same validation (422). A body that is not msgpack (truncated, a reserved marker,
-    bytes after the value) is 400 `malformed_body`; msgpack of the wrong shape
-    (types, unknown or missing keys, a tensor whose data does not hold its shape) is 422
-    `invalid_body`. gzip applies to msgpack bodies as to JSON ones.
+    bytes after the value, such as a JSON body sent as msgpack) is 400 `malformed_body`;
+    msgpack of the wrong shape (types, unknown or missing keys, a map key that is not a
+    string, a `mode` given as a number rather than its name, a tensor whose data does not
+    hold its shape) is 422 `invalid_body`. gzip applies to msgpack bodies as to JSON ones.
   license:
     name: MIT OR Apache-2.0
 servers:
@@ -128,6 +144,13 @@ paths:
         readiness, queries by mode and outcome, configurations answered, query latency, the
         configurations-per-query histogram and writes. `crates/service/src/server/metrics.rs`
         documents each family.
+
+        Like `/healthz` and `/readyz` it needs no token (scrapers carry none), so whoever can
+        reach the port sees the environments' names in its labels (and their sizes and
+        traffic, never their specs or data): where the names are not for everyone on the
+        network, keep the port reachable only from inside it (the NetworkPolicy of
+        `deploy/k8s/` admits the cluster's own namespaces only). Every `/v1` path, unknown ones
+        included, needs the token first: without it an unknown route is 401, not 404.
       security: []
       responses:
         "200":
@@ -190,9 +213,16 @@ paths:
         recorded in the store and the answer is 202 with the `TrainingState` (`training`);
         `GET` then shows `training`, later `ready` (the new version) or `failed` (with the
         error, nothing stored). An accepted training survives a restart (it is trained again:
-        the training is seeded). The latest write wins: a later `PUT` or a `DELETE` of the
-        name stops it. While it runs, queries of a name no version of which serves get 409
-        `environment_training`, and other writes to the name wait for it.
+        the training is seeded). It ends in one of three ways only: completed (the new
+        version serves), failed with its reason (shown until the next `PUT` or `DELETE`), or
+        replaced by a later write of the name that was acknowledged (a `PUT` that committed,
+        another accepted `PUT`, a `DELETE`). A write refused by its preconditions (412), a
+        replay of its key, or a write that fails stops nothing; `If-None-Match: *` counts a
+        pending training as the name existing. At most `--max-trainings` (default 2) compute
+        at once; the others are queued, shown as `training` with `"queued": true`, and
+        trainings resumed after a restart queue for the same slots. While it runs, queries of
+        a name no version of which serves get 409 `environment_training`; uploads to a version
+        that serves go on, and the training's model, when it commits, is the next version.
       parameters:
         - $ref: "#/components/parameters/IdempotencyKey"
         - $ref: "#/components/parameters/IfMatch"
@@ -374,6 +404,14 @@ paths:
                 oneOf:
                   - $ref: "#/components/schemas/EnvironmentState"
                   - $ref: "#/components/schemas/TrainingState"
+        "304":
+          description: |
+            `If-None-Match` names the served version's `ETag` (compared weakly: `W/` tags
+            match) or is `*`, and no training runs beside it: the state is the one the client
+            holds. No body.
+          headers:
+            ETag:
+              $ref: "#/components/headers/ETag"
         "400":
           $ref: "#/components/responses/BadRequest"
         "401":
@@ -395,8 +433,12 @@ paths:
       operationId: deleteEnvironment
       summary: Removes the environment, its samples and its models.
       description: |
-        With `Idempotency-Key` (a retry answers 204 again, with `Idempotent-Replayed: true`,
-        after the environment is gone) and `If-Match` (v1.1).
+        With `Idempotency-Key` (a retry answers 204 again, with `Idempotent-Replayed: true`
+        and, like the first answer, no body and no `Content-Type`, after the environment is
+        gone) and `If-Match` (v1.1). Receipts are kept by name and key for their 24 hours
+        whatever happens to the environment: a write retried after a `DELETE` and a new `PUT`
+        of the name is answered its first answer (it was applied, once, to the environment it
+        was sent to) and is not applied to the new one.
       parameters:
         - $ref: "#/components/parameters/IdempotencyKey"
         - $ref: "#/components/parameters/IfMatch"
@@ -634,6 +676,11 @@ paths:
         Deterministic for a model version. Uploaded samples all enter the calibration, so
         uploading only the chosen half tilts the bound's residuals toward the boundary, where
         they are largest: the bound gets wider, not less safe.
+
+        The pool is answered by the model like a query, so it may hold at most `--max-batch`
+        configurations: `count` is at most `--max-batch / 10` (1000 by default); more is 413
+        `too_costly`, refused before any work. Its computation stops when the request ends
+        (504 `request_timeout`, or the client gone), within a slice of 256 configurations.
       requestBody:
         required: true
         content:
@@ -778,7 +825,7 @@ components:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "malformed_json", "message": "expected value at line 1 column 24"}}
     Unauthorized:
-      description: Missing or wrong bearer token.
+      description: Missing or wrong bearer token (on every `/v1` path, unknown ones included, before any other answer).
       headers:
         WWW-Authenticate:
           schema:
@@ -807,7 +854,7 @@ components:
             $ref: "#/components/schemas/Error"
           example: {"error": {"code": "method_not_allowed", "message": "PATCH is not allowed here"}}
     PayloadTooLarge:
-      description: The body exceeds `--body-limit` (`body_too_large`; for a gzip body, compressed or decoded), the batch exceeds `--max-batch` (`batch_too_large`), or the request's estimated memory or geometry exceeds `--max-request-memory-mb` / `--max-distance-evaluations` (`too_costly`; refused before any work starts).
+      description: The body exceeds `--body-limit` (`body_too_large`; for a gzip body, compressed or decoded) or what the body budget can ever hold, the batch exceeds `--max-batch` (`batch_too_large`, also found while the body is read), or the request's estimated memory or geometry exceeds `--max-request-memory-mb` / `--max-distance-evaluations` (`too_costly`; refused before any work starts; also a spec of more than 1,048,576 JSON values, or a suggestion whose pool would exceed `--max-batch`).
       content:
         application/json:
           schema:
@@ -895,7 +942,8 @@ components:
     Overloaded:
       description: |
         More requests than `--concurrency-limit`, and no turn came within `--queue-wait-ms`
-        (`overloaded`); or, for a write with a shared
+        (`overloaded`), or the memory for request bodies (`--max-body-memory-mb`) is held by
+        other requests (`overloaded`, the connection closed); or, for a write with a shared
         store (`--store`), the database cannot be reached (`store_unavailable`) or other
         replicas kept writing the same environment first (`write_conflict`): nothing was
         stored. Retry after `Retry-After` seconds.
@@ -1143,7 +1191,7 @@ components:
           type: string
           const: field
         resolution:
-          description: "The grid spacing of the workspace field in the robot's length unit; null: chosen from the arm's reach (0.25 for the paper's arm: reach plus half-width over 28.4 up to a reach of 7.1, else max(0.25, R / 60)). At most 400 x 400 coefficients: a finer spacing is a 422 that names the finest allowed."
+          description: "The grid spacing of the workspace field in the robot's length unit; null: chosen from the arm's reach (0.25 for the paper's arm: reach plus half-width over 28.4 up to a reach of 7.1, else max(0.25, R / 60)). At most 400 x 400 coefficients: a finer spacing is a 422 that names the finest allowed; at most the workspace radius (reach plus half the widest link) over 4, so that the grid resolves the workspace: a coarser one is a 422 too (its answers would be a constant, or past binary64's range)."
           oneOf:
             - type: number
               exclusiveMinimum: 0
@@ -1315,6 +1363,11 @@ components:
         accepted_at:
           type: string
           format: date-time
+        queued:
+          description: |
+            `true` while the training waits for one of the server's `--max-trainings` slots
+            (accepted and stored, not computing yet); absent once it computes.
+          type: boolean
         error:
           description: Why the training failed; `code` is the one the synchronous `PUT` would have answered.
           type: object

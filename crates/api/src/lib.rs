@@ -9,7 +9,8 @@
 //! - [`query`]: query requests and their columnar answers, uploaded samples;
 //! - [`state`]: an environment's state as every read and write answers it;
 //! - [`error`]: the JSON error body `{"error": {"code", "message"}}`;
-//! - [`binary`]: the msgpack form of query and samples bodies (float64 arrays as `bin`).
+//! - [`binary`]: the msgpack form of query and samples bodies (float64 arrays as `bin`);
+//! - [`limits`]: bounds on what decoding a body may allocate.
 //!
 //! With the default `client` feature, [`client`] is a blocking HTTP client of the service and
 //! [`HttpDistanceModel`](client::HttpDistanceModel) a running service as a planning
@@ -30,6 +31,7 @@ pub mod binary;
 #[cfg(feature = "client")]
 pub mod client;
 pub mod error;
+pub mod limits;
 pub mod names;
 pub mod query;
 pub mod spec;

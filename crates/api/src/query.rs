@@ -64,6 +64,7 @@ impl std::str::FromStr for QueryMode {
 #[serde(deny_unknown_fields)]
 pub struct QueryRequest {
     /// The configurations, each of length `dof`.
+    #[serde(deserialize_with = "crate::limits::rows")]
     pub configurations: Vec<Vec<f64>>,
     /// Who answers (default `model`).
     #[serde(default)]
@@ -173,8 +174,10 @@ pub struct QueryAnswer {
 #[serde(deny_unknown_fields)]
 pub struct SamplesRequest {
     /// Configurations, one per distance.
+    #[serde(deserialize_with = "crate::limits::rows")]
     pub configurations: Vec<Vec<f64>>,
     /// Measured distances.
+    #[serde(deserialize_with = "crate::limits::column")]
     pub distances: Vec<f64>,
     /// Fit the hyperparameters again on all kept samples.
     #[serde(default)]

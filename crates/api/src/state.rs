@@ -62,6 +62,10 @@ pub struct EnvironmentState {
 pub struct TrainingProgress {
     /// When the `PUT` was accepted (RFC 3339, UTC).
     pub accepted_at: String,
+    /// It waits for one of the server's training slots (`--max-trainings`): accepted and
+    /// stored, not computing yet. Absent (false) once it computes.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub queued: bool,
     /// Why it failed (`failed` only): the error the synchronous `PUT` would have answered.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub error: Option<crate::error::ErrorDetail>,

@@ -71,33 +71,115 @@ fn stream_seed(seed: u64, batch: u64, stream: u64) -> u64 {
 /// `max(MIN_POOL, POOL_PER_CHOSEN x chosen)`, the rest drawn uniformly. `batch` separates the
 /// streams of successive batches with one seed.
 pub fn select(model: &Model, count: usize, target: Target, seed: u64, batch: u64) -> Selection {
+    rank(model, count, seed, batch, |pool| {
+        Ok(scores(model, pool, target))
+    })
+    .unwrap_or_default()
+}
+
+/// How many configurations the rule ranks to choose `count`: [`select`]'s work is the
+/// model's answers for this many.
+pub fn pool_size(count: usize) -> usize {
+    MIN_POOL.max(POOL_PER_CHOSEN.saturating_mul(count.div_ceil(2)))
+}
+
+/// The pool's configurations answered per look at the cancellation flag in [`select_until`].
+pub const SELECT_SLICE: usize = 256;
+
+/// [`select`] that stops with [`CoreError::Cancelled`] once `cancel` is raised, looking at it
+/// between slices of [`SELECT_SLICE`] pool configurations (the same choice as [`select`]
+/// but for the last-digit rounding that batching the model's answers may change).
+pub fn select_until(
+    model: &Model,
+    count: usize,
+    target: Target,
+    seed: u64,
+    batch: u64,
+    cancel: &Cancel,
+) -> Result<Selection> {
+    rank(model, count, seed, batch, |pool| {
+        let means = || in_slices(pool, cancel, |s| Some(model.predict_mean(s)));
+        let bounds =
+            matches!(target, Target::Threshold(_)) && model.bounds_at(THRESHOLD_CONFIDENCE);
+        let values = match bounds {
+            true => match in_slices(pool, cancel, |s| lower_bounds(model, s))? {
+                Some(bounds) => Some(bounds),
+                None => means()?,
+            },
+            false => means()?,
+        };
+        Ok(distances_to(target, values.unwrap_or_default()))
+    })
+}
+
+/// `answer` of every slice of [`SELECT_SLICE`] configurations of `pool`, concatenated, the
+/// flag looked at before each; `None` as soon as one slice has no answer.
+fn in_slices(
+    pool: &[Vec<f64>],
+    cancel: &Cancel,
+    answer: impl Fn(&[Vec<f64>]) -> Option<Vec<f64>>,
+) -> Result<Option<Vec<f64>>> {
+    let mut all = Vec::with_capacity(pool.len());
+    for slice in pool.chunks(SELECT_SLICE) {
+        cancel.check()?;
+        match answer(slice) {
+            Some(values) => all.extend(values),
+            None => return Ok(None),
+        }
+    }
+    Ok(Some(all))
+}
+
+/// The pool, its scores (lower is better), the chosen and the uniform half.
+fn rank(
+    model: &Model,
+    count: usize,
+    seed: u64,
+    batch: u64,
+    score: impl FnOnce(&[Vec<f64>]) -> Result<Vec<f64>>,
+) -> Result<Selection> {
     let arm = model.arm();
     let chosen = count.div_ceil(2);
-    let pool = uniform_configurations(
-        arm,
-        MIN_POOL.max(POOL_PER_CHOSEN * chosen),
-        stream_seed(seed, batch, 1),
-    );
-    let scores: Vec<f64> = match target {
-        Target::Boundary => model.predict_mean(&pool).iter().map(|m| m.abs()).collect(),
-        Target::Threshold(level) => {
-            let bound = model
-                .bounds_at(THRESHOLD_CONFIDENCE)
-                .then(|| model.predict(&pool, THRESHOLD_CONFIDENCE).ok())
-                .flatten()
-                .map(|e| e.lower_bound)
-                .filter(|b| b.iter().all(|v| v.is_finite()));
-            let values = bound.unwrap_or_else(|| model.predict_mean(&pool));
-            values.iter().map(|v| (v - level).abs()).collect()
-        }
-    };
+    let pool = uniform_configurations(arm, pool_size(count), stream_seed(seed, batch, 1));
+    let scores = score(&pool)?;
     let mut order: Vec<usize> = (0..pool.len()).collect();
     // stable: ties keep the pool's order, so the choice is deterministic
     order.sort_by(|&a, &b| scores[a].total_cmp(&scores[b]));
-    Selection {
+    Ok(Selection {
         chosen: order[..chosen].iter().map(|&i| pool[i].clone()).collect(),
         uniform: uniform_configurations(arm, count - chosen, stream_seed(seed, batch, 2)),
-    }
+    })
+}
+
+/// The finite lower bounds at [`THRESHOLD_CONFIDENCE`] of `configurations`, else `None`.
+fn lower_bounds(model: &Model, configurations: &[Vec<f64>]) -> Option<Vec<f64>> {
+    model
+        .predict(configurations, THRESHOLD_CONFIDENCE)
+        .ok()
+        .map(|e| e.lower_bound)
+        .filter(|b| b.iter().all(|v| v.is_finite()))
+}
+
+/// How far each value is from the target's level (the boundary: from 0).
+fn distances_to(target: Target, values: Vec<f64>) -> Vec<f64> {
+    let level = match target {
+        Target::Boundary => 0.0,
+        Target::Threshold(level) => level,
+    };
+    values.iter().map(|v| (v - level).abs()).collect()
+}
+
+/// [`select`]'s scores of the whole pool at once.
+fn scores(model: &Model, pool: &[Vec<f64>], target: Target) -> Vec<f64> {
+    let values = match target {
+        Target::Boundary => model.predict_mean(pool),
+        Target::Threshold(_) => model
+            .bounds_at(THRESHOLD_CONFIDENCE)
+            .then(|| lower_bounds(model, pool))
+            .flatten()
+            .unwrap_or_else(|| model.predict_mean(pool)),
+    };
+    distances_to(target, values)
 }
 
 /// The active training schedule: a uniform share first, then batches by the rule with the

@@ -64,6 +64,8 @@ pub struct RegistryOptions {
     /// How many model versions of each environment are held for queries that pin one
     /// (`model_version`), the current one included; at least 1.
     pub pinned_versions: usize,
+    /// Most asynchronous trainings computing at once (`--max-trainings`); the others queue.
+    pub max_trainings: usize,
 }
 
 impl Default for RegistryOptions {
@@ -75,6 +77,7 @@ impl Default for RegistryOptions {
             write_timeout: Duration::from_secs(60),
             admission: admission::Admission::default(),
             pinned_versions: DEFAULT_PINNED_VERSIONS,
+            max_trainings: pending::DEFAULT_MAX_TRAININGS,
         }
     }
 }
@@ -130,13 +133,13 @@ impl Registry {
     pub fn new(store: Arc<dyn Store>, options: RegistryOptions) -> Self {
         Self {
             store,
-            options,
             slots: RwLock::new(HashMap::new()),
             history: Mutex::new(HashMap::new()),
             quarantine: quarantine::Quarantine::default(),
             write_locks: Mutex::new(HashMap::new()),
             learning: learning::Learning::default(),
-            trainings: pending::Trainings::default(),
+            trainings: pending::Trainings::new(options.max_trainings),
+            options,
         }
     }
 
@@ -156,7 +159,7 @@ impl Registry {
         self.get(name).ok_or_else(|| {
             let training = self.trainings.get(name);
             match training.map(|t| t.outcome) {
-                Some(pending::TrainingOutcome::Running) => RegistryError::Training(name.into()),
+                Some(outcome) if outcome.is_pending() => RegistryError::Training(name.into()),
                 _ => self.quarantine.missing(name),
             }
         })
@@ -252,8 +255,7 @@ impl Registry {
     ) -> Result<Written<(Arc<Environment>, bool)>> {
         let deadline = self.deadline();
         let runtime = self.admit(&name, spec)?;
-        // the latest write wins: a running asynchronous training of the name lets go
-        self.trainings.cancel(&name);
+        // a pending asynchronous training of the name ends only when this write commits
         let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         write::run(deadline, move |ticket| {
@@ -287,7 +289,16 @@ impl Registry {
                 return conditions.replay(stored).map(Some);
             }
         }
-        conditions.check_environment(self.get(name).as_deref())?;
+        let served = self.get(name);
+        if served.is_none() && conditions.if_none_match_any {
+            if let Some(t) = self.trainings.pending(name) {
+                return Err(RegistryError::PreconditionFailed(format!(
+                    "If-None-Match: * but the environment's training accepted at {} is pending",
+                    rfc3339(t.accepted_at_ms)
+                )));
+            }
+        }
+        conditions.check_environment(served.as_deref())?;
         Ok(None)
     }
 
@@ -450,10 +461,6 @@ impl Registry {
     ) -> Result<Written<()>> {
         let deadline = self.deadline();
         validate_name(&name)?;
-        // a running asynchronous training of the name stops (and lets go of the lock); it
-        // counts as the name existing even if it ends before this write takes the lock
-        let had_training = self.trainings.get(&name).is_some();
-        self.trainings.cancel(&name);
         let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         write::run(deadline, move |ticket| {
@@ -461,6 +468,8 @@ impl Registry {
             if let Some(receipt) = this.decide(&name, &conditions)? {
                 return Ok(Written::Replayed(receipt));
             }
+            // an accepted training (pending or failed) counts as the name existing
+            let had_training = this.trainings.get(&name).is_some();
             ticket.begin_commit()?;
             let receipt = conditions.receipt(&name, 204, Vec::new());
             let deleted = this
@@ -508,7 +517,10 @@ impl Registry {
 
     /// The configurations the current model of `name` would most like labelled: half ranked by
     /// the active rule (lower bound closest to `near`, or predicted distance closest to 0), half
-    /// uniform; deterministic for a model version.
+    /// uniform; deterministic for a model version. The ranked pool is answered by the model
+    /// like a query: it may hold at most `max_batch` configurations (413 `too_costly` beyond,
+    /// before any work), and its computation stops when the request is dropped (its timeout,
+    /// its client gone).
     pub async fn suggest(&self, name: &str, request: SuggestRequest) -> Result<SuggestAnswer> {
         validate_name(name)?;
         let environment = self
@@ -526,6 +538,7 @@ impl Registry {
                 max,
             });
         }
+        admission::check_suggest(max, request.count)?;
         let target = match request.near {
             None => Target::Boundary,
             Some(near) => {
@@ -538,14 +551,19 @@ impl Registry {
                 Target::Threshold(near)
             }
         };
+        // raised when this future is dropped: the ranking stops within a slice
+        let cancel = clearance_core::cancel::Cancel::new();
+        let _stop_when_dropped = write::CancelOnDrop(cancel.clone());
         blocking(move || {
-            let selection = active::select(
+            let selection = active::select_until(
                 &environment.model,
                 request.count,
                 target,
                 environment.model_version,
                 0,
-            );
+                &cancel,
+            )
+            .map_err(|e| RegistryError::Internal(format!("suggest: {e}")))?;
             Ok(SuggestAnswer {
                 model_version: environment.model_version,
                 configurations: selection.into_configurations(),

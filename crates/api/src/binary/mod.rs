@@ -21,6 +21,7 @@
 //! ```
 
 mod tensor;
+mod walk;
 
 use crate::query::{QueryAnswer, QueryMode, QueryRequest, SamplesRequest};
 use crate::state::EnvironmentState;
@@ -81,16 +82,21 @@ fn encode<T: Serialize + ?Sized>(value: &T) -> Result<Vec<u8>, EncodeError> {
     rmp_serde::to_vec_named(value).map_err(|e| EncodeError(e.to_string()))
 }
 
-/// Reads one `T` from the whole of `bytes`, a map at the top level.
+/// Reads one `T` from the whole of `bytes`, a map at the top level whose keys (and those of
+/// every map inside it) are strings.
 fn decode<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, DecodeError> {
     use rmp_serde::decode::Error as E;
+    let end = walk::value(bytes, 0, 0)?;
+    if end != bytes.len() {
+        return Err(DecodeError::Malformed(format!(
+            "{} bytes after the body's first value (a JSON body sent as msgpack?)",
+            bytes.len() - end
+        )));
+    }
     if !matches!(bytes.first(), Some(0x80..=0x8f | 0xde | 0xdf)) {
-        return match rmp_serde::from_slice::<serde::de::IgnoredAny>(bytes) {
-            Err(e) => Err(DecodeError::Malformed(e.to_string())),
-            Ok(_) => Err(DecodeError::Invalid(
-                "the body must be a msgpack map".into(),
-            )),
-        };
+        return Err(DecodeError::Invalid(
+            "the body must be a msgpack map".into(),
+        ));
     }
     let mut de = rmp_serde::Deserializer::new(Cursor::new(bytes));
     let value = T::deserialize(&mut de).map_err(|e| match e {
@@ -132,7 +138,7 @@ struct QueryRequestOut<'a> {
 #[serde(deny_unknown_fields)]
 struct QueryRequestIn {
     configurations: Rows,
-    #[serde(default)]
+    #[serde(default, deserialize_with = "mode_by_name")]
     mode: QueryMode,
     confidence: Option<f64>,
     #[serde(default)]
@@ -142,6 +148,13 @@ struct QueryRequestIn {
     gradient: bool,
     #[serde(default)]
     model_version: Option<u64>,
+}
+
+/// A query mode by its name only (msgpack would also take a variant's index: `1` is not a
+/// mode).
+fn mode_by_name<'de, D: serde::Deserializer<'de>>(d: D) -> Result<QueryMode, D::Error> {
+    let name = String::deserialize(d)?;
+    name.parse().map_err(serde::de::Error::custom)
 }
 
 impl Binary for QueryRequest {

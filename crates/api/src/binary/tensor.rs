@@ -7,6 +7,7 @@
 //! of the JSON body works too; writers always write the tensor form (or, for rows of unequal
 //! lengths, which no tensor holds, nested arrays).
 
+use crate::limits;
 use serde::de::{self, Deserializer, MapAccess, SeqAccess, Visitor};
 use serde::ser::{SerializeMap, Serializer};
 use serde::{Deserialize, Serialize};
@@ -92,7 +93,9 @@ impl<'de> Deserialize<'de> for Data {
                 Ok(Data(values))
             }
             fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<Data, A::Error> {
-                read_numbers(seq).map(Data)
+                let bounds = limits::current();
+                let most = bounds.max_rows.saturating_mul(bounds.max_row_len);
+                limits::numbers(seq, most, limits::too_many_rows::<A::Error>).map(Data)
             }
         }
         d.deserialize_any(DataVisitor)
@@ -147,21 +150,50 @@ impl<'de> Deserialize<'de> for Column {
                 read_tensor(map, 1).map(|(_, values)| Column(values))
             }
             fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<Column, A::Error> {
-                read_numbers(seq).map(Column)
+                read_numbers(seq, false).map(Column)
             }
         }
         d.deserialize_any(ColumnVisitor)
     }
 }
 
-/// Reads an array of numbers (the capacity reserved is bounded: a declared length is not
-/// trusted before its values arrive).
-fn read_numbers<'de, A: SeqAccess<'de>>(mut seq: A) -> Result<Vec<f64>, A::Error> {
-    let mut values = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 16));
-    while let Some(v) = seq.next_element::<f64>()? {
-        values.push(v);
+/// Reads an array of numbers, at most the rows of [`limits`] (a column) or the values of
+/// one row (`row`).
+fn read_numbers<'de, A: SeqAccess<'de>>(seq: A, row: bool) -> Result<Vec<f64>, A::Error> {
+    let bounds = limits::current();
+    if row {
+        limits::numbers(seq, bounds.max_row_len, limits::row_too_long::<A::Error>)
+    } else {
+        limits::numbers(seq, bounds.max_rows, limits::too_many_rows::<A::Error>)
     }
-    Ok(values)
+}
+
+/// One row of a nested array: a 1-D tensor or an array of numbers, at most
+/// [`limits::DecodeLimits::max_row_len`] values.
+struct Row(Vec<f64>);
+
+impl<'de> Deserialize<'de> for Row {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct RowVisitor;
+        impl<'de> Visitor<'de> for RowVisitor {
+            type Value = Row;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a tensor {\"shape\": [dof], \"data\": bin} or an array of numbers")
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Row, A::Error> {
+                let max = limits::current().max_row_len;
+                let (_, values) = read_tensor(map, 1)?;
+                if values.len() > max {
+                    return Err(limits::row_too_long(max));
+                }
+                Ok(Row(values))
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, seq: A) -> Result<Row, A::Error> {
+                read_numbers(seq, true).map(Row)
+            }
+        }
+        d.deserialize_any(RowVisitor)
+    }
 }
 
 /// Rows of equal length (configurations, gradients): a 2-D tensor `[n, dof]`, or an array of
@@ -182,6 +214,13 @@ impl<'de> Deserialize<'de> for Rows {
             fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Rows, A::Error> {
                 let (shape, values) = read_tensor(map, 2)?;
                 let (n, dof) = (shape[0], shape[1]);
+                let bounds = limits::current();
+                if n > bounds.max_rows {
+                    return Err(limits::too_many_rows(bounds.max_rows));
+                }
+                if dof > bounds.max_row_len {
+                    return Err(limits::row_too_long(bounds.max_row_len));
+                }
                 if dof == 0 {
                     // no values bound n: refuse rather than allocate n empty rows
                     return match n {
@@ -196,8 +235,13 @@ impl<'de> Deserialize<'de> for Rows {
                 ))
             }
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Rows, A::Error> {
-                let mut rows = Vec::with_capacity(seq.size_hint().unwrap_or(0).min(1 << 16));
-                while let Some(Column(row)) = seq.next_element::<Column>()? {
+                let max = limits::current().max_rows;
+                let mut rows =
+                    Vec::with_capacity(seq.size_hint().unwrap_or(0).min(max).min(1 << 16));
+                while let Some(Row(row)) = seq.next_element::<Row>()? {
+                    if rows.len() == max {
+                        return Err(limits::too_many_rows(max));
+                    }
                     rows.push(row);
                 }
                 Ok(Rows(rows))

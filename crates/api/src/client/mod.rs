@@ -4,6 +4,8 @@
 //! Queries and uploads travel as msgpack ([`crate::binary`]) by default, answers decoded by
 //! their `Content-Type` (a JSON answer, from a service before v1.1, is read too);
 //! [`Client::with_encoding`]`(`[`BatchEncoding::Json`]`)` sends and asks for JSON instead.
+//! Requests are retried on 503s and broken connections, writes with an `Idempotency-Key`
+//! ([`RetryPolicy`], the Python client's policy).
 //!
 //! ```no_run
 //! use clearance_api::client::Client;
@@ -20,8 +22,11 @@
 //! ```
 
 mod planning;
+mod retry;
 
 pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, DEFAULT_MAX_BATCH};
+use retry::Kind;
+pub use retry::RetryPolicy;
 
 use crate::binary::{is_msgpack, Binary, MSGPACK};
 use crate::error::ErrorBody;
@@ -58,6 +63,8 @@ pub enum ClientError {
         code: String,
         /// The error message of the body (or the body's text).
         message: String,
+        /// The answer's `Retry-After` (whole seconds), when it had one (503s do).
+        retry_after: Option<Duration>,
     },
     /// The service answered success with something that is not the documented answer.
     #[error("{url} gave an unreadable answer: {reason}")]
@@ -100,13 +107,16 @@ impl BatchEncoding {
     }
 }
 
-/// A client of one service.
+/// A client of one service. It retries as [`RetryPolicy`] says (by default three times on
+/// 503s and broken connections, honouring `Retry-After`), and sends every write with an
+/// `Idempotency-Key`, so that a retried write is applied once.
 #[derive(Debug, Clone)]
 pub struct Client {
     base_url: String,
     token: Option<String>,
     agent: ureq::Agent,
     encoding: BatchEncoding,
+    retry: RetryPolicy,
 }
 
 impl Client {
@@ -138,7 +148,20 @@ impl Client {
             token: token.filter(|t| !t.is_empty()),
             agent,
             encoding: BatchEncoding::default(),
+            retry: RetryPolicy::default(),
         })
+    }
+
+    /// This client with another retry policy ([`RetryPolicy::NONE`]: every failure answered
+    /// at once).
+    pub fn with_retries(mut self, retry: RetryPolicy) -> Self {
+        self.retry = retry;
+        self
+    }
+
+    /// The retry policy.
+    pub fn retries(&self) -> RetryPolicy {
+        self.retry
     }
 
     /// This client with queries and uploads in `encoding`.
@@ -199,6 +222,12 @@ impl Client {
                 reason: e.to_string(),
             })?;
         if !(200..300).contains(&status) {
+            let retry_after = response
+                .headers()
+                .get("retry-after")
+                .and_then(|v| v.to_str().ok())
+                .and_then(|v| v.trim().parse::<u64>().ok())
+                .map(Duration::from_secs);
             let (code, message) = match serde_json::from_slice::<ErrorBody>(&body) {
                 Ok(body) => (body.error.code, body.error.message),
                 Err(_) => (
@@ -211,6 +240,7 @@ impl Client {
                 status,
                 code,
                 message,
+                retry_after,
             });
         }
         if status == 204 {
@@ -219,18 +249,49 @@ impl Client {
         Ok(Some((msgpack, body)))
     }
 
-    /// [`Client::exchange_bytes`] with the body read as `T`: JSON, or msgpack where the
+    /// Sends the request `send` makes (again, as the retry policy allows for its `kind`) and
+    /// reads the answer as [`Client::exchange_bytes`] does.
+    fn exchange_retried(
+        &self,
+        kind: Kind,
+        url: &str,
+        send: impl Fn() -> Result<ureq::http::Response<ureq::Body>, ureq::Error>,
+    ) -> Result<Option<(bool, Vec<u8>)>, ClientError> {
+        let mut attempt = 0;
+        loop {
+            let outcome = self.exchange_bytes(url, send());
+            let error = match &outcome {
+                Err(e) if attempt < self.retry.retries && retry::retryable(kind, e) => e,
+                _ => return outcome,
+            };
+            let retry_after = match error {
+                ClientError::Api { retry_after, .. } => *retry_after,
+                _ => None,
+            };
+            std::thread::sleep(self.retry.delay(attempt, retry_after));
+            attempt += 1;
+        }
+    }
+
+    /// A write's request with a fresh `Idempotency-Key` (the same for all its tries) and the
+    /// token.
+    fn keyed<B>(&self, request: ureq::RequestBuilder<B>, key: &str) -> ureq::RequestBuilder<B> {
+        self.authorize(request).header("Idempotency-Key", key)
+    }
+
+    /// [`Client::exchange_retried`] with the body read as `T`: JSON, or msgpack where the
     /// answer says so.
     fn exchange<T: DeserializeOwned>(
         &self,
+        kind: Kind,
         url: &str,
-        result: Result<ureq::http::Response<ureq::Body>, ureq::Error>,
+        send: impl Fn() -> Result<ureq::http::Response<ureq::Body>, ureq::Error>,
     ) -> Result<Option<T>, ClientError> {
         let bad = |reason: String| ClientError::BadAnswer {
             url: url.to_string(),
             reason,
         };
-        match self.exchange_bytes(url, result)? {
+        match self.exchange_retried(kind, url, send)? {
             None => Ok(None),
             Some((true, _)) => Err(bad("a msgpack answer where JSON was asked for".into())),
             Some((false, body)) => serde_json::from_slice(&body)
@@ -239,9 +300,11 @@ impl Client {
         }
     }
 
-    /// `POST`s a batch body in the client's encoding, asking for the answer in it.
+    /// `POST`s a batch body in the client's encoding, asking for the answer in it (a `Keyed`
+    /// one with an `Idempotency-Key`).
     fn send_batch<T: DeserializeOwned + Binary>(
         &self,
+        kind: Kind,
         url: &str,
         body: &(impl Serialize + Binary),
     ) -> Result<T, ClientError> {
@@ -258,11 +321,18 @@ impl Client {
             }
         };
         let media_type = self.encoding.media_type();
-        let request = self
-            .authorize(self.agent.post(url))
-            .header("content-type", media_type)
-            .header("accept", media_type);
-        let answer = match self.exchange_bytes(url, request.send(&bytes[..]))? {
+        let key = retry::idempotency_key();
+        let send = || {
+            let request = match kind {
+                Kind::Safe => self.authorize(self.agent.post(url)),
+                Kind::Keyed => self.keyed(self.agent.post(url), &key),
+            };
+            request
+                .header("content-type", media_type)
+                .header("accept", media_type)
+                .send(&bytes[..])
+        };
+        let answer = match self.exchange_retried(kind, url, send)? {
             None => return Err(bad("no body".into())),
             Some((true, body)) => T::from_msgpack(&body).map_err(|e| bad(e.to_string()))?,
             Some((false, body)) => serde_json::from_slice(&body).map_err(|e| bad(e.to_string()))?,
@@ -278,13 +348,21 @@ impl Client {
     }
 
     fn get<T: DeserializeOwned>(&self, url: &str) -> Result<T, ClientError> {
-        let answer = self.exchange(url, self.authorize(self.agent.get(url)).call())?;
+        let send = || self.authorize(self.agent.get(url)).call();
+        let answer = self.exchange(Kind::Safe, url, send)?;
         Self::required(url, answer)
     }
 
     fn put<T: DeserializeOwned>(&self, url: &str, body: &impl Serialize) -> Result<T, ClientError> {
-        let request = self.agent.put(url);
-        let answer = self.exchange(url, self.authorize(request).send_json(body))?;
+        let body =
+            serde_json::to_vec(body).map_err(|e| ClientError::InvalidArgument(e.to_string()))?;
+        let key = retry::idempotency_key();
+        let send = || {
+            self.keyed(self.agent.put(url), &key)
+                .header("content-type", "application/json")
+                .send(&body[..])
+        };
+        let answer = self.exchange(Kind::Keyed, url, send)?;
         Self::required(url, answer)
     }
 
@@ -314,8 +392,9 @@ impl Client {
     /// `DELETE /v1/environments/{name}`.
     pub fn delete_environment(&self, name: &str) -> Result<(), ClientError> {
         let url = self.url(Some(name), "")?;
-        let answer: Option<serde_json::Value> =
-            self.exchange(&url, self.authorize(self.agent.delete(&url)).call())?;
+        let key = retry::idempotency_key();
+        let send = || self.keyed(self.agent.delete(&url), &key).call();
+        let answer: Option<serde_json::Value> = self.exchange(Kind::Keyed, &url, send)?;
         drop(answer);
         Ok(())
     }
@@ -323,7 +402,7 @@ impl Client {
     /// `POST /v1/environments/{name}/query`, with the answer's lengths checked.
     pub fn query(&self, name: &str, request: &QueryRequest) -> Result<QueryAnswer, ClientError> {
         let url = self.url(Some(name), "/query")?;
-        let answer: QueryAnswer = self.send_batch(&url, request)?;
+        let answer: QueryAnswer = self.send_batch(Kind::Safe, &url, request)?;
         let n = request.configurations.len();
         let columns = [
             answer.distance.len(),
@@ -357,6 +436,6 @@ impl Client {
         samples: &SamplesRequest,
     ) -> Result<EnvironmentState, ClientError> {
         let url = self.url(Some(name), "/samples")?;
-        self.send_batch(&url, samples)
+        self.send_batch(Kind::Keyed, &url, samples)
     }
 }

@@ -146,6 +146,10 @@ pub(crate) fn workspace_radius(arm: &Arm) -> f64 {
             .fold(0.0, f64::max)
 }
 
+/// The coarsest resolution is the workspace radius over this many cells (the default is
+/// about 28 on the paper's arm).
+pub const MIN_CELLS_PER_RADIUS: f64 = 4.0;
+
 /// The default resolution for `arm` (see [`FieldSettings::resolution`]).
 pub(crate) fn default_resolution(arm: &Arm) -> f64 {
     let r = workspace_radius(arm);
@@ -196,7 +200,18 @@ impl FieldSettings {
                 "resolution must be finite and > 0, got {h}"
             )));
         }
-        let grid = Grid::covering(workspace_radius(arm), h)?;
+        let radius = workspace_radius(arm);
+        // coarser, and the grid holds too few cells to represent any obstacle: its answers
+        // degenerate (a constant field; at 1e200, values past binary64's range)
+        if h > radius / MIN_CELLS_PER_RADIUS {
+            return Err(invalid(format!(
+                "resolution must be at most the workspace radius / {MIN_CELLS_PER_RADIUS} \
+                 ({:.6}, the arm's reach plus half its widest link, over {MIN_CELLS_PER_RADIUS}) \
+                 so that the grid resolves the workspace, got {h}",
+                radius / MIN_CELLS_PER_RADIUS
+            )));
+        }
+        let grid = Grid::covering(radius, h)?;
         let scale = h / PAPER_RESOLUTION;
         if let Some(lam) = self.smoothing {
             if !positive(lam) {

@@ -23,6 +23,24 @@ use clearance_api::query::{QueryMode, QueryRequest, SamplesRequest};
 use clearance_api::spec::{EnvironmentSpec, OracleSpec};
 use clearance_core::model::{Model, ModelKind};
 
+/// A suggestion of `count` configurations ranks a pool of
+/// [`pool_size`](clearance_core::active::pool_size)`(count)` configurations by the model's
+/// answers: as costly as a query of that many, so the pool may hold at most `max_batch`
+/// (the largest query) of them.
+pub fn check_suggest(max_batch: usize, count: usize) -> Result<()> {
+    let pool = clearance_core::active::pool_size(count);
+    let most = max_batch.max(clearance_core::active::MIN_POOL);
+    if pool > most {
+        let largest = 2 * (most / clearance_core::active::POOL_PER_CHOSEN);
+        return Err(RegistryError::TooCostly(format!(
+            "a suggestion of {count} configurations ranks {pool} candidates by the model, more \
+             than the largest query this server answers ({most} configurations, --max-batch); \
+             ask for at most {largest}"
+        )));
+    }
+    Ok(())
+}
+
 /// The budgets (`--max-request-memory-mb`, `--max-distance-evaluations`).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Admission {

@@ -69,6 +69,24 @@ struct Queue {
     draining: bool,
     /// When the last append of learned readings ended.
     last_applied: Option<Instant>,
+    /// Appends that failed in a row (a full store, the database away): each waits twice as
+    /// long as the one before, at most [`MAX_BACKOFF`].
+    failures: u32,
+    /// When the last failure was logged (at most one line per [`WARN_EVERY`]).
+    last_warned: Option<Instant>,
+}
+
+/// The longest wait between two attempts of a failing learned append.
+pub const MAX_BACKOFF: Duration = Duration::from_secs(60);
+
+/// At most one WARN line per environment per this long while its appends keep failing.
+pub const WARN_EVERY: Duration = Duration::from_secs(60);
+
+/// The wait before the next attempt after `failures` failed appends in a row: the interval
+/// doubled per failure, at most [`MAX_BACKOFF`] (and never less than the interval).
+pub fn backoff(interval: Duration, failures: u32) -> Duration {
+    let doubled = interval.saturating_mul(1u32 << failures.min(20));
+    doubled.min(MAX_BACKOFF).max(interval)
 }
 
 /// A batch taken off a queue.
@@ -142,15 +160,44 @@ impl Learning {
         start
     }
 
-    /// How long the drainer of `name` waits before its next append.
+    /// How long the drainer of `name` waits before its next append: the interval after the
+    /// last one, longer after failures ([`backoff`]).
     fn wait(&self, name: &str, interval: Duration) -> Duration {
         let queues = self.queues.lock().unwrap_or_else(|p| p.into_inner());
-        queues
-            .get(name)
-            .and_then(|q| q.last_applied)
-            .map_or(Duration::ZERO, |t| {
-                (t + interval).saturating_duration_since(Instant::now())
+        queues.get(name).map_or(Duration::ZERO, |q| {
+            q.last_applied.map_or(Duration::ZERO, |t| {
+                let wait = match q.failures {
+                    0 => interval,
+                    n => backoff(interval, n),
+                };
+                (t + wait).saturating_duration_since(Instant::now())
             })
+        })
+    }
+
+    /// Counts a failed append of `name`; `Some(failures so far)` when it is to be logged
+    /// (the first, then at most one per [`WARN_EVERY`]).
+    fn failed(&self, name: &str) -> Option<u32> {
+        let mut queues = self.queues.lock().unwrap_or_else(|p| p.into_inner());
+        let queue = queues.get_mut(name)?;
+        queue.failures = queue.failures.saturating_add(1);
+        let now = Instant::now();
+        let log = queue
+            .last_warned
+            .is_none_or(|t| now.duration_since(t) >= WARN_EVERY);
+        if log {
+            queue.last_warned = Some(now);
+        }
+        log.then_some(queue.failures)
+    }
+
+    /// Counts a successful append of `name`; the failures it ends, if any.
+    fn succeeded(&self, name: &str) -> u32 {
+        let mut queues = self.queues.lock().unwrap_or_else(|p| p.into_inner());
+        queues.get_mut(name).map_or(0, |q| {
+            q.last_warned = None;
+            std::mem::take(&mut q.failures)
+        })
     }
 
     /// Takes the oldest [`MAX_BATCH`] readings waiting for `name`; `None` (and the queue
@@ -212,8 +259,11 @@ impl Learning {
 }
 
 /// Drains the queue of `name`: waits out the interval, appends what waits (at most
-/// [`MAX_BATCH`]) as one write, and repeats until the queue is empty. A failed append is retried after the interval
-/// unless the environment is gone or its spec changed.
+/// [`MAX_BATCH`]) as one write, and repeats until the queue is empty. A failed append (a full
+/// store, the database away) is retried after an exponential back-off ([`backoff`]: the
+/// interval doubled per failure in a row, at most [`MAX_BACKOFF`]), logged at WARN at most
+/// once per [`WARN_EVERY`] and counted in `clearance_learned_appends_failed_total`; readings
+/// refused as invalid, or of an environment gone or replaced, are dropped.
 pub(super) async fn drain(registry: Arc<Registry>, name: String) {
     loop {
         let Some(current) = registry.get(&name) else {
@@ -231,6 +281,10 @@ pub(super) async fn drain(registry: Arc<Registry>, name: String) {
         let count = batch.distances.len();
         match registry.learn(name.clone(), batch.clone()).await {
             Ok(environment) => {
+                let ended = registry.learning.succeeded(&name);
+                if ended > 0 {
+                    tracing::info!(environment = %name, failed_appends = ended, "learning appends succeed again");
+                }
                 metrics::counter!("clearance_learned_readings_total").increment(count as u64);
                 tracing::debug!(
                     environment = %name,
@@ -245,8 +299,18 @@ pub(super) async fn drain(registry: Arc<Registry>, name: String) {
                 dropped(count, "invalid");
             }
             Err(e) => {
-                tracing::warn!(environment = %name, error = %e, "learning append failed; retrying");
+                metrics::counter!("clearance_learned_appends_failed_total").increment(1);
                 registry.learning.put_back(&name, batch);
+                if let Some(failures) = registry.learning.failed(&name) {
+                    let retry_in = backoff(interval, failures);
+                    tracing::warn!(
+                        environment = %name,
+                        error = %e,
+                        failed_appends = failures,
+                        retry_in_ms = retry_in.as_millis() as u64,
+                        "learning append failed; retrying with back-off (logged at most once a minute)"
+                    );
+                }
             }
         }
         registry.learning.applied(&name);

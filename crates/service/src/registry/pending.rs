@@ -1,35 +1,63 @@
 //! `PUT` with `Prefer: respond-async`: trainings that run after their answer (202).
 //!
-//! An accepted training is recorded in the store ([`PendingTraining`]), with its idempotency
-//! receipt, before the 202 is answered, so that a restart trains it again
-//! ([`Registry::resume_trainings`]; the training is seeded, so it builds the same model). Its
-//! model is committed by [`Store::complete_training`](crate::store::Store::complete_training),
-//! which also ends it as pending, and only while it still is. While it runs the name's state
-//! says `training` (beside the version that serves, if one does); when it fails, `failed` with
-//! the error, until the next `PUT` or `DELETE` of the name. The latest write wins: a later
-//! `PUT` or a `DELETE` of the name cancels a running training, which then ends without
-//! committing anything.
+//! One rule: every accepted training is completed (its model committed and served), failed
+//! with a reason (kept in the state until the next write of the name, logged at WARN), or
+//! replaced by a later acknowledged write of the name (a `PUT`, an accepted `PUT` or a
+//! `DELETE` that committed; logged at INFO). Nothing else stops it:
 //!
+//! - an accepted training is recorded in the store ([`PendingTraining`]), with its
+//!   idempotency receipt, before the 202 is answered, so that a restart trains it again
+//!   ([`Registry::resume_trainings`]; the training is seeded, so it builds the same model);
+//! - a later write decides its idempotency key and preconditions first, like any write; only
+//!   when it commits does it end the pending training: the store removes the pending record
+//!   in the write's own transaction, and the registry then stops the computation
+//!   ([`Trainings::forget`]). A write that is refused (412, a replay, a 4xx, a 504) leaves
+//!   the training alone; `If-None-Match: *` counts a pending training as the name existing;
+//! - its model is committed by [`Store::complete_training`](crate::store::Store::complete_training)
+//!   only while it is still pending, under the name's write lock.
+//!
+//! A training computes without the name's write lock (it takes the lock only to commit), so
+//! uploads to the version that serves meanwhile go on; the replacement, when it commits, is
+//! the next version. At most `--max-trainings` trainings compute at once ([`Trainings`]
+//! hands out the slots, first accepted first served); the others wait, shown as `training`
+//! with `"queued": true`. After a restart the resumed trainings queue for the same slots.
 //! A training has no deadline (that is what the asynchronous form is for; the admission
-//! budget bounds its cost) and, like every write to the name, holds the name's write lock
-//! while it computes: uploads to the version that serves meanwhile wait for it.
+//! budget bounds its cost).
 
 use super::{
     blocking, training, Environment, Registry, RegistryError, Result, Runtime, WriteConditions,
     Written,
 };
-use crate::store::{self, PendingTraining, StoreError};
+use crate::store::{self, PendingTraining, SampleLedger, StoreError};
 use clearance_core::cancel::Cancel;
+use clearance_core::model::Model;
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore};
+
+/// The default of `--max-trainings`: background trainings computing at once.
+pub const DEFAULT_MAX_TRAININGS: usize = 2;
+
+/// How often a queued training looks whether a later write replaced it.
+const QUEUE_POLL: Duration = Duration::from_millis(100);
 
 /// How an accepted training stands.
 #[derive(Debug, Clone)]
 pub enum TrainingOutcome {
-    /// It runs (or waits for the name's lock).
+    /// It waits for one of the `--max-trainings` slots.
+    Queued,
+    /// It computes (or waits for the name's lock to commit).
     Running,
     /// It failed; nothing was stored. Shown until the next `PUT` or `DELETE` of the name.
     Failed(Arc<RegistryError>),
+}
+
+impl TrainingOutcome {
+    /// Queued or running: not ended.
+    pub fn is_pending(&self) -> bool {
+        !matches!(self, TrainingOutcome::Failed(_))
+    }
 }
 
 /// An accepted training of one name.
@@ -45,13 +73,31 @@ pub struct Training {
     pub spec: Arc<serde_json::Value>,
 }
 
-/// The accepted trainings, by name (at most one per name).
-#[derive(Debug, Default)]
+/// The accepted trainings, by name (at most one per name), and the slots they compute in.
+#[derive(Debug)]
 pub struct Trainings {
     by_name: Mutex<HashMap<String, Training>>,
+    slots: Arc<Semaphore>,
+    max_running: usize,
+}
+
+impl Default for Trainings {
+    fn default() -> Self {
+        Self::new(DEFAULT_MAX_TRAININGS)
+    }
 }
 
 impl Trainings {
+    /// At most `max_running` (at least 1) computing at once.
+    pub fn new(max_running: usize) -> Self {
+        let max_running = max_running.max(1);
+        Self {
+            by_name: Mutex::new(HashMap::new()),
+            slots: Arc::new(Semaphore::new(max_running)),
+            max_running,
+        }
+    }
+
     fn lock(&self) -> std::sync::MutexGuard<'_, HashMap<String, Training>> {
         self.by_name.lock().unwrap_or_else(|p| p.into_inner())
     }
@@ -59,6 +105,11 @@ impl Trainings {
     /// The training of `name`, if one was accepted and not yet committed or cleared.
     pub fn get(&self, name: &str) -> Option<Training> {
         self.lock().get(name).cloned()
+    }
+
+    /// The training of `name` when it is queued or running.
+    pub fn pending(&self, name: &str) -> Option<Training> {
+        self.get(name).filter(|t| t.outcome.is_pending())
     }
 
     /// Every training whose name has no served version, with its name (for the list).
@@ -72,14 +123,23 @@ impl Trainings {
         all
     }
 
-    /// Stops `name`'s running training (it commits nothing); it stays listed until it ends.
-    pub fn cancel(&self, name: &str) {
-        if let Some(t) = self.lock().get(name) {
-            t.cancel.cancel();
-        }
+    /// How many trainings are queued and how many compute (`(queued, running)`), and the
+    /// most that may compute at once.
+    pub fn counts(&self) -> (usize, usize, usize) {
+        let all = self.lock();
+        let queued = all
+            .values()
+            .filter(|t| matches!(t.outcome, TrainingOutcome::Queued))
+            .count();
+        let running = all
+            .values()
+            .filter(|t| matches!(t.outcome, TrainingOutcome::Running))
+            .count();
+        (queued, running, self.max_running)
     }
 
-    /// Forgets `name`'s training (a later write replaced or removed the name).
+    /// Forgets `name`'s training and stops it: a later write of the name committed (it
+    /// replaced or removed the name, and the store no longer holds the training as pending).
     pub fn forget(&self, name: &str) {
         if let Some(t) = self.lock().remove(name) {
             t.cancel.cancel();
@@ -94,14 +154,15 @@ impl Trainings {
             .map_or(now, |t| now.max(t.accepted_at_ms + 1))
     }
 
-    /// Registers a running training, cancelling the one it replaces; returns its flag.
+    /// Registers an accepted (queued) training, stopping the one it replaces; returns its
+    /// flag.
     fn start(&self, name: &str, accepted_at_ms: i64, spec: Arc<serde_json::Value>) -> Cancel {
         let cancel = Cancel::new();
         let previous = self.lock().insert(
             name.to_string(),
             Training {
                 accepted_at_ms,
-                outcome: TrainingOutcome::Running,
+                outcome: TrainingOutcome::Queued,
                 cancel: cancel.clone(),
                 spec,
             },
@@ -110,6 +171,36 @@ impl Trainings {
             previous.cancel.cancel();
         }
         cancel
+    }
+
+    /// Waits for a slot to compute in (first come, first served); `Superseded` when the
+    /// training is replaced meanwhile. Marks it running.
+    async fn slot(
+        &self,
+        name: &str,
+        accepted_at_ms: i64,
+        cancel: &Cancel,
+    ) -> Result<OwnedSemaphorePermit> {
+        let acquire = self.slots.clone().acquire_owned();
+        tokio::pin!(acquire);
+        let permit = loop {
+            if cancel.is_cancelled() {
+                return Err(superseded(name));
+            }
+            match tokio::time::timeout(QUEUE_POLL, &mut acquire).await {
+                Ok(Ok(permit)) => break permit,
+                Ok(Err(_closed)) => return Err(superseded(name)),
+                Err(_still_queued) => {}
+            }
+        };
+        let mut all = self.lock();
+        match all.get_mut(name) {
+            Some(t) if t.accepted_at_ms == accepted_at_ms && !cancel.is_cancelled() => {
+                t.outcome = TrainingOutcome::Running;
+                Ok(permit)
+            }
+            _ => Err(superseded(name)),
+        }
     }
 
     /// Whether the training accepted at `accepted_at_ms` is still `name`'s.
@@ -142,6 +233,11 @@ impl Trainings {
     }
 }
 
+/// The error of a training that a later write replaced.
+fn superseded(name: &str) -> RegistryError {
+    RegistryError::Store(StoreError::Superseded(name.to_string()))
+}
+
 /// What a `PUT` with `Prefer: respond-async` accepted.
 #[derive(Debug, Clone)]
 pub struct Accepted {
@@ -153,6 +249,14 @@ pub struct Accepted {
     pub spec: Arc<serde_json::Value>,
 }
 
+/// A fitted training, waiting for its commit.
+struct Fitted {
+    runtime: Runtime,
+    model: Model,
+    ledger: SampleLedger,
+    fit_seconds: f64,
+}
+
 impl Registry {
     /// The accepted trainings.
     pub fn trainings(&self) -> &Trainings {
@@ -161,7 +265,8 @@ impl Registry {
 
     /// Accepts `spec` for `name` and trains it in the background: checked, admitted and
     /// recorded (with its receipt) before it returns; `body` gives the answer to keep in the
-    /// receipt. Conditions are decided as for [`Registry::put_with`].
+    /// receipt. Conditions are decided as for [`Registry::put_with`], before anything else:
+    /// only an accepted write replaces the name's pending training.
     pub async fn put_async(
         self: &Arc<Self>,
         name: String,
@@ -171,8 +276,6 @@ impl Registry {
     ) -> Result<Written<Accepted>> {
         let deadline = self.deadline();
         let runtime = self.admit(&name, spec)?;
-        // the latest write wins: a running training of the name lets go of the lock
-        self.trainings.cancel(&name);
         let guard = self.lock_until(&name, deadline).await?;
         let this = self.clone();
         let accepted = super::write::run(deadline, move |ticket| {
@@ -220,8 +323,8 @@ impl Registry {
         }
     }
 
-    /// Trains the accepted training of `name` under its write lock, commits it and serves it;
-    /// a failure is kept for the state to show.
+    /// Trains the accepted training of `name` in a slot, commits it and serves it; a failure
+    /// is kept for the state to show, a replacement by a later write logged.
     async fn train_in_background(
         self: Arc<Self>,
         name: String,
@@ -229,25 +332,25 @@ impl Registry {
         accepted_at_ms: i64,
         cancel: Cancel,
     ) {
-        let guard = self.lock(&name).await;
-        let this = self.clone();
-        let (for_work, for_work_cancel) = (name.clone(), cancel.clone());
-        let outcome = blocking(move || {
-            let _guard = guard;
-            this.train_pending(&for_work, runtime, accepted_at_ms, &for_work_cancel)
-        })
-        .await;
+        let outcome = self
+            .train_accepted(&name, runtime, accepted_at_ms, &cancel)
+            .await;
         let failure = match outcome {
             Ok(()) => None,
-            // superseded by a later write, which owns the name now
-            Err(_) if cancel.is_cancelled() => None,
-            Err(RegistryError::Store(StoreError::Superseded(_))) => None,
+            Err(_) if cancel.is_cancelled() => {
+                tracing::info!(environment = %name, "asynchronous training replaced by a later write; nothing of it was stored");
+                None
+            }
+            Err(RegistryError::Store(StoreError::Superseded(_))) => {
+                tracing::info!(environment = %name, "asynchronous training replaced by a later write (here or on another replica); nothing of it was stored");
+                None
+            }
             Err(e) => {
                 tracing::warn!(environment = %name, error = %e, "asynchronous training failed");
                 Some(e)
             }
         };
-        if cancel.is_cancelled() || failure.is_some() {
+        if failure.is_some() {
             let store = self.store.clone();
             let forget = name.clone();
             let abandoned =
@@ -259,43 +362,62 @@ impl Registry {
         self.trainings.end(&name, accepted_at_ms, failure);
     }
 
-    /// The blocking part of a background training: fit, commit (only while it is still the
-    /// name's pending training), serve.
-    fn train_pending(
-        &self,
+    /// Waits for a slot, fits without the name's lock, then commits under it.
+    async fn train_accepted(
+        self: &Arc<Self>,
         name: &str,
         runtime: Runtime,
         accepted_at_ms: i64,
         cancel: &Cancel,
     ) -> Result<()> {
-        if cancel.is_cancelled() || !self.trainings.is_current(name, accepted_at_ms) {
-            return Err(RegistryError::Store(StoreError::Superseded(
-                name.to_string(),
-            )));
-        }
-        let started = std::time::Instant::now();
+        let _slot = self.trainings.slot(name, accepted_at_ms, cancel).await?;
         let mut options = self.options.clone();
         options.fit_options.cancel = cancel.clone();
-        let (model, ledger) = training::train(&runtime, &options)?;
-        let fit_seconds = started.elapsed().as_secs_f64();
-        let samples = model.len();
+        let fitted = blocking(move || {
+            let started = std::time::Instant::now();
+            let (model, ledger) = training::train(&runtime, &options)?;
+            Ok(Fitted {
+                runtime,
+                model,
+                ledger,
+                fit_seconds: started.elapsed().as_secs_f64(),
+            })
+        })
+        .await?;
+        let guard = self.lock(name).await;
+        let (this, name, cancel) = (self.clone(), name.to_string(), cancel.clone());
+        blocking(move || {
+            let _guard = guard;
+            this.commit_pending(&name, fitted, accepted_at_ms, &cancel)
+        })
+        .await
+    }
+
+    /// The commit of a fitted training, under the name's write lock: only while it is still
+    /// the name's pending training, as the next version of what serves now.
+    fn commit_pending(
+        &self,
+        name: &str,
+        fitted: Fitted,
+        accepted_at_ms: i64,
+        cancel: &Cancel,
+    ) -> Result<()> {
+        if cancel.is_cancelled() || !self.trainings.is_current(name, accepted_at_ms) {
+            return Err(superseded(name));
+        }
+        let samples = fitted.model.len();
         let previous = self.get(name);
         let mut environment = Environment::replacing(
             name.to_string(),
-            runtime,
-            model,
-            ledger,
+            fitted.runtime,
+            fitted.model,
+            fitted.ledger,
             previous.as_deref(),
         );
-        if cancel.is_cancelled() {
-            return Err(RegistryError::Store(StoreError::Superseded(
-                name.to_string(),
-            )));
-        }
         self.commit_training(&mut environment, accepted_at_ms)?;
         let environment = Arc::new(environment);
         self.install(environment.clone());
-        super::log_fit(&environment, "put", fit_seconds, samples);
+        super::log_fit(&environment, "put", fitted.fit_seconds, samples);
         Ok(())
     }
 
@@ -323,12 +445,14 @@ impl Registry {
         }
     }
 
-    /// Trains again every training the store holds as pending (accepted before a restart).
-    /// A spec this server no longer admits is dropped and shown as failed. Call once, after
-    /// [`Registry::rebuild`], inside the runtime.
+    /// Trains again every training the store holds as pending (accepted before a restart),
+    /// queued for the same `--max-trainings` slots. A spec this server no
+    /// longer admits is dropped and shown as failed. Call once, after [`Registry::rebuild`],
+    /// inside the runtime.
     pub async fn resume_trainings(self: &Arc<Self>) -> Result<usize> {
         let store = self.store.clone();
-        let pending = blocking(move || Ok(store.pending_trainings()?)).await?;
+        let mut pending = blocking(move || Ok(store.pending_trainings()?)).await?;
+        pending.sort_by_key(|p| p.accepted_at_ms);
         let mut resumed = 0;
         for p in pending {
             let spec: serde_json::Value = match serde_json::from_str(&p.spec) {

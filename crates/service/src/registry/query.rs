@@ -42,10 +42,11 @@ impl Oracle for MeteredOracle<'_> {
     ) -> std::result::Result<Vec<f64>, OracleError> {
         let kind = self.runtime.oracle_kind.as_str();
         metrics::counter!("clearance_oracle_calls_total", "oracle" => kind).increment(1);
-        self.runtime
-            .oracle
-            .read(configurations, repeats)
-            .inspect_err(|e| {
+        let started = std::time::Instant::now();
+        let readings = self.runtime.oracle.read(configurations, repeats);
+        metrics::histogram!("clearance_oracle_duration_seconds", "oracle" => kind)
+            .record(started.elapsed().as_secs_f64());
+        readings.inspect_err(|e| {
                 let reason = match e {
                     OracleError::Timeout(_) => "timeout",
                     OracleError::Unavailable(_) => "unavailable",

@@ -37,8 +37,9 @@ pub fn wants_async(headers: &HeaderMap) -> bool {
 pub fn progress(training: &Training) -> TrainingProgress {
     TrainingProgress {
         accepted_at: rfc3339(training.accepted_at_ms),
+        queued: matches!(training.outcome, TrainingOutcome::Queued),
         error: match &training.outcome {
-            TrainingOutcome::Running => None,
+            TrainingOutcome::Queued | TrainingOutcome::Running => None,
             TrainingOutcome::Failed(e) => Some(ErrorDetail {
                 code: registry_status_and_code(e).1.to_string(),
                 message: e.to_string(),
@@ -49,7 +50,7 @@ pub fn progress(training: &Training) -> TrainingProgress {
 
 fn status(training: &Training) -> EnvironmentStatus {
     match training.outcome {
-        TrainingOutcome::Running => EnvironmentStatus::Training,
+        TrainingOutcome::Queued | TrainingOutcome::Running => EnvironmentStatus::Training,
         TrainingOutcome::Failed(_) => EnvironmentStatus::Failed,
     }
 }
@@ -71,6 +72,7 @@ pub fn accepted_state(accepted: &Accepted) -> TrainingState {
         status: EnvironmentStatus::Training,
         training: TrainingProgress {
             accepted_at: rfc3339(accepted.accepted_at_ms),
+            queued: true,
             error: None,
         },
         spec: (*accepted.spec).clone(),

@@ -93,6 +93,20 @@ pub fn conditions(
     })
 }
 
+/// Whether a `GET`'s `If-None-Match` names the version's entity tag (or is `*`): then the
+/// answer is 304 Not Modified. Compared weakly (RFC 9110: a `W/` tag matches its strong
+/// twin); a malformed header is ignored, as a cache would.
+pub fn not_modified(headers: &HeaderMap, environment: &Environment) -> bool {
+    let tag = environment.entity_tag();
+    headers
+        .get_all(header::IF_NONE_MATCH)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(','))
+        .map(str::trim)
+        .any(|t| t == "*" || t.strip_prefix("W/").unwrap_or(t) == tag)
+}
+
 /// Adds the version's `ETag` to `response`.
 pub fn with_entity_tag(mut response: Response, environment: &Environment) -> Response {
     if let Ok(tag) = HeaderValue::from_str(&environment.entity_tag()) {
@@ -113,6 +127,9 @@ pub fn replayed(receipt: Receipt) -> Response {
             header::CONTENT_TYPE,
             HeaderValue::from_static("application/json"),
         );
+    } else {
+        // a replayed 204 is the 204 it replays: no body, so no type
+        headers.remove(header::CONTENT_TYPE);
     }
     headers.insert(IDEMPOTENT_REPLAYED, HeaderValue::from_static("true"));
     response

@@ -69,6 +69,12 @@ pub struct ServeArgs {
     /// Largest request body in bytes.
     #[arg(long, env = "CLEARANCE_BODY_LIMIT", default_value_t = 16 * 1024 * 1024)]
     pub body_limit: usize,
+    /// The memory, in MiB, that every request body being read or waiting for its answer may
+    /// hold together (decoded bytes; `--body-limit` bounds each one). A body that finds it
+    /// spent is refused at once with 503 `overloaded` and `Retry-After`; a body may grow past
+    /// 1 MiB only while an eighth of it stays free, so that ordinary requests find room.
+    #[arg(long, env = "CLEARANCE_MAX_BODY_MEMORY_MB", default_value_t = 256)]
+    pub max_body_memory_mb: u64,
     /// Largest estimated memory one request may need, in MiB (a GP fit of N samples needs
     /// about 16 N^2 bytes); a costlier request is refused at once with 413 `too_costly`.
     #[arg(long, env = "CLEARANCE_MAX_REQUEST_MEMORY_MB", default_value_t = 1024)]
@@ -82,6 +88,12 @@ pub struct ServeArgs {
         default_value_t = 20_000_000
     )]
     pub max_distance_evaluations: u64,
+    /// Most trainings accepted with `Prefer: respond-async` that compute at once (each may
+    /// use every core and up to `--max-request-memory-mb`); the others wait in order of
+    /// acceptance, shown as `"status": "training"` with `"queued": true`. Trainings resumed
+    /// after a restart queue for the same slots.
+    #[arg(long, env = "CLEARANCE_MAX_TRAININGS", default_value_t = crate::registry::pending::DEFAULT_MAX_TRAININGS, value_parser = at_least_one)]
+    pub max_trainings: usize,
     /// Caps the database at this many MiB: a write past it is refused with 507
     /// `storage_full`, as on a full disk (default: no cap but the disk's).
     #[arg(long, env = "CLEARANCE_MAX_STORE_MB")]
@@ -146,6 +158,16 @@ impl std::fmt::Debug for StoreUrl {
             None => "***".to_string(),
         };
         f.write_str(&shown)
+    }
+}
+
+/// A count of at least 1.
+fn at_least_one(text: &str) -> Result<usize, String> {
+    match text.parse::<usize>() {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(format!(
+            "expected a whole number of at least 1, got {text:?}"
+        )),
     }
 }
 

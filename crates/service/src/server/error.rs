@@ -38,7 +38,7 @@
 //! | data make the kernel matrix singular | 422 | `numerical_failure` |
 //! | oracle unreachable / bad answer | 502 | `oracle_unavailable` / `oracle_bad_response` |
 //! | oracle timeout | 504 | `oracle_timeout` |
-//! | overload (load shedding) | 503 + `Retry-After` | `overloaded` |
+//! | overload (load shedding; the memory for request bodies in use) | 503 + `Retry-After` | `overloaded` |
 //! | start-up rebuild not finished (`/v1`, `/readyz`) | 503 + `Retry-After` | `not_ready` |
 //! | shutting down (`/readyz` only; `/v1` is served until the listener closes) | 503 + `Retry-After` | `draining` |
 //! | a write while the database (`--store`) cannot be reached: nothing stored | 503 + `Retry-After` | `store_unavailable` |
@@ -91,6 +91,12 @@ pub enum ApiError {
     /// A request header is malformed (`If-Match`, `If-None-Match`, a repeated header).
     #[error("invalid header: {0}")]
     InvalidHeader(String),
+    /// More configurations than `--max-batch` (this many), found while decoding the body.
+    #[error("more than {0} configurations in one request; the maximum is {0}")]
+    BatchOverLimit(usize),
+    /// A spec of more JSON values than this many.
+    #[error("the spec holds more than {0} JSON values; no valid spec needs that many")]
+    SpecTooLarge(usize),
     /// The body is over the limit.
     #[error("request body too large (limit {0} bytes)")]
     BodyTooLarge(usize),
@@ -109,6 +115,9 @@ pub enum ApiError {
     /// Too many requests in flight.
     #[error("the server is overloaded; retry later")]
     Overloaded,
+    /// The memory for request bodies (`--max-body-memory-mb`) is held by other requests.
+    #[error("the server's memory for request bodies is in use by other requests; retry later")]
+    BodiesOverBudget,
     /// Stored environments are still being loaded.
     #[error("the server is loading its environments; retry later")]
     NotReady,
@@ -141,11 +150,15 @@ impl ApiError {
             ApiError::InvalidEncoding(_) => (StatusCode::BAD_REQUEST, "invalid_encoding"),
             ApiError::InvalidHeader(_) => (StatusCode::BAD_REQUEST, "invalid_header"),
             ApiError::BodyTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "body_too_large"),
+            ApiError::BatchOverLimit(_) => (StatusCode::PAYLOAD_TOO_LARGE, "batch_too_large"),
+            ApiError::SpecTooLarge(_) => (StatusCode::PAYLOAD_TOO_LARGE, "too_costly"),
             ApiError::BodyTimeout(_) => (StatusCode::REQUEST_TIMEOUT, "body_timeout"),
             ApiError::Unauthorized => (StatusCode::UNAUTHORIZED, "unauthorized"),
             ApiError::RouteNotFound(_) => (StatusCode::NOT_FOUND, "not_found"),
             ApiError::MethodNotAllowed(_) => (StatusCode::METHOD_NOT_ALLOWED, "method_not_allowed"),
-            ApiError::Overloaded => (StatusCode::SERVICE_UNAVAILABLE, "overloaded"),
+            ApiError::Overloaded | ApiError::BodiesOverBudget => {
+                (StatusCode::SERVICE_UNAVAILABLE, "overloaded")
+            }
             ApiError::NotReady => (StatusCode::SERVICE_UNAVAILABLE, "not_ready"),
             ApiError::Draining => (StatusCode::SERVICE_UNAVAILABLE, "draining"),
             ApiError::Timeout => (StatusCode::GATEWAY_TIMEOUT, "request_timeout"),
@@ -222,9 +235,57 @@ pub fn registry_status_and_code(e: &RegistryError) -> (StatusCode, &'static str)
     }
 }
 
-/// A JSON error response with the given status, code and message.
+/// `message` with every number of more than 17 significant digits in exponent form: Rust
+/// prints `1e308` as 309 digits, and no digit past the 17th says anything about a binary64.
+pub fn compact_numbers(message: &str) -> std::borrow::Cow<'_, str> {
+    let bytes = message.as_bytes();
+    let mut out = String::new();
+    let (mut copied, mut at) = (0, 0);
+    while at < bytes.len() {
+        if !bytes[at].is_ascii_digit() {
+            at += 1;
+            continue;
+        }
+        let start = at;
+        while at < bytes.len() && bytes[at].is_ascii_digit() {
+            at += 1;
+        }
+        if at + 1 < bytes.len() && bytes[at] == b'.' && bytes[at + 1].is_ascii_digit() {
+            at += 1;
+            while at < bytes.len() && bytes[at].is_ascii_digit() {
+                at += 1;
+            }
+        }
+        let token = &message[start..at];
+        let significant = token
+            .bytes()
+            .filter(u8::is_ascii_digit)
+            .skip_while(|&b| b == b'0')
+            .count();
+        let leading_zeros = token
+            .bytes()
+            .take_while(|&b| b == b'0' || b == b'.')
+            .count();
+        if significant > 17 || leading_zeros > 7 {
+            if let Ok(value) = token.parse::<f64>() {
+                out.push_str(&message[copied..start]);
+                out.push_str(&format!("{value:e}"));
+                copied = at;
+            }
+        }
+    }
+    if copied == 0 {
+        return std::borrow::Cow::Borrowed(message);
+    }
+    out.push_str(&message[copied..]);
+    std::borrow::Cow::Owned(out)
+}
+
+/// A JSON error response with the given status, code and message (its long numbers written
+/// compactly, [`compact_numbers`]).
 pub fn error_response(status: StatusCode, code: &str, message: &str) -> Response {
-    let body = serde_json::to_vec(&ErrorBody::new(code, message)).unwrap_or_else(|_| {
+    let message = compact_numbers(message);
+    let body = serde_json::to_vec(&ErrorBody::new(code, &*message)).unwrap_or_else(|_| {
         br#"{"error":{"code":"internal","message":"internal error"}}"#.to_vec()
     });
     let mut response = (status, body).into_response();
@@ -261,5 +322,29 @@ impl IntoResponse for ApiError {
             .extensions_mut()
             .insert(ErrorFacts { code, detail });
         response
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::compact_numbers;
+
+    #[test]
+    fn long_numbers_are_written_compactly() {
+        let huge = format!("limit is 1000, got {}", 1e308);
+        assert_eq!(compact_numbers(&huge), "limit is 1000, got 1e308");
+        let tiny = format!("got {} here", 1.5e-20);
+        assert_eq!(compact_numbers(&tiny), "got 1.5e-20 here");
+        for kept in [
+            "port 8080",
+            "got 0.25 and 12345678901234567",
+            "v1.2",
+            "no digits",
+            "0.001",
+        ] {
+            assert_eq!(compact_numbers(kept), kept);
+        }
+        let negative = format!("{}", -1e200);
+        assert_eq!(compact_numbers(&negative), "-1e200");
     }
 }

@@ -18,6 +18,7 @@ use axum::extract::{FromRequest, FromRequestParts, Path, Request};
 use axum::http::{header, request::Parts, HeaderMap, HeaderValue};
 use axum::response::{IntoResponse, Response};
 use clearance_api::binary::{is_msgpack, Binary, DecodeError, MSGPACK};
+use clearance_api::limits::{self, DecodeLimits, Exceeded};
 use serde::de::{DeserializeOwned, IgnoredAny, MapAccess, SeqAccess, Unexpected, Visitor};
 use serde::{Deserialize, Deserializer, Serialize};
 use std::marker::PhantomData;
@@ -88,6 +89,20 @@ where
     type Rejection = ApiError;
 
     async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
+        let body = JsonBody::from_request(request, state).await?;
+        body.parse().map(ApiJson)
+    }
+}
+
+/// A JSON body read (its content type checked), not yet parsed.
+struct JsonBody {
+    bytes: Bytes,
+    limit: usize,
+    limits: DecodeLimits,
+}
+
+impl JsonBody {
+    async fn from_request<S: Send + Sync>(request: Request, state: &S) -> Result<Self, ApiError> {
         let content_type = request
             .headers()
             .get(header::CONTENT_TYPE)
@@ -102,10 +117,151 @@ where
             return Err(ApiError::UnsupportedMediaType(got));
         }
         let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
-        match axum::Json::<Object<T>>::from_request(request, state).await {
-            Ok(axum::Json(Object(value))) => Ok(ApiJson(value)),
-            Err(rejection) => Err(json_rejection(rejection, limit)),
+        let limits = decode_limits(&request);
+        let bytes =
+            Bytes::from_request(request, state)
+                .await
+                .map_err(|e| match e.status().as_u16() {
+                    413 => ApiError::BodyTooLarge(limit),
+                    _ => ApiError::MalformedJson(e.body_text()),
+                })?;
+        Ok(JsonBody {
+            bytes,
+            limit,
+            limits,
+        })
+    }
+
+    /// Parses it (synchronously, under its decoding limits): syntax errors 400, shape errors
+    /// 422, too many configurations 413.
+    fn parse<T: DeserializeOwned>(&self) -> Result<T, ApiError> {
+        let (decoded, exceeded) = limits::within_checked(self.limits, || {
+            axum::Json::<Object<T>>::from_bytes(&self.bytes)
+        });
+        match (decoded, exceeded) {
+            (Ok(axum::Json(Object(value))), _) => Ok(value),
+            (Err(_), Some(Exceeded::Rows(max))) => Err(batch_over(max)),
+            (Err(rejection), _) => Err(json_rejection(rejection, self.limit)),
         }
+    }
+}
+
+/// The error for a body of more than `max` rows: the router's limit is one more than the
+/// batch limit (so that a body just over it is counted and answered by the registry).
+fn batch_over(max: usize) -> ApiError {
+    ApiError::BatchOverLimit(max.saturating_sub(1))
+}
+
+/// The decoding limits the router put in the request's extensions (none without them).
+fn decode_limits(request: &Request) -> DecodeLimits {
+    request
+        .extensions()
+        .get::<DecodeLimits>()
+        .copied()
+        .unwrap_or(DecodeLimits::NONE)
+}
+
+/// The most JSON values (numbers, strings, arrays, objects, ...) in one spec: more than the
+/// largest valid spec holds (1000 obstacles of 256 vertices are about 770,000), few enough
+/// that a parsed spec stays within about 32 MiB (a value is 32 bytes) beside its strings.
+pub const MAX_SPEC_VALUES: usize = 1 << 20;
+
+thread_local! {
+    /// Values a spec being read may still hold; `None` once it had too many.
+    static SPEC_VALUES_LEFT: std::cell::Cell<Option<usize>> = const { std::cell::Cell::new(None) };
+}
+
+/// A spec's JSON (`PUT`), parsed into a [`serde_json::Value`] of at most
+/// [`MAX_SPEC_VALUES`] values: a body of `[0,0,0,...]` is two bytes a value and 32 bytes
+/// parsed, so it is stopped before it is built. Over the limit: 413 `too_costly`.
+#[derive(Debug, Clone)]
+pub struct SpecJson(pub serde_json::Value);
+
+impl<S: Send + Sync> FromRequest<S> for SpecJson {
+    type Rejection = ApiError;
+
+    async fn from_request(request: Request, state: &S) -> Result<Self, ApiError> {
+        let body = JsonBody::from_request(request, state).await?;
+        // the parse is synchronous: the count holds on this thread for exactly that parse
+        SPEC_VALUES_LEFT.with(|l| l.set(Some(MAX_SPEC_VALUES)));
+        let parsed = body.parse::<BoundedValue>();
+        let spent = SPEC_VALUES_LEFT.with(|l| l.replace(None)).is_none();
+        match parsed {
+            Ok(BoundedValue(value)) => Ok(SpecJson(value)),
+            Err(_) if spent => Err(ApiError::SpecTooLarge(MAX_SPEC_VALUES)),
+            Err(e) => Err(e),
+        }
+    }
+}
+
+/// A JSON value that counts itself against [`SPEC_VALUES_LEFT`].
+struct BoundedValue(serde_json::Value);
+
+fn spend<E: serde::de::Error>() -> Result<(), E> {
+    SPEC_VALUES_LEFT.with(|l| match l.get() {
+        Some(0) | None => {
+            l.set(None);
+            Err(E::custom(format!(
+                "a spec of more than {MAX_SPEC_VALUES} JSON values"
+            )))
+        }
+        Some(n) => {
+            l.set(Some(n - 1));
+            Ok(())
+        }
+    })
+}
+
+impl<'de> Deserialize<'de> for BoundedValue {
+    fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde_json::Value;
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = Value;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("any JSON value")
+            }
+            fn visit_bool<E: serde::de::Error>(self, v: bool) -> Result<Value, E> {
+                spend().map(|()| Value::Bool(v))
+            }
+            fn visit_i64<E: serde::de::Error>(self, v: i64) -> Result<Value, E> {
+                spend().map(|()| Value::from(v))
+            }
+            fn visit_u64<E: serde::de::Error>(self, v: u64) -> Result<Value, E> {
+                spend().map(|()| Value::from(v))
+            }
+            fn visit_f64<E: serde::de::Error>(self, v: f64) -> Result<Value, E> {
+                spend().map(|()| Value::from(v))
+            }
+            fn visit_str<E: serde::de::Error>(self, v: &str) -> Result<Value, E> {
+                spend().map(|()| Value::String(v.to_string()))
+            }
+            fn visit_string<E: serde::de::Error>(self, v: String) -> Result<Value, E> {
+                spend().map(|()| Value::String(v))
+            }
+            fn visit_unit<E: serde::de::Error>(self) -> Result<Value, E> {
+                spend().map(|()| Value::Null)
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Value, A::Error> {
+                spend()?;
+                let mut items = Vec::new();
+                while let Some(BoundedValue(v)) = seq.next_element()? {
+                    items.push(v);
+                }
+                Ok(Value::Array(items))
+            }
+            fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<Value, A::Error> {
+                spend()?;
+                let mut object = serde_json::Map::new();
+                while let Some(key) = map.next_key::<String>()? {
+                    spend()?;
+                    let BoundedValue(value) = map.next_value()?;
+                    object.insert(key, value);
+                }
+                Ok(Value::Object(object))
+            }
+        }
+        d.deserialize_any(V).map(BoundedValue)
     }
 }
 
@@ -253,6 +409,7 @@ where
             return Ok(Batch(value, encoding));
         }
         let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
+        let limits = decode_limits(&request);
         let bytes =
             Bytes::from_request(request, state)
                 .await
@@ -260,10 +417,11 @@ where
                     413 => ApiError::BodyTooLarge(limit),
                     _ => ApiError::MalformedBody(e.body_text()),
                 })?;
-        match T::from_msgpack(&bytes) {
-            Ok(value) => Ok(Batch(value, encoding)),
-            Err(DecodeError::Malformed(m)) => Err(ApiError::MalformedBody(m)),
-            Err(DecodeError::Invalid(m)) => Err(ApiError::InvalidBody(m)),
+        match limits::within_checked(limits, || T::from_msgpack(&bytes)) {
+            (Ok(value), _) => Ok(Batch(value, encoding)),
+            (Err(_), Some(Exceeded::Rows(max))) => Err(batch_over(max)),
+            (Err(DecodeError::Malformed(m)), _) => Err(ApiError::MalformedBody(m)),
+            (Err(DecodeError::Invalid(m)), _) => Err(ApiError::InvalidBody(m)),
         }
     }
 }

@@ -205,6 +205,8 @@ fn fixture() -> &'static Fixture {
             max_request_memory_mb: 16,
             max_distance_evaluations: 100_000,
             max_store_mb: None,
+            max_trainings: 2,
+            max_body_memory_mb: 256,
             request_timeout_ms: 2_000,
             body_timeout_ms: 2_000,
             concurrency_limit: 32,

@@ -15,10 +15,16 @@
 //!    - `clearance_http_requests_in_flight` (gauge): requests being answered now;
 //!    - `clearance_requests_shed_total`: `/v1` requests refused with 503 `overloaded`;
 //!      `clearance_requests_waiting` (gauge): requests waiting for a turn
-//!      ([`super::concurrency`]);
+//!      ([`super::concurrency`]); `clearance_turn_wait_seconds` (histogram) by `outcome`
+//!      ([`TURN_OUTCOMES`]): how long they waited for it;
+//!    - `clearance_request_body_bytes` (gauge): decoded request bodies held now, and
+//!      `clearance_body_budget_refusals_total`: requests refused because they were at
+//!      `--max-body-memory-mb` ([`super::bodies`]);
 //!    - `clearance_connections_open` (gauge), `clearance_connections_evicted_total` and
 //!      `clearance_connections_refused_total`: the connection cap of [`super::conn`];
 //!    - `clearance_configurations_answered_total` by `source` (`model`, `oracle`, `exact`);
+//!    - `clearance_oracle_duration_seconds` (histogram) by `oracle`: how long each sensor
+//!      call took (the sensor is the slow part of a hybrid query);
 //!    - `clearance_oracle_calls_total` by `oracle` (`simulated`, `http`),
 //!      `clearance_oracle_failures_total` by `oracle` and `reason` (`timeout`, `unavailable`,
 //!      `bad_response`, `unsupported`);
@@ -26,6 +32,8 @@
 //!    - `clearance_learned_readings_offered_total`, `clearance_learned_readings_total` and
 //!      `clearance_learned_readings_dropped_total` by `reason` ([`LEARNING_DROPS`]): readings
 //!      taken by queries of environments that learn from them, learned, and dropped;
+//!      `clearance_learned_appends_failed_total`: their appends that failed (retried with
+//!      back-off);
 //!    - `clearance_build_info{version, commit}` = 1 (`commit` only when the build had
 //!      `CLEARANCE_COMMIT` set, as the Dockerfile does);
 //!    - `process_cpu_seconds_total`, `process_resident_memory_bytes`,
@@ -42,8 +50,12 @@
 //!    - `clearance_environments` (gauge), `clearance_ready` and `clearance_draining` (gauges,
 //!      0 or 1), `clearance_environments_quarantined` (gauge) and, per quarantined
 //!      environment, `clearance_environment_quarantined` = 1 by `environment`;
-//!    - `clearance_model_version`, `clearance_training_samples`, `clearance_environment_ready`
-//!      (gauges) by `environment`;
+//!    - `clearance_trainings` (gauge) by `state` (`queued`, `running`): asynchronous
+//!      trainings ([`crate::registry::pending`]), and `clearance_trainings_max` (gauge, the
+//!      `--max-trainings` slots);
+//!    - `clearance_model_version`, `clearance_model_age_seconds` (since the served version
+//!      was made), `clearance_training_samples`, `clearance_environment_ready` (gauges) by
+//!      `environment`;
 //!    - `clearance_environment_queries_total` by `environment`, `mode` and `outcome`
 //!      (`success`, `client_error`, `server_error`): queries whose body was read (Triton's
 //!      request success/failure counts);
@@ -89,6 +101,9 @@ pub const ORACLE_KINDS: &[&str] = &["simulated", "http"];
 
 /// The values of the `reason` label of `clearance_oracle_failures_total`.
 pub const ORACLE_FAILURES: &[&str] = &["timeout", "unavailable", "bad_response", "unsupported"];
+
+/// The values of the `outcome` label of `clearance_turn_wait_seconds`.
+pub const TURN_OUTCOMES: &[&str] = &["admitted", "refused"];
 
 /// The values of the `source` label of `clearance_configurations_answered_total`.
 pub const SOURCES: &[&str] = &["model", "oracle", "exact"];
@@ -214,6 +229,28 @@ fn describe_and_zero() {
         "/v1 requests waiting for a turn under the concurrency limit (at most --queue-wait-ms)."
     );
     gauge!("clearance_requests_waiting").set(0.0);
+    describe_histogram!(
+        "clearance_turn_wait_seconds",
+        Unit::Seconds,
+        "Time /v1 requests waited for a turn under the concurrency limit, by outcome: \
+         admitted (0 when a turn was free) or refused (503 overloaded)."
+    );
+    for outcome in TURN_OUTCOMES {
+        let _ = metrics::histogram!("clearance_turn_wait_seconds", "outcome" => *outcome);
+    }
+    describe_gauge!(
+        "clearance_request_body_bytes",
+        Unit::Bytes,
+        "Decoded bytes of request bodies held now (being read or waiting for their answer), \
+         at most --max-body-memory-mb."
+    );
+    gauge!("clearance_request_body_bytes").set(0.0);
+    describe_counter!(
+        "clearance_body_budget_refusals_total",
+        "/v1 requests refused with 503 overloaded because the memory for request bodies \
+         (--max-body-memory-mb) was in use."
+    );
+    counter!("clearance_body_budget_refusals_total").absolute(0);
     describe_counter!(
         "clearance_configurations_answered_total",
         "Configurations answered by queries, by who answered: model, oracle (averaged sensor \
@@ -230,7 +267,13 @@ fn describe_and_zero() {
         "clearance_oracle_failures_total",
         "Failed calls of a distance sensor, by oracle kind and reason."
     );
+    describe_histogram!(
+        "clearance_oracle_duration_seconds",
+        Unit::Seconds,
+        "Time a distance sensor took to answer one call (successful or not), by oracle kind."
+    );
     for oracle in ORACLE_KINDS {
+        let _ = metrics::histogram!("clearance_oracle_duration_seconds", "oracle" => *oracle);
         counter!("clearance_oracle_calls_total", "oracle" => *oracle).absolute(0);
         for reason in ORACLE_FAILURES {
             counter!("clearance_oracle_failures_total", "oracle" => *oracle, "reason" => *reason)
@@ -258,6 +301,12 @@ fn describe_and_zero() {
         "Sensor readings learned: appended as training samples and committed."
     );
     counter!("clearance_learned_readings_total").absolute(0);
+    describe_counter!(
+        "clearance_learned_appends_failed_total",
+        "Appends of learned readings that failed (a full store, the database away): retried \
+         with exponential back-off, at most a minute apart."
+    );
+    counter!("clearance_learned_appends_failed_total").absolute(0);
     describe_counter!(
         "clearance_learned_readings_dropped_total",
         "Sensor readings offered but never learned, by reason: replaced (the environment got a \

@@ -23,82 +23,92 @@ pub async fn require_token(
     request: Request,
     next: Next,
 ) -> Response {
-    if let Some(expected) = state.api_token() {
-        let authorized = {
-            let given = request
-                .headers()
-                .get(header::AUTHORIZATION)
-                .and_then(|v| v.to_str().ok())
-                .and_then(|v| {
-                    let (scheme, token) = v.split_once(' ')?;
-                    // RFC 6750: the scheme, one space, the token; no other whitespace.
-                    scheme.eq_ignore_ascii_case("bearer").then_some(token)
-                })
-                .unwrap_or("");
-            bool::from(given.as_bytes().ct_eq(expected.as_bytes()))
-        };
-        if !authorized {
-            super::extract::discard_body(request).await;
-            return ApiError::Unauthorized.into_response();
-        }
+    if !authorized(&state, request.headers()) {
+        super::extract::discard_body(request).await;
+        return ApiError::Unauthorized.into_response();
     }
     next.run(request).await
+}
+
+/// Whether `headers` carry the configured token (`true` when none is configured). The
+/// comparison takes the same time wherever the tokens differ.
+pub fn authorized(state: &AppState, headers: &axum::http::HeaderMap) -> bool {
+    let Some(expected) = state.api_token() else {
+        return true;
+    };
+    let given = headers
+        .get(header::AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| {
+            let (scheme, token) = v.split_once(' ')?;
+            // RFC 6750: the scheme, one space, the token; no other whitespace.
+            scheme.eq_ignore_ascii_case("bearer").then_some(token)
+        })
+        .unwrap_or("");
+    bool::from(given.as_bytes().ct_eq(expected.as_bytes()))
 }
 
 /// Reads the whole request body, within `--body-limit` bytes and `--body-timeout-ms`, before
 /// the request takes a concurrency permit: a client dribbling its body holds a connection,
 /// not a share of the server. Past the deadline the answer is 408 `body_timeout`; past the
-/// limit 413 `body_too_large`. A gzip body ([`content_encoding`]) arrives here decoding, so
-/// the limit counts its decoded bytes (a zip bomb stops at the limit); one that does not
-/// decode is 400 `invalid_encoding`.
+/// limit 413 `body_too_large`. The decoded bytes are held under the server's body budget
+/// ([`super::bodies`]: 503 `overloaded` with `Retry-After` when it is spent, the connection
+/// closed) until the request is answered. A gzip body ([`content_encoding`]) is decoded
+/// here, every member of it; its decoded bytes count against the limit (a zip bomb stops at
+/// the limit), and one that does not decode is 400 `invalid_encoding`.
 pub async fn read_body(State(state): State<AppState>, request: Request, next: Next) -> Response {
+    use super::bodies::BodyError;
     let limit = state.args().body_limit;
     let deadline = std::time::Duration::from_millis(state.args().body_timeout_ms);
-    let (parts, body) = request.into_parts();
-    let compressed = parts.extensions.get::<GzipBody>().is_some();
-    match tokio::time::timeout(deadline, axum::body::to_bytes(body, limit)).await {
-        Ok(Ok(bytes)) => {
+    let (mut parts, body) = request.into_parts();
+    let gzip = parts.extensions.remove::<GzipBody>().is_some();
+    let declared = parts
+        .headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<usize>().ok());
+    let reservation = state.body_budget().reservation();
+    let read = super::bodies::read(body, gzip, limit, declared, reservation);
+    match tokio::time::timeout(deadline, read).await {
+        Ok(Ok((bytes, reservation))) => {
+            if gzip {
+                parts.headers.remove(header::CONTENT_ENCODING);
+                parts
+                    .headers
+                    .insert(header::CONTENT_LENGTH, bytes.len().into());
+            }
             let request = Request::from_parts(parts, axum::body::Body::from(bytes));
-            next.run(request).await
+            let response = next.run(request).await;
+            drop(reservation);
+            response
         }
-        Ok(Err(e)) if compressed && !is_length_limit(&e) => {
-            ApiError::InvalidEncoding(e.to_string()).into_response()
+        Ok(Err(BodyError::TooLarge)) => ApiError::BodyTooLarge(limit).into_response(),
+        Ok(Err(BodyError::OverBudget(most))) => ApiError::BodyTooLarge(most).into_response(),
+        Ok(Err(BodyError::Spent)) => {
+            metrics::counter!("clearance_body_budget_refusals_total").increment(1);
+            let mut response = ApiError::BodiesOverBudget.into_response();
+            // the rest of the body is neither read nor decoded
+            response.headers_mut().insert(
+                header::CONNECTION,
+                header::HeaderValue::from_static("close"),
+            );
+            response
         }
-        Ok(Err(_)) => ApiError::BodyTooLarge(limit).into_response(),
+        Ok(Err(BodyError::Encoding(m))) => ApiError::InvalidEncoding(m).into_response(),
+        Ok(Err(BodyError::Transport(m))) => ApiError::MalformedBody(m).into_response(),
         Err(_) => ApiError::BodyTimeout(state.args().body_timeout_ms).into_response(),
     }
 }
 
-/// Whether a body error is a length limit's, looking through the error's sources and through
-/// the `io::Error`s that decoders wrap body errors in (whose `source` skips the wrapped one).
-fn is_length_limit(error: &(dyn std::error::Error + 'static)) -> bool {
-    let mut next = Some(error);
-    while let Some(e) = next {
-        if e.is::<http_body_util::LengthLimitError>() {
-            return true;
-        }
-        if let Some(inner) = e
-            .downcast_ref::<std::io::Error>()
-            .and_then(|io| io.get_ref())
-        {
-            if is_length_limit(inner) {
-                return true;
-            }
-        }
-        next = e.source();
-    }
-    false
-}
-
-/// Marks a request whose body is gzip-compressed (and decoded on its way to [`read_body`]).
+/// Marks a request whose body is gzip-compressed (decoded by [`read_body`]).
 #[derive(Debug, Clone, Copy)]
 pub struct GzipBody;
 
 /// `Content-Encoding` of request bodies: none or `identity` pass; `gzip` (or `x-gzip`) is
-/// decoded by the `RequestDecompressionLayer` inside this one, its compressed bytes bounded
-/// by `--body-limit` too (empty deflate blocks decode to nothing, so the decoded limit alone
-/// would not bound what is read); anything else, or more than one encoding, is 415
-/// `unsupported_encoding` in JSON.
+/// marked for [`read_body`] to decode, its compressed bytes bounded by `--body-limit` too
+/// (empty deflate blocks decode to nothing, so the decoded limit alone would not bound what
+/// is read); anything else, or more than one encoding, is 415 `unsupported_encoding` in
+/// JSON.
 pub async fn content_encoding(
     State(state): State<AppState>,
     mut request: Request,
@@ -129,6 +139,8 @@ pub async fn content_encoding(
                 header::CONTENT_ENCODING,
                 header::HeaderValue::from_static("gzip"),
             );
+            // the declared length is the compressed one: the decoded length replaces it
+            parts.headers.remove(header::CONTENT_LENGTH);
             let body = axum::body::Body::new(http_body_util::Limited::new(body, limit));
             next.run(Request::from_parts(parts, body)).await
         }
@@ -332,13 +344,20 @@ pub async fn admit(
     request: Request,
     next: Next,
 ) -> Response {
-    match limit.admit(wait).await {
+    let waiting = Instant::now();
+    let turn = limit.admit(wait).await;
+    let waited = waiting.elapsed().as_secs_f64();
+    match turn {
         Some(permit) => {
+            metrics::histogram!("clearance_turn_wait_seconds", "outcome" => "admitted")
+                .record(waited);
             let response = next.run(request).await;
             drop(permit);
             response
         }
         None => {
+            metrics::histogram!("clearance_turn_wait_seconds", "outcome" => "refused")
+                .record(waited);
             metrics::counter!("clearance_requests_shed_total").increment(1);
             ApiError::Overloaded.into_response()
         }

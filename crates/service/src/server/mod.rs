@@ -18,13 +18,15 @@
 //! Layers, outermost first: request id (`x-request-id`, generated when absent, echoed in the
 //! answer), gzip answers by `Accept-Encoding`, [`middleware::observe`] (the request's span,
 //! metrics and one log line), panic -> JSON 500, gzip request bodies by `Content-Encoding`
-//! ([`middleware::content_encoding`]; decoded bytes count against the body limit), body
-//! limit; then on `/v1` routes the bearer token, the readiness gate, the body read under its
-//! deadline, admission under the global concurrency limit ([`concurrency`]: a bounded wait,
+//! ([`middleware::content_encoding`]: marked and bounded), body limit; then on `/v1` routes
+//! the bearer token, the readiness gate, the body read under its deadline and the server's
+//! memory budget for bodies ([`bodies`]; gzip decoded there, its decoded bytes counted
+//! against the body limit), admission under the global concurrency limit ([`concurrency`]: a bounded wait,
 //! newest first, then JSON 503 with `Retry-After`) and the per-request timeout (JSON 504).
 
 pub mod asynchronous;
 pub mod background;
+pub mod bodies;
 pub mod concurrency;
 pub mod conditional;
 pub mod config;
@@ -56,7 +58,6 @@ use std::time::Duration;
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::compression::{CompressionLayer, CompressionLevel};
-use tower_http::decompression::RequestDecompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 
 /// Every route as `(method, path template)`; the router is built from this list.
@@ -88,6 +89,7 @@ struct Inner {
     args: ServeArgs,
     metrics: metrics_exporter_prometheus::PrometheusHandle,
     environment_metrics: metrics::environments::EnvironmentMetrics,
+    body_budget: Arc<bodies::BodyBudget>,
 }
 
 impl AppState {
@@ -102,6 +104,10 @@ impl AppState {
                 args: args.clone(),
                 metrics: metrics::install(),
                 environment_metrics: Default::default(),
+                body_budget: bodies::BodyBudget::new(
+                    usize::try_from(args.max_body_memory_mb.saturating_mul(1 << 20))
+                        .unwrap_or(usize::MAX),
+                ),
             }),
         }
     }
@@ -125,6 +131,7 @@ impl AppState {
         let options = RegistryOptions {
             max_batch: args.max_batch,
             pinned_versions: args.pinned_versions,
+            max_trainings: args.max_trainings,
             oracle_allow: Arc::new(args.oracle_allow.clone()),
             write_timeout: Duration::from_millis(args.request_timeout_ms),
             admission: crate::registry::admission::Admission {
@@ -182,6 +189,11 @@ impl AppState {
         &self.inner.environment_metrics
     }
 
+    /// The memory every request body being read or answered may hold together.
+    pub fn body_budget(&self) -> &Arc<bodies::BodyBudget> {
+        &self.inner.body_budget
+    }
+
     /// The configured bearer token.
     pub fn api_token(&self) -> Option<&str> {
         self.inner.api_token.as_deref()
@@ -204,6 +216,8 @@ impl AppState {
             self.is_ready(),
             self.is_draining(),
         );
+        let (queued, running, max) = self.registry().trainings().counts();
+        metrics::environments::render_trainings(&mut out, queued, running, max);
         self.inner
             .environment_metrics
             .render(&environments, &mut out);
@@ -299,13 +313,16 @@ pub fn app(state: AppState) -> Router {
                 .layer(PropagateRequestIdLayer::x_request_id())
                 .layer(axum::middleware::from_fn(head_limits::head_limits))
                 .layer(CatchPanicLayer::custom(middleware::panic_response))
-                // gzip request bodies: checked and bounded, then decoded as `read_body` reads
+                // gzip request bodies: checked and bounded here, decoded as `read_body` reads
                 .layer(axum::middleware::from_fn_with_state(
                     state.clone(),
                     middleware::content_encoding,
                 ))
-                .layer(RequestDecompressionLayer::new())
                 .layer(axum::Extension(extract::BodyLimit(args.body_limit)))
+                // one more row than the batch limit decodes, so that the registry says how many
+                .layer(axum::Extension(clearance_api::limits::DecodeLimits::rows(
+                    args.max_batch.saturating_add(1),
+                )))
                 .layer(DefaultBodyLimit::max(args.body_limit)),
         )
         .with_state(state)

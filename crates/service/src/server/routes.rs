@@ -2,9 +2,9 @@
 //! encode.
 
 use super::asynchronous::{self, accepted_state, training_state, wants_async, with_training};
-use super::conditional::{conditions, replayed, with_entity_tag};
+use super::conditional::{conditions, not_modified, replayed, with_entity_tag};
 use super::error::ApiError;
-use super::extract::{ApiJson, Batch, EnvName};
+use super::extract::{ApiJson, Batch, EnvName, SpecJson};
 use super::metrics::environments::Operation;
 use super::middleware::RequestFacts;
 use super::AppState;
@@ -99,9 +99,12 @@ pub async fn list_environments(State(state): State<AppState>) -> Json<Environmen
 
 /// `GET /v1/environments/{name}`: the served version's state (with a replacement's
 /// asynchronous training beside it), or, while no version serves, the training's state.
+/// With `If-None-Match` naming the served version's `ETag` (and no training beside it): 304
+/// Not Modified, no body.
 pub async fn get_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
+    headers: HeaderMap,
 ) -> Result<Response, ApiError> {
     clearance_api::names::validate_name(&name).map_err(crate::registry::RegistryError::from)?;
     let training = state.registry().trainings().get(&name);
@@ -114,6 +117,11 @@ pub async fn get_environment(
         model_version: Some(environment.model_version),
         ..RequestFacts::default()
     };
+    // the tag names the served version; a training beside it changes the state shown
+    if training.is_none() && not_modified(&headers, &environment) {
+        let response = StatusCode::NOT_MODIFIED.into_response();
+        return Ok(facts.attach(with_entity_tag(response, &environment)));
+    }
     let shown = with_training(environment.state(), training.as_ref());
     let response = Json(shown).into_response();
     Ok(facts.attach(with_entity_tag(response, &environment)))
@@ -127,7 +135,7 @@ pub async fn put_environment(
     State(state): State<AppState>,
     EnvName(name): EnvName,
     headers: HeaderMap,
-    ApiJson(spec): ApiJson<serde_json::Value>,
+    SpecJson(spec): SpecJson,
 ) -> Response {
     let mut facts = RequestFacts {
         operation: Some(Operation::Put),
@@ -285,12 +293,35 @@ pub async fn suggest(
     }
 }
 
-/// Unknown routes: JSON 404 (counted as route `unmatched` by the metrics middleware).
-pub async fn not_found(method: Method, uri: Uri) -> ApiError {
+/// Whether `path` is under `/v1`, where a configured token is needed for every answer but
+/// 401 (unknown routes and wrong methods included: they tell nothing to whoever lacks it).
+fn needs_token(state: &AppState, path: &str) -> bool {
+    (path == "/v1" || path.starts_with("/v1/")) && state.api_token().is_some()
+}
+
+/// Unknown routes: JSON 404 (counted as route `unmatched` by the metrics middleware); under
+/// `/v1`, 401 first without the token.
+pub async fn not_found(
+    State(state): State<AppState>,
+    method: Method,
+    uri: Uri,
+    headers: HeaderMap,
+) -> ApiError {
+    if needs_token(&state, uri.path()) && !super::middleware::authorized(&state, &headers) {
+        return ApiError::Unauthorized;
+    }
     ApiError::RouteNotFound(format!("{method} {}", uri.path()))
 }
 
-/// Known routes with another method: JSON 405.
-pub async fn method_not_allowed(method: Method) -> ApiError {
+/// Known routes with another method: JSON 405; under `/v1`, 401 first without the token.
+pub async fn method_not_allowed(
+    State(state): State<AppState>,
+    method: Method,
+    uri: Uri,
+    headers: HeaderMap,
+) -> ApiError {
+    if needs_token(&state, uri.path()) && !super::middleware::authorized(&state, &headers) {
+        return ApiError::Unauthorized;
+    }
     ApiError::MethodNotAllowed(method.to_string())
 }

@@ -34,6 +34,8 @@ fn args(dir: &std::path::Path) -> ServeArgs {
         max_request_memory_mb: 1024,
         max_distance_evaluations: 20_000_000,
         max_store_mb: None,
+        max_trainings: 2,
+        max_body_memory_mb: 256,
         log_format: LogFormat::Text,
     }
 }

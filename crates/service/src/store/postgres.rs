@@ -23,6 +23,7 @@
 
 mod listen;
 mod schema;
+pub mod tls;
 
 pub use schema::SCHEMA_VERSION as PG_SCHEMA_VERSION;
 
@@ -36,7 +37,7 @@ use std::future::Future;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
-use tokio_postgres::{IsolationLevel, NoTls};
+use tokio_postgres::IsolationLevel;
 
 /// A transaction of the driver (the pool's derefs to it).
 type Tx<'a> = tokio_postgres::Transaction<'a>;
@@ -73,6 +74,7 @@ pub struct PostgresStore {
     handle: tokio::runtime::Handle,
     pool: Pool,
     config: tokio_postgres::Config,
+    tls: tls::Tls,
     location: String,
     available: Arc<AtomicBool>,
 }
@@ -117,14 +119,16 @@ fn redacted(config: &tokio_postgres::Config) -> String {
 }
 
 impl PostgresStore {
-    /// Connects to the database of `url` (a `postgres://` URL or a libpq key=value string),
-    /// applies the schema migrations this build knows, and checks that the schema is not
-    /// newer than this build. Blocking.
+    /// Connects to the database of `url` (a `postgres://` URL; TLS by its `sslmode` and
+    /// `sslrootcert`, see [`tls`]), applies the schema migrations this build knows, and
+    /// checks that the schema is not newer than this build. Blocking.
     pub fn open(url: &str) -> Result<Self> {
+        let (url, tls) = tls::configure(url)?;
         let mut config: tokio_postgres::Config = url
             .parse()
             .map_err(|e| StoreError::Config(format!("the connection string: {e}")))?;
         config
+            .ssl_mode(tls.mode.driver_mode())
             .connect_timeout(CONNECT_TIMEOUT)
             .keepalives(true)
             .keepalives_idle(Duration::from_secs(10))
@@ -137,7 +141,7 @@ impl PostgresStore {
             .map_err(|e| StoreError::Config(format!("the store's runtime: {e}")))?;
         let manager = Manager::from_config(
             config.clone(),
-            NoTls,
+            tls.connector.clone(),
             ManagerConfig {
                 recycling_method: RecyclingMethod::Verified,
             },
@@ -154,8 +158,9 @@ impl PostgresStore {
             handle: runtime.handle().clone(),
             runtime: Some(runtime),
             pool,
-            location: redacted(&config),
+            location: format!("{} (sslmode {:?})", redacted(&config), tls.mode),
             config,
+            tls,
             available: Arc::new(AtomicBool::new(false)),
         };
         let pool = store.pool.clone();
@@ -744,6 +749,7 @@ impl Store for PostgresStore {
         let (tx, rx) = tokio::sync::mpsc::unbounded_channel();
         self.handle.spawn(listen::listen(
             self.config.clone(),
+            self.tls.connector.clone(),
             self.available.clone(),
             tx,
         ));

@@ -331,3 +331,50 @@ fn unknown_encodings_and_corrupt_gzip_are_json_errors() {
     let ok = send(&app, "POST", path, &[JSON], &body);
     assert_eq!(ok.status, 200);
 }
+
+#[test]
+fn every_gzip_member_is_decoded_and_garbage_after_one_is_refused() {
+    let app = TestApp::start();
+    app.put_env("m", &quick_spec(3, 5));
+    let path = "/v1/environments/m/query";
+    let body = query_body(2);
+    let plain = send(&app, "POST", path, &[JSON], &body);
+    assert_eq!(plain.status, 200);
+    // RFC 1952: a gzip stream may hold several members, one after the other
+    let (head, tail) = body.split_at(body.len() / 2);
+    let mut members = gzip(head);
+    members.extend(gzip(tail));
+    let reply = send(
+        &app,
+        "POST",
+        path,
+        &[JSON, ("content-encoding", "gzip")],
+        &members,
+    );
+    assert_eq!(
+        reply.status,
+        200,
+        "{}",
+        String::from_utf8_lossy(&reply.body)
+    );
+    assert_eq!(reply.json(), plain.json());
+    // bytes after a member that are not another member
+    for garbage in [&b"garbage"[..], &[0u8; 16], &[0x1f, 0x8b]] {
+        let mut bad = gzip(&body);
+        bad.extend_from_slice(garbage);
+        let reply = send(
+            &app,
+            "POST",
+            path,
+            &[JSON, ("content-encoding", "gzip")],
+            &bad,
+        );
+        assert_eq!(
+            reply.status,
+            400,
+            "{garbage:?}: {}",
+            String::from_utf8_lossy(&reply.body)
+        );
+        assert_eq!(reply.error_code(), "invalid_encoding");
+    }
+}

@@ -550,6 +550,11 @@ fn token_is_required_on_v1_only() {
         ("POST", format!("/v1/environments/{ENV}/query")),
         ("POST", format!("/v1/environments/{ENV}/samples")),
         ("PUT", "/v1/environments/other".to_string()),
+        // unknown routes and methods under /v1 tell nothing without the token either
+        ("GET", "/v1/secrets".to_string()),
+        ("GET", "/v1".to_string()),
+        ("POST", format!("/v1/environments/{ENV}/nope")),
+        ("PATCH", format!("/v1/environments/{ENV}")),
     ];
     let bodies = |path: &str| -> Option<Value> {
         if path.ends_with("/query") {
@@ -590,6 +595,11 @@ fn token_is_required_on_v1_only() {
     app.get_env("other").expect_error(&[404]);
     // the right token works; operations need none
     app.get("/v1/environments").expect(200);
+    assert_eq!(app.get("/v1/secrets").expect_error(&[404]), "not_found");
+    app.call("GET", "/nowhere")
+        .no_token()
+        .send()
+        .expect_error(&[404]);
     for path in ["/healthz", "/readyz", "/metrics"] {
         app.call("GET", path).no_token().send().expect(200);
     }
@@ -763,4 +773,20 @@ fn a_request_past_the_timeout_is_504_and_changes_nothing() {
     r.expect_error(&[504]);
     app.get("/healthz").expect(200);
     assert_eq!(snapshot(&app), before);
+}
+
+#[test]
+fn error_messages_print_huge_numbers_compactly() {
+    let app = TestApp::start();
+    let mut spec = quick_spec(2, 5);
+    spec["robot"]["links"][0]["length"] = json!(1e308);
+    let r = app.put_env("huge", &spec);
+    let message = r.expect_error_message(&[422]);
+    assert!(message.contains("1e308"), "{message}");
+    let longest_digits = message
+        .split(|c: char| !c.is_ascii_digit())
+        .map(str::len)
+        .max()
+        .unwrap_or(0);
+    assert!(longest_digits <= 17, "{message}");
 }

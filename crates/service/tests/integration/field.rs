@@ -306,6 +306,22 @@ fn bad_field_settings_are_refused_and_change_nothing() {
             with("resolution", json!("fine")),
             "invalid type",
         ),
+        // a grid of one cell or less: the answers would be a constant, or past binary64
+        (
+            "absurd resolution",
+            with("resolution", json!(1e200)),
+            "resolution",
+        ),
+        (
+            "huge resolution",
+            with("resolution", json!(1e50)),
+            "resolution",
+        ),
+        (
+            "a resolution coarser than the workspace resolves",
+            with("resolution", json!(1.0)),
+            "workspace radius",
+        ),
         ("zero smoothing", with("smoothing", json!(0.0)), "smoothing"),
         (
             "negative smoothing",

@@ -222,3 +222,44 @@ fn bad_strategy_and_interval_values_are_refused_and_change_nothing() {
     assert_eq!(app.get_env("arm").json(), state);
     app.get_env("other").expect_error(&[404]);
 }
+
+/// The value of an unlabelled counter or gauge on the metrics page.
+fn metric_value(page: &str, name: &str) -> f64 {
+    page.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no {name} on the metrics page"))
+}
+
+#[test]
+fn learning_backs_off_while_the_store_is_full() {
+    let app = AppOptions::default().arg("--max-store-mb", 1).start();
+    app.create_env("l", &learning_spec(quick_spec, 10, 10));
+    // fill the store until even a small environment no longer fits
+    let mut i = 0;
+    for samples in [2000, 200, 20, 2] {
+        loop {
+            i += 1;
+            let r = app.put_env(&format!("fill{i}"), &quick_spec(2, samples));
+            if r.status == 507 {
+                break;
+            }
+            assert_eq!(r.status, 201, "{}", r.body);
+        }
+    }
+    // every reading goes to the sensor; its append to "l" cannot be stored
+    let q = configurations(2, 200, 3);
+    app.query_ok(
+        "l",
+        &json!({"configurations": q, "mode": "hybrid", "threshold": 100.0}),
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    let failed = metric_value(&app.metrics(), "clearance_learned_appends_failed_total");
+    // every 10 ms for 3 s would be hundreds; doubling from 10 ms, about 8
+    assert!(
+        (1.0..=12.0).contains(&failed),
+        "{failed} failed appends in 3 s"
+    );
+    let warnings = app.stderr_tail().matches("learning append failed").count();
+    assert_eq!(warnings, 1, "{}", app.stderr_tail());
+    assert_eq!(app.get_env("l").json()["samples"], 10);
+}

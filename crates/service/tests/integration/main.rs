@@ -5,7 +5,8 @@
 //! the contract), `errors` (every bad-input class, state unchanged), `field` (the workspace
 //! field model), `connections` (idle and slow sockets, the connection cap, the drain
 //! deadline), `recovery` (restart and SIGKILL, for every model kind), `attacks` (bounded
-//! work under hostile input), `costs` (admission by estimated cost, fits that stop with their
+//! work under hostile input), `budgets` (memory for bodies across requests, parsing that
+//! cannot amplify, `/suggest` by cost and cancelled), `costs` (admission by estimated cost, fits that stop with their
 //! request), `storage` (quarantine, full disk, orphaned log), `oracle_http` (a stub sensor
 //! over HTTP), `metrics` (with `exposition`, a strict parser of the Prometheus text format, and `scrape`, the page read by
 //! prometheus-parse), `logs` (an operator's view: request lines, drain, start-up checks),
@@ -15,7 +16,7 @@
 //! scrape), `examples` (examples/ are valid), `compression` (gzip both ways, the zip bomb),
 //! `plan` (`clearance plan` against the real server), `readme` (every README command),
 //! `python_client` (the Python client's pytest suite), `pg` (a throwaway PostgreSQL cluster),
-//! `postgres_store` (the PostgreSQL store against it), `replicas` (several servers on one
+//! `pg_tls` (TLS to it by `sslmode`), `postgres_store` (the PostgreSQL store against it), `replicas` (several servers on one
 //! database: following, outages, SIGKILL), `retries` (idempotency keys, `If-Match`, pinned
 //! versions) and `training_async` (`PUT` with `Prefer: respond-async`).
 
@@ -24,6 +25,7 @@ mod support;
 mod api;
 mod attacks;
 mod binary;
+mod budgets;
 mod compression;
 mod connections;
 mod contract;
@@ -38,6 +40,7 @@ mod logs;
 mod metrics;
 mod oracle_http;
 mod pg;
+mod pg_tls;
 mod plan;
 mod postgres_store;
 mod python_client;

@@ -211,6 +211,42 @@ impl Cluster {
         );
     }
 
+    /// Serves TLS with `cert_pem` and `key_pem` from now on (restarting the server), logging
+    /// every connection; with `only`, plain connections over TCP are refused.
+    pub fn enable_tls(&self, cert_pem: &str, key_pem: &str, only: bool) {
+        let data = self.data();
+        let owner = self.run_as.as_ref().map(|_| {
+            (
+                id(&["-u", "postgres"]).expect("uid"),
+                id(&["-g", "postgres"]).expect("gid"),
+            )
+        });
+        let write = |name: &str, text: &str, mode: u32| {
+            use std::os::unix::fs::PermissionsExt;
+            let path = data.join(name);
+            std::fs::write(&path, text).expect("write a server file");
+            std::fs::set_permissions(&path, std::fs::Permissions::from_mode(mode)).expect("chmod");
+            if let Some((uid, gid)) = owner {
+                std::os::unix::fs::chown(&path, Some(uid), Some(gid)).expect("chown");
+            }
+        };
+        write("server.crt", cert_pem, 0o644);
+        write("server.key", key_pem, 0o600);
+        let conf = std::fs::read_to_string(data.join("postgresql.conf")).expect("conf");
+        write(
+            "postgresql.conf",
+            &format!("{conf}\nssl = on\nlog_connections = on\n"),
+            0o600,
+        );
+        if only {
+            let hba = "local all all trust\nhostssl all all 127.0.0.1/32 trust\n\
+                       hostnossl all all 127.0.0.1/32 reject\n";
+            write("pg_hba.conf", hba, 0o600);
+        }
+        self.stop();
+        self.restart();
+    }
+
     /// Starts the stopped server again, on the same port.
     pub fn restart(&self) {
         let deadline = Instant::now() + Duration::from_secs(30);

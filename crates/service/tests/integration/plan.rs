@@ -1,7 +1,7 @@
 //! `clearance plan` end to end: the real server, the real binary's `plan` subcommand, its one
 //! JSON line checked against the contract and the true geometry, and its exit codes.
 
-use crate::support::{paper_spec, quick_spec, small_scene, TestApp};
+use crate::support::{paper_spec, quick_spec, small_scene, AppOptions, TestApp};
 use clearance_core::geometry::{Obstacle, Scene};
 use clearance_core::planning::{dense_min_distance, max_step};
 use clearance_core::scenario::paper_arm;
@@ -258,4 +258,45 @@ fn clear_messages_and_exit_codes_for_bad_input() {
             "{what}: stderr {stderr:?} lacks {needle:?}"
         );
     }
+}
+
+#[test]
+fn a_plan_survives_a_503_by_retrying() {
+    // one request at a time, refused at once when it is taken
+    let app = AppOptions::default()
+        .arg("--concurrency-limit", 1)
+        .arg("--queue-wait-ms", 0)
+        .start();
+    app.create_env("e", &quick_spec(2, 30));
+    // a synchronous PUT whose sensor takes 1.5 s holds the one turn meanwhile
+    let mut slow = quick_spec(2, 10);
+    slow["oracle"]["latency_ms"] = serde_json::json!(1_500);
+    std::thread::scope(|s| {
+        let hog = s.spawn(|| app.put_env("hog", &slow));
+        std::thread::sleep(std::time::Duration::from_millis(300));
+        let base = app.base_url();
+        let (code, stdout, stderr) = plan(&[
+            "--server",
+            &base,
+            "--env",
+            "e",
+            "--start",
+            "2.0,0.5",
+            "--goal",
+            "2.5,-0.5",
+            "--query-mode",
+            "exact",
+            "--quiet",
+        ]);
+        assert!(
+            [0, 5].contains(&code),
+            "exit {code} after a 503: {stderr}{stdout}"
+        );
+        assert_eq!(hog.join().expect("hog").status, 201);
+    });
+    let page = app.metrics();
+    assert!(
+        !page.contains("clearance_requests_shed_total 0\n"),
+        "nothing was refused: the test did not test a retry"
+    );
 }

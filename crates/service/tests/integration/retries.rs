@@ -109,6 +109,14 @@ fn a_retried_put_and_delete_learn_their_outcome() {
     let retried = delete();
     retried.expect(204);
     assert_eq!(retried.header("idempotent-replayed"), Some("true"));
+    // the 204 it replays: no body, no content type
+    assert_eq!(
+        retried.header("content-type"),
+        None,
+        "{:?}",
+        retried.headers
+    );
+    assert_eq!(retried.body, "");
     // without its key the same request is a new one
     assert_eq!(
         app.delete_env("e").expect_error(&[404]),
@@ -379,4 +387,53 @@ fn the_planning_client_pins_its_model_version_until_it_is_gone() {
     assert_eq!(json!(moved), current["distance"]);
     model.unpin();
     assert_eq!(model.pinned_version(), None);
+}
+
+#[test]
+fn a_key_replays_its_first_answer_across_a_delete_and_re_create() {
+    let app = TestApp::start();
+    app.create_env("r", &quick_spec(2, 10));
+    let body = samples(3, 0.0);
+    let first = upload_keyed(&app, "r", "upload-r", &body);
+    first.expect(200);
+    assert_eq!(first.json()["samples"], 13);
+    // the environment is deleted and created again; the client retries its upload
+    app.delete_env("r").expect(204);
+    app.create_env("r", &quick_spec(2, 10));
+    let retried = upload_keyed(&app, "r", "upload-r", &body);
+    retried.expect(200);
+    assert_eq!(retried.header("idempotent-replayed"), Some("true"));
+    // the first answer, the upload applied once (to the environment it was sent to)
+    assert_eq!(retried.json(), first.json());
+    assert_eq!(sample_count(&app, "r"), 10);
+}
+
+#[test]
+fn a_get_whose_if_none_match_names_the_version_is_304() {
+    let app = TestApp::start();
+    app.create_env("c", &quick_spec(2, 10));
+    let r = app.get_env("c");
+    let tag = r.header("etag").expect("an ETag").to_string();
+    for given in [
+        tag.clone(),
+        format!("W/{tag}"),
+        format!("\"x\", {tag}"),
+        "*".into(),
+    ] {
+        let cached = app
+            .call("GET", "/v1/environments/c")
+            .header("If-None-Match", &given)
+            .send();
+        cached.expect(304);
+        assert_eq!(cached.body, "", "{given}");
+        assert_eq!(cached.header("etag"), Some(tag.as_str()));
+    }
+    // another version: the state, 200
+    upload_keyed(&app, "c", "c-1", &samples(2, 0.0)).expect(200);
+    let fresh = app
+        .call("GET", "/v1/environments/c")
+        .header("If-None-Match", &tag)
+        .send();
+    fresh.expect(200);
+    assert_ne!(fresh.header("etag"), Some(tag.as_str()));
 }

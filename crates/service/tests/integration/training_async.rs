@@ -200,3 +200,181 @@ fn an_asynchronous_put_is_replayed_by_its_key() {
         "environment_not_found"
     );
 }
+
+/// A quick spec (fixed hyperparameters, `samples` samples) whose simulated sensor takes
+/// `latency_ms` per reading: a training that takes that long, asleep rather than computing.
+fn sleepy_spec(samples: usize, latency_ms: u64) -> Value {
+    let mut spec = quick_spec(2, samples);
+    spec["oracle"]["latency_ms"] = json!(latency_ms);
+    spec
+}
+
+/// Polls `name` until it serves `samples` samples with no training beside it.
+fn wait_for_samples(app: &TestApp, name: &str, samples: u64) -> Value {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let r = app.get_env(name);
+        let state = r.json();
+        if r.status == 200 && state["samples"] == samples && state.get("training").is_none() {
+            return state;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "{name} never served {samples} samples: {} {}",
+            r.status,
+            r.body
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn refused_writes_never_drop_an_accepted_training() {
+    let app = TestApp::start();
+    app.create_env("e", &quick_spec(2, 10));
+    let spec = sleepy_spec(14, 1_500);
+    let send = || {
+        app.call("PUT", "/v1/environments/e")
+            .header("Prefer", "respond-async")
+            .header("Idempotency-Key", "async-e")
+            .json(&spec)
+            .send()
+    };
+    send().expect(202);
+    // a retry of the accepted PUT is its replay, and stops nothing
+    let again = send();
+    again.expect(202);
+    assert_eq!(again.header("idempotent-replayed"), Some("true"));
+    // writes refused by their preconditions stop nothing either
+    let stale = "\"0-1\"";
+    let put = app
+        .call("PUT", "/v1/environments/e")
+        .header("If-Match", stale)
+        .json(&quick_spec(2, 11))
+        .send();
+    assert_eq!(put.expect_error(&[412]), "precondition_failed");
+    let delete = app
+        .call("DELETE", "/v1/environments/e")
+        .header("If-Match", stale)
+        .send();
+    assert_eq!(delete.expect_error(&[412]), "precondition_failed");
+    // nor does a write that fails: a sensor nobody listens on
+    let mut failing = quick_spec(2, 10);
+    failing["oracle"] = json!({"kind": "http", "url": "http://127.0.0.1:9/distance"});
+    app.put_env("e", &failing).expect_error(&[422, 502]);
+    let state = app.get_env("e").json();
+    assert_eq!(state["status"], "training", "{state}");
+    assert_eq!(state["model_version"], 1, "{state}");
+    // the accepted training commits as the next version
+    let done = wait_for_samples(&app, "e", 14);
+    assert_eq!(done["model_version"], 2, "{done}");
+    assert_eq!(done["status"], "ready");
+}
+
+#[test]
+fn if_none_match_sees_a_pending_create() {
+    let app = TestApp::start();
+    let spec = sleepy_spec(14, 1_500);
+    let create_only = |asynchronous: bool, spec: &Value| {
+        let mut call = app
+            .call("PUT", "/v1/environments/n")
+            .header("If-None-Match", "*");
+        if asynchronous {
+            call = call.header("Prefer", "respond-async");
+        }
+        call.json(spec).send()
+    };
+    create_only(true, &spec).expect(202);
+    // the name is taken by the pending create: a second create, either form, is refused
+    let sync = create_only(false, &quick_spec(2, 10));
+    assert_eq!(sync.expect_error(&[412]), "precondition_failed");
+    let asynchronous = create_only(true, &quick_spec(2, 10));
+    assert_eq!(asynchronous.expect_error(&[412]), "precondition_failed");
+    let done = wait_for_samples(&app, "n", 14);
+    assert_eq!(done["model_version"], 1, "{done}");
+    // a write without preconditions replaces a pending training once it commits
+    app.call("PUT", "/v1/environments/n")
+        .header("Prefer", "respond-async")
+        .json(&sleepy_spec(16, 1_500))
+        .send()
+        .expect(202);
+    let replaced = app.create_env("n", &quick_spec(2, 12));
+    assert_eq!(replaced["samples"], 12);
+    std::thread::sleep(Duration::from_millis(2_000));
+    let state = app.get_env("n").json();
+    assert_eq!(
+        (state["samples"].clone(), state["model_version"].clone()),
+        (json!(12), json!(2)),
+        "{state}"
+    );
+    assert!(state.get("training").is_none(), "{state}");
+}
+
+/// The running and queued trainings among `names`, as their states show them, and how many
+/// of them serve with no training beside them.
+fn training_counts(app: &TestApp, names: &[&str]) -> (usize, usize, usize) {
+    let (mut running, mut queued, mut ready) = (0, 0, 0);
+    for name in names {
+        let state = app.get_env(name).json();
+        if state["status"] == "training" {
+            if state["training"]["queued"] == true {
+                queued += 1;
+            } else {
+                running += 1;
+            }
+        } else if state["status"] == "ready" && state.get("training").is_none() {
+            ready += 1;
+        }
+    }
+    (running, queued, ready)
+}
+
+#[test]
+fn background_trainings_are_bounded_and_queued_also_after_a_restart() {
+    let mut app = AppOptions::default().arg("--max-trainings", 1).start();
+    let names = ["q1", "q2", "q3"];
+    for name in names {
+        let accepted = app
+            .call("PUT", &format!("/v1/environments/{name}"))
+            .header("Prefer", "respond-async")
+            .json(&sleepy_spec(12, 1_000))
+            .send();
+        accepted.expect(202);
+        assert_eq!(accepted.json()["training"]["queued"], true);
+    }
+    let (running, queued, _) = training_counts(&app, &names);
+    assert!(
+        running <= 1 && running + queued == 3,
+        "{running} running, {queued} queued"
+    );
+    let page = app.metrics();
+    assert!(
+        page.contains("clearance_trainings{state=\"queued\"}"),
+        "{page}"
+    );
+    // killed with trainings queued: the restart resumes them under the same bound
+    app.kill();
+    app.restart();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let mut most_running = 0;
+    loop {
+        let (running, _, ready) = training_counts(&app, &names);
+        most_running = most_running.max(running);
+        assert!(
+            running <= 1,
+            "{running} trainings at once under --max-trainings 1"
+        );
+        if ready == names.len() {
+            break;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the resumed trainings never finished"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert_eq!(most_running, 1);
+    for name in names {
+        assert_eq!(wait_for_samples(&app, name, 12)["model_version"], 1);
+    }
+}

@@ -260,6 +260,18 @@ impl EnvironmentMetrics {
         }
         header(
             out,
+            "clearance_model_age_seconds",
+            "gauge",
+            "Seconds since the model version an environment serves was made (its updated_at): \
+             an environment that learns or is uploaded to should not age for long.",
+        );
+        let now = crate::store::now_ms();
+        for (e, _) in &series {
+            let age = (now - e.updated_at_ms).max(0) as f64 / 1000.0;
+            let _ = writeln!(out, "clearance_model_age_seconds{{{}}} {age}", env_label(e));
+        }
+        header(
+            out,
             "clearance_training_samples",
             "gauge",
             "The training-set size of an environment's current model.",
@@ -418,6 +430,26 @@ pub fn render_server(
             );
         }
     }
+}
+
+/// The asynchronous trainings: `queued` waiting for one of the `max` slots, `running`.
+pub fn render_trainings(out: &mut String, queued: usize, running: usize, max: usize) {
+    header(
+        out,
+        "clearance_trainings",
+        "gauge",
+        "Trainings accepted with Prefer: respond-async, by state: queued (waiting for a slot) \
+         or running.",
+    );
+    let _ = writeln!(out, "clearance_trainings{{state=\"queued\"}} {queued}");
+    let _ = writeln!(out, "clearance_trainings{{state=\"running\"}} {running}");
+    header(
+        out,
+        "clearance_trainings_max",
+        "gauge",
+        "Trainings that may run at once (--max-trainings).",
+    );
+    let _ = writeln!(out, "clearance_trainings_max {max}");
 }
 
 fn header(out: &mut String, name: &str, kind: &str, help: &str) {

@@ -15,7 +15,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
 use tokio::sync::mpsc::UnboundedSender;
-use tokio_postgres::{AsyncMessage, NoTls};
+use tokio_postgres::AsyncMessage;
+use tokio_postgres_rustls::MakeRustlsConnect;
 
 /// How often the listening connection is checked with a query.
 const PING_INTERVAL: Duration = Duration::from_secs(1);
@@ -57,6 +58,7 @@ enum End {
 /// Listens until the receiver of `events` is dropped, reconnecting after failures.
 pub(super) async fn listen(
     config: tokio_postgres::Config,
+    tls: MakeRustlsConnect,
     available: Arc<AtomicBool>,
     events: UnboundedSender<StoreEvent>,
 ) {
@@ -64,7 +66,7 @@ pub(super) async fn listen(
     // has just been opened, so a failure is news too
     let mut up = true;
     loop {
-        match session(&config, &available, &events).await {
+        match session(&config, &tls, &available, &events).await {
             End::ReceiverGone => return,
             End::Failed { reason, connected } => {
                 available.store(false, Ordering::Release);
@@ -86,12 +88,13 @@ pub(super) async fn listen(
 
 async fn session(
     config: &tokio_postgres::Config,
+    tls: &MakeRustlsConnect,
     available: &AtomicBool,
     events: &UnboundedSender<StoreEvent>,
 ) -> End {
     let failed = |reason: String, connected| End::Failed { reason, connected };
     let (client, mut connection) =
-        match tokio::time::timeout(CONNECT_TIMEOUT, config.connect(NoTls)).await {
+        match tokio::time::timeout(CONNECT_TIMEOUT, config.connect(tls.clone())).await {
             Ok(Ok(pair)) => pair,
             Ok(Err(e)) => return failed(e.to_string(), false),
             Err(_) => return failed("connecting timed out".into(), false),

@@ -202,12 +202,22 @@ fn bad_msgpack_gets_json_errors_and_never_a_5xx() {
         (query, trailing, 400, "malformed_body"),
         (query, vec![0xc1], 400, "malformed_body"),
         (query, vec![], 400, "malformed_body"),
+        // a JSON body sent as msgpack: '{' is the msgpack number 123, then bytes after it
         (
             query,
             b"{\"configurations\": [[0, 0]]}".to_vec(),
+            400,
+            "malformed_body",
+        ),
+        // a mode is a name, never a variant's index
+        (
+            query,
+            msgpack(json!({"configurations": [[0.0, 0.0]], "mode": 1})),
             422,
             "invalid_body",
         ),
+        // map keys are strings, as in JSON: a bin key is refused
+        (query, bin_keyed_query(), 422, "invalid_body"),
         (query, msgpack(json!([1, 2])), 422, "invalid_body"),
         (
             query,
@@ -288,8 +298,8 @@ fn bad_msgpack_gets_json_errors_and_never_a_5xx() {
         (
             query,
             msgpack(json!({"configurations": {"shape": [1_000_000_000u64, 0], "data": []}})),
-            422,
-            "invalid_body",
+            413,
+            "batch_too_large",
         ),
         (
             samples,
@@ -323,6 +333,14 @@ fn bad_msgpack_gets_json_errors_and_never_a_5xx() {
     }
     // no bad upload was stored
     assert_eq!(app.get_env("e").json()["samples"], json!(10));
+}
+
+/// `{"configurations": [[0.0, 0.0]]}` in msgpack with its key written as `bin`.
+fn bin_keyed_query() -> Vec<u8> {
+    let mut body = vec![0x81, 0xc4, 14];
+    body.extend(b"configurations");
+    body.extend(rmp_serde::to_vec(&vec![vec![0.0f64, 0.0]]).unwrap());
+    body
 }
 
 #[test]
