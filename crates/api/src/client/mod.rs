@@ -24,7 +24,7 @@
 mod planning;
 mod retry;
 
-pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, DEFAULT_MAX_BATCH};
+pub use planning::{arm_of, HttpCertifier, HttpDistanceModel, QueryTransport, DEFAULT_MAX_BATCH};
 use retry::Kind;
 pub use retry::RetryPolicy;
 

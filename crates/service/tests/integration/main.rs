@@ -51,3 +51,4 @@ mod retries;
 mod scrape;
 mod storage;
 mod training_async;
+mod ui;
