@@ -10,7 +10,11 @@
 #   kubectl -n clearance create secret generic clearance-api-token \
 #     --from-literal=token="$(head -c 32 /dev/urandom | base64)"
 #   kubectl -n clearance create secret generic clearance-store \
-#     --from-literal=url='postgres://clearance:PASSWORD@clearance-db-rw:5432/clearance'
+#     --from-literal=url='postgres://clearance:PASSWORD@clearance-db-rw:5432/clearance?sslmode=verify-full&sslrootcert=/run/secrets/clearance-db-ca/ca.crt'
+#   (sslmode as libpq's: disable, prefer (the default), require, verify-ca, verify-full; a
+#   managed database or CloudNativePG serves TLS; its CA certificate goes in a third secret,
+#   mounted at the sslrootcert path above (CloudNativePG's `clearance-db-ca` secret holds it):
+#   kubectl -n clearance create secret generic clearance-db-ca --from-file=ca.crt=CA.pem
 # Both are mounted as files (not environment variables) and neither is optional.
 #
 # PostgreSQL itself: run it with an operator such as CloudNativePG (a `Cluster` with one
@@ -142,6 +146,9 @@ spec:
             - name: store
               mountPath: /run/secrets/clearance-store
               readOnly: true
+            - name: db-ca
+              mountPath: /run/secrets/clearance-db-ca
+              readOnly: true
       volumes:
         - name: tmp
           emptyDir: {}
@@ -161,6 +168,16 @@ spec:
             items:
               - key: url
                 path: url
+        # the database's CA for sslmode=verify-full (optional: a URL without sslrootcert
+        # needs none)
+        - name: db-ca
+          secret:
+            secretName: clearance-db-ca
+            optional: true
+            defaultMode: 0440
+            items:
+              - key: ca.crt
+                path: ca.crt
 ---
 # Scales the replicas on CPU: queries are CPU-bound and never touch the database.
 apiVersion: autoscaling/v2

@@ -118,6 +118,7 @@ impl RegistryTransport {
             status: status.as_u16(),
             code: code.to_string(),
             message: e.to_string(),
+            retry_after: None,
         };
         *self.failure.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
         error
