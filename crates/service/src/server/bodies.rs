@@ -245,6 +245,9 @@ pub async fn read(
     };
     if let (false, Some(length)) = (gzip, declared) {
         if length > limit {
+            // read (and drop) what fits the limit first, as for a body found too large
+            // while it arrives: the 413 then reaches a client that is still sending
+            drain(body, limit).await;
             return Err(BodyError::TooLarge);
         }
         collector.reservation.hold(length)?;
@@ -275,6 +278,23 @@ pub async fn read(
     }
     let collector = sink.finish()?;
     Ok((Bytes::from(collector.bytes), collector.reservation))
+}
+
+/// Reads and drops `body` until it ends, fails or has sent more than `limit` bytes, holding
+/// none of them: an answer given before the body is needed (401, 413 by its declared length)
+/// then reaches a client that is still uploading, and costs no memory of the body budget.
+pub async fn drain(mut body: Body, limit: usize) {
+    let mut seen = 0usize;
+    while seen <= limit {
+        match body.frame().await {
+            Some(Ok(frame)) => {
+                if let Ok(data) = frame.into_data() {
+                    seen = seen.saturating_add(data.len());
+                }
+            }
+            _ => break,
+        }
+    }
 }
 
 /// A body's transport error: the compressed bytes' limit is [`BodyError::TooLarge`].

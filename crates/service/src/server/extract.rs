@@ -428,10 +428,10 @@ where
 
 /// Reads and drops what the client is still sending, up to the body limit, so that an answer
 /// given before the body was needed (401, 415, 503) reaches a client that is still uploading,
-/// and the connection stays usable.
+/// and the connection stays usable; nothing of it is kept ([`super::bodies::drain`]).
 pub async fn discard_body(request: Request) {
     let limit = request.extensions().get::<BodyLimit>().map_or(0, |l| l.0);
-    let _ = axum::body::to_bytes(request.into_body(), limit).await;
+    super::bodies::drain(request.into_body(), limit).await;
 }
 
 /// The configured body limit, put in the request extensions so that the 413 can say it.

@@ -546,3 +546,101 @@ fn random_methods_and_paths_add_no_series() {
     assert!(added.is_empty(), "{} new series: {added:?}", added.len());
     assert_eq!(before.len(), after.len());
 }
+
+#[test]
+fn sensor_latency_turn_waits_model_age_bodies_and_trainings_are_exposed() {
+    let app = TestApp::start();
+    let mut slow = quick_spec(2, 10);
+    // every sensor call sleeps 20 ms: its histogram must see at least that
+    slow["oracle"]["latency_ms"] = json!(20);
+    app.create_env("age", &slow);
+    for _ in 0..3 {
+        app.query_ok(
+            "age",
+            &json!({"configurations": configurations(2, 4, 1), "mode": "oracle"}),
+        );
+    }
+    let page = scrape(&app);
+    let sensor = [("oracle", "simulated")];
+    let calls = page
+        .value("clearance_oracle_duration_seconds_count", &sensor)
+        .expect("sensor latency histogram");
+    // the three queries at least
+    assert!(calls >= 3.0, "{calls} sensor calls timed");
+    let seconds = page
+        .value("clearance_oracle_duration_seconds_sum", &sensor)
+        .expect("sensor latency sum");
+    assert!(seconds >= 0.02 * calls, "{seconds} s over {calls} calls");
+    assert_eq!(
+        page.value("clearance_oracle_duration_seconds_count", &[("oracle", "http")]),
+        Some(0.0)
+    );
+    // every /v1 request waited for its turn (none refused)
+    let admitted = page
+        .value("clearance_turn_wait_seconds_count", &[("outcome", "admitted")])
+        .expect("turn wait histogram");
+    assert!(admitted >= 4.0, "{admitted} turns");
+    assert_eq!(
+        page.value("clearance_turn_wait_seconds_count", &[("outcome", "refused")]),
+        Some(0.0)
+    );
+    // the served version's age: made a moment ago
+    let age = page
+        .value("clearance_model_age_seconds", &[("environment", "age")])
+        .expect("model age");
+    assert!((0.0..60.0).contains(&age), "age {age}");
+    // every answered request gave its body's memory back
+    assert_eq!(page.value("clearance_request_body_bytes", &[]), Some(0.0));
+    assert_eq!(
+        page.value("clearance_body_budget_refusals_total", &[]),
+        Some(0.0)
+    );
+    for state in ["queued", "running"] {
+        assert_eq!(
+            page.value("clearance_trainings", &[("state", state)]),
+            Some(0.0),
+            "{state}"
+        );
+    }
+    assert_eq!(page.value("clearance_trainings_max", &[]), Some(2.0));
+    // an upload makes a new version: younger than or as young as the first
+    let ys: Vec<f64> = configurations(2, 2, 5)
+        .iter()
+        .map(|q| small_scene_distance(2, q))
+        .collect();
+    app.upload(
+        "age",
+        &json!({"configurations": configurations(2, 2, 5), "distances": ys}),
+    )
+    .expect(200);
+    let later = scrape(&app)
+        .value("clearance_model_age_seconds", &[("environment", "age")])
+        .expect("model age");
+    assert!(later <= age + 1.0, "age {later} after an upload (was {age})");
+}
+
+#[test]
+fn unknown_v1_routes_need_the_token_first() {
+    let app = AppOptions::default().token("tok").start();
+    for (method, path) in [
+        ("GET", "/v1/nothing-here"),
+        ("GET", "/v1"),
+        ("POST", "/v1/environments/e/unknown"),
+        ("PATCH", "/v1/environments"),
+    ] {
+        let r = app.call(method, path).no_token().send();
+        assert_eq!(r.expect_error(&[401]), "unauthorized", "{method} {path}");
+        let wrong = app.call(method, path).bearer("not-it").send();
+        assert_eq!(wrong.expect_error(&[401]), "unauthorized", "{method} {path}");
+    }
+    // with the token they are what they are
+    let r = app.call("GET", "/v1/nothing-here").send();
+    r.expect_error(&[404]);
+    let r = app.call("PATCH", "/v1/environments").send();
+    r.expect_error(&[405]);
+    // outside /v1 an unknown route stays a 404 without the token
+    app.call("GET", "/nothing-here")
+        .no_token()
+        .send()
+        .expect_error(&[404]);
+}
