@@ -146,6 +146,9 @@ fn a_flood_of_gzip_bombs_stays_within_the_body_budget_and_queries_go_on() {
     );
 }
 
+/// A path, its headers, a body, and the status and code it must get.
+type Case<'a> = (&'a str, &'a [(&'a str, &'a str)], &'a [u8], u16, &'a str);
+
 #[test]
 fn parsing_cannot_amplify_a_body() {
     let app = TestApp::start();
@@ -185,7 +188,7 @@ fn parsing_cannot_amplify_a_body() {
         ("content-encoding", "gzip"),
     ];
     // each sent by four clients at once
-    let cases: [(&str, &[(&str, &str)], &[u8], u16, &str); 3] = [
+    let cases: [Case<'_>; 3] = [
         (query, &GZIP_JSON, &rows, 413, "batch_too_large"),
         (query, &msgpack, &tensor, 413, "batch_too_large"),
         ("/v1/environments/f", &put, &spec, 413, "too_costly"),

@@ -572,16 +572,25 @@ fn sensor_latency_turn_waits_model_age_bodies_and_trainings_are_exposed() {
         .expect("sensor latency sum");
     assert!(seconds >= 0.02 * calls, "{seconds} s over {calls} calls");
     assert_eq!(
-        page.value("clearance_oracle_duration_seconds_count", &[("oracle", "http")]),
+        page.value(
+            "clearance_oracle_duration_seconds_count",
+            &[("oracle", "http")]
+        ),
         Some(0.0)
     );
     // every /v1 request waited for its turn (none refused)
     let admitted = page
-        .value("clearance_turn_wait_seconds_count", &[("outcome", "admitted")])
+        .value(
+            "clearance_turn_wait_seconds_count",
+            &[("outcome", "admitted")],
+        )
         .expect("turn wait histogram");
     assert!(admitted >= 4.0, "{admitted} turns");
     assert_eq!(
-        page.value("clearance_turn_wait_seconds_count", &[("outcome", "refused")]),
+        page.value(
+            "clearance_turn_wait_seconds_count",
+            &[("outcome", "refused")]
+        ),
         Some(0.0)
     );
     // the served version's age: made a moment ago
@@ -616,7 +625,10 @@ fn sensor_latency_turn_waits_model_age_bodies_and_trainings_are_exposed() {
     let later = scrape(&app)
         .value("clearance_model_age_seconds", &[("environment", "age")])
         .expect("model age");
-    assert!(later <= age + 1.0, "age {later} after an upload (was {age})");
+    assert!(
+        later <= age + 1.0,
+        "age {later} after an upload (was {age})"
+    );
 }
 
 #[test]
@@ -631,7 +643,11 @@ fn unknown_v1_routes_need_the_token_first() {
         let r = app.call(method, path).no_token().send();
         assert_eq!(r.expect_error(&[401]), "unauthorized", "{method} {path}");
         let wrong = app.call(method, path).bearer("not-it").send();
-        assert_eq!(wrong.expect_error(&[401]), "unauthorized", "{method} {path}");
+        assert_eq!(
+            wrong.expect_error(&[401]),
+            "unauthorized",
+            "{method} {path}"
+        );
     }
     // with the token they are what they are
     let r = app.call("GET", "/v1/nothing-here").send();

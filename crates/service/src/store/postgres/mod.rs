@@ -120,7 +120,8 @@ fn redacted(config: &tokio_postgres::Config) -> String {
 
 impl PostgresStore {
     /// Connects to the database of `url` (a `postgres://` URL; TLS by its `sslmode` and
-    /// `sslrootcert`, see [`tls`]), applies the schema migrations this build knows, and
+    /// `sslrootcert`, as libpq reads them: `disable`, `prefer` (the default), `require`,
+    /// `verify-ca`, `verify-full`), applies the schema migrations this build knows, and
     /// checks that the schema is not newer than this build. Blocking.
     pub fn open(url: &str) -> Result<Self> {
         let (url, tls) = tls::configure(url)?;
