@@ -13,8 +13,9 @@
 //!   in the write's own transaction, and the registry then stops the computation
 //!   ([`Trainings::forget`]). A write that is refused (412, a replay, a 4xx, a 504) leaves
 //!   the training alone; `If-None-Match: *` counts a pending training as the name existing;
-//! - its model is committed by [`Store::complete_training`](crate::store::Store::complete_training)
-//!   only while it is still pending, under the name's write lock.
+//! - its model is committed by [`Store::put`](crate::store::Store::put) with
+//!   [`PutOptions::completes`](crate::store::PutOptions::completes), only while it is still
+//!   pending, under the name's write lock.
 //!
 //! A training computes without the name's write lock (it takes the lock only to commit), so
 //! uploads to the version that serves meanwhile go on; the replacement, when it commits, is
@@ -28,7 +29,7 @@ use super::{
     blocking, training, Environment, Registry, RegistryError, Result, Runtime, WriteConditions,
     Written,
 };
-use crate::store::{self, PendingTraining, SampleLedger, StoreError};
+use crate::store::{self, PendingTraining, PutOptions, SampleLedger, StoreError};
 use clearance_core::cancel::Cancel;
 use clearance_core::model::Model;
 use std::collections::HashMap;
@@ -426,11 +427,14 @@ impl Registry {
     fn commit_training(&self, environment: &mut Environment, accepted_at_ms: i64) -> Result<()> {
         let mut attempts = 0;
         loop {
-            let outcome = self.store.complete_training(
+            let outcome = self.store.put(
                 &super::record(environment),
                 environment.model.configurations(),
                 environment.model.distances(),
-                accepted_at_ms,
+                PutOptions {
+                    completes: Some(accepted_at_ms),
+                    ..PutOptions::default()
+                },
             );
             match outcome {
                 Ok(()) => return Ok(()),
