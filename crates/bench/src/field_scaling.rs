@@ -3,7 +3,7 @@
 //! the obstacles table uses for its field columns.
 
 use super::measure::{best_time, micros_per, sig, Table};
-use super::scaling::{one_thread, paper_samples, BATCH};
+use super::workload::{one_thread, paper_samples, BATCH};
 use super::BenchError;
 use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::robot::Arm;

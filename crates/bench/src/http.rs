@@ -110,7 +110,7 @@ impl HttpBench {
         let spec = serde_json::json!({
             "robot": {"links": links},
             "obstacles": [{"polygon": scene.obstacles()[0].vertices()}],
-            "oracle": {"kind": "simulated", "noise_std": super::scaling::NOISE, "seed": 1},
+            "oracle": {"kind": "simulated", "noise_std": super::workload::NOISE, "seed": 1},
             "model": {"kernel": "fk", "hyperparameters": hyper, "max_samples": 10000},
             "training": {"samples": 0, "seed": 1}
         });

@@ -14,12 +14,12 @@ pub mod learning;
 pub mod measure;
 pub mod overload;
 pub mod planning;
-pub mod planning_http;
 pub mod plot;
 pub mod protocol;
 pub mod replicas;
 pub mod scaling;
 pub mod speed;
+pub mod workload;
 
 /// A boxed error for the command-line entry points.
 pub type BenchError = Box<dyn std::error::Error + Send + Sync>;

@@ -11,7 +11,7 @@
 //!   of the in-process two-core throughput.
 
 use super::measure::{best_time, micros_per, sig, Table};
-use super::scaling::{paper_samples, two_threads, BATCH};
+use super::workload::{paper_samples, two_threads, BATCH};
 use super::BenchError;
 use clearance_core::gp::{CholeskyFactor, GpModel, Hyperparameters};
 use clearance_core::kernel::{FeatureMatrix, Kernel, KernelKind};

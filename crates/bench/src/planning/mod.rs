@@ -7,17 +7,22 @@
 //! joint-space line between them violates the clearance. Every row runs the whole planner,
 //! [`clearance_core::planning::plan`] (the function `clearance plan` runs): its own RRT seed
 //! on its own model, shortcuts, the optimiser, the certification and its repairs, with the
-//! planner flags shared with `clearance plan` ([`PlannerFlags`]). Every path is then judged on
+//! planner flags shared with `clearance plan` ([`PlannerFlags`](clearance::cli::PlannerFlags)). Every path is then judged on
 //! the TRUE geometry, densely: waypoints and the segments between them at 0.01 rad per joint.
 //!
 //! **Rows** ([`ROWS`]): each is a planning model and a certifier built from the problem's
 //! trained models and sensor ([`Fitted`]), the GP kinds and the workspace field model among
 //! them. To add a row, add its trained model to [`Fitted`] and one [`Row`] to [`ROWS`].
 
+mod http;
 mod narrow;
+mod problems;
 
-use super::BenchError;
-use clearance::cli::PlannerFlags;
+use problems::start_and_goal;
+pub use problems::PlanningArgs;
+
+use crate::measure::quantile;
+use crate::BenchError;
 use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::geometry::Scene;
 use clearance_core::gp::{FitOptions, GpModel};
@@ -30,8 +35,8 @@ use clearance_core::planning::distance::{
     OracleModel,
 };
 use clearance_core::planning::{
-    dense_min_distance, edge_points, plan, Certifier, ExactCertifier, Formulation, ModelCertifier,
-    PlanOptions, PlannedPath, PlanningError,
+    dense_min_distance, plan, Certifier, ExactCertifier, Formulation, ModelCertifier, PlanOptions,
+    PlannedPath, PlanningError,
 };
 use clearance_core::regression::KernelRegression;
 use clearance_core::robot::Arm;
@@ -40,42 +45,8 @@ use clearance_core::scenario::paper_scene;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// Flags of `clearance-bench planning`.
-#[derive(Debug, Clone, clap::Args)]
-pub struct PlanningArgs {
-    /// Number of random problems (each with its own scene and training set).
-    #[arg(long, default_value_t = 20)]
-    pub problems: usize,
-    /// Where the tables (markdown and JSON) and the figure go.
-    #[arg(long, default_value = "bench-results/planning")]
-    pub out: PathBuf,
-    /// Scene seed of the first problem.
-    #[arg(long, default_value_t = 0)]
-    pub seed: u64,
-    /// Noisy training samples per problem.
-    #[arg(long, default_value_t = 500)]
-    pub samples: usize,
-    /// Sensor noise standard deviation.
-    #[arg(long, default_value_t = 0.05)]
-    pub noise: f64,
-    /// Only these rows (comma separated keys, see the report); all by default.
-    #[arg(long, value_delimiter = ',')]
-    pub rows: Vec<String>,
-    /// Skip the narrow passage.
-    #[arg(long)]
-    pub skip_narrow: bool,
-    /// Also plan the README example and variants through a local `clearance serve` (this
-    /// executable's hidden `serve`) and in-process on the same model, side by side.
-    #[arg(long)]
-    pub http: bool,
-    /// The planner's settings (shared with `clearance plan`).
-    #[command(flatten)]
-    pub planner: PlannerFlags,
-}
 
 /// The paper's (MATLAB) numbers: time (s), L, min d - d_min (Table II) or min d (Table III).
 const PAPER: [(&str, [f64; 3], [f64; 3]); 5] = [
@@ -355,55 +326,6 @@ pub struct ProblemInfo {
     pub fit_seconds: [f64; 5],
 }
 
-/// Picks start and goal: free by `clear` on the truth, end effectors at least 2 from the base
-/// and 0.4 to 1.5 rad either side of the obstacle's direction, the straight line between them
-/// violating `d_min`.
-pub(crate) fn start_and_goal(
-    scene: &Scene,
-    rng: &mut ChaCha8Rng,
-    d_min: f64,
-) -> (Vec<f64>, Vec<f64>) {
-    let arm = scene.arm();
-    let vertices = scene.obstacles()[0].vertices();
-    let cx = vertices.iter().map(|v| v[0]).sum::<f64>() / vertices.len() as f64;
-    let cy = vertices.iter().map(|v| v[1]).sum::<f64>() / vertices.len() as f64;
-    let direction = cy.atan2(cx);
-    let side = |q: &[f64]| {
-        let p = arm.end_effector(q);
-        let r = p[0].hypot(p[1]);
-        let mut a = p[1].atan2(p[0]) - direction;
-        while a > std::f64::consts::PI {
-            a -= std::f64::consts::TAU;
-        }
-        while a < -std::f64::consts::PI {
-            a += std::f64::consts::TAU;
-        }
-        (r, a)
-    };
-    let draw = |sign: f64, rng: &mut ChaCha8Rng| loop {
-        let q = arm.sample_uniform(rng);
-        let (r, a) = side(&q);
-        if r >= 2.0
-            && (0.4..=1.5).contains(&(sign * a))
-            && scene.signed_distance(&q) >= d_min + 0.15
-        {
-            return q;
-        }
-    };
-    let mut fallback = None;
-    for _ in 0..200 {
-        let (start, goal) = (draw(-1.0, rng), draw(1.0, rng));
-        let blocked = edge_points(&start, &goal, 0.02)
-            .iter()
-            .any(|q| scene.signed_distance(q) < d_min);
-        if blocked {
-            return (start, goal);
-        }
-        fallback.get_or_insert((start, goal));
-    }
-    fallback.expect("200 draws")
-}
-
 fn fit(args: &PlanningArgs, seed: u64) -> Result<(Fitted, [f64; 5]), BenchError> {
     let scene = Arc::new(paper_scene(seed, 7)?);
     let arm = Arc::new(scene.arm().clone());
@@ -655,7 +577,7 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
         started.elapsed().as_secs_f64()
     ));
     let http = if args.http {
-        let h = crate::planning_http::run(&args)?;
+        let h = http::run(&args)?;
         report.push('\n');
         report.push_str(&h.markdown);
         Some(h.json)
@@ -686,17 +608,6 @@ pub fn run(args: PlanningArgs) -> Result<(), BenchError> {
     )?;
     eprintln!("wrote {}", args.out.join("planning.md").display());
     Ok(())
-}
-
-/// The `q`-quantile (nearest rank) of `values`.
-pub fn quantile(values: &[f64], q: f64) -> f64 {
-    let mut v: Vec<f64> = values.iter().copied().filter(|x| !x.is_nan()).collect();
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
-    v[rank - 1]
 }
 
 fn table(records: &[Record], rows: &[&Row], objective: Formulation, d_min: f64) -> String {
@@ -790,6 +701,8 @@ fn table(records: &[Record], rows: &[&Row], objective: Formulation, d_min: f64) 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clearance::cli::PlannerFlags;
+    use std::path::PathBuf;
 
     #[test]
     fn start_and_goal_are_free_and_on_either_side() {
@@ -811,15 +724,6 @@ mod tests {
         ];
         let cross = |p: [f64; 2]| c[0] * p[1] - c[1] * p[0];
         assert!(cross(a) * cross(b) < 0.0);
-    }
-
-    #[test]
-    fn quantiles_by_nearest_rank() {
-        let v = [3.0, 1.0, 2.0, 4.0, f64::NAN];
-        assert_eq!(quantile(&v, 0.5), 2.0);
-        assert_eq!(quantile(&v, 0.95), 4.0);
-        assert_eq!(quantile(&v, 1.0), 4.0);
-        assert!(quantile(&[], 0.5).is_nan());
     }
 
     #[test]

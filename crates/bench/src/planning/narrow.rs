@@ -5,7 +5,8 @@
 //! workspace field model (trained on the same readings) is the field's row: how much of the
 //! passage it answers itself instead of the sensor.
 
-use super::{BenchError, PlanningArgs};
+use super::problems::PlanningArgs;
+use crate::BenchError;
 use clearance_core::field::{FieldModel, FieldSettings};
 use clearance_core::geometry::{Obstacle, Scene};
 use clearance_core::gp::{FitOptions, GpModel};

@@ -166,8 +166,8 @@ pub fn run(args: ReplicasArgs) -> Result<(), BenchError> {
 fn measure(args: &ReplicasArgs, store_flags: &[&str]) -> Result<(), BenchError> {
     let replicas = [replica(store_flags)?, replica(store_flags)?];
     let embedded = replica(&[])?;
-    let hyper = super::scaling::reference_hyperparameters()?;
-    let (scene, qs, ys) = super::scaling::paper_samples(500, 21)?;
+    let hyper = super::workload::reference_hyperparameters()?;
+    let (scene, qs, ys) = super::workload::paper_samples(500, 21)?;
     let test = clearance_core::sampling::uniform_configurations(scene.arm(), 1000, 22);
     // the environment, created through the first replica, served by the second
     let pg = HttpBench::new(Some(&replicas[0].url), hyper, &qs, &ys, &test)?;

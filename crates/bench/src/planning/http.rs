@@ -14,8 +14,9 @@
 //! mean wherever it can) and computing every bound, as the server does for a query (the API
 //! has no such question): the second ratio is what HTTP itself adds.
 
-use super::BenchError;
-use crate::planning::{quantile, PlanningArgs};
+use super::problems::{start_and_goal, PlanningArgs};
+use crate::measure::quantile;
+use crate::BenchError;
 use clearance::plan_cli::{PlanArgs, PlanOn};
 use clearance::registry::Runtime;
 use clearance_api::client::{Client, HttpDistanceModel};
@@ -121,11 +122,7 @@ pub fn run(args: &PlanningArgs) -> Result<HttpResult, BenchError> {
     )];
     let mut rng = ChaCha8Rng::seed_from_u64(0x177F);
     for _ in 0..4 {
-        pairs.push(crate::planning::start_and_goal(
-            &runtime.scene,
-            &mut rng,
-            args.planner.d_min,
-        ));
+        pairs.push(start_and_goal(&runtime.scene, &mut rng, args.planner.d_min));
     }
     let options = args.planner.options(Formulation::Clearance);
     let hyper = state
