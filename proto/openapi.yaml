@@ -789,7 +789,7 @@ paths:
     post:
       tags: [ui]
       operationId: uiPose
-      summary: "UI endpoint: the arm's collision shapes at each configuration, with the nearest pair of a simulated sensor's exact geometry."
+      summary: "UI endpoint: the arm's collision shapes (a robot given by URDF: their placements) at each configuration, with the nearest pair of a simulated sensor's exact geometry."
       description: |
         Checked as a query is (1 to `--max-batch` configurations of length `dof`) and admitted
         by the cost of an exact query of the same configurations.
@@ -2068,21 +2068,110 @@ components:
         type: number
       minItems: 2
       maxItems: 2
+    UiCoordinates:
+      description: A point or vector in the world frame; 2 coordinates for the planar arm, 3 for a robot given by URDF.
+      type: array
+      items:
+        type: number
+      minItems: 2
+      maxItems: 3
+    UiPoint3:
+      type: array
+      items:
+        type: number
+      minItems: 3
+      maxItems: 3
+    UiTriangles:
+      description: Three indices into `vertices` per triangle.
+      type: array
+      items:
+        type: array
+        items:
+          type: integer
+          minimum: 0
+        minItems: 3
+        maxItems: 3
     UiShape:
-      description: A shape to draw, named by its kind as obstacles are in a spec (planar arms have `polygon`).
+      description: |
+        A shape to draw, named by its kind as obstacles are in a spec: `polygon` for the planar
+        arm's links and obstacles; for a robot given by URDF, `solid` (a solid obstacle's surface
+        as triangles) or `points` (a point cloud).
+      oneOf:
+        - type: object
+          additionalProperties: false
+          required: [polygon]
+          properties:
+            polygon:
+              description: The vertices in order, in the world frame.
+              type: array
+              items:
+                $ref: "#/components/schemas/UiPoint"
+        - type: object
+          additionalProperties: false
+          required: [solid]
+          properties:
+            solid:
+              type: object
+              additionalProperties: false
+              required: [kind, vertices, triangles]
+              properties:
+                kind:
+                  description: What the spec made it from.
+                  type: string
+                  enum: [box, cylinder, sphere, capsule, convex]
+                vertices:
+                  description: The surface's vertices in the world frame.
+                  type: array
+                  items:
+                    $ref: "#/components/schemas/UiPoint3"
+                triangles:
+                  $ref: "#/components/schemas/UiTriangles"
+        - type: object
+          additionalProperties: false
+          required: [points]
+          properties:
+            points:
+              type: object
+              additionalProperties: false
+              required: [positions, radius, total]
+              properties:
+                positions:
+                  description: Sphere centres in the world frame, of at most 5000 points (an even stride through the cloud).
+                  type: array
+                  items:
+                    $ref: "#/components/schemas/UiPoint3"
+                radius:
+                  description: Every sphere's radius.
+                  type: number
+                  minimum: 0
+                total:
+                  description: Points in the cloud.
+                  type: integer
+                  minimum: 1
+    UiRobotShape:
+      description: One collision shape of a robot given by URDF, in its own frame (the pose endpoint's `shapes` place it).
       type: object
       additionalProperties: false
-      required: [polygon]
+      required: [link, kind, vertices, triangles]
       properties:
-        polygon:
-          description: The vertices in order, in the world frame.
+        link:
+          description: The URDF link it belongs to.
+          type: string
+        kind:
+          description: What it was made from (a mesh is drawn and used as its convex hull).
+          type: string
+          enum: [box, cylinder, capsule, sphere, convex_hull]
+        vertices:
+          description: The surface's vertices in the shape's frame.
           type: array
           items:
-            $ref: "#/components/schemas/UiPoint"
+            $ref: "#/components/schemas/UiPoint3"
+        triangles:
+          $ref: "#/components/schemas/UiTriangles"
     UiScene:
       type: object
       additionalProperties: false
-      required: [name, model_version, dimensions, joints, joint_limits, obstacles, extent, exact, samples]
+      required: [name, model_version, dimensions, joints, joint_limits, obstacles, extent, exact, plannable, samples]
       properties:
         name:
           type: string
@@ -2090,10 +2179,11 @@ components:
           type: integer
           minimum: 1
         dimensions:
-          description: 2 for the planar arm.
+          description: 2 for the planar arm, 3 for a robot given by URDF.
           type: integer
+          enum: [2, 3]
         joints:
-          description: One name per joint.
+          description: One name per joint (the URDF's joint names for a robot given by URDF).
           type: array
           items:
             type: string
@@ -2105,13 +2195,23 @@ components:
           type: array
           items:
             $ref: "#/components/schemas/UiShape"
+        robot_shapes:
+          description: A robot given by URDF only; every collision shape, in the order of the pose endpoint's `shapes`.
+          type: array
+          items:
+            $ref: "#/components/schemas/UiRobotShape"
         extent:
           description: "`[min, max]` corners of a box holding the arm's reach and every obstacle."
           type: array
+          minItems: 2
+          maxItems: 2
           items:
-            $ref: "#/components/schemas/UiPoint"
+            $ref: "#/components/schemas/UiCoordinates"
         exact:
           description: "Whether the exact geometry answers (`mode: exact`; a simulated sensor)."
+          type: boolean
+        plannable:
+          description: Whether the plan endpoint plans for this robot (planar arms only so far; a robot given by URDF is answered 422).
           type: boolean
         samples:
           type: object
@@ -2123,10 +2223,10 @@ components:
               type: integer
               minimum: 0
             tips:
-              description: End positions of at most 5000 of them (an even stride through the set).
+              description: End positions (the tip link's origin for a robot given by URDF) of at most 5000 of them (an even stride through the set).
               type: array
               items:
-                $ref: "#/components/schemas/UiPoint"
+                $ref: "#/components/schemas/UiCoordinates"
             distances:
               description: Their distance labels.
               type: array
@@ -2155,15 +2255,33 @@ components:
           items:
             type: object
             additionalProperties: false
-            required: [links, tip, closest]
+            required: [tip, closest]
             properties:
               links:
-                description: Every link's collision shape.
+                description: The planar arm only; every link's collision shape (a `polygon`).
                 type: array
                 items:
                   $ref: "#/components/schemas/UiShape"
+              shapes:
+                description: A robot given by URDF only; where each of the scene's `robot_shapes` is.
+                type: array
+                items:
+                  type: object
+                  additionalProperties: false
+                  required: [position, orientation]
+                  properties:
+                    position:
+                      $ref: "#/components/schemas/UiPoint3"
+                    orientation:
+                      description: A unit quaternion `[x, y, z, w]` from the shape's frame to the world frame.
+                      type: array
+                      items:
+                        type: number
+                      minItems: 4
+                      maxItems: 4
               tip:
-                $ref: "#/components/schemas/UiPoint"
+                description: The end of the last link (the tip link's origin for a robot given by URDF).
+                $ref: "#/components/schemas/UiCoordinates"
               closest:
                 description: The nearest link-obstacle pair (a simulated sensor's exact geometry; null otherwise or without obstacles).
                 type: [object, "null"]
@@ -2175,12 +2293,17 @@ components:
                     type: number
                   link:
                     type: integer
+                  shape:
+                    description: A robot given by URDF only; the collision shape (an index into the scene's `robot_shapes`).
+                    type: integer
                   obstacle:
                     type: integer
                   point:
-                    $ref: "#/components/schemas/UiPoint"
+                    description: The witness point on the link.
+                    $ref: "#/components/schemas/UiCoordinates"
                   normal:
-                    $ref: "#/components/schemas/UiPoint"
+                    description: The unit normal from the link towards the obstacle.
+                    $ref: "#/components/schemas/UiCoordinates"
     UiPlanRequest:
       type: object
       additionalProperties: false

@@ -303,6 +303,9 @@
       $('plan-start').dataset.env = name;
     }
     $('plan-mode').querySelector('option[value=exact]').disabled = !scene.exact;
+    // the planner plans for planar arms only so far: the form says so instead of failing
+    $('plan-unavailable').hidden = scene.plannable;
+    for (const control of $('plan-form').elements) control.disabled = !scene.plannable;
     clearSlices();
     probe();
   }
@@ -310,9 +313,13 @@
   function caption(scene) {
     const s = scene.samples;
     const shown = s.tips.length < s.total ? `${s.tips.length} of ${s.total}` : `${s.total}`;
-    return `${scene.obstacles.length} obstacle(s); dots: the end positions of ${shown} training samples, ` +
+    const solid = scene.dimensions === 3
+      ? `${scene.robot_shapes.length} collision shape(s) of the robot (the nearest one darker); `
+      : '';
+    return `${solid}${scene.obstacles.length} obstacle(s); dots: the end positions of ${shown} training samples, ` +
       'coloured by their distance labels (red near or in collision, blue far).' +
-      (scene.exact ? ' Green: the nearest point and its normal (exact geometry).' : '');
+      (scene.exact ? ' Green: the nearest point and its normal (exact geometry).' : '') +
+      (scene.dimensions === 3 ? ' Drag or arrow keys to orbit, wheel or +/− to zoom, 0 to reset.' : '');
   }
 
   function initialConfiguration(scene) {
@@ -323,11 +330,267 @@
 
   function makeSceneView(container, scene) {
     container.replaceChildren();
-    if (scene.dimensions !== 2) {
-      container.append(el('p', { class: 'muted', text: `A ${scene.dimensions}D scene: this page draws planar arms only.` }));
-      return { setPose() {}, setPlan() {}, setFrame() {}, draw() {} };
-    }
+    if (scene.dimensions === 3) return new SpatialView(container, scene);
     return new PlanarView(container, scene);
+  }
+
+  // ---------------------------------------------------------------- the scene in 3D
+
+  const sub3 = (a, b) => [a[0] - b[0], a[1] - b[1], a[2] - b[2]];
+  const dot3 = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+  const cross3 = (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+  const unit3 = (a) => {
+    const n = Math.hypot(a[0], a[1], a[2]) || 1;
+    return [a[0] / n, a[1] / n, a[2] / n];
+  };
+
+  /** `v` rotated by the unit quaternion `[x, y, z, w]` and moved by `t`. */
+  function place(q, t, v) {
+    const [x, y, z, w] = q;
+    // v + 2w (u x v) + 2 u x (u x v), u the quaternion's vector part
+    const cx = y * v[2] - z * v[1];
+    const cy = z * v[0] - x * v[2];
+    const cz = x * v[1] - y * v[0];
+    return [
+      v[0] + 2 * (w * cx + y * cz - z * cy) + t[0],
+      v[1] + 2 * (w * cy + z * cx - x * cz) + t[1],
+      v[2] + 2 * (w * cz + x * cy - y * cx) + t[2],
+    ];
+  }
+
+  const ROBOT = [240, 168, 48];
+  const NEAREST = [222, 96, 32];
+  const OBSTACLE = [134, 141, 154];
+  const CLOUD = [92, 99, 112];
+
+  /**
+   * A robot given by URDF among solids on a canvas: the scene's surfaces (the server's
+   * triangles of every collision shape and obstacle) in perspective, drawn far to near with flat
+   * shading; the training samples' end positions as dots; the nearest pair's witness point and
+   * normal. Drag (or the arrow keys, the view focused) orbits, the wheel (or + and -) zooms, 0
+   * resets the view. The world's z is up, as in URDF.
+   */
+  class SpatialView {
+    constructor(container, scene) {
+      this.scene = scene;
+      this.size = 460;
+      this.canvas = el('canvas', {
+        id: 'scene', role: 'img', tabindex: '0',
+        'aria-label': 'the robot among the obstacles: drag or arrow keys to orbit, wheel or + and - to zoom, 0 to reset',
+      });
+      container.append(this.canvas);
+      this.ctx = setupCanvas(this.canvas, this.size, this.size);
+      this.solids = scene.obstacles.filter((o) => o.solid).map((o) => o.solid);
+      this.clouds = scene.obstacles.filter((o) => o.points).map((o) => o.points);
+      // framed on what is there (the obstacles, the samples' tips, the base), not on the
+      // reach's bound, which holds every configuration
+      const seen = [[0, 0, 0], ...scene.samples.tips];
+      for (const o of this.solids) seen.push(...o.vertices);
+      for (const c of this.clouds) seen.push(...c.positions);
+      const lo = [0, 1, 2].map((k) => Math.min(...seen.map((p) => p[k])));
+      const hi = [0, 1, 2].map((k) => Math.max(...seen.map((p) => p[k])));
+      this.frame = [lo, hi];
+      this.target = lo.map((v, i) => (v + hi[i]) / 2);
+      this.radius = Math.max(1e-3, Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]) / 2);
+      const s = scene.samples;
+      this.tipScale = Math.max(0.1, ...s.distances.map(Math.abs)) / 2;
+      this.pose = null;
+      this.resetView();
+      this.bind();
+    }
+
+    resetView() {
+      this.yaw = -2.2;
+      this.pitch = 0.55;
+      this.distance = 2.8 * this.radius;
+      this.draw();
+    }
+
+    orbit(dYaw, dPitch) {
+      this.yaw += dYaw;
+      this.pitch = Math.max(-1.5, Math.min(1.5, this.pitch + dPitch));
+      this.draw();
+    }
+
+    zoom(factor) {
+      this.distance = Math.max(0.2 * this.radius, Math.min(20 * this.radius, this.distance * factor));
+      this.draw();
+    }
+
+    bind() {
+      const c = this.canvas;
+      let drag = null;
+      c.addEventListener('pointerdown', (e) => {
+        drag = [e.clientX, e.clientY];
+        c.setPointerCapture(e.pointerId);
+        c.focus();
+      });
+      c.addEventListener('pointermove', (e) => {
+        if (!drag) return;
+        const [x, y] = drag;
+        drag = [e.clientX, e.clientY];
+        this.orbit(-(e.clientX - x) * 0.01, (e.clientY - y) * 0.01);
+      });
+      const end = () => { drag = null; };
+      c.addEventListener('pointerup', end);
+      c.addEventListener('pointercancel', end);
+      c.addEventListener('wheel', (e) => {
+        e.preventDefault();
+        this.zoom(Math.exp(Math.max(-1, Math.min(1, e.deltaY * 0.002))));
+      }, { passive: false });
+      c.addEventListener('keydown', (e) => {
+        if (e.ctrlKey || e.metaKey || e.altKey) return;
+        const step = e.shiftKey ? 0.4 : 0.1;
+        const keys = {
+          ArrowLeft: () => this.orbit(step, 0),
+          ArrowRight: () => this.orbit(-step, 0),
+          ArrowUp: () => this.orbit(0, step),
+          ArrowDown: () => this.orbit(0, -step),
+          '+': () => this.zoom(0.85),
+          '=': () => this.zoom(0.85),
+          '-': () => this.zoom(1 / 0.85),
+          0: () => this.resetView(),
+        };
+        const act = keys[e.key];
+        if (!act) return;
+        e.preventDefault();
+        act();
+      });
+    }
+
+    setPose(pose) { this.pose = pose; this.draw(); }
+    // the planner plans for planar arms only: nothing of a plan to draw
+    setPlan() {}
+    setFrame() {}
+
+    /** The camera: the eye and its right, up and forward axes. */
+    camera() {
+      const cp = Math.cos(this.pitch);
+      const dir = [cp * Math.cos(this.yaw), cp * Math.sin(this.yaw), Math.sin(this.pitch)];
+      const eye = this.target.map((t, i) => t + this.distance * dir[i]);
+      const forward = dir.map((d) => -d);
+      const right = unit3(cross3(forward, [0, 0, 1]));
+      const up = cross3(right, forward);
+      const focal = (this.size / 2) / Math.tan((38 * Math.PI) / 360);
+      return { eye, forward, right, up, focal };
+    }
+
+    /** `[x, y, depth]` on the canvas, or null behind the eye. */
+    project(cam, p) {
+      const d = sub3(p, cam.eye);
+      const z = dot3(d, cam.forward);
+      if (z <= 1e-6 * this.radius) return null;
+      const k = cam.focal / z;
+      return [this.size / 2 + k * dot3(d, cam.right), this.size / 2 - k * dot3(d, cam.up), z];
+    }
+
+    /** Pushes the triangles of one surface (world-frame vertices) onto `faces`. */
+    addSurface(cam, faces, vertices, triangles, colour, light) {
+      const projected = vertices.map((v) => this.project(cam, v));
+      for (const [a, b, c] of triangles) {
+        const pa = projected[a], pb = projected[b], pc = projected[c];
+        if (!pa || !pb || !pc) continue;
+        let n = unit3(cross3(sub3(vertices[b], vertices[a]), sub3(vertices[c], vertices[a])));
+        if (dot3(n, sub3(cam.eye, vertices[a])) < 0) n = n.map((x) => -x);
+        const shade = 0.42 + 0.58 * Math.max(0, dot3(n, light));
+        const [r, g, bl] = colour.map((x) => Math.round(x * shade));
+        faces.push({ depth: (pa[2] + pb[2] + pc[2]) / 3, points: [pa, pb, pc], fill: `rgb(${r},${g},${bl})` });
+      }
+    }
+
+    draw() {
+      const ctx = this.ctx;
+      const size = this.size;
+      ctx.fillStyle = '#fcfcfd';
+      ctx.fillRect(0, 0, size, size);
+      const cam = this.camera();
+      // a light from over the viewer's left shoulder
+      const light = unit3(cam.right.map((r, i) => -0.5 * r + 0.7 * cam.up[i] - cam.forward[i]));
+      this.drawGround(ctx, cam);
+      const items = [];
+      for (const s of this.solids) this.addSurface(cam, items, s.vertices, s.triangles, OBSTACLE, light);
+      const pose = this.pose;
+      if (pose && pose.shapes && this.scene.robot_shapes) {
+        const nearest = pose.closest ? pose.closest.shape : -1;
+        this.scene.robot_shapes.forEach((shape, i) => {
+          const at = pose.shapes[i];
+          const world = shape.vertices.map((v) => place(at.orientation, at.position, v));
+          this.addSurface(cam, items, world, shape.triangles, i === nearest ? NEAREST : ROBOT, light);
+        });
+      }
+      for (const c of this.clouds) {
+        for (const p of c.positions) {
+          const q = this.project(cam, p);
+          if (q) items.push({ depth: q[2], dot: q, r: Math.max(1.5, (c.radius * cam.focal) / q[2]), fill: `rgb(${CLOUD.join(',')})` });
+        }
+      }
+      const s = this.scene.samples;
+      s.tips.forEach((p, i) => {
+        const q = this.project(cam, p);
+        if (!q) return;
+        const [r, g, b] = diverging(s.distances[i], this.tipScale);
+        items.push({ depth: q[2], square: q, fill: `rgba(${r},${g},${b},0.6)` });
+      });
+      items.sort((a, b) => b.depth - a.depth);
+      ctx.lineJoin = 'round';
+      ctx.lineWidth = 0.6;
+      for (const it of items) {
+        ctx.fillStyle = it.fill;
+        if (it.points) {
+          const [a, b, c] = it.points;
+          ctx.beginPath();
+          ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]); ctx.lineTo(c[0], c[1]);
+          ctx.closePath();
+          ctx.fill();
+          ctx.strokeStyle = it.fill;
+          ctx.stroke();
+        } else if (it.dot) {
+          ctx.beginPath(); ctx.arc(it.dot[0], it.dot[1], it.r, 0, 2 * Math.PI); ctx.fill();
+        } else {
+          ctx.fillRect(it.square[0] - 1.5, it.square[1] - 1.5, 3, 3);
+        }
+      }
+      const c = pose && pose.closest;
+      if (c && c.point.length === 3) {
+        const a = this.project(cam, c.point);
+        const len = Math.max(0, Math.min(c.distance, 3 * this.radius));
+        const b = this.project(cam, c.point.map((x, i) => x + c.normal[i] * len));
+        if (a && b) {
+          ctx.strokeStyle = '#0a8a3a';
+          ctx.fillStyle = '#0a8a3a';
+          ctx.lineWidth = 2.5;
+          ctx.beginPath(); ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]); ctx.stroke();
+          ctx.beginPath(); ctx.arc(a[0], a[1], 3.5, 0, 2 * Math.PI); ctx.fill();
+          ctx.beginPath(); ctx.arc(b[0], b[1], 2.5, 0, 2 * Math.PI); ctx.fill();
+        }
+      }
+      this.canvas.dataset.view = JSON.stringify({ yaw: this.yaw, pitch: this.pitch, distance: this.distance });
+    }
+
+    /** A grid on the plane z = 0 over the extent, and the world's axes at the origin. */
+    drawGround(ctx, cam) {
+      const [lo, hi] = this.frame;
+      const span = Math.max(hi[0] - lo[0], hi[1] - lo[1]);
+      const raw = span / 10;
+      const step = [0.05, 0.1, 0.2, 0.25, 0.5, 1, 2, 5, 10].find((x) => x >= raw) || raw;
+      const line = (p, q, colour, width) => {
+        const a = this.project(cam, p);
+        const b = this.project(cam, q);
+        if (!a || !b) return;
+        ctx.strokeStyle = colour;
+        ctx.lineWidth = width;
+        ctx.beginPath(); ctx.moveTo(a[0], a[1]); ctx.lineTo(b[0], b[1]); ctx.stroke();
+      };
+      const x0 = Math.floor(lo[0] / step) * step, x1 = Math.ceil(hi[0] / step) * step;
+      const y0 = Math.floor(lo[1] / step) * step, y1 = Math.ceil(hi[1] / step) * step;
+      for (let x = x0; x <= x1 + 1e-9; x += step) line([x, y0, 0], [x, y1, 0], '#e3e6eb', 1);
+      for (let y = y0; y <= y1 + 1e-9; y += step) line([x0, y, 0], [x1, y, 0], '#e3e6eb', 1);
+      // the world's axes, short and light (x red, y olive, z blue: green is the nearest pair's)
+      const axis = 0.2 * this.radius;
+      line([0, 0, 0], [axis, 0, 0], 'rgba(208,64,64,0.7)', 1.5);
+      line([0, 0, 0], [0, axis, 0], 'rgba(150,150,40,0.8)', 1.5);
+      line([0, 0, 0], [0, 0, axis], 'rgba(48,96,208,0.7)', 1.5);
+    }
   }
 
   /** The planar scene on a canvas: obstacles and samples once, the arm and plan per frame. */
@@ -827,6 +1090,10 @@
   async function runPlan() {
     if (!app.current || planning) return;
     const { name, scene } = app.current;
+    if (!scene.plannable) {
+      status('the planner plans for planar arms only so far', 'error');
+      return;
+    }
     const dof = scene.joints.length;
     const body = {
       start: parseConfiguration($('plan-start').value, dof),

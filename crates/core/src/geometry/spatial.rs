@@ -159,6 +159,36 @@ impl SolidObstacle {
         &self.aabb
     }
 
+    /// Its pose in the world frame (the primitive's axis convention folded in: parry's).
+    pub fn pose(&self) -> &Pose3 {
+        &self.pose
+    }
+
+    /// Its surface in the world frame (see [`surface`]); `None` for a point cloud.
+    pub fn surface(&self) -> Option<Surface> {
+        let mut s = surface(&*self.shape)?;
+        for v in &mut s.vertices {
+            *v = (self.pose * Vec3::from_array(*v)).to_array();
+        }
+        Some(s)
+    }
+
+    /// A point cloud's sphere centres in the world frame and their radius; `None` for a solid.
+    pub fn cloud(&self) -> Option<(Vec<[f64; 3]>, f64)> {
+        let compound = self.shape.as_compound()?;
+        let radius = compound
+            .shapes()
+            .first()
+            .and_then(|(_, s)| s.as_ball())
+            .map_or(0.0, |b| b.radius);
+        let centres = compound
+            .shapes()
+            .iter()
+            .map(|(p, _)| (self.pose * *p).translation.to_array())
+            .collect();
+        Some((centres, radius))
+    }
+
     /// How many pair evaluations this obstacle counts for in a cost estimate: 1, or for a
     /// point cloud the depth of its hierarchy, `1 + log2(points)`.
     pub fn evaluation_weight(&self) -> u64 {
@@ -413,6 +443,62 @@ impl SpatialScene {
         }
         (n.distance, grad)
     }
+}
+
+/// A shape's surface as triangles, for drawing: vertices in the shape's frame and, per
+/// triangle, three indices into them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Surface {
+    /// The vertices.
+    pub vertices: Vec<[f64; 3]>,
+    /// Three vertex indices per triangle.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// Subdivisions of a round surface around its axis (and from pole to pole): enough for a
+/// smooth outline on a page, few enough to redraw hundreds of shapes per frame.
+const ROUND_SUBDIVISIONS: u32 = 20;
+
+/// The surface of a convex shape (a box, cylinder, capsule, sphere or convex hull, in parry's
+/// frame of the shape); `None` for anything else (a point cloud's compound).
+pub fn surface(shape: &dyn Shape) -> Option<Surface> {
+    let (vertices, triangles) = if let Some(c) = shape.as_cuboid() {
+        c.to_trimesh()
+    } else if let Some(b) = shape.as_ball() {
+        b.to_trimesh(ROUND_SUBDIVISIONS, ROUND_SUBDIVISIONS / 2)
+    } else if let Some(c) = shape.as_cylinder() {
+        c.to_trimesh(ROUND_SUBDIVISIONS)
+    } else if let Some(c) = shape.as_capsule() {
+        c.to_trimesh(ROUND_SUBDIVISIONS, ROUND_SUBDIVISIONS / 2)
+    } else if let Some(c) = shape.as_convex_polyhedron() {
+        c.to_trimesh()
+    } else {
+        return None;
+    };
+    Some(Surface {
+        vertices: vertices.iter().map(|v| v.to_array()).collect(),
+        triangles,
+    })
+}
+
+/// The nearest pair's witness point on the robot's shape and the unit normal from it towards
+/// the obstacle, in the world frame, at the poses `k` holds (`None` where contact finds none).
+pub fn witness_of(
+    scene: &SpatialScene,
+    k: &Kinematics,
+    n: &Nearest,
+) -> Option<([f64; 3], [f64; 3])> {
+    let shape = scene.robot.shapes().get(n.shape)?;
+    let obstacle = scene.obstacles.get(n.other)?;
+    let pose = k.shapes.get(n.shape)?;
+    witness(
+        pose,
+        &*shape.shape,
+        &obstacle.pose,
+        &*obstacle.shape,
+        n.distance,
+    )
+    .map(|(p, normal)| (p.to_array(), normal.to_array()))
 }
 
 /// The most vertices a `convex` obstacle may have (the same bound as a mesh's).

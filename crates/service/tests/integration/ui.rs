@@ -343,6 +343,7 @@ fn the_page_works_in_a_real_browser() {
     let app = app_with_token();
     app.create_env("paper", &paper_spec());
     app.create_env("small-field", &crate::support::quick_field_spec(3, 200));
+    app.create_env("slider", &crate::spatial::slider_spec(60));
     let out = Command::new(&python)
         .args([
             "-m",
@@ -356,6 +357,7 @@ fn the_page_works_in_a_real_browser() {
         .env("CLEARANCE_UI_URL", app.base_url())
         .env("CLEARANCE_UI_TOKEN", TOKEN)
         .env("CLEARANCE_UI_ENV", "paper")
+        .env("CLEARANCE_UI_ENV3D", "slider")
         .env("CLEARANCE_UI_SCREENSHOTS", &shots)
         .env("CLEARANCE_CHROMIUM", &chromium)
         .env("PYTHONDONTWRITEBYTECODE", "1")
@@ -371,4 +373,179 @@ fn the_page_works_in_a_real_browser() {
         app.stderr_tail()
     );
     assert!(stdout.contains(" passed"), "pytest ran no test:\n{stdout}");
+}
+
+/// Errors of `value` against the named schema of `proto/openapi.yaml`.
+fn schema_errors(schema: &str, value: &Value) -> Vec<String> {
+    let doc = crate::contract::openapi();
+    let reference = json!({"$ref": format!("#/components/schemas/{schema}")});
+    crate::contract::check(&doc, &reference, value, "$")
+}
+
+fn near(a: &[f64], b: &[f64], tolerance: f64) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| (x - y).abs() <= tolerance)
+}
+
+fn length(v: [f64; 3]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+#[test]
+fn a_robot_given_by_urdf_is_drawn_in_3d_with_the_exact_querys_nearest_pair() {
+    let app = TestApp::start();
+    app.create_env("slider", &crate::spatial::slider_spec(30));
+    app.create_env("planar", &quick_spec(3, 20));
+    let scene = app
+        .get("/ui/api/environments/slider/scene")
+        .expect(200)
+        .json();
+    let errors = schema_errors("UiScene", &scene);
+    assert!(errors.is_empty(), "{errors:?}\n{scene}");
+    assert_eq!(scene["dimensions"], 3);
+    assert_eq!(scene["joints"], json!(["turn", "reach"]));
+    assert_eq!(scene["exact"], true);
+    assert_eq!(scene["plannable"], false);
+    // the spec's shapes: the base's and the arm's spheres and the hand's mesh as its hull
+    let shapes = scene["robot_shapes"].as_array().expect("robot_shapes");
+    let described: Vec<(&str, &str)> = shapes
+        .iter()
+        .map(|s| {
+            (
+                s["link"].as_str().unwrap_or(""),
+                s["kind"].as_str().unwrap_or(""),
+            )
+        })
+        .collect();
+    assert_eq!(
+        described,
+        [
+            ("base", "sphere"),
+            ("arm", "sphere"),
+            ("hand", "convex_hull")
+        ]
+    );
+    // every vertex of the hand's hull is a corner of the 0.1 m cube (the mesh is read as f32)
+    let hand = paths(&shapes[2]["vertices"]);
+    assert_eq!(hand.len(), 8, "{hand:?}");
+    assert!(
+        hand.iter()
+            .all(|v| v.iter().all(|x| (x.abs() - 0.05).abs() < 1e-7)),
+        "{hand:?}"
+    );
+    // the arm's sphere is drawn about its origin 0.5 m out, radius 0.1
+    for v in paths(&shapes[1]["vertices"]) {
+        assert!(
+            (length([v[0] - 0.5, v[1], v[2]]) - 0.1).abs() < 1e-9,
+            "{v:?}"
+        );
+    }
+    // the obstacles in the world frame: the sphere of radius 0.2 about (0, 1, 0), the cloud
+    let sphere = &scene["obstacles"][0]["solid"];
+    assert_eq!(sphere["kind"], "sphere");
+    let vertices = paths(&sphere["vertices"]);
+    assert!(!vertices.is_empty() && !sphere["triangles"].as_array().expect("t").is_empty());
+    for v in &vertices {
+        assert!(
+            (length([v[0], v[1] - 1.0, v[2]]) - 0.2).abs() < 1e-9,
+            "{v:?}"
+        );
+    }
+    let cloud = &scene["obstacles"][1]["points"];
+    assert_eq!(cloud["total"], 2);
+    assert_eq!(cloud["radius"], 0.05);
+    assert_eq!(
+        paths(&cloud["positions"]),
+        [[-1.0, 0.0, 0.0], [-1.0, 0.1, 0.0]]
+    );
+    assert_eq!(scene["samples"]["total"], 30);
+    assert!(paths(&scene["samples"]["tips"])
+        .iter()
+        .all(|t| t.len() == 3));
+
+    let qs = crate::support::configurations(2, 20, 5);
+    let qs: Vec<Vec<f64>> = qs
+        .iter()
+        .map(|q| vec![q[0].clamp(-3.0, 3.0), q[1].clamp(-0.6, 0.3)])
+        .collect();
+    let posed = app
+        .call("POST", "/ui/api/environments/slider/pose")
+        .json(&json!({"configurations": qs}))
+        .send();
+    let posed = posed.expect(200).json();
+    let errors = schema_errors("UiPoseAnswer", &posed);
+    assert!(errors.is_empty(), "{errors:?}\n{posed}");
+    let exact = app.query_ok("slider", &json!({"configurations": qs, "mode": "exact"}));
+    let exact = floats(&exact["distance"]);
+    for (k, pose) in posed["poses"].as_array().expect("poses").iter().enumerate() {
+        let (theta, slide) = (qs[k][0], qs[k][1]);
+        let closest = &pose["closest"];
+        // the nearest pair is the exact query's, bit for bit
+        assert_eq!(closest["distance"].as_f64(), Some(exact[k]), "pose {k}");
+        // the hand turned by theta and slid out: its placement and the tip
+        let out = 0.8 + slide;
+        let hand_at = [out * theta.cos(), out * theta.sin(), 0.0];
+        let placed = pose["shapes"].as_array().expect("shapes");
+        assert_eq!(placed.len(), 3);
+        assert!(
+            near(&floats(&placed[2]["position"]), &hand_at, 1e-12),
+            "{pose}"
+        );
+        let turn = [0.0, 0.0, (theta / 2.0).sin(), (theta / 2.0).cos()];
+        let orientation = floats(&placed[2]["orientation"]);
+        let flipped: Vec<f64> = turn.iter().map(|x| -x).collect();
+        assert!(
+            near(&orientation, &turn, 1e-12) || near(&orientation, &flipped, 1e-12),
+            "{orientation:?} for {theta}"
+        );
+        assert!(near(&floats(&pose["tip"]), &hand_at, 1e-12), "{pose}");
+        // the witness point moved along the normal by the distance reaches the obstacle's
+        // surface
+        let (p, n, d) = (
+            floats(&closest["point"]),
+            floats(&closest["normal"]),
+            exact[k],
+        );
+        let reached = [p[0] + n[0] * d, p[1] + n[1] * d, p[2] + n[2] * d];
+        let gap = match closest["obstacle"].as_u64() {
+            Some(0) => (length([reached[0], reached[1] - 1.0, reached[2]]) - 0.2).abs(),
+            Some(1) => [[-1.0, 0.0, 0.0], [-1.0, 0.1, 0.0]]
+                .iter()
+                .map(|c: &[f64; 3]| {
+                    (length([reached[0] - c[0], reached[1] - c[1], reached[2] - c[2]]) - 0.05).abs()
+                })
+                .fold(f64::INFINITY, f64::min),
+            other => panic!("obstacle {other:?}"),
+        };
+        assert!(gap < 1e-6, "pose {k}: {closest} misses by {gap}");
+        let shape = closest["shape"].as_u64().expect("shape") as usize;
+        assert_eq!(
+            closest["link"],
+            json!(shape),
+            "the slider's links have one shape each"
+        );
+    }
+    // the planner plans for planar arms only so far: a clear 422, and the scene says so
+    let plan = app
+        .call("POST", "/ui/api/environments/slider/plan")
+        .json(&json!({"start": [0, 0], "goal": [0.5, 0]}))
+        .send();
+    let message = plan.expect_error_message(&[422]);
+    assert!(message.contains("planar arms only"), "{message}");
+    // the planar scene and poses keep their shape and match the schemas too
+    let planar = app
+        .get("/ui/api/environments/planar/scene")
+        .expect(200)
+        .json();
+    let errors = schema_errors("UiScene", &planar);
+    assert!(errors.is_empty(), "{errors:?}");
+    assert_eq!(planar["plannable"], true);
+    assert!(planar.get("robot_shapes").is_none());
+    let posed = app
+        .call("POST", "/ui/api/environments/planar/pose")
+        .json(&json!({"configurations": [[0.1, 0.2, 0.3]]}))
+        .send();
+    let posed = posed.expect(200).json();
+    let errors = schema_errors("UiPoseAnswer", &posed);
+    assert!(errors.is_empty(), "{errors:?}");
+    assert!(posed["poses"][0].get("shapes").is_none());
 }

@@ -5,6 +5,8 @@ creates the environments and runs this file with:
 
 - CLEARANCE_UI_URL: the server's base URL; CLEARANCE_UI_TOKEN: its API token;
 - CLEARANCE_UI_ENV: a GP environment of the quickstart's scene (7 joints, a hexagon);
+- CLEARANCE_UI_ENV3D: a robot given by URDF among 3D obstacles (a turning arm with a sliding
+  hand, a sphere and a point cloud);
 - CLEARANCE_UI_SCREENSHOTS: where the screenshots go;
 - CLEARANCE_CHROMIUM: the browser (Debian's chromium; Playwright's own download is not used).
 
@@ -23,6 +25,7 @@ from playwright.sync_api import expect, sync_playwright
 URL = os.environ["CLEARANCE_UI_URL"].rstrip("/")
 TOKEN = os.environ["CLEARANCE_UI_TOKEN"]
 ENV = os.environ["CLEARANCE_UI_ENV"]
+ENV3D = os.environ["CLEARANCE_UI_ENV3D"]
 SHOTS = os.environ["CLEARANCE_UI_SCREENSHOTS"]
 CHROMIUM = os.environ.get("CLEARANCE_CHROMIUM", "/usr/bin/chromium")
 FLAGS = [
@@ -134,13 +137,13 @@ def shown(page, cell):
     return float(page.get_attribute(f"#{cell}", "data-value"))
 
 
-def check_readouts_equal_the_api(page, threshold=0.2):
+def check_readouts_equal_the_api(page, threshold=0.2, env=ENV, dof=7):
     """The readouts are the API's answers at the sliders' configuration, bit for bit."""
-    q = sliders(page)
+    q = sliders(page, dof)
     page.wait_for_function("(q) => document.body.dataset.probedAt === JSON.stringify(q)", arg=q)
     wait_probed(page)
-    _, model = api("POST", f"/v1/environments/{ENV}/query", {"configurations": [q], "confidence": 0.95})
-    _, exact = api("POST", f"/v1/environments/{ENV}/query", {"configurations": [q], "mode": "exact"})
+    _, model = api("POST", f"/v1/environments/{env}/query", {"configurations": [q], "confidence": 0.95})
+    _, exact = api("POST", f"/v1/environments/{env}/query", {"configurations": [q], "mode": "exact"})
     assert shown(page, "out-distance") == model["distance"][0]
     assert shown(page, "out-std") == model["std"][0]
     assert shown(page, "out-lower") == model["lower_bound"][0]
@@ -149,6 +152,30 @@ def check_readouts_equal_the_api(page, threshold=0.2):
     source = "model" if model["lower_bound"][0] >= threshold else "oracle"
     assert page.get_attribute("#out-source", "data-value") == source
     return q, model, exact
+
+
+def scene_colours(page):
+    """How many colours a sample of the scene's canvas holds."""
+    return page.evaluate(
+        """() => { const c = document.getElementById('scene');
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        const seen = new Set(); for (let i = 0; i < d.length; i += 4 * 97) seen.add(d[i] << 16 | d[i+1] << 8 | d[i+2]);
+        return seen.size; }"""
+    )
+
+
+def scene_pixels(page):
+    """A digest of the scene's canvas."""
+    return page.evaluate(
+        """() => { const c = document.getElementById('scene');
+        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+        let h = 0; for (let i = 0; i < d.length; i += 7) h = (h * 31 + d[i]) >>> 0;
+        return h; }"""
+    )
+
+
+def view_of(page):
+    return json.loads(page.get_attribute("#scene", "data-view"))
 
 
 def test_the_page_asks_for_the_token_and_keeps_it_out_of_the_address(tab):
@@ -203,12 +230,7 @@ def test_sliders_move_the_arm_and_the_readouts_are_the_apis_answers(tab):
     q, model, _ = check_readouts_equal_the_api(page)
     assert abs(q[0] - 0.5) < 1e-9, q
     # the arm is drawn: the scene's canvas is not blank
-    assert page.evaluate(
-        """() => { const c = document.getElementById('scene');
-        const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
-        const seen = new Set(); for (let i = 0; i < d.length; i += 4 * 97) seen.add(d[i] << 16 | d[i+1] << 8 | d[i+2]);
-        return seen.size; }"""
-    ) > 8
+    assert scene_colours(page) > 8
     shot(page, "probe.png", full_page=True)
 
 
@@ -300,3 +322,67 @@ def test_a_plan_is_cancelled_by_escape(tab):
     page.keyboard.press("Escape")
     page.wait_for_function("() => ['cancelled', 'done'].includes(document.body.dataset.plan)", timeout=60_000)
     expect(page.locator("#plan-submit")).to_be_enabled()
+
+
+def test_a_robot_given_by_urdf_is_drawn_in_3d_and_its_readouts_are_the_apis(tab):
+    page = log_in(tab, ENV3D)
+    _, scene = api("GET", f"/ui/api/environments/{ENV3D}/scene")
+    assert scene["dimensions"] == 3
+    expect(page.locator("#scene-caption")).to_contain_text("3 collision shape(s) of the robot")
+    # the robot, the sphere, the cloud and the samples are drawn
+    assert scene_colours(page) > 8
+    check_readouts_equal_the_api(page, env=ENV3D, dof=2)
+    # by keyboard: the arm turns; the readouts are the API's at the new configuration and the
+    # picture moved
+    before = scene_pixels(page)
+    page.focus("#joint-0")
+    for _ in range(30):
+        page.keyboard.press("ArrowRight")
+    q, _, _ = check_readouts_equal_the_api(page, env=ENV3D, dof=2)
+    assert abs(q[0] - 0.3) < 1e-9, q
+    assert scene_pixels(page) != before
+    # the hand slid towards the sphere at (0, 1, 0): typed into the prismatic joint's number
+    page.fill("#joint-0-value", "1.2")
+    page.press("#joint-0-value", "Tab")
+    page.fill("#joint-1-value", "-0.2")
+    page.press("#joint-1-value", "Tab")
+    q, model, exact = check_readouts_equal_the_api(page, env=ENV3D, dof=2)
+    assert q == [1.2, -0.2], q
+    _, posed = api("POST", f"/ui/api/environments/{ENV3D}/pose", {"configurations": [q]})
+    assert posed["poses"][0]["closest"]["distance"] == exact["distance"][0]
+    assert posed["poses"][0]["closest"]["obstacle"] == 0
+    shot(page, "urdf.png", full_page=True)
+    # the view orbits by mouse drag, zooms by the wheel, and by keys with the view focused
+    box = page.locator("#scene").bounding_box()
+    cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+    view, pixels = view_of(page), scene_pixels(page)
+    page.mouse.move(cx, cy)
+    page.mouse.down()
+    page.mouse.move(cx + 90, cy + 30, steps=6)
+    page.mouse.up()
+    dragged = view_of(page)
+    assert dragged["yaw"] == pytest.approx(view["yaw"] - 0.9, abs=1e-9), (view, dragged)
+    assert dragged["pitch"] == pytest.approx(view["pitch"] + 0.3, abs=1e-9), (view, dragged)
+    assert scene_pixels(page) != pixels
+    page.mouse.wheel(0, 200)
+    page.wait_for_function("(d) => JSON.parse(document.getElementById('scene').dataset.view).distance > d", arg=dragged["distance"])
+    page.focus("#scene")
+    page.keyboard.press("ArrowLeft")
+    assert view_of(page)["yaw"] == pytest.approx(dragged["yaw"] + 0.1, abs=1e-9)
+    zoomed = view_of(page)["distance"]
+    page.keyboard.press("+")
+    assert view_of(page)["distance"] == pytest.approx(zoomed * 0.85)
+    page.keyboard.press("0")
+    assert view_of(page) == view
+    shot(page, "urdf-orbit.png", clip=box)
+    # the planner plans for planar arms only so far: the form says so and cannot be sent
+    expect(page.locator("#plan-unavailable")).to_be_visible()
+    expect(page.locator("#plan-submit")).to_be_disabled()
+    # a slice over the two joints is the API's
+    page.select_option("#slice-n", "32")
+    page.evaluate("document.activeElement && document.activeElement.blur()")
+    page.keyboard.press("s")
+    page.wait_for_function("() => document.body.dataset.slice === 'done'", timeout=60_000)
+    expect(page.locator("#slice-summary")).to_contain_text("of 1024 cells")
+    assert int(page.get_attribute("#slice-summary", "data-wrong")) >= 0
+    shot(page, "urdf-slice.png", full_page=True)
