@@ -384,11 +384,19 @@
       this.clouds = scene.obstacles.filter((o) => o.points).map((o) => o.points);
       // framed on what is there (the obstacles, the samples' tips, the base), not on the
       // reach's bound, which holds every configuration
-      const seen = [[0, 0, 0], ...scene.samples.tips];
-      for (const o of this.solids) seen.push(...o.vertices);
-      for (const c of this.clouds) seen.push(...c.positions);
-      const lo = [0, 1, 2].map((k) => Math.min(...seen.map((p) => p[k])));
-      const hi = [0, 1, 2].map((k) => Math.max(...seen.map((p) => p[k])));
+      const lo = [0, 0, 0];
+      const hi = [0, 0, 0];
+      const hold = (points) => {
+        for (const p of points) {
+          for (let k = 0; k < 3; k++) {
+            lo[k] = Math.min(lo[k], p[k]);
+            hi[k] = Math.max(hi[k], p[k]);
+          }
+        }
+      };
+      hold(scene.samples.tips);
+      for (const o of this.solids) hold(o.vertices);
+      for (const c of this.clouds) hold(c.positions);
       this.frame = [lo, hi];
       this.target = lo.map((v, i) => (v + hi[i]) / 2);
       this.radius = Math.max(1e-3, Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]) / 2);

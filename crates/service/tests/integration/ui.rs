@@ -344,6 +344,12 @@ fn the_page_works_in_a_real_browser() {
     app.create_env("paper", &paper_spec());
     app.create_env("small-field", &crate::support::quick_field_spec(3, 200));
     app.create_env("slider", &crate::spatial::slider_spec(60));
+    // the README's Panda among its table and obstacles, with fewer samples
+    let panda = std::fs::read_to_string(repo_root().join("examples/panda_environment.json"))
+        .expect("examples/panda_environment.json");
+    let mut panda: Value = serde_json::from_str(&panda).expect("JSON");
+    panda["training"] = json!({"samples": 100, "seed": 7});
+    app.create_env("panda", &panda);
     let out = Command::new(&python)
         .args([
             "-m",
@@ -358,6 +364,7 @@ fn the_page_works_in_a_real_browser() {
         .env("CLEARANCE_UI_TOKEN", TOKEN)
         .env("CLEARANCE_UI_ENV", "paper")
         .env("CLEARANCE_UI_ENV3D", "slider")
+        .env("CLEARANCE_UI_PANDA", "panda")
         .env("CLEARANCE_UI_SCREENSHOTS", &shots)
         .env("CLEARANCE_CHROMIUM", &chromium)
         .env("PYTHONDONTWRITEBYTECODE", "1")
@@ -365,6 +372,7 @@ fn the_page_works_in_a_real_browser() {
         .unwrap_or_else(|e| panic!("running {python:?} -m pytest: {e}"));
     let stdout = String::from_utf8_lossy(&out.stdout);
     println!("UI screenshots: {}", shots.display());
+    println!("{stdout}");
     assert!(
         out.status.success(),
         "the page's browser tests failed ({}):\n{stdout}\n{}\nserver log:\n{}",
@@ -432,12 +440,9 @@ fn a_robot_given_by_urdf_is_drawn_in_3d_with_the_exact_querys_nearest_pair() {
             .all(|v| v.iter().all(|x| (x.abs() - 0.05).abs() < 1e-7)),
         "{hand:?}"
     );
-    // the arm's sphere is drawn about its origin 0.5 m out, radius 0.1
+    // the arm's sphere of radius 0.1 in its own frame (the pose places it 0.5 m out)
     for v in paths(&shapes[1]["vertices"]) {
-        assert!(
-            (length([v[0] - 0.5, v[1], v[2]]) - 0.1).abs() < 1e-9,
-            "{v:?}"
-        );
+        assert!((length([v[0], v[1], v[2]]) - 0.1).abs() < 1e-9, "{v:?}");
     }
     // the obstacles in the world frame: the sphere of radius 0.2 about (0, 1, 0), the cloud
     let sphere = &scene["obstacles"][0]["solid"];
@@ -498,6 +503,15 @@ fn a_robot_given_by_urdf_is_drawn_in_3d_with_the_exact_querys_nearest_pair() {
             "{orientation:?} for {theta}"
         );
         assert!(near(&floats(&pose["tip"]), &hand_at, 1e-12), "{pose}");
+        let arm_at = [0.5 * theta.cos(), 0.5 * theta.sin(), 0.0];
+        assert!(
+            near(&floats(&placed[1]["position"]), &arm_at, 1e-12),
+            "{pose}"
+        );
+        assert!(
+            near(&floats(&placed[0]["position"]), &[0.0; 3], 0.0),
+            "{pose}"
+        );
         // the witness point moved along the normal by the distance reaches the obstacle's
         // surface
         let (p, n, d) = (

@@ -7,6 +7,7 @@ creates the environments and runs this file with:
 - CLEARANCE_UI_ENV: a GP environment of the quickstart's scene (7 joints, a hexagon);
 - CLEARANCE_UI_ENV3D: a robot given by URDF among 3D obstacles (a turning arm with a sliding
   hand, a sphere and a point cloud);
+- CLEARANCE_UI_PANDA: the README's Panda example (examples/panda_environment.json);
 - CLEARANCE_UI_SCREENSHOTS: where the screenshots go;
 - CLEARANCE_CHROMIUM: the browser (Debian's chromium; Playwright's own download is not used).
 
@@ -26,6 +27,7 @@ URL = os.environ["CLEARANCE_UI_URL"].rstrip("/")
 TOKEN = os.environ["CLEARANCE_UI_TOKEN"]
 ENV = os.environ["CLEARANCE_UI_ENV"]
 ENV3D = os.environ["CLEARANCE_UI_ENV3D"]
+PANDA = os.environ["CLEARANCE_UI_PANDA"]
 SHOTS = os.environ["CLEARANCE_UI_SCREENSHOTS"]
 CHROMIUM = os.environ.get("CLEARANCE_CHROMIUM", "/usr/bin/chromium")
 FLAGS = [
@@ -386,3 +388,19 @@ def test_a_robot_given_by_urdf_is_drawn_in_3d_and_its_readouts_are_the_apis(tab)
     expect(page.locator("#slice-summary")).to_contain_text("of 1024 cells")
     assert int(page.get_attribute("#slice-summary", "data-wrong")) >= 0
     shot(page, "urdf-slice.png", full_page=True)
+
+
+def test_the_panda_is_drawn_at_its_ready_pose(tab):
+    page = log_in(tab, PANDA)
+    _, scene = api("GET", f"/ui/api/environments/{PANDA}/scene")
+    shapes = len(scene["robot_shapes"])
+    expect(page.locator("#scene-caption")).to_contain_text(f"{shapes} collision shape(s) of the robot")
+    ready = [0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]
+    for i, v in enumerate(ready):
+        page.fill(f"#joint-{i}-value", str(v))
+        page.press(f"#joint-{i}-value", "Tab")
+    q, _, exact = check_readouts_equal_the_api(page, env=PANDA, dof=7)
+    assert q == ready, q
+    assert exact["distance"][0] > 0.05
+    assert scene_colours(page) > 8
+    shot(page, "panda.png", clip=page.locator("#scene").bounding_box())
