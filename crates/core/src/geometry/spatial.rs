@@ -535,6 +535,43 @@ mod tests {
         Pose3::from_translation(Vec3::new(x, y, z))
     }
 
+    #[test]
+    fn surfaces_clouds_and_witnesses_are_in_the_world_frame() {
+        let s = scene(vec![
+            (SolidShape::Box([0.2, 0.4, 0.6]), at(2.0, 0.0, 0.0)),
+            (
+                SolidShape::Points {
+                    positions: vec![[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+                    radius: 0.05,
+                },
+                at(0.0, 0.0, 1.0),
+            ),
+        ]);
+        let surface = s.obstacles()[0].surface().unwrap();
+        assert_eq!(surface.vertices.len(), 8);
+        assert_eq!(surface.triangles.len(), 12);
+        for v in &surface.vertices {
+            assert_relative_eq!((v[0] - 2.0).abs(), 0.1, epsilon = 1e-12);
+            assert_relative_eq!(v[1].abs(), 0.2, epsilon = 1e-12);
+            assert_relative_eq!(v[2].abs(), 0.3, epsilon = 1e-12);
+        }
+        assert!(s.obstacles()[1].surface().is_none());
+        let (centres, radius) = s.obstacles()[1].cloud().unwrap();
+        assert_eq!(centres, vec![[0.0, 0.0, 1.0], [0.0, 1.0, 1.0]]);
+        assert_eq!(radius, 0.05);
+        assert!(s.obstacles()[0].cloud().is_none());
+        // the ball at (1, 0, 0) is nearest the box's face at x = 1.9: the witness is on the
+        // ball, the normal along +x
+        let mut k = Kinematics::new(s.robot());
+        s.robot().place(&[0.0], &mut k);
+        let n = s.nearest(&k).unwrap();
+        assert_eq!(n.other, 0);
+        assert_relative_eq!(n.distance, 0.8, epsilon = 1e-9);
+        let (point, normal) = witness_of(&s, &k, &n).unwrap();
+        assert_relative_eq!(point[0], 1.1, epsilon = 1e-9);
+        assert_relative_eq!(normal[0], 1.0, epsilon = 1e-9);
+    }
+
     fn d(scene: &SpatialScene, q: f64) -> f64 {
         scene.signed_distance(&[q], &mut Kinematics::new(scene.robot()))
     }
