@@ -690,7 +690,7 @@ impl SpatialRobot {
                 None => boxes.push((s.link, aabb)),
             }
         }
-        let two = 2 * boxes.len() + 1 <= MAX_CONTROL_POINTS;
+        let two = 2 * boxes.len() < MAX_CONTROL_POINTS;
         let mut points = Vec::new();
         for (link, aabb) in &boxes {
             let (centre, half) = (aabb.center(), aabb.half_extents());
