@@ -159,6 +159,36 @@ impl SolidObstacle {
         &self.aabb
     }
 
+    /// Its pose in the world frame (the primitive's axis convention folded in: parry's).
+    pub fn pose(&self) -> &Pose3 {
+        &self.pose
+    }
+
+    /// Its surface in the world frame (see [`surface`]); `None` for a point cloud.
+    pub fn surface(&self) -> Option<Surface> {
+        let mut s = surface(&*self.shape)?;
+        for v in &mut s.vertices {
+            *v = (self.pose * Vec3::from_array(*v)).to_array();
+        }
+        Some(s)
+    }
+
+    /// A point cloud's sphere centres in the world frame and their radius; `None` for a solid.
+    pub fn cloud(&self) -> Option<(Vec<[f64; 3]>, f64)> {
+        let compound = self.shape.as_compound()?;
+        let radius = compound
+            .shapes()
+            .first()
+            .and_then(|(_, s)| s.as_ball())
+            .map_or(0.0, |b| b.radius);
+        let centres = compound
+            .shapes()
+            .iter()
+            .map(|(p, _)| (self.pose * *p).translation.to_array())
+            .collect();
+        Some((centres, radius))
+    }
+
     /// How many pair evaluations this obstacle counts for in a cost estimate: 1, or for a
     /// point cloud the depth of its hierarchy, `1 + log2(points)`.
     pub fn evaluation_weight(&self) -> u64 {
@@ -415,6 +445,62 @@ impl SpatialScene {
     }
 }
 
+/// A shape's surface as triangles, for drawing: vertices in the shape's frame and, per
+/// triangle, three indices into them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Surface {
+    /// The vertices.
+    pub vertices: Vec<[f64; 3]>,
+    /// Three vertex indices per triangle.
+    pub triangles: Vec<[u32; 3]>,
+}
+
+/// Subdivisions of a round surface around its axis (and from pole to pole): enough for a
+/// smooth outline on a page, few enough to redraw hundreds of shapes per frame.
+const ROUND_SUBDIVISIONS: u32 = 20;
+
+/// The surface of a convex shape (a box, cylinder, capsule, sphere or convex hull, in parry's
+/// frame of the shape); `None` for anything else (a point cloud's compound).
+pub fn surface(shape: &dyn Shape) -> Option<Surface> {
+    let (vertices, triangles) = if let Some(c) = shape.as_cuboid() {
+        c.to_trimesh()
+    } else if let Some(b) = shape.as_ball() {
+        b.to_trimesh(ROUND_SUBDIVISIONS, ROUND_SUBDIVISIONS / 2)
+    } else if let Some(c) = shape.as_cylinder() {
+        c.to_trimesh(ROUND_SUBDIVISIONS)
+    } else if let Some(c) = shape.as_capsule() {
+        c.to_trimesh(ROUND_SUBDIVISIONS, ROUND_SUBDIVISIONS / 2)
+    } else if let Some(c) = shape.as_convex_polyhedron() {
+        c.to_trimesh()
+    } else {
+        return None;
+    };
+    Some(Surface {
+        vertices: vertices.iter().map(|v| v.to_array()).collect(),
+        triangles,
+    })
+}
+
+/// The nearest pair's witness point on the robot's shape and the unit normal from it towards
+/// the obstacle, in the world frame, at the poses `k` holds (`None` where contact finds none).
+pub fn witness_of(
+    scene: &SpatialScene,
+    k: &Kinematics,
+    n: &Nearest,
+) -> Option<([f64; 3], [f64; 3])> {
+    let shape = scene.robot.shapes().get(n.shape)?;
+    let obstacle = scene.obstacles.get(n.other)?;
+    let pose = k.shapes.get(n.shape)?;
+    witness(
+        pose,
+        &*shape.shape,
+        &obstacle.pose,
+        &*obstacle.shape,
+        n.distance,
+    )
+    .map(|(p, normal)| (p.to_array(), normal.to_array()))
+}
+
 /// The most vertices a `convex` obstacle may have (the same bound as a mesh's).
 pub const MAX_CONVEX_POINTS: usize = MAX_MESH_VERTICES;
 
@@ -447,6 +533,43 @@ mod tests {
 
     fn at(x: f64, y: f64, z: f64) -> Pose3 {
         Pose3::from_translation(Vec3::new(x, y, z))
+    }
+
+    #[test]
+    fn surfaces_clouds_and_witnesses_are_in_the_world_frame() {
+        let s = scene(vec![
+            (SolidShape::Box([0.2, 0.4, 0.6]), at(2.0, 0.0, 0.0)),
+            (
+                SolidShape::Points {
+                    positions: vec![[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+                    radius: 0.05,
+                },
+                at(0.0, 0.0, 1.0),
+            ),
+        ]);
+        let surface = s.obstacles()[0].surface().unwrap();
+        assert_eq!(surface.vertices.len(), 8);
+        assert_eq!(surface.triangles.len(), 12);
+        for v in &surface.vertices {
+            assert_relative_eq!((v[0] - 2.0).abs(), 0.1, epsilon = 1e-12);
+            assert_relative_eq!(v[1].abs(), 0.2, epsilon = 1e-12);
+            assert_relative_eq!(v[2].abs(), 0.3, epsilon = 1e-12);
+        }
+        assert!(s.obstacles()[1].surface().is_none());
+        let (centres, radius) = s.obstacles()[1].cloud().unwrap();
+        assert_eq!(centres, vec![[0.0, 0.0, 1.0], [0.0, 1.0, 1.0]]);
+        assert_eq!(radius, 0.05);
+        assert!(s.obstacles()[0].cloud().is_none());
+        // the ball at (1, 0, 0) is nearest the box's face at x = 1.9: the witness is on the
+        // ball, the normal along +x
+        let mut k = Kinematics::new(s.robot());
+        s.robot().place(&[0.0], &mut k);
+        let n = s.nearest(&k).unwrap();
+        assert_eq!(n.other, 0);
+        assert_relative_eq!(n.distance, 0.8, epsilon = 1e-9);
+        let (point, normal) = witness_of(&s, &k, &n).unwrap();
+        assert_relative_eq!(point[0], 1.1, epsilon = 1e-9);
+        assert_relative_eq!(normal[0], 1.0, epsilon = 1e-9);
     }
 
     fn d(scene: &SpatialScene, q: f64) -> f64 {
